@@ -1,0 +1,52 @@
+"""The flow-prior bank a demo-conditioned env draws from at reset (paper Sec. 3.2, the oracle setting).
+
+A bank holds D demonstrations: each one's initial-state vector (the task's randomisation ``init``) and
+the δ-flow (eqs. 1–2) of its object keypoints, ``T = episode_length + 1`` frames (frame t ↔ the
+observation after t agent steps). ``reset`` draws one uniformly, starts from its ``init`` and carries
+its prior in ``state.info["prior"]``; the reward (eq. 4) compares the observed δ-flow with it.
+"""
+
+from __future__ import annotations
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from gfrl_jax.flow import DeltaFlow
+
+
+@flax.struct.dataclass
+class PriorBank:
+    """D demonstrations of one task.
+
+    Attributes:
+      init: ``[D, P]`` float32 randomisation vectors (the task's ``init`` layout).
+      prior: :class:`DeltaFlow` with leading dim D: centroid ``[D, T, 2]``, translation ``[D, T, 2]``,
+        rotation ``[D, T]``.
+    """
+
+    init: jax.Array
+    prior: DeltaFlow
+
+    @property
+    def size(self) -> int:
+        """D, the number of demonstrations (static)."""
+        return int(self.init.shape[0])
+
+    @property
+    def horizon(self) -> int:
+        """T, frames per prior (static)."""
+        return int(self.prior.rotation.shape[-1])
+
+    def take(self, index: jax.Array) -> tuple[jax.Array, DeltaFlow]:
+        """``(init [P], prior DeltaFlow [T])`` of demo ``index`` (int32 scalar, may be traced)."""
+        return self.init[index], jax.tree_util.tree_map(lambda x: x[index], self.prior)
+
+
+def zero_prior(horizon: int) -> DeltaFlow:
+    """A prior of ``horizon`` frames with every field 0 (no demonstration attached)."""
+    return DeltaFlow(
+        centroid=jnp.zeros((horizon, 2), jnp.float32),
+        translation=jnp.zeros((horizon, 2), jnp.float32),
+        rotation=jnp.zeros((horizon,), jnp.float32),
+    )

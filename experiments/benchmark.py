@@ -1,0 +1,164 @@
+"""Speed benchmark of one task on the device it runs on (BENCHMARKS.md records its output).
+
+Measures, for the same env and the same number of envs:
+- `physics`: raw `mjx.step` physics steps/s of the scene (the floor: no IK, keypoints or rewards), and the
+  equivalent env steps/s (physics steps / n_substeps);
+- `env`: `env.step` env steps/s with random actions (physics + IK + keypoint tracking + δ-flow reward);
+- `train`: env steps/s of the compiled training chunk (acting, env step, replay insert, updates), and its compile
+  time; the ratio train / env is the issue's "training throughput ≥ 60 % of physics-only" figure.
+
+    python experiments/benchmark.py --num-envs 2048 --out bench.json
+    python experiments/benchmark.py --preset quick --num-envs 16      # CPU smoke run
+
+Time-to-success is measured by `experiments/pick_place.py` (a full training run), not here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import tyro
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    task: str = "pick_place"
+    preset: str = "h100"
+    """Training preset whose agent / batch settings the `train` figure uses."""
+    num_envs: int = 2048
+    num_seeds: int = 1
+    """Members vmapped in the training measurement (env steps/s counts all of them)."""
+    steps: int = 100
+    """Vector steps per timed env/physics rollout."""
+    repeats: int = 3
+    """Timed repetitions (after one compile call); the best is reported."""
+    train_chunks: int = 3
+    """Timed training chunks (after one compile chunk)."""
+    out: str = ""
+    """Write the results as JSON here."""
+
+
+def _time(fn, *args, repeats: int):
+    t0 = time.time()
+    out = jax.block_until_ready(fn(*args))
+    compile_s = time.time() - t0
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.time()
+        out = jax.block_until_ready(fn(*args))
+        best = min(best, time.time() - t0)
+    return compile_s, best, out
+
+
+def bench_env(env, num_envs: int, steps: int, repeats: int) -> dict:
+    from mujoco import mjx
+
+    keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
+    state = jax.jit(jax.vmap(env.reset))(keys)
+
+    @jax.jit
+    def env_rollout(state, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1, maxval=1)
+            return jax.vmap(env.step)(s, a), None
+
+        s, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return s.obs
+
+    mx = env.mjx_model
+    n_sub = int(env.n_substeps)
+    data = state.pipeline_state
+
+    @jax.jit
+    def physics_rollout(d):
+        def body(d, _):
+            return jax.vmap(lambda x: mjx.step(mx, x))(d), None
+
+        d, _ = jax.lax.scan(body, d, None, length=steps * n_sub)
+        return d.qpos
+
+    c_env, t_env, _ = _time(env_rollout, state, jax.random.PRNGKey(1), repeats=repeats)
+    c_phys, t_phys, _ = _time(physics_rollout, data, repeats=repeats)
+    phys_sps = num_envs * steps * n_sub / t_phys
+    return {
+        "num_envs": num_envs,
+        "n_substeps": n_sub,
+        "physics_steps_per_s": phys_sps,
+        "physics_env_steps_per_s": phys_sps / n_sub,
+        "env_steps_per_s": num_envs * steps / t_env,
+        "compile_env_s": c_env,
+        "compile_physics_s": c_phys,
+    }
+
+
+def bench_train(cfg, train_chunks: int) -> dict:
+    from gfrl_jax import run as grun
+    from gfrl_jax.config import steps_per_chunk
+    from gfrl_jax.train import make_trainer
+
+    demo_path = grun.ensure_demos(cfg)
+    env, eval_env = grun.make_envs(cfg, demo_path)
+    desc, hps, keys = grun.members(cfg)
+    tr = make_trainer(cfg, env, eval_env)
+    t0 = time.time()
+    runner = jax.jit(jax.vmap(tr.init))(keys, hps)
+    runner, _ = jax.jit(jax.vmap(tr.warmup), donate_argnums=0)(runner, hps)
+    jax.block_until_ready(runner)
+    warm_s = time.time() - t0
+    chunk = jax.jit(jax.vmap(tr.chunk), donate_argnums=0)
+    t0 = time.time()
+    runner, m = chunk(runner, hps)
+    jax.block_until_ready(m)
+    compile_chunk_s = time.time() - t0
+    times = []
+    for _ in range(train_chunks):
+        t0 = time.time()
+        runner, m = chunk(runner, hps)
+        jax.block_until_ready(m)
+        times.append(time.time() - t0)
+    per = steps_per_chunk(cfg, env.episode_length) * len(desc)
+    best = min(times)
+    return {
+        "members": len(desc),
+        "num_envs_per_member": cfg.num_envs,
+        "updates_per_step": cfg.updates_per_step,
+        "batch_size": cfg.batch_size,
+        "train_env_steps_per_s": per / best,
+        "chunk_s": best,
+        "compile_init_warmup_s": warm_s,
+        "compile_chunk_s": compile_chunk_s,
+        "train_nan": float(jnp.sum(m["train/nan"])),
+    }
+
+
+def main(a: Args) -> dict:
+    import envs
+    from gfrl_jax.config import preset
+
+    cfg = dataclasses.replace(preset(a.preset), task=a.task, num_envs=a.num_envs, num_seeds=a.num_seeds,
+                              replay_capacity=max(preset(a.preset).replay_capacity, a.num_envs * 200))
+    env = envs.make(a.task, num_keypoints=cfg.num_keypoints, lookahead_k=cfg.lookahead_k)
+    res = {"task": a.task, "device": jax.devices()[0].device_kind, "date": time.strftime("%Y-%m-%d"),
+           "jax": jax.__version__}
+    res["env"] = bench_env(env, a.num_envs, a.steps, a.repeats)
+    res["train"] = bench_train(cfg, a.train_chunks)
+    res["train_over_env"] = res["train"]["train_env_steps_per_s"] / (a.num_seeds * res["env"]["env_steps_per_s"])
+    res["train_over_physics"] = res["train"]["train_env_steps_per_s"] / (
+        a.num_seeds * res["env"]["physics_env_steps_per_s"])
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(res, f, indent=2)
+    e, t = res["env"], res["train"]
+    print(f"| {res['device']} | {a.task} | {a.num_envs} | {e['physics_steps_per_s']:.3g} | "
+          f"{e['physics_env_steps_per_s']:.3g} | {e['env_steps_per_s']:.3g} | {t['train_env_steps_per_s']:.3g} "
+          f"| {res['train_over_physics']:.2f} | {res['train_over_env']:.2f} | {e['compile_env_s']:.1f} | "
+          f"{t['compile_chunk_s']:.1f} |")
+    return res
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,145 @@
+"""The `gfrl` command: build-demos, train, eval, render (a thin tyro layer over the config tree).
+
+    gfrl build-demos --task pick_place --num-demos 2048
+    gfrl train --task pick_place --preset quick            # any TrainConfig field: --num-envs, --beta, ...
+    gfrl train --preset h100 --num-seeds 3 --sweep beta=0,0.75
+    gfrl train --run-dir runs/x --resume
+    gfrl eval --run-dir runs/x --episodes 512
+    gfrl render --run-dir runs/x --out rollout.mp4
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+
+import tyro
+
+from gfrl_jax.config import PRESETS, preset
+
+COMMANDS = ("build-demos", "train", "eval", "render")
+
+
+@dataclasses.dataclass(frozen=True)
+class BuildDemosArgs:
+    """Roll the scripted expert out on device and write a demonstration flow dataset (.npz)."""
+
+    task: str = "pick_place"
+    """Task name, one of envs.TASKS."""
+    num_demos: int = 2048
+    """Random resets to roll out (only successful demos are kept)."""
+    out: str = ""
+    """Output path; empty: data/<task>_<embodiment>.npz."""
+    seed: int = 0
+    heldout_fraction: float = 0.25
+    """Fraction of demos held out for evaluation."""
+    embodiment: str = "arm"
+    """Demonstrating body: arm."""
+    batch: int = 256
+    """Demos rolled out per compiled batch."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalArgs:
+    """Evaluate a trained run on held-out demos."""
+
+    run_dir: str
+    """Run folder written by `gfrl train`."""
+    episodes: int = 512
+    """Parallel evaluation episodes per member."""
+    seed: int = 123
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderArgs:
+    """Write a video of an evaluation rollout from the task camera, with observed and prior flows drawn."""
+
+    run_dir: str
+    """Run folder written by `gfrl train`."""
+    out: str = ""
+    """Video path (.mp4 or .gif); empty: <run_dir>/rollout_member<M>.mp4."""
+    member: int = 0
+    """Which member (seed / swept value) of the run."""
+    seed: int = 0
+    """Picks the held-out demo."""
+    expert: bool = False
+    """Render the scripted expert instead of the learned policy."""
+
+
+def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
+    name, rest, i = "default", [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--preset":
+            if i + 1 >= len(argv):
+                raise SystemExit(f"--preset needs a value: one of {', '.join(PRESETS)}")
+            name, i = argv[i + 1], i + 2
+            continue
+        if a.startswith("--preset="):
+            name = a.split("=", 1)[1]
+        else:
+            rest.append(a)
+        i += 1
+    return name, rest
+
+
+def _print_table(rows: list[dict], keys: list[str]) -> None:
+    widths = [max(len(k), *(len(f"{r.get(k, '')}") for r in rows)) for k in keys]
+    print("  ".join(k.ljust(w) for k, w in zip(keys, widths, strict=True)))
+    for r in rows:
+        print("  ".join(f"{r.get(k, '')}".ljust(w) for k, w in zip(keys, widths, strict=True)))
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        print(f"commands: {', '.join(COMMANDS)}   (gfrl COMMAND --help for its options)")
+        return 0
+    cmd, rest = argv[0], argv[1:]
+    if cmd not in COMMANDS:
+        print(f"gfrl: unknown command {cmd!r}; valid commands: {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    try:
+        if cmd == "build-demos":
+            a = tyro.cli(BuildDemosArgs, args=rest, prog="gfrl build-demos")
+            from gfrl_jax.demos import build_demos, load_demos
+
+            path = build_demos(a.task, a.num_demos, a.out, a.seed, a.batch, a.heldout_fraction, a.embodiment)
+            data, meta = load_demos(path)
+            print(f"wrote {path}: {len(data['init'])} demos ({int((data['split'] == 1).sum())} held out), "
+                  f"expert success {meta['expert_success_rate']:.3f}")
+        elif cmd == "train":
+            name, rest = _split_preset(rest)
+            base = preset(name)
+            cfg = tyro.cli(type(base), default=base, args=rest, prog="gfrl train")
+            from gfrl_jax.run import train
+
+            s = train(cfg)
+            rows = [{**m, "eval/success": f"{x:.3f}"} for m, x in zip(s["members"], s["eval_success"], strict=False)]
+            _print_table(rows, ["member", "seed", "sweep", "value", "eval/success"])
+            print(json.dumps({k: s[k] for k in ("compile_s", "train_env_steps_per_s", "time_to", "wall_s",
+                                                 "run_dir")}, default=str))
+            mean = sum(s["eval_success"]) / max(len(s["eval_success"]), 1)
+            print(f"success rate (held-out, {s['eval_episodes']} episodes per member): {mean:.3f}")
+        elif cmd == "eval":
+            a = tyro.cli(EvalArgs, args=rest, prog="gfrl eval")
+            from gfrl_jax.evaluate import evaluate_run
+
+            out = evaluate_run(a.run_dir, a.episodes, a.seed)
+            rows = [{k: (f"{v:.3f}" if isinstance(v, float) else v) for k, v in m.items()} for m in out["members"]]
+            _print_table(rows, ["member", "seed", "value", "eval/success", "eval/success_any", "eval/return"])
+        else:
+            a = tyro.cli(RenderArgs, args=rest, prog="gfrl render")
+            from gfrl_jax.render import render_run
+
+            render_run(a.run_dir, a.out, a.member, a.seed, a.expert)
+    except (ValueError, FileNotFoundError, FileExistsError) as e:
+        print(f"gfrl {cmd}: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,204 @@
+"""One frozen dataclass tree for a training run, and its named presets.
+
+The config is the single source of truth of a run (STYLE.md §8): the CLI (`gfrl train`) is a thin tyro layer
+over :class:`TrainConfig`, presets are functions returning configs, and derived values (buffer steps, number of
+chunks) come from pure functions below, never written back onto the config.
+
+Static vs traced: shapes (number of envs, buffer size, keypoints, horizon) are static fields; the scalar
+hyperparameters that can be swept with `vmap` inside one compiled program are listed in :data:`SWEEPABLE`
+(the learning rate, the flow-matching scale C of eq. 4, and the reward weights α, β, τ of eq. 5).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+from gfrl_jax.agent.drqv2 import AgentConfig
+
+SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau")
+"""Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoConfig:
+    """Where the demonstration flows (the demo-conditioned prior, the paper's oracle setting) come from."""
+
+    path: str = ""
+    """`.npz` flow dataset written by `gfrl build-demos`; empty: `data/<task>_<embodiment>.npz`, built on first use."""
+    num_demos: int = 2048
+    """Expert rollouts to attempt when the dataset is built on first use (only successful ones are kept)."""
+    heldout_fraction: float = 0.25
+    """Fraction of demos (by initial state) kept out of training and used for evaluation."""
+    embodiment: Literal["arm"] = "arm"
+    """Body that performed the demonstrations."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """A demo-conditioned GenFlowRL training run (DrQv2-style agent on the δ-flow hybrid reward)."""
+
+    task: str = "pick_place"
+    """Task name, one of `envs.TASKS`."""
+    num_envs: int = 1024
+    """Parallel environments per seed."""
+    num_seeds: int = 1
+    """Independent seeds trained together in one vmapped program."""
+    seed: int = 0
+    """Base seed; seed i of the run uses `jax.random.fold_in(PRNGKey(seed), i)`."""
+    total_env_steps: int = 20_000_000
+    """Agent (env) steps per seed, summed over its parallel envs."""
+    episodes_per_chunk: int = 2
+    """Synchronous episodes (each `episode_length` vector steps) per compiled `lax.scan` chunk."""
+    updates_per_step: int = 1
+    """Gradient updates per vector env step (DrQv2: one update every 2 agent steps of one env)."""
+    batch_size: int = 4096
+    """Replay batch per update (DrQv2: 256 for one env; larger here, with thousands of envs)."""
+    replay_capacity: int = 4_000_000
+    """Transitions kept in the on-device replay buffer per seed (DrQv2: 1e6)."""
+    replay_dtype: Literal["float32", "bfloat16"] = "float32"
+    """Storage dtype of observations in the replay buffer."""
+    eval_every: int = 2
+    """Evaluate every this many chunks (and at the end)."""
+    eval_episodes: int = 512
+    """Parallel evaluation episodes per seed, reset from held-out demos."""
+    checkpoint_every: int = 4
+    """Save an orbax checkpoint every this many chunks (and at the end)."""
+    checkpoint_replay: bool = True
+    """Include the replay buffer in checkpoints, so `--resume` loses nothing (costs disk)."""
+    stop_at_success: float = 0.0
+    """Stop early once every seed's eval success reaches this (0: never, run to total_env_steps)."""
+    # Reward and env knobs (passed to `envs.make`); the first five are sweepable.
+    lr: float = 1e-4
+    """Adam learning rate (sweepable)."""
+    flow_scale: float = 2500.0
+    """C of eq. 4, in px² at 480×480 (sweepable)."""
+    alpha: float = 0.25
+    """α of eq. 5 (sweepable)."""
+    beta: float = 0.75
+    """β of eq. 5; β = 0 gives the pure sparse reward baseline (PSR) (sweepable)."""
+    tau: float = 10.0
+    """τ of eq. 5 (sweepable)."""
+    lookahead_k: int = 4
+    """k of the policy's look-ahead generated centroids and δ-flows (Sec. 3.3)."""
+    num_keypoints: int = 128
+    """N keypoints tracked on the object (32, 64 or 128)."""
+    env_overrides: tuple[str, ...] = ()
+    """Further `envs.make` overrides as `field=value` strings."""
+    sweep: str = ""
+    """`NAME=v1,v2,...`: vmap over a scalar hyperparameter (one of lr, flow_scale, alpha, beta, tau), each value
+    trained with every seed."""
+    agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
+    """DrQv2 agent hyperparameters (batch_size here overrides agent.batch_size)."""
+    demos: DemoConfig = dataclasses.field(default_factory=DemoConfig)
+    """Demonstration flow dataset."""
+    run_dir: str = ""
+    """Run folder (config.json, metrics.csv, TensorBoard, checkpoints, curve PNG); empty: runs/<task>-<time>."""
+    resume: bool = False
+    """Continue the run in `run_dir` from its last checkpoint."""
+
+    def __post_init__(self):
+        checks = {
+            "num_envs": self.num_envs >= 1,
+            "num_seeds": self.num_seeds >= 1,
+            "total_env_steps": self.total_env_steps >= 1,
+            "episodes_per_chunk": self.episodes_per_chunk >= 1,
+            "updates_per_step": self.updates_per_step >= 0,
+            "batch_size": self.batch_size >= 1,
+            "eval_every": self.eval_every >= 1,
+            "eval_episodes": self.eval_episodes >= 1,
+            "checkpoint_every": self.checkpoint_every >= 1,
+            "lr": self.lr > 0,
+            "flow_scale": self.flow_scale > 0,
+            "alpha": self.alpha >= 0,
+            "beta": self.beta >= 0,
+            "tau": self.tau > 0,
+            "lookahead_k": self.lookahead_k >= 1,
+            "stop_at_success": 0.0 <= self.stop_at_success <= 1.0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(
+                f"invalid TrainConfig values: {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)} "
+                "(counts must be >= 1, lr/flow_scale/tau > 0, alpha/beta >= 0, stop_at_success in [0, 1])"
+            )
+        if self.num_keypoints not in (32, 64, 128):
+            raise ValueError(f"num_keypoints must be one of 32, 64, 128, got {self.num_keypoints}")
+        if self.replay_capacity < self.num_envs * 200:
+            raise ValueError(
+                f"replay_capacity={self.replay_capacity} must hold at least two episodes of every env "
+                f"(>= {self.num_envs * 200} for num_envs={self.num_envs})"
+            )
+        parse_sweep(self.sweep)
+
+
+def parse_sweep(sweep: str) -> tuple[str, tuple[float, ...]]:
+    """`"beta=0,0.75"` → `("beta", (0.0, 0.75))`; `""` → `("", ())`. Raises ValueError naming valid names."""
+    if not sweep:
+        return "", ()
+    name, sep, values = sweep.partition("=")
+    if not sep or name not in SWEEPABLE:
+        raise ValueError(f"--sweep must be NAME=v1,v2,... with NAME one of {', '.join(SWEEPABLE)}; got {sweep!r}")
+    try:
+        vals = tuple(float(v) for v in values.split(",") if v.strip())
+    except ValueError as e:
+        raise ValueError(f"--sweep values must be numbers, got {values!r}") from e
+    if not vals:
+        raise ValueError(f"--sweep {name}= needs at least one value")
+    return name, vals
+
+
+def replay_steps(cfg: TrainConfig) -> int:
+    """Vector steps the replay buffer holds (capacity is in transitions, shared by `num_envs` envs)."""
+    return max(cfg.replay_capacity // cfg.num_envs, 200)
+
+
+def steps_per_chunk(cfg: TrainConfig, episode_length: int) -> int:
+    """Env steps per seed in one compiled chunk."""
+    return cfg.episodes_per_chunk * episode_length * cfg.num_envs
+
+
+def num_chunks(cfg: TrainConfig, episode_length: int) -> int:
+    """Chunks needed for `total_env_steps` (the warm-up episode of random actions counts too)."""
+    return max(1, math.ceil(cfg.total_env_steps / steps_per_chunk(cfg, episode_length)))
+
+
+def preset(name: str) -> TrainConfig:
+    """Named presets: `quick` (minutes on a 2-core CPU), `default`, `h100` (the benchmarked GPU run)."""
+    presets = {
+        "quick": TrainConfig(
+            num_envs=16,
+            total_env_steps=16 * 100 * 4,
+            episodes_per_chunk=1,
+            batch_size=256,
+            replay_capacity=16 * 100 * 8,
+            eval_every=2,
+            eval_episodes=32,
+            checkpoint_every=2,
+            agent=AgentConfig(hidden_dim=256, std_schedule_steps=16 * 100 * 4),
+            demos=DemoConfig(num_demos=64),
+            num_keypoints=32,
+        ),
+        "default": TrainConfig(),
+        "h100": TrainConfig(
+            num_envs=2048,
+            num_seeds=3,
+            total_env_steps=30_000_000,
+            episodes_per_chunk=4,
+            updates_per_step=2,
+            batch_size=4096,
+            replay_capacity=4_000_000,
+            eval_every=1,
+            eval_episodes=512,
+            checkpoint_every=1000,
+            checkpoint_replay=False,
+            agent=AgentConfig(std_schedule_steps=5_000_000),
+        ),
+    }
+    if name not in presets:
+        raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(presets)}")
+    return presets[name]
+
+
+PRESETS = ("quick", "default", "h100")

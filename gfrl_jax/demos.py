@@ -1,0 +1,168 @@
+"""Demonstration flow datasets: the scripted expert's object-centric keypoint flows, and the prior bank made of them.
+
+`build_demos` rolls the task's scripted expert (`envs.scripted_expert`) out on device from thousands of random
+resets, records the keypoint flow of the manipulated object from the task camera at every agent step, keeps the
+successful episodes and writes one `.npz` file. `load_bank` turns a split of that file into the `PriorBank` that the
+demo-conditioned env draws from at reset (the paper's oracle setting, Table 2's first row).
+
+File format (`format_version` 1), all arrays indexed by demo d:
+
+| key | shape, dtype | meaning |
+|---|---|---|
+| `init` | `[D, P]` float32 | the task's randomisation vector of the demo's initial state (`env.reset_to`) |
+| `flow` | `[D, T+1, N, 3]` float16 | keypoints (u, v, visible), 480×480 px; frame 0 = the reset, t = after t steps |
+| `split` | `[D]` int8 | 0 = train, 1 = held out (by initial state: every demo has its own random initial state) |
+| `meta` | `[]` str (JSON) | task, embodiment, image size, episode length, N, seed, expert success rate, ... |
+
+Post-processing as in the paper's appendix ("Flow Post Processing"): the on-object filter is applied when the
+keypoints are chosen (rays that hit the object, `gfrl_jax.keypoints.select_keypoints`); the motion filter (points
+that move less than 50 px over the episode) is applied here by clearing their visibility, so that `delta_flow`
+ignores them; N = 128 points are kept per demo.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gfrl_jax import flow as gflow
+from gfrl_jax import keypoints as gkp
+
+FORMAT_VERSION = 1
+MOTION_THRESHOLD_PX = 50.0
+
+
+def default_path(task: str, embodiment: str = "arm") -> str:
+    return os.path.join("data", f"{task}_{embodiment}.npz")
+
+
+def _rollout_fn(env, policy):
+    """Jitted batched expert rollout: keys [B] → (init [B,P], flow [B,T+1,N,3], success [B])."""
+
+    def one(key):
+        k_reset, k_pol = jax.random.split(key)
+        state = env.reset(k_reset)
+
+        def body(state, k):
+            state = env.step(state, policy(state, k))
+            return state, env.keypoints(state)
+
+        kp0 = env.keypoints(state)
+        state, kps = jax.lax.scan(body, state, jax.random.split(k_pol, env.episode_length))
+        flow = jnp.concatenate([kp0[None], kps], axis=0)
+        return state.info["init"], flow, state.metrics["success"]
+
+    return jax.jit(jax.vmap(one))
+
+
+def build_demos(
+    task: str = "pick_place",
+    num_demos: int = 2048,
+    out_path: str = "",
+    seed: int = 0,
+    batch: int = 256,
+    heldout_fraction: float = 0.25,
+    embodiment: str = "arm",
+    progress: bool = True,
+) -> str:
+    """Roll the scripted expert out from `num_demos` random resets and write the successful flows to `out_path`."""
+    import envs  # the env registry lives beside this package
+
+    if embodiment != "arm":
+        raise ValueError(f"unknown embodiment {embodiment!r}; valid: arm")
+    if num_demos < 2:
+        raise ValueError(f"num_demos must be >= 2, got {num_demos}")
+    if not 0.0 < heldout_fraction < 1.0:
+        raise ValueError(f"heldout_fraction must be in (0, 1), got {heldout_fraction}")
+    out_path = out_path or default_path(task, embodiment)
+    env = envs.make(task, num_keypoints=128)
+    policy = envs.scripted_expert(env)
+    rollout = _rollout_fn(env, policy)
+    batch = min(batch, num_demos)
+    n_batches = -(-num_demos // batch)
+    key = jax.random.PRNGKey(seed)
+    inits, flows, successes = [], [], []
+    t0 = time.time()
+    it = range(n_batches)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc=f"build-demos {task}", unit="batch")
+    for b in it:
+        keys = jax.random.split(jax.random.fold_in(key, b), batch)
+        init, flow, success = jax.device_get(rollout(keys))
+        inits.append(init)
+        flows.append(flow.astype(np.float16))
+        successes.append(success > 0.5)
+        if progress:
+            it.set_postfix(success=f"{np.mean(np.concatenate(successes)):.3f}")
+    init = np.concatenate(inits)[:num_demos]
+    flow = np.concatenate(flows)[:num_demos]
+    success = np.concatenate(successes)[:num_demos]
+    keep = success
+    if keep.sum() < 2:
+        raise RuntimeError(f"the scripted expert solved only {int(keep.sum())} of {num_demos} resets of {task}")
+    init, flow = init[keep], flow[keep]
+    moving = np.asarray(gkp.motion_filter(jnp.asarray(flow[..., :2], jnp.float32), MOTION_THRESHOLD_PX))
+    flow[..., 2] = flow[..., 2] * moving[:, None, :]
+    d = len(init)
+    rng = np.random.default_rng(seed)
+    split = np.zeros(d, np.int8)
+    n_held = max(1, int(round(heldout_fraction * d)))
+    split[rng.permutation(d)[:n_held]] = 1
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "task": task,
+        "embodiment": embodiment,
+        "image_size": 480,
+        "episode_length": int(env.episode_length),
+        "num_keypoints": int(flow.shape[2]),
+        "seed": seed,
+        "attempted": int(num_demos),
+        "expert_success_rate": float(success.mean()),
+        "motion_threshold_px": MOTION_THRESHOLD_PX,
+        "build_seconds": round(time.time() - t0, 1),
+        "created": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
+    np.savez(out_path, init=init, flow=flow, split=split, meta=np.array(json.dumps(meta)))
+    return out_path
+
+
+def load_demos(path: str) -> tuple[dict[str, np.ndarray], dict]:
+    """Read a dataset written by `build_demos`; checks its format."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no demo dataset at {path!r}; build one with `gfrl build-demos --out {path}`")
+    with np.load(path) as z:
+        missing = {"init", "flow", "split", "meta"} - set(z.files)
+        if missing:
+            raise ValueError(f"{path} is not a gfrl demo dataset (missing {sorted(missing)})")
+        data = {k: z[k] for k in ("init", "flow", "split")}
+        meta = json.loads(str(z["meta"]))
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: format_version {meta.get('format_version')} != {FORMAT_VERSION}")
+    return data, meta
+
+
+def prior_from_flow(flow: jax.Array) -> gflow.DeltaFlow:
+    """δ-flow prior (eqs. 1–2) of keypoint flows `[..., T, N, 3]` (u, v, visible)."""
+    flow = jnp.asarray(flow, jnp.float32)
+    return gflow.delta_flow(flow[..., :2], flow[..., 2] > 0.5)
+
+
+def load_bank(path: str, split: str = "train"):
+    """The `envs.prior.PriorBank` of one split ("train", "heldout" or "all") of a demo dataset."""
+    from envs.prior import PriorBank
+
+    if split not in ("train", "heldout", "all"):
+        raise ValueError(f"split must be train, heldout or all; got {split!r}")
+    data, meta = load_demos(path)
+    sel = np.ones(len(data["init"]), bool) if split == "all" else data["split"] == (split == "heldout")
+    if not sel.any():
+        raise ValueError(f"{path}: the {split!r} split is empty")
+    return PriorBank(init=jnp.asarray(data["init"][sel]), prior=prior_from_flow(data["flow"][sel])), meta

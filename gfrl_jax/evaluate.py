@@ -1,0 +1,61 @@
+"""Evaluation and rollout of a trained run: restore its checkpoint, roll out held-out demos on device."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Any
+
+import jax
+import numpy as np
+
+from gfrl_jax.agent.drqv2 import AgentConfig
+from gfrl_jax.config import DemoConfig, TrainConfig
+
+
+def load_config(run_dir: str) -> tuple[TrainConfig, dict[str, Any]]:
+    """The `TrainConfig` a run was started with (from its `config.json`)."""
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no run at {run_dir!r} (missing config.json); pass the folder `gfrl train` wrote")
+    with open(path) as f:
+        blob = json.load(f)
+    c = dict(blob["config"])
+    c["agent"] = AgentConfig(**c["agent"])
+    c["demos"] = DemoConfig(**c["demos"])
+    c["env_overrides"] = tuple(c["env_overrides"])
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    return TrainConfig(**{k: v for k, v in c.items() if k in fields}), blob
+
+
+def restore_run(run_dir: str, eval_episodes: int | None = None):
+    """(cfg, trainer, runner, hps, member descriptions, demo path) of a run, from its latest checkpoint."""
+    from gfrl_jax import run as grun
+    from gfrl_jax.train import make_trainer
+
+    cfg, blob = load_config(run_dir)
+    if eval_episodes is not None:
+        if eval_episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {eval_episodes}")
+        cfg = dataclasses.replace(cfg, eval_episodes=eval_episodes)
+    demo_path = blob.get("demos") or grun.ensure_demos(cfg)
+    env, eval_env = grun.make_envs(cfg, demo_path)
+    desc, hps, keys = grun.members(cfg)
+    trainer = make_trainer(cfg, env, eval_env)
+    template = jax.jit(jax.vmap(trainer.init))(keys, hps)
+    _, runner = grun.restore_checkpoint(run_dir, template, cfg.checkpoint_replay)
+    return cfg, trainer, runner, hps, desc, demo_path, eval_env
+
+
+def evaluate_run(run_dir: str, episodes: int | None = None, seed: int = 123) -> dict[str, Any]:
+    """Evaluate every member of a run on held-out demos; returns per-member metrics."""
+    cfg, trainer, runner, hps, desc, _, _ = restore_run(run_dir, episodes)
+    keys = jax.random.split(jax.random.PRNGKey(seed), len(desc))
+    res = jax.device_get(jax.jit(jax.vmap(trainer.evaluate))(runner.agent.params, keys, hps))
+    out = {"run_dir": run_dir, "episodes": cfg.eval_episodes, "members": []}
+    for m, d in enumerate(desc):
+        out["members"].append({**d, **{k: float(np.asarray(v)[m]) for k, v in res.items()}})
+    with open(os.path.join(run_dir, "eval.json"), "w") as f:
+        json.dump(out, f, indent=2)
+    return out

@@ -1,0 +1,202 @@
+"""δ-flow and the hybrid flow-matching reward (paper Sec. 3.2, eqs. 1, 2, 4 and 5).
+
+An object-centric flow is ``[..., T, N, 2]`` pixel positions of N keypoints over T frames (plus a
+visibility mask). δ-flow condenses each frame into three numbers (eqs. 1–2): the translation of
+the keypoint centroid and a mean 2-D cross product that measures rotation about it. The reward
+compares the observed (robot) δ-flow with the generated one (eq. 4) and sits inside a hybrid,
+state-aware reward (eq. 5). All functions are pure, jittable and vmappable; every hyperparameter
+(``scale``, ``alpha``, ``beta``, ``tau``) may be a traced value.
+"""
+
+from __future__ import annotations
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+_EPS = 1e-8
+
+
+@flax.struct.dataclass
+class DeltaFlow:
+    """δ-flow of a keypoint trajectory (eqs. 1–2), frame 0 as the reference.
+
+    Attributes:
+      centroid: ``[..., T, 2]`` keypoint centroid ``P̄^t`` (pixels).
+      translation: ``[..., T, 2]`` ``δ_tr^t = P̄^t − P̄^1`` (pixels).
+      rotation: ``[..., T]`` ``δ_rot^t = mean_i (P_i^t − P̄^t) × (P_i^1 − P̄^1)`` (px², or a mean
+        ``sin θ`` when built with ``normalize_rotation=True``).
+    """
+
+    centroid: jax.Array
+    translation: jax.Array
+    rotation: jax.Array
+
+    def vector(self) -> jax.Array:
+        """``[..., T, 3]`` = (translation x, translation y, rotation): the vector ``T^t`` of eq. 4."""
+        return jnp.concatenate([self.translation, self.rotation[..., None]], axis=-1)
+
+
+def _cross2(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Scalar 2-D cross product ``a_x b_y − a_y b_x`` over the last axis."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def delta_flow(
+    points: jax.Array,
+    visible: jax.Array | None = None,
+    *,
+    normalize_rotation: bool = False,
+) -> DeltaFlow:
+    """δ-flow of keypoint trajectories (paper eqs. 1–2).
+
+    Args:
+      points: ``[..., T, N, 2]`` pixel positions; frame 0 is the reference ``P^1`` of the paper.
+      visible: ``[..., T, N]`` bool or float mask, or None (every point counts).
+      normalize_rotation: divide each point's cross product by
+        ``|P^t − P̄^t| |P^0 − c^t| + eps``, so that ``rotation`` is a mean ``sin θ`` (an option of
+        ours; the default is the paper's unnormalised px² form).
+
+    Mask semantics: at frame t point i has weight ``w_i^t = vis_i^t * vis_i^0``, so a frame and its
+    reference are averaged over the same points:
+
+      ``P̄^t = Σ_i w P_i^t / Σ_i w``, reference ``c^t = Σ_i w P_i^0 / Σ_i w``,
+      ``translation^t = P̄^t − c^t``, ``rotation^t = Σ_i w (P_i^t − P̄^t) × (P_i^0 − c^t) / Σ_i w``.
+
+    If ``Σ_i w = 0`` at a frame, its centroid is the plain mean of all its points and its translation
+    and rotation are 0. With ``visible=None`` (or all ones) this is exactly eqs. 1–2.
+
+    Returns:
+      A :class:`DeltaFlow` with ``centroid [..., T, 2]``, ``translation [..., T, 2]``,
+      ``rotation [..., T]``.
+    """
+    points = jnp.asarray(points)
+    ref = points[..., :1, :, :]  # [..., 1, N, 2]
+    if visible is None:
+        w = jnp.ones(points.shape[:-1], points.dtype)
+    else:
+        vis = jnp.asarray(visible).astype(points.dtype)
+        w = vis * vis[..., :1, :]  # [..., T, N]
+    sw = jnp.sum(w, axis=-1)  # [..., T]
+    any_w = sw > 0
+    denom = jnp.where(any_w, sw, 1.0)[..., None]  # [..., T, 1]
+
+    centroid_w = jnp.sum(w[..., None] * points, axis=-2) / denom  # [..., T, 2]
+    ref_c = jnp.sum(w[..., None] * ref, axis=-2) / denom  # [..., T, 2]
+    centroid = jnp.where(any_w[..., None], centroid_w, jnp.mean(points, axis=-2))
+
+    a = points - centroid_w[..., None, :]  # current, about its centroid   [..., T, N, 2]
+    b = ref - ref_c[..., None, :]  # reference, about its centroid [..., T, N, 2]
+    cross = _cross2(a, b)  # [..., T, N]
+    if normalize_rotation:
+        na = jnp.linalg.norm(a, axis=-1)
+        nb = jnp.linalg.norm(b, axis=-1)
+        cross = cross / (na * nb + _EPS)
+    rotation = jnp.sum(w * cross, axis=-1) / denom[..., 0]
+
+    translation = jnp.where(any_w[..., None], centroid_w - ref_c, 0.0)
+    rotation = jnp.where(any_w, rotation, 0.0)
+    return DeltaFlow(centroid=centroid, translation=translation, rotation=rotation)
+
+
+def flow_matching_reward(
+    observed: jax.Array,
+    generated: jax.Array,
+    scale: jax.Array | float,
+) -> jax.Array:
+    """Dense δ-flow matching reward, paper eq. 4.
+
+    ``R_δ^t = 1 − clip(‖T_R^t − T_G^t‖² / C, 0, 1)``.
+
+    Args:
+      observed: ``[..., 3]`` observed (robot) δ-flow vector ``T_R^t`` (see :meth:`DeltaFlow.vector`).
+      generated: ``[..., 3]`` generated δ-flow vector ``T_G^t``.
+      scale: ``C > 0``, a scalar or an array broadcastable to ``[...]``; may be traced.
+
+    Returns:
+      ``[...]`` reward in ``[0, 1]``; 1 for a perfect match.
+    """
+    sq = jnp.sum(jnp.square(jnp.asarray(observed) - jnp.asarray(generated)), axis=-1)
+    return 1.0 - jnp.clip(sq / scale, 0.0, 1.0)
+
+
+def _as_bool(x: jax.Array | bool | float) -> jax.Array:
+    """Bool view of a flag given as bool or 0/1 float (any nonzero value is True)."""
+    return jnp.asarray(x) != 0
+
+
+def reward_terms(
+    d_grip: jax.Array,
+    subgoal: jax.Array,
+    success: jax.Array,
+    r_delta: jax.Array,
+    alpha: jax.Array | float = 0.25,
+    beta: jax.Array | float = 0.75,
+    tau: jax.Array | float = 10.0,
+) -> dict[str, jax.Array]:
+    """The hybrid reward of eq. 5, split into its terms for logging one by one.
+
+    Args:
+      d_grip: ``[...]`` gripper–object distance (m).
+      subgoal: ``[...]`` bool or 0/1 float: the subgoal (grasp or contact) is reached.
+      success: ``[...]`` bool or 0/1 float: the task is completed.
+      r_delta: ``[...]`` flow matching reward of eq. 4.
+      alpha, beta, tau: eq. 5's weights (paper: 0.25, 0.75, 10); may be traced.
+
+    Returns:
+      A dict of ``[...]`` arrays (broadcast shape of the inputs):
+      ``reward/approach`` = ``α(1 − tanh(τ d_grip))`` where neither subgoal nor success, else 0;
+      ``reward/subgoal`` = ``α`` where subgoal and not success, else 0;
+      ``reward/flow`` = ``β r_δ`` where subgoal and not success, else 0;
+      ``reward/success`` = 1 where success, else 0;
+      ``reward/total`` = their sum = :func:`hybrid_reward`.
+    """
+    d_grip = jnp.asarray(d_grip)
+    r_delta = jnp.asarray(r_delta)
+    succ = _as_bool(success)
+    sub = _as_bool(subgoal) & ~succ
+    approach_on = ~succ & ~sub
+    shape = jnp.broadcast_shapes(d_grip.shape, r_delta.shape, succ.shape, sub.shape)
+    dtype = jnp.result_type(d_grip.dtype, r_delta.dtype, jnp.float32)
+    zero = jnp.zeros(shape, dtype)
+    approach = jnp.where(approach_on, alpha * (1.0 - jnp.tanh(tau * d_grip)), zero)
+    subgoal_term = jnp.where(sub, alpha + zero, zero)
+    flow = jnp.where(sub, beta * r_delta, zero)
+    success_term = jnp.where(succ, 1.0 + zero, zero)
+    total = approach + subgoal_term + flow + success_term
+    return {
+        "reward/approach": approach,
+        "reward/subgoal": subgoal_term,
+        "reward/flow": flow,
+        "reward/success": success_term,
+        "reward/total": total,
+    }
+
+
+def hybrid_reward(
+    d_grip: jax.Array,
+    subgoal: jax.Array,
+    success: jax.Array,
+    r_delta: jax.Array,
+    alpha: jax.Array | float = 0.25,
+    beta: jax.Array | float = 0.75,
+    tau: jax.Array | float = 10.0,
+) -> jax.Array:
+    """Hybrid state-aware reward, paper eq. 5.
+
+    ``r = 1`` if success; else ``α + β R_δ`` if the subgoal is reached; else ``α(1 − tanh(τ d_grip))``.
+
+    Args:
+      d_grip: ``[...]`` gripper–object distance (m).
+      subgoal: ``[...]`` bool or 0/1 float (nonzero counts as reached).
+      success: ``[...]`` bool or 0/1 float.
+      r_delta: ``[...]`` flow matching reward (eq. 4).
+      alpha, beta, tau: weights (paper: 0.25, 0.75, 10); may be traced.
+
+    Returns:
+      ``[...]`` reward (broadcast shape of the inputs).
+    """
+    d_grip = jnp.asarray(d_grip)
+    approach = alpha * (1.0 - jnp.tanh(tau * d_grip))
+    staged = jnp.where(_as_bool(subgoal), alpha + beta * jnp.asarray(r_delta), approach)
+    return jnp.where(_as_bool(success), jnp.ones_like(staged), staged)

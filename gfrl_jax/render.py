@@ -1,0 +1,140 @@
+"""Videos of rollouts from the task camera with the observed and prior keypoint flows drawn on them.
+
+The rollout runs on device (jitted); frames are rendered on the host with MuJoCo's renderer
+(`MUJOCO_GL=egl` on a GPU machine, `osmesa` on a CPU one). Drawn on every frame: the observed keypoints of the
+object (green, hidden ones grey), the demonstration's prior keypoints at the same step (red) and the two
+centroid tracks so far (observed: green line, prior: red line).
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def rollout(env, policy, key: jax.Array):
+    """One episode on device. `policy(state, key) -> action`. Returns qpos [T+1, nq], keypoints [T+1, N, 3],
+    the final state's success and the demo index it was reset from."""
+
+    def run(key):
+        k_reset, k_pol = jax.random.split(key)
+        state = env.reset(k_reset)
+
+        def body(state, k):
+            state = env.step(state, policy(state, k))
+            return state, (state.pipeline_state.qpos, env.keypoints(state))
+
+        first = (state.pipeline_state.qpos, env.keypoints(state))
+        state, (qs, kps) = jax.lax.scan(body, state, jax.random.split(k_pol, env.episode_length))
+        qpos = jnp.concatenate([first[0][None], qs])
+        kp = jnp.concatenate([first[1][None], kps])
+        return qpos, kp, state.metrics["success"], state.info["demo_index"]
+
+    return jax.device_get(jax.jit(run)(key))
+
+
+def _disc(img: np.ndarray, u: float, v: float, r: int, color) -> None:
+    h, w = img.shape[:2]
+    x0, x1 = int(max(u - r, 0)), int(min(u + r + 1, w))
+    y0, y1 = int(max(v - r, 0)), int(min(v + r + 1, h))
+    if x0 >= x1 or y0 >= y1:
+        return
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    mask = (xx + 0.5 - u) ** 2 + (yy + 0.5 - v) ** 2 <= r * r
+    img[y0:y1, x0:x1][mask] = color
+
+
+def _polyline(img: np.ndarray, pts: np.ndarray, color) -> None:
+    for a, b in zip(pts[:-1], pts[1:], strict=False):
+        n = int(max(abs(b - a).max(), 1))
+        for s in np.linspace(0.0, 1.0, n + 1):
+            p = a + s * (b - a)
+            _disc(img, p[0], p[1], 1, color)
+
+
+def draw_flows(frame: np.ndarray, observed: np.ndarray, prior: np.ndarray | None, obs_track, prior_track, scale):
+    """Draw keypoints `[N, 3]` (480-px units, scaled by `scale` to the frame) and centroid tracks in place."""
+    if prior is not None:
+        for u, v, vis in prior:
+            if vis > 0.5:
+                _disc(frame, u * scale, v * scale, 2, (230, 40, 40))
+        if len(prior_track) > 1:
+            _polyline(frame, np.asarray(prior_track) * scale, (230, 40, 40))
+    for u, v, vis in observed:
+        _disc(frame, u * scale, v * scale, 2, (40, 220, 60) if vis > 0.5 else (150, 150, 150))
+    if len(obs_track) > 1:
+        _polyline(frame, np.asarray(obs_track) * scale, (40, 220, 60))
+    return frame
+
+
+def render_video(env, qpos: np.ndarray, keypoints: np.ndarray, prior_flow: np.ndarray | None, out_path: str,
+                 size: int = 480, fps: int = 10) -> str:
+    """Render qpos `[T+1, nq]` from the task camera with flows drawn; writes `.mp4` (or `.gif`)."""
+    import imageio
+    import mujoco
+
+    model = env.mj_model
+    data = mujoco.MjData(model)
+    renderer = mujoco.Renderer(model, size, size)
+    frames = []
+    obs_track, prior_track = [], []
+    scale = size / 480.0
+    try:
+        for t in range(len(qpos)):
+            data.qpos[:] = qpos[t]
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera=env.camera_id)
+            frame = renderer.render().copy()
+            kp = keypoints[t]
+            vis = kp[:, 2] > 0.5
+            if vis.any():
+                obs_track.append(kp[vis, :2].mean(0))
+            pr = None
+            if prior_flow is not None:
+                pr = prior_flow[min(t, len(prior_flow) - 1)]
+                pv = pr[:, 2] > 0.5
+                if pv.any():
+                    prior_track.append(pr[pv, :2].mean(0))
+            frames.append(draw_flows(frame, kp, pr, obs_track, prior_track, scale))
+    finally:
+        renderer.close()
+    os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
+    if out_path.endswith(".mp4"):
+        try:
+            imageio.mimwrite(out_path, frames, fps=fps)
+            return out_path
+        except Exception as e:  # no ffmpeg backend: fall back to a GIF beside it
+            print(f"[gfrl] mp4 writer unavailable ({type(e).__name__}: {e}); writing a GIF instead")
+            out_path = out_path[:-4] + ".gif"
+    imageio.mimwrite(out_path, frames, duration=1.0 / fps, loop=0)
+    return out_path
+
+
+def render_run(run_dir: str, out: str = "", member: int = 0, seed: int = 0, expert: bool = False) -> str:
+    """Roll out member `member` of a trained run (or the scripted expert) on a held-out demo and render it."""
+    import envs
+    from gfrl_jax import demos as gdemos
+    from gfrl_jax.evaluate import restore_run
+
+    cfg, trainer, runner, _, desc, demo_path, eval_env = restore_run(run_dir, eval_episodes=1)
+    if not 0 <= member < len(desc):
+        raise ValueError(f"member must be in [0, {len(desc) - 1}] for this run, got {member}")
+    if expert:
+        policy = envs.scripted_expert(eval_env)
+    else:
+        params = jax.tree_util.tree_map(lambda x: x[member], runner.agent.params)
+
+        def policy(state, k):
+            return trainer.agent.act(params, state.obs, k, jnp.zeros(()), True)
+
+    qpos, kp, success, demo_index = rollout(eval_env, policy, jax.random.PRNGKey(seed))
+    data, _ = gdemos.load_demos(demo_path)
+    held = data["flow"][data["split"] == 1].astype(np.float32)
+    prior = held[int(demo_index)] if int(demo_index) >= 0 else None
+    out = out or os.path.join(run_dir, f"rollout_member{member}{'_expert' if expert else ''}.mp4")
+    path = render_video(eval_env, qpos, kp, prior, out)
+    print(f"[gfrl] wrote {path} (success at the last step: {bool(success > 0.5)})")
+    return path

@@ -1,0 +1,314 @@
+"""The host driver of a training run: builds what it needs, compiles once, then loops over compiled chunks.
+
+Between chunks the host only logs, evaluates and checkpoints (STYLE.md §4, §11). All members of a run (seeds ×
+values of one swept hyperparameter) are one vmapped program. A run folder holds:
+
+- `config.json` — the full `TrainConfig` (and the members' seeds / hyperparameters),
+- `metrics.csv` — one row per chunk and member (`train/*`, `reward/*`, `eval/*`, `timing/*`),
+- `tb/` — the same scalars for TensorBoard,
+- `checkpoints/` — orbax checkpoints of every member's agent (and replay, unless disabled),
+- `curve.png` — eval success against env steps, mean ± std over seeds per swept value,
+- `summary.json` — final eval results, compile time, env steps/s.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gfrl_jax import demos as gdemos
+from gfrl_jax.config import TrainConfig, num_chunks, parse_sweep, steps_per_chunk
+from gfrl_jax.train import HParams, make_trainer
+
+
+def _parse_overrides(items: tuple[str, ...]) -> dict[str, Any]:
+    out = {}
+    for item in items:
+        k, sep, v = item.partition("=")
+        if not sep:
+            raise ValueError(f"env override {item!r} must look like field=value")
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def env_overrides(cfg: TrainConfig) -> dict[str, Any]:
+    """The `envs.make` overrides a run implies (reward constants, look-ahead, keypoints, user extras)."""
+    ov = dict(
+        flow_scale=cfg.flow_scale,
+        alpha=cfg.alpha,
+        beta=cfg.beta,
+        tau=cfg.tau,
+        lookahead_k=cfg.lookahead_k,
+        num_keypoints=cfg.num_keypoints,
+    )
+    ov.update(_parse_overrides(cfg.env_overrides))
+    return ov
+
+
+def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
+    """Path of the run's demo dataset, building it with the scripted expert on first use."""
+    path = cfg.demos.path or gdemos.default_path(cfg.task, cfg.demos.embodiment)
+    if not os.path.exists(path):
+        print(f"[gfrl] no demo dataset at {path}: building {cfg.demos.num_demos} expert demos (first use)")
+        gdemos.build_demos(
+            cfg.task,
+            cfg.demos.num_demos,
+            path,
+            seed=cfg.seed,
+            heldout_fraction=cfg.demos.heldout_fraction,
+            embodiment=cfg.demos.embodiment,
+            progress=progress,
+        )
+    return path
+
+
+def make_envs(cfg: TrainConfig, demo_path: str):
+    """(train env drawing train demos, eval env drawing held-out demos)."""
+    import envs
+
+    ov = env_overrides(cfg)
+    train_bank, _ = gdemos.load_bank(demo_path, "train")
+    held_bank, _ = gdemos.load_bank(demo_path, "heldout")
+    return envs.make(cfg.task, bank=train_bank, **ov), envs.make(cfg.task, bank=held_bank, **ov)
+
+
+def members(cfg: TrainConfig) -> tuple[list[dict[str, Any]], HParams, jax.Array]:
+    """Members of a run: every seed × every swept value. Returns descriptions, stacked HParams, keys [M]."""
+    name, values = parse_sweep(cfg.sweep)
+    values = values or (None,)
+    desc, hps, keys = [], [], []
+    base = jax.random.PRNGKey(cfg.seed)
+    for vi, v in enumerate(values):
+        for s in range(cfg.num_seeds):
+            extra = {name: v} if name else {}
+            hp = HParams.from_config(cfg, **extra)
+            desc.append({"member": len(desc), "seed": s, "sweep": name, "value": v, **{
+                k: float(getattr(hp, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}})
+            hps.append(hp)
+            keys.append(jax.random.fold_in(base, s))
+            del vi
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *hps)
+    return desc, stacked, jnp.stack(keys)
+
+
+class RunLogger:
+    """CSV + TensorBoard + learning-curve PNG of one run folder."""
+
+    def __init__(self, run_dir: str, member_desc: list[dict[str, Any]]):
+        self.run_dir, self.members = run_dir, member_desc
+        self.csv_path = os.path.join(run_dir, "metrics.csv")
+        self.rows: list[dict[str, Any]] = []
+        if os.path.exists(self.csv_path):
+            with open(self.csv_path) as f:
+                self.rows = list(csv.DictReader(f))
+        try:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(os.path.join(run_dir, "tb"))
+        except ImportError:  # pragma: no cover - tensorboardX is a dependency
+            self.tb = None
+
+    def log(self, chunk: int, env_steps: int, wall: float, metrics: dict[str, np.ndarray]) -> None:
+        for m, d in enumerate(self.members):
+            row = {"chunk": chunk, "env_steps": env_steps, "wall_s": round(wall, 2), "member": m,
+                   "seed": d["seed"], "sweep_value": d["value"]}
+            row.update({k: float(np.asarray(v)[m]) for k, v in sorted(metrics.items())})
+            self.rows.append(row)
+            if self.tb is not None:
+                for k, v in row.items():
+                    if "/" in k:
+                        self.tb.add_scalar(f"member{m}/{k}", v, env_steps)
+        keys = sorted({k for r in self.rows for k in r}, key=lambda k: (k.count("/") > 0, k))
+        with open(self.csv_path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(self.rows)
+        if self.tb is not None:
+            self.tb.flush()
+
+    def plot(self, metric: str = "eval/success") -> str:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        rows = [r for r in self.rows if r.get(metric) not in (None, "", "nan")]
+        path = os.path.join(self.run_dir, "curve.png")
+        fig, ax = plt.subplots(figsize=(6, 4))
+        groups: dict[str, dict[int, list[float]]] = {}
+        for r in rows:
+            g = groups.setdefault(str(r["sweep_value"]), {})
+            g.setdefault(int(float(r["env_steps"])), []).append(float(r[metric]))
+        for label, g in groups.items():
+            xs = np.array(sorted(g))
+            ys = [np.array(g[x]) for x in xs]
+            mean = np.array([y.mean() for y in ys])
+            std = np.array([y.std() for y in ys])
+            ax.plot(xs, mean, label=label if label != "None" else "mean over seeds")
+            ax.fill_between(xs, mean - std, mean + std, alpha=0.25)
+        ax.set_xlabel("env steps per seed")
+        ax.set_ylabel(metric)
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        return path
+
+
+def _ckpt_manager(run_dir: str):
+    import orbax.checkpoint as ocp
+
+    return ocp.CheckpointManager(
+        os.path.abspath(os.path.join(run_dir, "checkpoints")),
+        options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True),
+    )
+
+
+def save_checkpoint(run_dir: str, step: int, runner: Any, keep_replay: bool) -> None:
+    import orbax.checkpoint as ocp
+
+    state = runner if keep_replay else runner.replace(replay=None)
+    mgr = _ckpt_manager(run_dir)
+    mgr.save(step, args=ocp.args.StandardSave(state))
+    mgr.wait_until_finished()
+    mgr.close()
+
+
+def restore_checkpoint(run_dir: str, template: Any, keep_replay: bool) -> tuple[int, Any]:
+    import orbax.checkpoint as ocp
+
+    mgr = _ckpt_manager(run_dir)
+    step = mgr.latest_step()
+    if step is None:
+        raise FileNotFoundError(f"--resume: no checkpoint in {run_dir}/checkpoints")
+    tmpl = template if keep_replay else template.replace(replay=None)
+    restored = mgr.restore(step, args=ocp.args.StandardRestore(tmpl))
+    mgr.close()
+    if not keep_replay:  # the replay was not saved: continue with the fresh (empty) one
+        restored = restored.replace(replay=template.replay)
+    return step, restored
+
+
+def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) a training run; returns its summary (also written to `summary.json`)."""
+    t_start = time.time()
+    run_dir = cfg.run_dir or os.path.join("runs", f"{cfg.task}-{time.strftime('%Y%m%d-%H%M%S')}")
+    cfg_path = os.path.join(run_dir, "config.json")
+    if cfg.resume:
+        if not os.path.exists(cfg_path):
+            raise FileNotFoundError(f"--resume: no run at {run_dir} (missing config.json)")
+    elif os.path.exists(os.path.join(run_dir, "checkpoints")):
+        raise FileExistsError(f"{run_dir} already holds a run; pass --resume to continue it or pick another --run-dir")
+    os.makedirs(run_dir, exist_ok=True)
+    demo_path = ensure_demos(cfg, progress)
+    env, eval_env = make_envs(cfg, demo_path)
+    desc, hps, keys = members(cfg)
+    n_members = len(desc)
+    with open(cfg_path, "w") as f:
+        json.dump({"config": dataclasses.asdict(cfg), "members": desc, "demos": demo_path,
+                   "devices": [str(d) for d in jax.devices()]}, f, indent=2, default=str)
+
+    trainer = make_trainer(cfg, env, eval_env)
+    v_init = jax.jit(jax.vmap(trainer.init))
+    v_warm = jax.jit(jax.vmap(trainer.warmup), donate_argnums=0)
+    v_chunk = jax.jit(jax.vmap(trainer.chunk), donate_argnums=0)
+    v_eval = jax.jit(jax.vmap(trainer.evaluate))
+    logger = RunLogger(run_dir, desc)
+    horizon = env.episode_length
+    n_chunks = num_chunks(cfg, horizon)
+    per_chunk = steps_per_chunk(cfg, horizon)
+
+    t0 = time.time()
+    runner = v_init(keys, hps)
+    start_chunk = 0
+    if cfg.resume:
+        start_chunk, runner = restore_checkpoint(run_dir, runner, cfg.checkpoint_replay)
+        print(f"[gfrl] resumed {run_dir} after chunk {start_chunk}")
+        if not cfg.checkpoint_replay:  # the replay was not checkpointed: refill it with one random episode
+            runner, _ = v_warm(runner, hps)
+    else:
+        runner, _ = v_warm(runner, hps)
+    jax.block_until_ready(runner)
+    compile_s = {"init_warmup": time.time() - t0}
+
+    def eval_now(runner, chunk_idx):
+        k = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), chunk_idx), n_members)
+        return jax.device_get(v_eval(runner.agent.params, k, hps))
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_chunks * per_chunk, initial=start_chunk * per_chunk, unit="step", unit_scale=True,
+                   desc=f"train {cfg.task} ×{n_members}")
+    train_time, eval_res, hit = 0.0, {}, {}
+    for c in range(start_chunk, n_chunks):
+        tc = time.time()
+        runner, metrics = v_chunk(runner, hps)
+        metrics = jax.device_get(metrics)
+        dt = time.time() - tc
+        if c == start_chunk:
+            compile_s["chunk"] = dt  # first call compiles; timed separately from run time
+        else:
+            train_time += dt
+        metrics["timing/chunk_s"] = np.full(n_members, dt)
+        metrics["timing/env_steps_per_s"] = np.full(n_members, per_chunk * n_members / dt)
+        last = c == n_chunks - 1
+        if (c + 1) % cfg.eval_every == 0 or last:
+            te = time.time()
+            eval_res = eval_now(runner, c)
+            if "eval" not in compile_s:
+                compile_s["eval"] = time.time() - te
+            metrics.update(eval_res)
+            succ = np.asarray(eval_res["eval/success"])
+            for thr in (0.9, 0.95):
+                if thr not in hit and succ.min() >= thr:
+                    hit[thr] = {"env_steps": (c + 1) * per_chunk, "wall_s": round(time.time() - t_start, 1)}
+        wall = time.time() - t_start
+        logger.log(c + 1, (c + 1) * per_chunk, wall, metrics)
+        if (c + 1) % cfg.checkpoint_every == 0 or last:
+            save_checkpoint(run_dir, c + 1, runner, cfg.checkpoint_replay)
+        if bar is not None:
+            post = {"succ": f"{np.mean(metrics['train/success']):.2f}", "R": f"{np.mean(metrics['train/reward']):.3f}"}
+            if eval_res:
+                post["eval"] = "/".join(f"{s:.2f}" for s in np.asarray(eval_res["eval/success"]))
+            bar.set_postfix(post)
+            bar.update(per_chunk)
+        if cfg.stop_at_success > 0 and eval_res and np.min(eval_res["eval/success"]) >= cfg.stop_at_success:
+            save_checkpoint(run_dir, c + 1, runner, cfg.checkpoint_replay)
+            break
+    if bar is not None:
+        bar.close()
+    logger.plot()
+    done_chunks = c + 1 - start_chunk if n_chunks > start_chunk else 0
+    timed = max(done_chunks - 1, 1)
+    summary = {
+        "task": cfg.task,
+        "members": desc,
+        "eval_success": [float(x) for x in np.asarray(eval_res.get("eval/success", []))],
+        "eval_success_any": [float(x) for x in np.asarray(eval_res.get("eval/success_any", []))],
+        "eval_episodes": cfg.eval_episodes,
+        "env_steps_per_member": int((c + 1) * per_chunk) if n_chunks > start_chunk else 0,
+        "compile_s": {k: round(v, 2) for k, v in compile_s.items()},
+        "train_env_steps_per_s": (per_chunk * n_members * timed / train_time) if train_time > 0 else None,
+        "time_to": {str(k): v for k, v in hit.items()},
+        "wall_s": round(time.time() - t_start, 1),
+        "device": str(jax.devices()[0].device_kind),
+        "run_dir": run_dir,
+    }
+    with open(os.path.join(run_dir, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    return summary

@@ -1,0 +1,206 @@
+"""The compiled training core: one DrQv2-style actor-critic learning from the δ-flow hybrid reward.
+
+`make_trainer(cfg, env, eval_env)` returns pure functions (PureJaxRL style, STYLE.md §4) over one *member*
+(one seed, one value of a swept hyperparameter); the host driver (`gfrl_jax.run`) vmaps them over members and
+jits them once:
+
+- `init(key, hp) -> RunnerState`
+- `warmup(runner, hp) -> (runner, metrics)`: one episode of uniform random actions, no updates (DrQv2's seed
+  frames; with thousands of envs one episode already holds far more than DrQv2's 4000 frames).
+- `chunk(runner, hp) -> (runner, metrics)`: `cfg.episodes_per_chunk` episodes; every vector step acts, steps all
+  envs, recomputes the reward, inserts into the on-device replay and runs `cfg.updates_per_step` updates.
+- `evaluate(params, key, hp) -> metrics`: deterministic rollouts from held-out demos.
+
+Episodes are synchronous: every env is reset together at the start of an episode (the task's horizon is a fixed
+100 agent steps and success does not end an episode), so there is no per-step reset and no `lax.cond` that vmap
+would turn into computing both branches. An env whose physics produced a NaN (`metrics["nan"]`) is restarted from
+its own start state of that episode; its transition is stored as terminal with reward 0 and counted.
+
+The reward stored in the replay is recomputed here from the env's signals, eq. 5 with R_δ of eq. 4:
+`hybrid_reward(d_grip, subgoal, success, 1 − clip(flow_err2 / C, 0, 1), α, β, τ)`, so that C, α, β, τ are traced
+per member (a sweep is a vmap). With the member's values equal to the env's config this is exactly the env's own
+`reward`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from gfrl_jax import flow
+from gfrl_jax.agent import drqv2, replay
+from gfrl_jax.config import TrainConfig, replay_steps
+
+Metrics = dict[str, jax.Array]
+
+
+@flax.struct.dataclass
+class HParams:
+    """Scalar hyperparameters that may differ between vmapped members (all float32 scalars)."""
+
+    lr: jax.Array
+    flow_scale: jax.Array
+    alpha: jax.Array
+    beta: jax.Array
+    tau: jax.Array
+
+    @classmethod
+    def from_config(cls, cfg: TrainConfig, **values: float) -> HParams:
+        base = {k: getattr(cfg, k) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}
+        base.update(values)
+        return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in base.items()})
+
+
+@flax.struct.dataclass
+class RunnerState:
+    """Everything a member carries between chunks. Env states are not carried: each episode starts by a reset."""
+
+    agent: drqv2.AgentState
+    replay: replay.ReplayState
+    key: jax.Array
+    env_steps: jax.Array  # int32 scalar, env steps of this member so far (all its envs)
+
+
+class Trainer(NamedTuple):
+    init: Callable[[jax.Array, HParams], RunnerState]
+    warmup: Callable[[RunnerState, HParams], tuple[RunnerState, Metrics]]
+    chunk: Callable[[RunnerState, HParams], tuple[RunnerState, Metrics]]
+    evaluate: Callable[[drqv2.AgentParams, jax.Array, HParams], Metrics]
+    agent: drqv2.Agent
+
+
+def task_reward(metrics: dict[str, jax.Array], hp: HParams) -> jax.Array:
+    """Eq. 5 (hybrid reward) with eq. 4's R_δ, from the env's signals and the member's hyperparameters. `[E]`."""
+    r_delta = 1.0 - jnp.clip(metrics["flow_err2"] / hp.flow_scale, 0.0, 1.0)
+    return flow.hybrid_reward(
+        metrics["d_grip"], metrics["subgoal"], metrics["success"], r_delta, hp.alpha, hp.beta, hp.tau
+    )
+
+
+def _tree_where(mask: jax.Array, a: Any, b: Any) -> Any:
+    """Per-env select between two batched pytrees (`mask [E]`)."""
+
+    def sel(x, y):
+        m = mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+        return jnp.where(m, x, y)
+
+    return jax.tree_util.tree_map(sel, a, b)
+
+
+def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
+    """Build the pure training functions of one member for `env` (train bank) and `eval_env` (held-out bank)."""
+    num_envs, horizon = cfg.num_envs, env.episode_length
+    agent_cfg = drqv2.AgentConfig(**{**cfg.agent.__dict__, "batch_size": cfg.batch_size})
+    agent = drqv2.make_agent(env.observation_size, env.action_size, agent_cfg)
+    obs_dtype = jnp.bfloat16 if cfg.replay_dtype == "bfloat16" else jnp.float32
+    capacity = replay_steps(cfg)
+    v_reset = jax.vmap(env.reset)
+    v_step = jax.vmap(env.step)
+
+    def init(key: jax.Array, hp: HParams) -> RunnerState:
+        k_agent, k_run = jax.random.split(key)
+        return RunnerState(
+            agent=agent.init(k_agent, hp.lr),
+            replay=replay.replay_init(capacity, num_envs, env.observation_size, env.action_size, obs_dtype),
+            key=k_run,
+            env_steps=jnp.zeros((), jnp.int32),
+        )
+
+    def run_episode(runner: RunnerState, hp: HParams, explore: bool) -> tuple[RunnerState, Metrics]:
+        key, k_reset = jax.random.split(runner.key)
+        start = v_reset(jax.random.split(k_reset, num_envs))
+
+        def vector_step(carry, t):
+            runner, env_state = carry
+            key, k_act, k_upd = jax.random.split(runner.key, 3)
+            if explore:
+                std = agent.stddev(runner.env_steps)
+                action = agent.act(runner.agent.params, env_state.obs, k_act, std, False)
+            else:
+                std = jnp.ones((), jnp.float32)
+                action = jax.random.uniform(k_act, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+            nxt = v_step(env_state, action)
+            nan = nxt.metrics["nan"] > 0
+            reward = jnp.where(nan, 0.0, task_reward(nxt.metrics, hp))
+            last = t == horizon - 1
+            tr = replay.Transition(
+                obs=env_state.obs,
+                action=action,
+                reward=reward,
+                discount=jnp.where(nan, 0.0, 1.0),
+                boundary=jnp.where(last, 1.0, nxt.done),
+                next_obs=nxt.obs,
+            )
+            buf = replay.replay_insert(runner.replay, tr)
+            nxt = _tree_where(nan, start, nxt)
+            agent_state, upd_metrics = runner.agent, {}
+            if explore and cfg.updates_per_step > 0:
+
+                def one_update(a_state, k):
+                    k_s, k_u = jax.random.split(k)
+                    batch = replay.replay_sample(buf, k_s, cfg.batch_size, agent_cfg.n_step, agent_cfg.gamma)
+                    return agent.update(a_state, batch, k_u, std)
+
+                agent_state, upd_metrics = jax.lax.scan(
+                    one_update, agent_state, jax.random.split(k_upd, cfg.updates_per_step)
+                )
+                upd_metrics = jax.tree_util.tree_map(jnp.mean, upd_metrics)
+            step_metrics = {
+                k: jnp.mean(v) for k, v in nxt.metrics.items() if k.startswith("reward/") or k == "subgoal"
+            }
+            step_metrics["train/reward"] = jnp.mean(reward)
+            step_metrics["train/nan"] = jnp.sum(nan.astype(jnp.float32))
+            step_metrics["train/success"] = jnp.mean(nxt.metrics["success"]) * last
+            step_metrics.update(upd_metrics)
+            runner = runner.replace(
+                agent=agent_state, replay=buf, key=key, env_steps=runner.env_steps + num_envs
+            )
+            return (runner, nxt), step_metrics
+
+        runner = runner.replace(key=key)
+        (runner, _), metrics = jax.lax.scan(vector_step, (runner, start), jnp.arange(horizon))
+        summary = {k: jnp.mean(v) for k, v in metrics.items()}
+        summary["train/success"] = jnp.sum(metrics["train/success"])  # only the last step was non-zero
+        summary["train/nan"] = jnp.sum(metrics["train/nan"])
+        return runner, summary
+
+    def warmup(runner: RunnerState, hp: HParams) -> tuple[RunnerState, Metrics]:
+        return run_episode(runner, hp, explore=False)
+
+    def chunk(runner: RunnerState, hp: HParams) -> tuple[RunnerState, Metrics]:
+        runner, metrics = jax.lax.scan(
+            lambda r, _: run_episode(r, hp, explore=True), runner, None, length=cfg.episodes_per_chunk
+        )
+        out = {k: jnp.mean(v) for k, v in metrics.items()}
+        out["train/nan"] = jnp.sum(metrics["train/nan"])
+        return runner, out
+
+    def evaluate(params: drqv2.AgentParams, key: jax.Array, hp: HParams) -> Metrics:
+        k_reset, k_act = jax.random.split(key)
+        state = jax.vmap(eval_env.reset)(jax.random.split(k_reset, cfg.eval_episodes))
+
+        def body(carry, k):
+            state, ret, any_success = carry
+            action = agent.act(params, state.obs, k, jnp.zeros(()), True)
+            state = jax.vmap(eval_env.step)(state, action)
+            ret = ret + task_reward(state.metrics, hp)
+            any_success = jnp.maximum(any_success, state.metrics["success"])
+            return (state, ret, any_success), None
+
+        zeros = jnp.zeros((cfg.eval_episodes,), jnp.float32)
+        (state, ret, any_success), _ = jax.lax.scan(
+            body, (state, zeros, zeros), jax.random.split(k_act, eval_env.episode_length)
+        )
+        return {
+            "eval/success": jnp.mean(state.metrics["success"]),
+            "eval/success_any": jnp.mean(any_success),
+            "eval/return": jnp.mean(ret),
+            "eval/subgoal": jnp.mean(state.metrics["subgoal"]),
+            "eval/d_grip": jnp.mean(state.metrics["d_grip"]),
+        }
+
+    return Trainer(init=init, warmup=warmup, chunk=chunk, evaluate=evaluate, agent=agent)

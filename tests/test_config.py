@@ -1,0 +1,64 @@
+"""Config tree and CLI argument handling: bad input stops at once with a message naming what is valid."""
+
+import dataclasses
+
+import pytest
+
+from gfrl_jax import cli
+from gfrl_jax.config import PRESETS, SWEEPABLE, TrainConfig, num_chunks, parse_sweep, preset, replay_steps
+
+
+def test_presets_exist_and_are_frozen():
+    for name in PRESETS:
+        cfg = preset(name)
+        assert isinstance(cfg, TrainConfig)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            cfg.num_envs = 3  # type: ignore[misc]
+
+
+def test_unknown_preset_lists_valid():
+    with pytest.raises(ValueError, match="quick, default, h100"):
+        preset("fast")
+
+
+@pytest.mark.parametrize(
+    "field,value,needle",
+    [("flow_scale", -1.0, "flow_scale"), ("num_envs", 0, "num_envs"), ("lr", 0.0, "lr"),
+     ("num_keypoints", 100, "32, 64, 128"), ("stop_at_success", 1.5, "stop_at_success")],
+)
+def test_invalid_values_raise(field, value, needle):
+    with pytest.raises(ValueError, match=needle):
+        TrainConfig(**{field: value})
+
+
+def test_replay_must_hold_two_episodes():
+    with pytest.raises(ValueError, match="replay_capacity"):
+        TrainConfig(num_envs=1000, replay_capacity=1000)
+
+
+def test_parse_sweep():
+    assert parse_sweep("") == ("", ())
+    assert parse_sweep("beta=0,0.75") == ("beta", (0.0, 0.75))
+    with pytest.raises(ValueError, match=", ".join(SWEEPABLE)):
+        parse_sweep("gamma=0.9")
+    with pytest.raises(ValueError, match="numbers"):
+        parse_sweep("lr=fast")
+
+
+def test_derived_values_are_pure_functions():
+    cfg = TrainConfig(num_envs=100, replay_capacity=100 * 500, total_env_steps=100 * 100 * 5, episodes_per_chunk=2)
+    assert replay_steps(cfg) == 500
+    assert num_chunks(cfg, 100) == 3  # 5 episodes of 100 steps, 2 per chunk → ceil(2.5)
+    assert cfg.num_envs == 100  # nothing written back
+
+
+def test_cli_unknown_command_and_preset(capsys):
+    assert cli.main(["fly"]) == 2
+    assert "build-demos, train, eval, render" in capsys.readouterr().err
+    assert cli.main(["train", "--preset", "turbo"]) == 2
+    assert "valid presets: quick, default, h100" in capsys.readouterr().err
+
+
+def test_cli_bad_value_is_reported(capsys):
+    assert cli.main(["train", "--preset", "quick", "--flow-scale", "-3"]) == 2
+    assert "flow_scale" in capsys.readouterr().err

@@ -1,0 +1,257 @@
+"""δ-flow (eqs. 1–2) and rewards (eqs. 4–5) against slow NumPy references."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gfrl_jax.flow import DeltaFlow, delta_flow, flow_matching_reward, hybrid_reward, reward_terms
+
+RTOL = 1e-5
+ATOL = 1e-3  # pixel coordinates of order 100 in float32: products of order 1e4
+
+
+def _ref_delta_flow(points: np.ndarray, visible: np.ndarray | None, normalize: bool = False):
+    """Loop-based reference for one trajectory ``[T, N, 2]`` (float64)."""
+    p = np.asarray(points, np.float64)
+    t_len, n, _ = p.shape
+    vis = np.ones((t_len, n)) if visible is None else np.asarray(visible, np.float64)
+    cen = np.zeros((t_len, 2))
+    tr = np.zeros((t_len, 2))
+    rot = np.zeros(t_len)
+    for t in range(t_len):
+        w = [vis[t, i] * vis[0, i] for i in range(n)]
+        sw = sum(w)
+        if sw == 0:
+            cen[t] = [sum(p[t, i, k] for i in range(n)) / n for k in range(2)]
+            continue
+        c = [sum(w[i] * p[t, i, k] for i in range(n)) / sw for k in range(2)]
+        c0 = [sum(w[i] * p[0, i, k] for i in range(n)) / sw for k in range(2)]
+        cen[t] = c
+        tr[t] = [c[0] - c0[0], c[1] - c0[1]]
+        acc = 0.0
+        for i in range(n):
+            ax, ay = p[t, i, 0] - c[0], p[t, i, 1] - c[1]
+            bx, by = p[0, i, 0] - c0[0], p[0, i, 1] - c0[1]
+            cr = ax * by - ay * bx
+            if normalize:
+                cr /= np.hypot(ax, ay) * np.hypot(bx, by) + 1e-8
+            acc += w[i] * cr
+        rot[t] = acc / sw
+    return cen, tr, rot
+
+
+def _ref_batched(points, visible, normalize=False):
+    lead = points.shape[:-3]
+    flat_p = points.reshape((-1,) + points.shape[-3:])
+    flat_v = None if visible is None else visible.reshape((-1,) + visible.shape[-2:])
+    outs = [
+        _ref_delta_flow(flat_p[b], None if flat_v is None else flat_v[b], normalize)
+        for b in range(len(flat_p))
+    ]
+    cen = np.stack([o[0] for o in outs]).reshape(lead + points.shape[-3:-2] + (2,))
+    tr = np.stack([o[1] for o in outs]).reshape(lead + points.shape[-3:-2] + (2,))
+    rot = np.stack([o[2] for o in outs]).reshape(lead + points.shape[-3:-2])
+    return cen, tr, rot
+
+
+@pytest.fixture(scope="module")
+def traj():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(0, 480, size=(2, 3, 6, 7, 2)).astype(np.float32)
+    visible = rng.uniform(size=(2, 3, 6, 7)) > 0.3
+    visible[0, 0, 0, :] = False  # no reference point at all: every frame falls back
+    visible[0, 1, 3, :] = False  # one empty frame
+    visible[1, 2, 0, :3] = False  # reference partly hidden
+    return points, visible
+
+
+def _check(df: DeltaFlow, ref, atol=ATOL):
+    np.testing.assert_allclose(df.centroid, ref[0], rtol=RTOL, atol=atol)
+    np.testing.assert_allclose(df.translation, ref[1], rtol=RTOL, atol=atol)
+    np.testing.assert_allclose(df.rotation, ref[2], rtol=RTOL, atol=atol * 100)
+
+
+def test_delta_flow_unmasked_matches_reference(traj):
+    points, _ = traj
+    df = delta_flow(jnp.asarray(points))
+    assert df.centroid.shape == (2, 3, 6, 2) and df.rotation.shape == (2, 3, 6)
+    _check(df, _ref_batched(points, None))
+    assert df.vector().shape == (2, 3, 6, 3)
+    np.testing.assert_array_equal(df.vector()[..., :2], df.translation)
+    np.testing.assert_array_equal(df.vector()[..., 2], df.rotation)
+    # Frame 0 is the reference: zero translation, and zero rotation (a × a = 0).
+    np.testing.assert_allclose(df.translation[..., 0, :], 0.0, atol=1e-3)
+    assert np.all(np.asarray(df.rotation[..., 0]) == pytest.approx(0.0, abs=1e-1))
+
+
+def test_delta_flow_masked_matches_reference(traj):
+    points, visible = traj
+    df = delta_flow(jnp.asarray(points), jnp.asarray(visible))
+    _check(df, _ref_batched(points, visible))
+    # The fallback frames: translation and rotation 0, centroid the plain mean.
+    np.testing.assert_array_equal(df.translation[0, 0], 0.0)
+    np.testing.assert_array_equal(df.rotation[0, 1, 3], 0.0)
+    np.testing.assert_allclose(df.centroid[0, 1, 3], points[0, 1, 3].mean(0), rtol=1e-5)
+    # Float masks behave like bool masks.
+    df_f = delta_flow(jnp.asarray(points), jnp.asarray(visible, jnp.float32))
+    np.testing.assert_allclose(df_f.rotation, df.rotation, rtol=1e-6)
+
+
+def test_delta_flow_normalized_matches_reference(traj):
+    points, visible = traj
+    df = delta_flow(jnp.asarray(points), jnp.asarray(visible), normalize_rotation=True)
+    ref = _ref_batched(points, visible, normalize=True)
+    np.testing.assert_allclose(df.rotation, ref[2], rtol=1e-4, atol=1e-5)
+    assert np.all(np.abs(np.asarray(df.rotation)) <= 1.0 + 1e-5)
+
+
+def test_none_mask_equals_all_ones(traj):
+    points, _ = traj
+    a = delta_flow(jnp.asarray(points))
+    b = delta_flow(jnp.asarray(points), jnp.ones(points.shape[:-1], bool))
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-6)
+
+
+def test_rigid_motion_properties():
+    """Rotating a point set by θ about its centroid and shifting it by s (image axes)."""
+    rng = np.random.default_rng(1)
+    base = rng.normal(size=(9, 2)) * 30.0 + 240.0
+    base_c = base.mean(0)
+    thetas = np.linspace(0.0, 1.2, 5)
+    shifts = np.stack([np.linspace(0, 40, 5), np.linspace(0, -25, 5)], -1)
+    frames = []
+    for th, s in zip(thetas, shifts, strict=True):
+        r = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        frames.append((base - base_c) @ r.T + base_c + s)
+    pts = jnp.asarray(np.stack(frames), jnp.float32)  # [T, N, 2]
+    df = delta_flow(pts)
+    np.testing.assert_allclose(df.translation, shifts, atol=2e-3)
+    # (R b) × b = −|b|² sin θ: unnormalised rotation = −mean|b|² sin θ, normalised = −sin θ.
+    r2 = np.mean(np.sum((base - base_c) ** 2, -1))
+    np.testing.assert_allclose(df.rotation, -r2 * np.sin(thetas), rtol=1e-4, atol=0.05)
+    dfn = delta_flow(pts, normalize_rotation=True)
+    np.testing.assert_allclose(dfn.rotation, -np.sin(thetas), atol=1e-4)
+
+
+def test_delta_flow_jit_vmap(traj):
+    points, visible = traj
+    p, v = jnp.asarray(points[0]), jnp.asarray(visible[0])  # [3, T, N, 2], [3, T, N]
+    direct = delta_flow(p, v)
+    jitted = jax.jit(delta_flow, static_argnames="normalize_rotation")(p, v)
+    vmapped = jax.vmap(delta_flow)(p, v)
+    for leaves in zip(
+        jax.tree.leaves(direct), jax.tree.leaves(jitted), jax.tree.leaves(vmapped), strict=True
+    ):
+        np.testing.assert_allclose(leaves[1], leaves[0], rtol=1e-6, atol=1e-4)
+        np.testing.assert_allclose(leaves[2], leaves[0], rtol=1e-6, atol=1e-4)
+
+
+def _ref_fm(o, g, c):
+    out = np.zeros(o.shape[:-1])
+    for idx in np.ndindex(out.shape):
+        sq = sum((float(o[idx][k]) - float(g[idx][k])) ** 2 for k in range(3))
+        out[idx] = 1.0 - min(max(sq / c, 0.0), 1.0)
+    return out
+
+
+def test_flow_matching_reward():
+    rng = np.random.default_rng(2)
+    o = rng.normal(size=(4, 5, 3)).astype(np.float32) * 3
+    g = rng.normal(size=(4, 5, 3)).astype(np.float32) * 3
+    for c in (0.5, 10.0, 100.0):
+        np.testing.assert_allclose(flow_matching_reward(o, g, c), _ref_fm(o, g, c), rtol=RTOL, atol=1e-6)
+    r = flow_matching_reward(o, o, 1.0)
+    np.testing.assert_array_equal(r, 1.0)
+    assert np.all(np.asarray(flow_matching_reward(o, g, 1e-3)) >= 0.0)
+    # Broadcastable scale, traced and vmapped scale (a sweep).
+    cs = jnp.array([1.0, 10.0, 100.0])
+    swept = jax.jit(jax.vmap(flow_matching_reward, in_axes=(None, None, 0)))(o, g, cs)
+    assert swept.shape == (3, 4, 5)
+    for i, c in enumerate(np.asarray(cs)):
+        np.testing.assert_allclose(swept[i], _ref_fm(o, g, c), rtol=RTOL, atol=1e-6)
+    per_row = flow_matching_reward(o, g, jnp.array([1.0, 2.0, 3.0, 4.0])[:, None])
+    np.testing.assert_allclose(per_row[2], _ref_fm(o[2], g[2], 3.0), rtol=RTOL, atol=1e-6)
+
+
+def _ref_hybrid(d, sub, suc, r, a, b, tau):
+    out = {k: np.zeros(d.shape) for k in ("approach", "subgoal", "flow", "success", "total")}
+    for i in np.ndindex(d.shape):
+        if suc[i]:
+            out["success"][i] = 1.0
+            out["total"][i] = 1.0
+        elif sub[i]:
+            out["subgoal"][i] = a
+            out["flow"][i] = b * r[i]
+            out["total"][i] = a + b * r[i]
+        else:
+            out["approach"][i] = a * (1.0 - np.tanh(tau * d[i]))
+            out["total"][i] = out["approach"][i]
+    return out
+
+
+@pytest.fixture(scope="module")
+def reward_inputs():
+    rng = np.random.default_rng(3)
+    shape = (6, 5)
+    d = rng.uniform(0, 0.5, shape).astype(np.float32)
+    sub = rng.uniform(size=shape) > 0.5
+    suc = rng.uniform(size=shape) > 0.7
+    r = rng.uniform(size=shape).astype(np.float32)
+    return d, sub, suc, r
+
+
+@pytest.mark.parametrize("params", [(0.25, 0.75, 10.0), (0.1, 0.5, 3.0)])
+def test_hybrid_reward_and_terms(reward_inputs, params):
+    d, sub, suc, r = reward_inputs
+    a, b, tau = params
+    ref = _ref_hybrid(d, sub, suc, r, a, b, tau)
+    np.testing.assert_allclose(hybrid_reward(d, sub, suc, r, a, b, tau), ref["total"], rtol=RTOL, atol=1e-6)
+    # Flags as 0/1 floats give the same.
+    np.testing.assert_allclose(
+        hybrid_reward(d, sub.astype(np.float32), suc.astype(np.float32), r, a, b, tau),
+        ref["total"],
+        rtol=RTOL,
+        atol=1e-6,
+    )
+    terms = reward_terms(d, sub.astype(np.float32), suc, r, a, b, tau)
+    assert set(terms) == {
+        "reward/approach",
+        "reward/subgoal",
+        "reward/flow",
+        "reward/success",
+        "reward/total",
+    }
+    for k in ("approach", "subgoal", "flow", "success", "total"):
+        np.testing.assert_allclose(terms[f"reward/{k}"], ref[k], rtol=RTOL, atol=1e-6, err_msg=k)
+    parts = sum(terms[f"reward/{k}"] for k in ("approach", "subgoal", "flow", "success"))
+    np.testing.assert_allclose(parts, terms["reward/total"], rtol=1e-6)
+
+
+def test_hybrid_defaults_are_paper_values():
+    # Eq. 5 with α = 0.25, β = 0.75, τ = 10.
+    assert float(hybrid_reward(0.0, False, False, 0.3)) == pytest.approx(0.25)
+    assert float(hybrid_reward(0.1, False, False, 0.3)) == pytest.approx(0.25 * (1 - np.tanh(1.0)))
+    assert float(hybrid_reward(0.1, True, False, 0.3)) == pytest.approx(0.25 + 0.75 * 0.3)
+    assert float(hybrid_reward(0.1, True, True, 0.3)) == pytest.approx(1.0)
+    assert float(hybrid_reward(0.1, 0.0, 1.0, 0.3)) == pytest.approx(1.0)
+
+
+def test_rewards_jit_vmap_traced_hyperparameters(reward_inputs):
+    d, sub, suc, r = reward_inputs
+    alphas = jnp.array([0.25, 0.1])
+    taus = jnp.array([10.0, 2.0])
+    f = jax.jit(jax.vmap(hybrid_reward, in_axes=(None, None, None, None, 0, None, 0)))
+    out = f(d, sub, suc, r, alphas, 0.75, taus)
+    g = jax.jit(jax.vmap(reward_terms, in_axes=(None, None, None, None, 0, None, 0)))
+    terms = g(d, sub, suc, r, alphas, 0.75, taus)
+    for i in range(2):
+        ref = _ref_hybrid(d, sub, suc, r, float(alphas[i]), 0.75, float(taus[i]))
+        np.testing.assert_allclose(out[i], ref["total"], rtol=RTOL, atol=1e-6)
+        np.testing.assert_allclose(terms["reward/approach"][i], ref["approach"], rtol=RTOL, atol=1e-6)
+    # vmap over the batch axis of the inputs themselves.
+    per_env = jax.vmap(hybrid_reward)(d, sub, suc, r)
+    np.testing.assert_allclose(per_env, hybrid_reward(d, sub, suc, r), rtol=1e-6)

@@ -1,0 +1,119 @@
+"""End to end on the CPU with tiny shapes: build demos → train 2 vmapped seeds → resume → eval → render.
+
+One module-scoped run shares its compiled functions (and the persistent compilation cache) across tests.
+"""
+
+import csv
+import dataclasses
+import json
+import os
+
+import numpy as np
+import pytest
+
+from gfrl_jax import demos as gdemos
+from gfrl_jax.agent.drqv2 import AgentConfig
+from gfrl_jax.config import DemoConfig, TrainConfig
+from gfrl_jax.run import train
+
+NUM_ENVS = 4
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    return tmp_path_factory.mktemp("pipeline")
+
+
+@pytest.fixture(scope="module")
+def demo_path(workdir):
+    path = str(workdir / "pp.npz")
+    gdemos.build_demos("pick_place", num_demos=8, out_path=path, batch=8, heldout_fraction=0.25, progress=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def tiny_cfg(workdir, demo_path):
+    return TrainConfig(
+        num_envs=NUM_ENVS,
+        num_seeds=2,
+        total_env_steps=NUM_ENVS * 100 * 2,
+        episodes_per_chunk=1,
+        batch_size=32,
+        replay_capacity=NUM_ENVS * 100 * 4,
+        eval_every=1,
+        eval_episodes=4,
+        checkpoint_every=1,
+        num_keypoints=32,
+        agent=AgentConfig(hidden_dim=32, feature_dim=16),
+        demos=DemoConfig(path=demo_path),
+        run_dir=str(workdir / "run"),
+    )
+
+
+@pytest.fixture(scope="module")
+def first_run(tiny_cfg):
+    return train(tiny_cfg, progress=False)
+
+
+def test_demo_dataset_format(demo_path):
+    data, meta = gdemos.load_demos(demo_path)
+    d = len(data["init"])
+    assert d >= 2 and meta["task"] == "pick_place" and meta["format_version"] == gdemos.FORMAT_VERSION
+    assert data["flow"].shape == (d, meta["episode_length"] + 1, 128, 3)
+    assert set(np.unique(data["split"])) <= {0, 1} and (data["split"] == 1).any() and (data["split"] == 0).any()
+    # the expert moves the mug: its prior centroid travels well beyond the 50-px motion threshold
+    bank, _ = gdemos.load_bank(demo_path, "all")
+    travel = np.linalg.norm(np.asarray(bank.prior.translation[:, -1]), axis=-1)
+    assert np.all(travel > 50.0), travel
+
+
+def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
+    run_dir = tiny_cfg.run_dir
+    for name in ("config.json", "metrics.csv", "curve.png", "summary.json"):
+        assert os.path.exists(os.path.join(run_dir, name)), name
+    with open(os.path.join(run_dir, "metrics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert {r["member"] for r in rows} == {"0", "1"}
+    last = [r for r in rows if r["chunk"] == "2"]
+    assert len(last) == 2
+    # two vmapped seeds must learn different things (PureJaxRL once fed every seed the same key)
+    assert last[0]["train/critic_loss"] != last[1]["train/critic_loss"]
+    for r in rows:
+        assert 0.0 <= float(r["train/reward"]) <= 1.0
+        assert np.isfinite(float(r["train/critic_loss"]))
+    assert len(first_run["eval_success"]) == 2
+    assert all(0.0 <= s <= 1.0 for s in first_run["eval_success"])
+
+
+def test_resume_continues_from_checkpoint(first_run, tiny_cfg):
+    cfg = dataclasses.replace(tiny_cfg, total_env_steps=NUM_ENVS * 100 * 3, resume=True)
+    s = train(cfg, progress=False)
+    assert s["env_steps_per_member"] == NUM_ENVS * 100 * 3
+    with open(os.path.join(tiny_cfg.run_dir, "metrics.csv")) as f:
+        chunks = [int(r["chunk"]) for r in csv.DictReader(f)]
+    assert sorted(set(chunks)) == [1, 2, 3]  # nothing lost, nothing repeated
+
+
+def test_refuses_to_overwrite_a_run(first_run, tiny_cfg):
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(tiny_cfg, progress=False)
+
+
+def test_eval_and_render(first_run, tiny_cfg):
+    from gfrl_jax.evaluate import evaluate_run
+
+    out = evaluate_run(tiny_cfg.run_dir, episodes=4)
+    assert len(out["members"]) == 2
+    with open(os.path.join(tiny_cfg.run_dir, "eval.json")) as f:
+        assert json.load(f)["episodes"] == 4
+    try:
+        import mujoco
+
+        r = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8)
+        r.close()
+    except Exception as e:  # no offscreen GL on this machine
+        pytest.skip(f"MuJoCo renderer unavailable: {e}")
+    from gfrl_jax.render import render_run
+
+    path = render_run(tiny_cfg.run_dir, str(os.path.join(tiny_cfg.run_dir, "v.gif")))
+    assert os.path.getsize(path) > 1000
