@@ -115,8 +115,9 @@ def test_initialisation_is_orthogonal_with_zero_bias(agent):
     for leaf_path, leaf in jax.tree_util.tree_leaves_with_path(s.params):
         if "bias" in jax.tree_util.keystr(leaf_path):
             assert not np.any(np.asarray(leaf)), jax.tree_util.keystr(leaf_path)
-    np.testing.assert_array_equal(s.params.critic_target["params"]["q2"]["out"]["kernel"],
-                                  s.params.critic["params"]["q2"]["out"]["kernel"])
+    np.testing.assert_array_equal(
+        s.params.critic_target["params"]["q2"]["out"]["kernel"], s.params.critic["params"]["q2"]["out"]["kernel"]
+    )
 
 
 def test_stddev_schedule(agent):
@@ -145,9 +146,7 @@ def test_update_matches_numpy_reference(agent, update, state, batch):
     y = np.asarray(batch.reward) + np.asarray(batch.discount) * np.minimum(tq1, tq2)
     q1, q2 = np_critic(p.critic, obs, action)
     np.testing.assert_allclose(metrics["train/target_q"], y.mean(), rtol=1e-4, atol=1e-5)
-    np.testing.assert_allclose(
-        metrics["train/critic_loss"], np.mean((q1 - y) ** 2) + np.mean((q2 - y) ** 2), rtol=1e-4
-    )
+    np.testing.assert_allclose(metrics["train/critic_loss"], np.mean((q1 - y) ** 2) + np.mean((q2 - y) ** 2), rtol=1e-4)
     np.testing.assert_allclose(metrics["train/q_mean"], 0.5 * (q1.mean() + q2.mean()), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(metrics["train/batch_reward"], np.mean(batch.reward), rtol=1e-6)
     np.testing.assert_allclose(metrics["train/actor_std"], std)
@@ -173,9 +172,12 @@ def test_soft_target_update_moves_by_tau(update, state, batch):
         strict=True,
     ):
         np.testing.assert_allclose(new_t, old_t + tau * (new_c - old_t), rtol=1e-6, atol=1e-7)
-    moved = sum(float(jnp.sum(jnp.abs(n - o))) for n, o in zip(jax.tree.leaves(new.params.critic_target),
-                                                               jax.tree.leaves(state.params.critic_target),
-                                                               strict=True))
+    moved = sum(
+        float(jnp.sum(jnp.abs(n - o)))
+        for n, o in zip(
+            jax.tree.leaves(new.params.critic_target), jax.tree.leaves(state.params.critic_target), strict=True
+        )
+    )
     assert moved > 0.0
 
 
@@ -192,8 +194,10 @@ def test_vmap_init_over_keys_and_lrs(agent, batch):
     assert metrics["train/critic_loss"].shape == (2,)
     for net in ("actor", "critic"):
         before, after = getattr(states.params, net), getattr(new.params, net)
-        d = [np.abs(np.asarray(x) - np.asarray(y)).reshape(2, -1).max(1)
-             for x, y in zip(jax.tree.leaves(before), jax.tree.leaves(after), strict=True)]
+        d = [
+            np.abs(np.asarray(x) - np.asarray(y)).reshape(2, -1).max(1)
+            for x, y in zip(jax.tree.leaves(before), jax.tree.leaves(after), strict=True)
+        ]
         d = np.max(np.stack(d), axis=0)
         assert d[0] == 0.0 and d[1] > 1e-4, (net, d)
     default = agent.init(keys[0])

@@ -16,9 +16,7 @@ from mujoco import mjx
 
 from gfrl_jax.camera import pixel_rays, project
 
-SPHERES = np.array(
-    [[0.0, 0.0, 0.05], [0.15, -0.1, 0.02], [-0.12, 0.14, 0.1], [0.05, 0.2, 0.18], [-0.2, -0.15, 0.03]]
-)
+SPHERES = np.array([[0.0, 0.0, 0.05], [0.15, -0.1, 0.02], [-0.12, 0.14, 0.1], [0.05, 0.2, 0.18], [-0.2, -0.15, 0.03]])
 SIZES = [(320, 240), (180, 260)]  # (width, height), non-square both ways
 
 

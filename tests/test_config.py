@@ -60,5 +60,8 @@ def test_cli_unknown_command_and_preset(capsys):
 
 
 def test_cli_bad_value_is_reported(capsys):
-    assert cli.main(["train", "--preset", "quick", "--flow-scale", "-3"]) == 2
-    assert "flow_scale" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # tyro reports the config's ValueError and exits with 2
+        cli.main(["train", "--preset", "quick", "--flow-scale", "-3"])
+    assert e.value.code == 2
+    out = capsys.readouterr()
+    assert "flow_scale" in out.err + out.out

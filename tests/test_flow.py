@@ -47,10 +47,7 @@ def _ref_batched(points, visible, normalize=False):
     lead = points.shape[:-3]
     flat_p = points.reshape((-1,) + points.shape[-3:])
     flat_v = None if visible is None else visible.reshape((-1,) + visible.shape[-2:])
-    outs = [
-        _ref_delta_flow(flat_p[b], None if flat_v is None else flat_v[b], normalize)
-        for b in range(len(flat_p))
-    ]
+    outs = [_ref_delta_flow(flat_p[b], None if flat_v is None else flat_v[b], normalize) for b in range(len(flat_p))]
     cen = np.stack([o[0] for o in outs]).reshape(lead + points.shape[-3:-2] + (2,))
     tr = np.stack([o[1] for o in outs]).reshape(lead + points.shape[-3:-2] + (2,))
     rot = np.stack([o[2] for o in outs]).reshape(lead + points.shape[-3:-2])
@@ -143,9 +140,7 @@ def test_delta_flow_jit_vmap(traj):
     direct = delta_flow(p, v)
     jitted = jax.jit(delta_flow, static_argnames="normalize_rotation")(p, v)
     vmapped = jax.vmap(delta_flow)(p, v)
-    for leaves in zip(
-        jax.tree.leaves(direct), jax.tree.leaves(jitted), jax.tree.leaves(vmapped), strict=True
-    ):
+    for leaves in zip(jax.tree.leaves(direct), jax.tree.leaves(jitted), jax.tree.leaves(vmapped), strict=True):
         np.testing.assert_allclose(leaves[1], leaves[0], rtol=1e-6, atol=1e-4)
         np.testing.assert_allclose(leaves[2], leaves[0], rtol=1e-6, atol=1e-4)
 

@@ -202,3 +202,24 @@ def test_init_rejects_bad_sizes():
         replay_init(0, E, O, A)
     with pytest.raises(ValueError, match="floating"):
         replay_init(4, E, O, A, dtype=jnp.int32)
+
+
+def test_termination_without_boundary_flag_still_ends_the_window():
+    state = replay_init(4, 1, O, A)
+    for r, d in [(1.0, 0.0), (5.0, 1.0), (7.0, 1.0)]:  # step 0 terminates, but boundary is left at 0
+        state = replay_insert(
+            state,
+            Transition(
+                obs=jnp.zeros((1, O)),
+                action=jnp.zeros((1, A)),
+                reward=jnp.array([r]),
+                discount=jnp.array([d]),
+                boundary=jnp.zeros(1),
+                next_obs=jnp.full((1, O), r),
+            ),
+        )
+    assert bool(state.data.boundary[0, 0]) and not bool(state.data.boundary[1, 0])
+    b = nstep_gather(state, jnp.array([0, 1]), jnp.array([0, 0]), 3, 0.5)
+    np.testing.assert_allclose(b.reward, [1.0, 5.0 + 0.5 * 7.0])
+    np.testing.assert_allclose(b.discount, [0.0, 0.25])  # t=1: cut at the head after m=2 steps
+    np.testing.assert_array_equal(b.next_obs[:, 0], [1.0, 7.0])

@@ -143,9 +143,7 @@ def _straight_through_clamp(x: jax.Array) -> jax.Array:
     return x + jax.lax.stop_gradient(clamped - x)
 
 
-def policy_sample(
-    mu: jax.Array, key: jax.Array, std: jax.Array, clip: float | jax.Array | None = None
-) -> jax.Array:
+def policy_sample(mu: jax.Array, key: jax.Array, std: jax.Array, clip: float | jax.Array | None = None) -> jax.Array:
     """Sample DrQv2's ``TruncatedNormal(mu, std).sample(clip)``: ``clamp(mu + clip(std ε, ±clip))``.
 
     ``mu [..., A]``; ``ε = jax.random.normal(key, mu.shape)``; ``clip=None`` leaves the noise unclipped
@@ -168,9 +166,7 @@ def make_agent(obs_size: int, action_size: int, cfg: AgentConfig) -> Agent:
     All returned functions are pure, jittable and vmappable (over seeds and over ``lr`` / ``std``).
     """
     if obs_size < 1 or action_size < 1:
-        raise ValueError(
-            f"make_agent needs obs_size >= 1 and action_size >= 1, got {obs_size}, {action_size}"
-        )
+        raise ValueError(f"make_agent needs obs_size >= 1 and action_size >= 1, got {obs_size}, {action_size}")
     actor = Actor(action_size=action_size, feature_dim=cfg.feature_dim, hidden_dim=cfg.hidden_dim)
     critic = Critic(feature_dim=cfg.feature_dim, hidden_dim=cfg.hidden_dim)
 
@@ -255,9 +251,7 @@ def make_agent(obs_size: int, action_size: int, cfg: AgentConfig) -> Agent:
         actor_updates, actor_opt = tx.update(actor_grads, state.actor_opt, params.actor)
         actor_params = optax.apply_updates(params.actor, actor_updates)
 
-        critic_target = jax.tree.map(
-            lambda tgt, new: tgt + cfg.tau * (new - tgt), params.critic_target, critic_params
-        )
+        critic_target = jax.tree.map(lambda tgt, new: tgt + cfg.tau * (new - tgt), params.critic_target, critic_params)
         new_state = AgentState(
             params=AgentParams(actor=actor_params, critic=critic_params, critic_target=critic_target),
             actor_opt=actor_opt,

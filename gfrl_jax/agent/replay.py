@@ -102,9 +102,7 @@ def replay_bytes_per_step(obs_size: int, action_size: int, dtype=jnp.float32) ->
     return 2 * obs_size * s + 4 * action_size + 4 + 4 + 1
 
 
-def replay_init(
-    capacity_steps: int, num_envs: int, obs_size: int, action_size: int, dtype=jnp.float32
-) -> ReplayState:
+def replay_init(capacity_steps: int, num_envs: int, obs_size: int, action_size: int, dtype=jnp.float32) -> ReplayState:
     """An empty buffer of ``capacity_steps`` vector steps of ``num_envs`` envs.
 
     ``dtype`` is the storage type of ``obs`` and ``next_obs`` (float32, bfloat16 or float16); actions,
@@ -118,9 +116,7 @@ def replay_init(
             f"action_size={action_size}"
         )
     if not jnp.issubdtype(dtype, jnp.floating):
-        raise ValueError(
-            f"replay_init: obs storage dtype must be floating (float32/bfloat16/float16), got {dtype}"
-        )
+        raise ValueError(f"replay_init: obs storage dtype must be floating (float32/bfloat16/float16), got {dtype}")
     c, e = capacity_steps, num_envs
     data = Transition(
         obs=jnp.zeros((c, e, obs_size), dtype),
@@ -136,8 +132,12 @@ def replay_init(
 def replay_insert(state: ReplayState, tr: Transition) -> ReplayState:
     """Write one vector step ``tr`` (fields ``[E, ...]``) at ``insert_pos``, overwriting the oldest step
     once the buffer is full. Values are cast to the storage dtypes (``boundary`` to bool, nonzero =
-    True). Jit with the state donated to update in place."""
+    True); a step with ``discount == 0`` is stored as a boundary even if ``tr.boundary`` says 0. Values
+    must be finite: a NaN observation would poison every window that reads it, so the training loop
+    replaces it before inserting. Jit with the state donated to update in place."""
     pos = state.insert_pos
+    # A termination always ends the episode, whatever the caller put in `boundary`.
+    tr = tr.replace(boundary=(jnp.asarray(tr.boundary) != 0) | (jnp.asarray(tr.discount) == 0))
     data = jax.tree.map(lambda buf, x: buf.at[pos].set(jnp.asarray(x).astype(buf.dtype)), state.data, tr)
     capacity = state.capacity
     return ReplayState(
@@ -147,9 +147,7 @@ def replay_insert(state: ReplayState, tr: Transition) -> ReplayState:
     )
 
 
-def sample_indices(
-    state: ReplayState, key: jax.Array, batch_size: int, n_step: int
-) -> tuple[jax.Array, jax.Array]:
+def sample_indices(state: ReplayState, key: jax.Array, batch_size: int, n_step: int) -> tuple[jax.Array, jax.Array]:
     """The uniform draw behind ``replay_sample``: returns ``(t [B], e [B])`` int32, ``t`` a physical slot
     whose chronological index lies in ``[0, size − n_step]`` (``[0, 0]`` while ``size < n_step``) and ``e``
     an env. ``replay_sample(state, key, ...)`` uses exactly these indices for the same key."""
@@ -196,9 +194,7 @@ def nstep_gather(state: ReplayState, t: jax.Array, e: jax.Array, n_step: int, ga
     )
 
 
-def replay_sample(
-    state: ReplayState, key: jax.Array, batch_size: int, n_step: int, gamma: float
-) -> NStepBatch:
+def replay_sample(state: ReplayState, key: jax.Array, batch_size: int, n_step: int, gamma: float) -> NStepBatch:
     """Draw ``batch_size`` n-step transitions uniformly (module docstring for the exact rule).
 
     ``batch_size`` and ``n_step`` are static; ``gamma`` may be a Python float or a traced scalar.

@@ -1,0 +1,57 @@
+"""Arm manipulation tasks in MJX as brax environments, their registry and scripted experts.
+
+``envs.make(name, bank=None, **overrides)`` builds a registered task from its frozen default config
+with ``overrides`` replacing fields (``dataclasses.replace``); ``bank`` (an
+:class:`envs.prior.PriorBank`) makes ``reset`` draw demonstrations (demo-conditioned setting);
+``env.with_bank(bank)`` does the same on an existing env. ``envs.TASKS`` lists the registered
+tasks; ``envs.ALL_TASKS`` the ten task names of the project (registered or not yet).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+from envs.arm_env import ArmEnv, ArmTaskConfig
+from envs.experts import scripted_expert
+from envs.pick_place import PickPlace, PickPlaceConfig
+from envs.prior import PriorBank
+
+ALL_TASKS = ("pick_place", "pouring", "opening", "folding", "pivoting", "assembly", "door_close",
+             "coffee_push", "lever_pull", "stick_pull")
+
+# name -> (env class, default-config factory)
+_REGISTRY: dict[str, tuple[type[ArmEnv], Callable[[], ArmTaskConfig]]] = {
+    "pick_place": (PickPlace, PickPlaceConfig),
+}
+TASKS: tuple[str, ...] = tuple(t for t in ALL_TASKS if t in _REGISTRY)
+
+
+def default_config(name: str) -> ArmTaskConfig:
+    """The frozen default config of task ``name``."""
+    _check_name(name)
+    return _REGISTRY[name][1]()
+
+
+def _check_name(name: str) -> None:
+    if name not in _REGISTRY:
+        extra = " (not implemented yet)" if name in ALL_TASKS else ""
+        raise ValueError(f"unknown task {name!r}{extra}; valid tasks: {', '.join(TASKS)}")
+
+
+def make(name: str, bank: PriorBank | None = None, **overrides: Any) -> ArmEnv:
+    """Builds task ``name`` with config ``overrides``; raises ValueError for unknown names / fields / values."""
+    _check_name(name)
+    cls, factory = _REGISTRY[name]
+    cfg = factory()
+    fields = sorted(f.name for f in dataclasses.fields(cfg))
+    unknown = sorted(set(overrides) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown override(s) {unknown} for task {name!r}; valid fields: {', '.join(fields)}")
+    cfg = dataclasses.replace(cfg, **overrides)
+    return cls(cfg, bank=bank)
+
+
+__all__ = ["ALL_TASKS", "ArmEnv", "ArmTaskConfig", "PickPlace", "PickPlaceConfig", "PriorBank", "TASKS",
+           "default_config", "make", "scripted_expert"]
