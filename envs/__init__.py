@@ -10,13 +10,14 @@ tasks; ``envs.ALL_TASKS`` the ten task names of the project (registered or not y
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable  # noqa: E402
+from typing import Any  # noqa: E402
 
-from envs.arm_env import ArmEnv, ArmTaskConfig
-from envs.experts import scripted_expert
-from envs.pick_place import PickPlace, PickPlaceConfig
-from envs.prior import PriorBank
+import gfrl_jax._xla  # noqa: E402,F401  (sets the CPU XLA flags before JAX starts; see its docstring)
+from envs.arm_env import ArmEnv, ArmTaskConfig  # noqa: E402
+from envs.experts import scripted_expert  # noqa: E402
+from envs.pick_place import PickPlace, PickPlaceConfig  # noqa: E402
+from envs.prior import PriorBank  # noqa: E402
 
 ALL_TASKS = ("pick_place", "pouring", "opening", "folding", "pivoting", "assembly", "door_close",
              "coffee_push", "lever_pull", "stick_pull")

@@ -360,6 +360,8 @@ class ArmEnv(Env):
             "subgoal": jnp.asarray(subgoal, jnp.float32),
             "d_grip": jnp.asarray(d_grip, jnp.float32),
             "reward/delta": jnp.asarray(r_delta, jnp.float32),
+            # ‖T_R − T_G‖² of eq. 4 before scaling: lets a trainer recompute R_δ for a traced (swept) C
+            "flow_err2": jnp.sum((observed_vec - generated) ** 2).astype(jnp.float32),
             **{k: jnp.asarray(v, jnp.float32) for k, v in terms.items()},
         }
         return metrics["reward/total"], metrics

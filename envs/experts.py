@@ -27,6 +27,7 @@ HOVER_Z = 0.16
 GRASP_Z = MUG_HALF[2]
 PLACE_Z = MUG_HALF[2] + 0.008
 RETREAT_Z = 0.25
+CARRY_SPEED = 0.75  # fraction of the full per-step displacement while carrying
 
 
 def _yaw_of(rot: jax.Array) -> jax.Array:
@@ -63,7 +64,7 @@ def pick_place_expert(env: PickPlace, noise: float = 0.0) -> Policy:
         aligning = t < p_close
         yaw_goal = jnp.where(aligning, yaw_cur + delta, yaw_cur)
         # The mug's offset in the hand, to put the mug (not the tcp) over the plate.
-        hand_offset = (tcp - mug_pos)[:2]
+        hand_offset = jnp.clip((tcp - mug_pos)[:2], -0.03, 0.03)
         over_plate = plate[:2] + jnp.where(t >= p_carry, hand_offset, 0.0)
 
         def goal(xy, z):
@@ -81,7 +82,9 @@ def pick_place_expert(env: PickPlace, noise: float = 0.0) -> Policy:
         ])
         phase = jnp.sum(t >= jnp.asarray(PICK_PLACE_PHASES)) - 1
         closed = (phase >= 2) & (phase <= 5)
-        pos_a = jnp.clip((goals[phase] - target_pos) / cfg.pos_scale, -1.0, 1.0)
+        # Carry with the mug at a reduced speed so that it does not slip out of the grasp.
+        speed = jnp.where(phase == 4, CARRY_SPEED, 1.0)
+        pos_a = jnp.clip((goals[phase] - target_pos) / cfg.pos_scale, -speed, speed)
         rot_a = jnp.clip(rotation_error(target_rot, _down_rot(yaw_goal)) / cfg.rot_scale, -1.0, 1.0)
         action = jnp.concatenate([pos_a, rot_a, jnp.where(closed, 1.0, -1.0)[None]])
         if noise > 0.0:

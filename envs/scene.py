@@ -9,12 +9,14 @@ a2 −0.425, a3 −0.3922, d4 0.1333, d5 0.0997, d6 0.0996) and link masses (3.7
 lies along +x. All arm bodies use ``gravcomp`` (the real UR5e's controller compensates gravity),
 joint-position actuators with implicit damping and armature. A parallel-jaw gripper sits on the
 flange: two slide-jointed fingers, each with its own position actuator, both driven from the
-single gripper command (``ctrl[6:8]`` always equal). The grasp-centre site is ``"tcp"``, 0.15 m
-from the flange along the tool axis, between the finger pads.
+single gripper command (``ctrl[6:8]`` always equal). The grasp-centre site is ``"tcp"``, 0.12 m
+from the flange along the tool axis (a short gripper: it keeps x = 0.76 reachable with the
+tool pointing down), between the finger pads.
 
 Camera 0 (``"task"``): position (1.2178, 0.0298, 0.5278) (the original's), looking at
-``CAMERA_TARGET`` = (0.5, 0.05, 0.05) (our choice, the centre of the PickNPlace workspace; it keeps
-x ∈ [0.35, 0.85], y ∈ [−0.2, 0.4] in view), fovy 42.5°, world z up in the image.
+``CAMERA_TARGET`` = (0.5, 0.05, 0.05) (our choice; measured: the PickNPlace regions, mug
+x ∈ [0.42, 0.76], y ∈ [−0.10, 0.02] and plate x ∈ [0.42, 0.65], y ∈ [0.24, 0.32], up to 0.15 m above
+the table, project inside the 480 × 480 image), fovy 42.5°, world z up in the image.
 
 Contacts (speed, as MuJoCo Playground prunes them): every geom has contype = conaffinity = 0, so
 nothing collides by default; only the explicit ``<pair>`` elements the task lists do (finger
@@ -46,14 +48,16 @@ ARM_JOINTS = (
     "wrist_3",
 )
 FINGER_JOINTS = ("finger_left", "finger_right")
-# Joint limits used by the IK (the physics joints are unlimited: fewer constraint rows).
+# Joint limits used by the IK (the physics joints are unlimited: fewer constraint rows). The elbow
+# and wrist_2 ranges keep the solution on one branch (elbow up, wrist inboard of the tcp), away from
+# the elbow-straight and wrist singularities.
 ARM_RANGE = np.array(
-    [[-np.pi, np.pi], [-np.pi, 0.3], [-np.pi, np.pi], [-2 * np.pi, 2 * np.pi], [-2 * np.pi, 2 * np.pi],
+    [[-np.pi, np.pi], [-np.pi, 0.3], [0.05, 3.0], [-2 * np.pi, 2 * np.pi], [0.1, np.pi - 0.1],
      [-2 * np.pi, 2 * np.pi]],
     np.float32,
 )
 FINGER_OPEN = 0.06  # finger slide (m) when fully open; 0 = closed (pads touching)
-TCP_OFFSET = 0.15  # flange -> tcp along the tool axis (m)
+TCP_OFFSET = 0.12  # flange -> tcp along the tool axis (m)
 # The gripper pointing straight down, fingers closing along world y: columns = tool x, y, z axes.
 R_DOWN = np.diag(np.array([-1.0, 1.0, -1.0], np.float32))
 HOME_TCP = (0.45, 0.1, 0.3)
@@ -78,8 +82,8 @@ class SceneConfig:
     ls_iterations: int = 8
     arm_kp: tuple[float, ...] = (2000.0, 2000.0, 1500.0, 500.0, 500.0, 500.0)
     arm_kv: tuple[float, ...] = (200.0, 200.0, 150.0, 30.0, 30.0, 30.0)
-    finger_kp: float = 300.0
-    finger_force: float = 20.0
+    finger_kp: float = 400.0
+    finger_force: float = 30.0
 
 
 def _look_at_xyaxes(pos: tuple[float, ...], target: tuple[float, ...]) -> str:
@@ -125,10 +129,10 @@ def _arm_xml() -> str:
                   <geom class="visual" type="capsule" size="0.032" fromto="0 0 0 0 0.0996 0"/>
                   <body name="gripper" pos="0 0.0996 0" quat="0.70710678 -0.70710678 0 0" gravcomp="1">
                     <inertial pos="0 0 0.05" mass="0.5" diaginertia="0.001 0.001 0.001"/>
-                    <geom class="visual" type="box" size="0.03 0.08 0.02" pos="0 0 0.06"
+                    <geom class="visual" type="box" size="0.03 0.08 0.015" pos="0 0 0.035"
                           rgba="0.2 0.2 0.2 1"/>
                     <site name="tcp" pos="0 0 {TCP_OFFSET}" size="0.005" rgba="1 0 0 1"/>
-                    <body name="finger_left" pos="0 0.01 0.1" gravcomp="1">
+                    <body name="finger_left" pos="0 0.01 0.07" gravcomp="1">
                       <inertial pos="0 0 0.03" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
                       <joint name="finger_left" type="slide" axis="0 1 0" armature="0.05"
                              damping="5" limited="false"/>
@@ -136,7 +140,7 @@ def _arm_xml() -> str:
                       <geom name="pad_left" class="pad" type="capsule" size="0.01"
                             fromto="0 0 0.03 0 0 0.07"/>
                     </body>
-                    <body name="finger_right" pos="0 -0.01 0.1" gravcomp="1">
+                    <body name="finger_right" pos="0 -0.01 0.07" gravcomp="1">
                       <inertial pos="0 0 0.03" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
                       <joint name="finger_right" type="slide" axis="0 -1 0" armature="0.05"
                              damping="5" limited="false"/>
@@ -233,7 +237,7 @@ def home_qpos(model: mujoco.MjModel, tcp_pos: tuple[float, float, float] = HOME_
     data = mujoco.MjData(model)
     aq, ad, _, _ = arm_indices(model)
     site = model.site("tcp").id
-    q = np.array([-0.075, -1.213, 1.241, 1.543, -1.571, 1.496])  # elbow up, wrist over the tcp
+    q = np.array([-0.075, -1.686, 1.776, -1.66, 1.571, -1.645])  # elbow up, wrist inboard of the tcp
     target_rot = R_DOWN.astype(np.float64)
     jacp = np.zeros((3, model.nv))
     jacr = np.zeros((3, model.nv))

@@ -70,7 +70,7 @@ def bench_env(env, num_envs: int, steps: int, repeats: int) -> dict:
         return s.obs
 
     mx = env.mjx_model
-    n_sub = int(env.n_substeps)
+    n_sub = int(env.config.n_substeps)
     data = state.pipeline_state
 
     @jax.jit
@@ -106,7 +106,6 @@ def bench_train(cfg, train_chunks: int) -> dict:
     tr = make_trainer(cfg, env, eval_env)
     t0 = time.time()
     runner = jax.jit(jax.vmap(tr.init))(keys, hps)
-    runner, _ = jax.jit(jax.vmap(tr.warmup), donate_argnums=0)(runner, hps)
     jax.block_until_ready(runner)
     warm_s = time.time() - t0
     chunk = jax.jit(jax.vmap(tr.chunk), donate_argnums=0)
@@ -129,7 +128,7 @@ def bench_train(cfg, train_chunks: int) -> dict:
         "batch_size": cfg.batch_size,
         "train_env_steps_per_s": per / best,
         "chunk_s": best,
-        "compile_init_warmup_s": warm_s,
+        "compile_init_s": warm_s,
         "compile_chunk_s": compile_chunk_s,
         "train_nan": float(jnp.sum(m["train/nan"])),
     }

@@ -12,6 +12,7 @@ Environments live in the sibling package ``envs`` (``envs.make``, ``envs.TASKS``
 ``gfrl_jax.run.train`` and the ``gfrl`` command.
 """
 
+import gfrl_jax._xla  # noqa: F401  (first: XLA flags must precede the JAX backend start)
 from gfrl_jax.camera import pixel_rays, project
 from gfrl_jax.flow import DeltaFlow, delta_flow, flow_matching_reward, hybrid_reward, reward_terms
 

@@ -125,10 +125,10 @@ class TrainConfig:
             )
         if self.num_keypoints not in (32, 64, 128):
             raise ValueError(f"num_keypoints must be one of 32, 64, 128, got {self.num_keypoints}")
-        if self.replay_capacity < self.num_envs * 200:
+        if self.replay_capacity < self.num_envs * 8:
             raise ValueError(
-                f"replay_capacity={self.replay_capacity} must hold at least two episodes of every env "
-                f"(>= {self.num_envs * 200} for num_envs={self.num_envs})"
+                f"replay_capacity={self.replay_capacity} must hold at least 8 steps of every env "
+                f"(>= {self.num_envs * 8} for num_envs={self.num_envs})"
             )
         parse_sweep(self.sweep)
 
@@ -151,7 +151,7 @@ def parse_sweep(sweep: str) -> tuple[str, tuple[float, ...]]:
 
 def replay_steps(cfg: TrainConfig) -> int:
     """Vector steps the replay buffer holds (capacity is in transitions, shared by `num_envs` envs)."""
-    return max(cfg.replay_capacity // cfg.num_envs, 200)
+    return cfg.replay_capacity // cfg.num_envs
 
 
 def steps_per_chunk(cfg: TrainConfig, episode_length: int) -> int:

@@ -69,8 +69,14 @@ def build_demos(
     heldout_fraction: float = 0.25,
     embodiment: str = "arm",
     progress: bool = True,
+    env_overrides: dict | None = None,
+    keep_failures: bool = False,
 ) -> str:
-    """Roll the scripted expert out from `num_demos` random resets and write the successful flows to `out_path`."""
+    """Roll the scripted expert out from `num_demos` random resets and write the successful flows to `out_path`.
+
+    `env_overrides` go to `envs.make` (e.g. a shorter `episode_length`; N is always 128); `keep_failures` keeps
+    unsuccessful rollouts too (for smoke tests with horizons too short to succeed).
+    """
     import envs  # the env registry lives beside this package
 
     if embodiment != "arm":
@@ -80,7 +86,7 @@ def build_demos(
     if not 0.0 < heldout_fraction < 1.0:
         raise ValueError(f"heldout_fraction must be in (0, 1), got {heldout_fraction}")
     out_path = out_path or default_path(task, embodiment)
-    env = envs.make(task, num_keypoints=128)
+    env = envs.make(task, **{**(env_overrides or {}), "num_keypoints": 128})
     policy = envs.scripted_expert(env)
     rollout = _rollout_fn(env, policy)
     batch = min(batch, num_demos)
@@ -104,7 +110,7 @@ def build_demos(
     init = np.concatenate(inits)[:num_demos]
     flow = np.concatenate(flows)[:num_demos]
     success = np.concatenate(successes)[:num_demos]
-    keep = success
+    keep = np.ones_like(success) if keep_failures else success
     if keep.sum() < 2:
         raise RuntimeError(f"the scripted expert solved only {int(keep.sum())} of {num_demos} resets of {task}")
     init, flow = init[keep], flow[keep]

@@ -30,9 +30,8 @@ def load_config(run_dir: str) -> tuple[TrainConfig, dict[str, Any]]:
 
 
 def restore_run(run_dir: str, eval_episodes: int | None = None):
-    """(cfg, trainer, runner, hps, member descriptions, demo path) of a run, from its latest checkpoint."""
+    """(cfg, program, runner, hps, member descriptions, demo path) of a run, from its latest checkpoint."""
     from gfrl_jax import run as grun
-    from gfrl_jax.train import make_trainer
 
     cfg, blob = load_config(run_dir)
     if eval_episodes is not None:
@@ -40,19 +39,18 @@ def restore_run(run_dir: str, eval_episodes: int | None = None):
             raise ValueError(f"episodes must be >= 1, got {eval_episodes}")
         cfg = dataclasses.replace(cfg, eval_episodes=eval_episodes)
     demo_path = blob.get("demos") or grun.ensure_demos(cfg)
-    env, eval_env = grun.make_envs(cfg, demo_path)
+    prog = grun.program(cfg, demo_path)
     desc, hps, keys = grun.members(cfg)
-    trainer = make_trainer(cfg, env, eval_env)
-    template = jax.jit(jax.vmap(trainer.init))(keys, hps)
+    template = prog.init(keys, hps)
     _, runner = grun.restore_checkpoint(run_dir, template, cfg.checkpoint_replay)
-    return cfg, trainer, runner, hps, desc, demo_path, eval_env
+    return cfg, prog, runner, hps, desc, demo_path
 
 
 def evaluate_run(run_dir: str, episodes: int | None = None, seed: int = 123) -> dict[str, Any]:
     """Evaluate every member of a run on held-out demos; returns per-member metrics."""
-    cfg, trainer, runner, hps, desc, _, _ = restore_run(run_dir, episodes)
+    cfg, prog, runner, hps, desc, _ = restore_run(run_dir, episodes)
     keys = jax.random.split(jax.random.PRNGKey(seed), len(desc))
-    res = jax.device_get(jax.jit(jax.vmap(trainer.evaluate))(runner.agent.params, keys, hps))
+    res = jax.device_get(prog.evaluate(runner.agent.params, keys, hps))
     out = {"run_dir": run_dir, "episodes": cfg.eval_episodes, "members": []}
     for m, d in enumerate(desc):
         out["members"].append({**d, **{k: float(np.asarray(v)[m]) for k, v in res.items()}})

@@ -119,7 +119,8 @@ def render_run(run_dir: str, out: str = "", member: int = 0, seed: int = 0, expe
     from gfrl_jax import demos as gdemos
     from gfrl_jax.evaluate import restore_run
 
-    cfg, trainer, runner, _, desc, demo_path, eval_env = restore_run(run_dir, eval_episodes=1)
+    cfg, prog, runner, _, desc, demo_path = restore_run(run_dir)
+    eval_env = prog.eval_env
     if not 0 <= member < len(desc):
         raise ValueError(f"member must be in [0, {len(desc) - 1}] for this run, got {member}")
     if expert:
@@ -128,7 +129,7 @@ def render_run(run_dir: str, out: str = "", member: int = 0, seed: int = 0, expe
         params = jax.tree_util.tree_map(lambda x: x[member], runner.agent.params)
 
         def policy(state, k):
-            return trainer.agent.act(params, state.obs, k, jnp.zeros(()), True)
+            return prog.trainer.agent.act(params, state.obs, k, jnp.zeros(()), True)
 
     qpos, kp, success, demo_index = rollout(eval_env, policy, jax.random.PRNGKey(seed))
     data, _ = gdemos.load_demos(demo_path)

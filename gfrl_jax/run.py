@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import os
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -69,6 +70,7 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
             heldout_fraction=cfg.demos.heldout_fraction,
             embodiment=cfg.demos.embodiment,
             progress=progress,
+            env_overrides={k: v for k, v in _parse_overrides(cfg.env_overrides).items() if k != "num_keypoints"},
         )
     return path
 
@@ -83,13 +85,43 @@ def make_envs(cfg: TrainConfig, demo_path: str):
     return envs.make(cfg.task, bank=train_bank, **ov), envs.make(cfg.task, bank=held_bank, **ov)
 
 
+class Program(NamedTuple):
+    """The compiled functions of a run (vmapped over members) and the envs they close over."""
+
+    env: Any
+    eval_env: Any
+    trainer: Any
+    init: Any
+    chunk: Any
+    evaluate: Any
+
+
+def program_key(cfg: TrainConfig) -> TrainConfig:
+    """The part of a config that determines the compiled program (run bookkeeping fields cleared)."""
+    return dataclasses.replace(cfg, run_dir="", resume=False, total_env_steps=1, stop_at_success=0.0, eval_every=1,
+                               checkpoint_every=1, checkpoint_replay=True)
+
+
+@functools.lru_cache(maxsize=4)
+def _program(key_cfg: TrainConfig, demo_path: str) -> Program:
+    env, eval_env = make_envs(key_cfg, demo_path)
+    trainer = make_trainer(key_cfg, env, eval_env)
+    return Program(env, eval_env, trainer, jax.jit(jax.vmap(trainer.init)),
+                   jax.jit(jax.vmap(trainer.chunk), donate_argnums=0), jax.jit(jax.vmap(trainer.evaluate)))
+
+
+def program(cfg: TrainConfig, demo_path: str) -> Program:
+    """Build (or reuse, within one process: resuming or evaluating the same run compiles nothing new) a program."""
+    return _program(program_key(cfg), demo_path)
+
+
 def members(cfg: TrainConfig) -> tuple[list[dict[str, Any]], HParams, jax.Array]:
     """Members of a run: every seed × every swept value. Returns descriptions, stacked HParams, keys [M]."""
     name, values = parse_sweep(cfg.sweep)
     values = values or (None,)
     desc, hps, keys = [], [], []
     base = jax.random.PRNGKey(cfg.seed)
-    for vi, v in enumerate(values):
+    for v in values:
         for s in range(cfg.num_seeds):
             extra = {name: v} if name else {}
             hp = HParams.from_config(cfg, **extra)
@@ -97,7 +129,6 @@ def members(cfg: TrainConfig) -> tuple[list[dict[str, Any]], HParams, jax.Array]
                 k: float(getattr(hp, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}})
             hps.append(hp)
             keys.append(jax.random.fold_in(base, s))
-            del vi
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *hps)
     return desc, stacked, jnp.stack(keys)
 
@@ -214,18 +245,15 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         raise FileExistsError(f"{run_dir} already holds a run; pass --resume to continue it or pick another --run-dir")
     os.makedirs(run_dir, exist_ok=True)
     demo_path = ensure_demos(cfg, progress)
-    env, eval_env = make_envs(cfg, demo_path)
+    prog = program(cfg, demo_path)
+    env = prog.env
     desc, hps, keys = members(cfg)
     n_members = len(desc)
     with open(cfg_path, "w") as f:
         json.dump({"config": dataclasses.asdict(cfg), "members": desc, "demos": demo_path,
                    "devices": [str(d) for d in jax.devices()]}, f, indent=2, default=str)
 
-    trainer = make_trainer(cfg, env, eval_env)
-    v_init = jax.jit(jax.vmap(trainer.init))
-    v_warm = jax.jit(jax.vmap(trainer.warmup), donate_argnums=0)
-    v_chunk = jax.jit(jax.vmap(trainer.chunk), donate_argnums=0)
-    v_eval = jax.jit(jax.vmap(trainer.evaluate))
+    v_init, v_chunk, v_eval = prog.init, prog.chunk, prog.evaluate
     logger = RunLogger(run_dir, desc)
     horizon = env.episode_length
     n_chunks = num_chunks(cfg, horizon)
@@ -237,12 +265,10 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     if cfg.resume:
         start_chunk, runner = restore_checkpoint(run_dir, runner, cfg.checkpoint_replay)
         print(f"[gfrl] resumed {run_dir} after chunk {start_chunk}")
-        if not cfg.checkpoint_replay:  # the replay was not checkpointed: refill it with one random episode
-            runner, _ = v_warm(runner, hps)
-    else:
-        runner, _ = v_warm(runner, hps)
+        if not cfg.checkpoint_replay:  # the replay was not checkpointed: the next episode refills it at random
+            runner = runner.replace(learn_from=runner.env_steps + cfg.num_envs * env.episode_length)
     jax.block_until_ready(runner)
-    compile_s = {"init_warmup": time.time() - t0}
+    compile_s = {"init": time.time() - t0}
 
     def eval_now(runner, chunk_idx):
         k = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), chunk_idx), n_members)

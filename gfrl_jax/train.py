@@ -5,10 +5,10 @@
 jits them once:
 
 - `init(key, hp) -> RunnerState`
-- `warmup(runner, hp) -> (runner, metrics)`: one episode of uniform random actions, no updates (DrQv2's seed
-  frames; with thousands of envs one episode already holds far more than DrQv2's 4000 frames).
 - `chunk(runner, hp) -> (runner, metrics)`: `cfg.episodes_per_chunk` episodes; every vector step acts, steps all
-  envs, recomputes the reward, inserts into the on-device replay and runs `cfg.updates_per_step` updates.
+  envs, recomputes the reward, inserts into the on-device replay and runs `cfg.updates_per_step` updates. The
+  member's first episode is DrQv2's seed frames: uniform random actions and no updates (with thousands of envs one
+  episode holds far more than DrQv2's 4000 frames); the same compiled program serves it (a traced flag).
 - `evaluate(params, key, hp) -> metrics`: deterministic rollouts from held-out demos.
 
 Episodes are synchronous: every env is reset together at the start of an episode (the task's horizon is a fixed
@@ -63,11 +63,11 @@ class RunnerState:
     replay: replay.ReplayState
     key: jax.Array
     env_steps: jax.Array  # int32 scalar, env steps of this member so far (all its envs)
+    learn_from: jax.Array  # int32 scalar: act at random and skip updates while env_steps < learn_from
 
 
 class Trainer(NamedTuple):
     init: Callable[[jax.Array, HParams], RunnerState]
-    warmup: Callable[[RunnerState, HParams], tuple[RunnerState, Metrics]]
     chunk: Callable[[RunnerState, HParams], tuple[RunnerState, Metrics]]
     evaluate: Callable[[drqv2.AgentParams, jax.Array, HParams], Metrics]
     agent: drqv2.Agent
@@ -100,6 +100,7 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
     capacity = replay_steps(cfg)
     v_reset = jax.vmap(env.reset)
     v_step = jax.vmap(env.step)
+    seed_steps = num_envs * horizon  # DrQv2's seed frames: the first episode acts uniformly at random
 
     def init(key: jax.Array, hp: HParams) -> RunnerState:
         k_agent, k_run = jax.random.split(key)
@@ -108,21 +109,21 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
             replay=replay.replay_init(capacity, num_envs, env.observation_size, env.action_size, obs_dtype),
             key=k_run,
             env_steps=jnp.zeros((), jnp.int32),
+            learn_from=jnp.asarray(seed_steps, jnp.int32),
         )
 
-    def run_episode(runner: RunnerState, hp: HParams, explore: bool) -> tuple[RunnerState, Metrics]:
+    def run_episode(runner: RunnerState, hp: HParams) -> tuple[RunnerState, Metrics]:
         key, k_reset = jax.random.split(runner.key)
         start = v_reset(jax.random.split(k_reset, num_envs))
+        learning = runner.env_steps >= runner.learn_from  # traced: the same program serves the seed episode
 
         def vector_step(carry, t):
             runner, env_state = carry
-            key, k_act, k_upd = jax.random.split(runner.key, 3)
-            if explore:
-                std = agent.stddev(runner.env_steps)
-                action = agent.act(runner.agent.params, env_state.obs, k_act, std, False)
-            else:
-                std = jnp.ones((), jnp.float32)
-                action = jax.random.uniform(k_act, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+            key, k_act, k_rand, k_upd = jax.random.split(runner.key, 4)
+            std = agent.stddev(runner.env_steps)
+            action = agent.act(runner.agent.params, env_state.obs, k_act, std, False)
+            uniform = jax.random.uniform(k_rand, action.shape, minval=-1.0, maxval=1.0)
+            action = jnp.where(learning, action, uniform)
             nxt = v_step(env_state, action)
             nan = nxt.metrics["nan"] > 0
             reward = jnp.where(nan, 0.0, task_reward(nxt.metrics, hp))
@@ -138,15 +139,19 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
             buf = replay.replay_insert(runner.replay, tr)
             nxt = _tree_where(nan, start, nxt)
             agent_state, upd_metrics = runner.agent, {}
-            if explore and cfg.updates_per_step > 0:
+            if cfg.updates_per_step > 0:
 
                 def one_update(a_state, k):
                     k_s, k_u = jax.random.split(k)
                     batch = replay.replay_sample(buf, k_s, cfg.batch_size, agent_cfg.n_step, agent_cfg.gamma)
                     return agent.update(a_state, batch, k_u, std)
 
-                agent_state, upd_metrics = jax.lax.scan(
+                new_state, upd_metrics = jax.lax.scan(
                     one_update, agent_state, jax.random.split(k_upd, cfg.updates_per_step)
+                )
+                # no updates during the seed episode (computed and discarded: under vmap a cond would too)
+                agent_state = jax.tree_util.tree_map(
+                    lambda new, old: jnp.where(learning, new, old), new_state, agent_state
                 )
                 upd_metrics = jax.tree_util.tree_map(jnp.mean, upd_metrics)
             step_metrics = {
@@ -155,6 +160,7 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
             step_metrics["train/reward"] = jnp.mean(reward)
             step_metrics["train/nan"] = jnp.sum(nan.astype(jnp.float32))
             step_metrics["train/success"] = jnp.mean(nxt.metrics["success"]) * last
+            step_metrics["train/std"] = std
             step_metrics.update(upd_metrics)
             runner = runner.replace(
                 agent=agent_state, replay=buf, key=key, env_steps=runner.env_steps + num_envs
@@ -168,13 +174,8 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
         summary["train/nan"] = jnp.sum(metrics["train/nan"])
         return runner, summary
 
-    def warmup(runner: RunnerState, hp: HParams) -> tuple[RunnerState, Metrics]:
-        return run_episode(runner, hp, explore=False)
-
     def chunk(runner: RunnerState, hp: HParams) -> tuple[RunnerState, Metrics]:
-        runner, metrics = jax.lax.scan(
-            lambda r, _: run_episode(r, hp, explore=True), runner, None, length=cfg.episodes_per_chunk
-        )
+        runner, metrics = jax.lax.scan(lambda r, _: run_episode(r, hp), runner, None, length=cfg.episodes_per_chunk)
         out = {k: jnp.mean(v) for k, v in metrics.items()}
         out["train/nan"] = jnp.sum(metrics["train/nan"])
         return runner, out
@@ -203,4 +204,4 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
             "eval/d_grip": jnp.mean(state.metrics["d_grip"]),
         }
 
-    return Trainer(init=init, warmup=warmup, chunk=chunk, evaluate=evaluate, agent=agent)
+    return Trainer(init=init, chunk=chunk, evaluate=evaluate, agent=agent)

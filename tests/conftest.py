@@ -9,6 +9,8 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
+import gfrl_jax  # noqa: E402,F401  (sets the CPU XLA flags before any test computes)
+
 _CACHE = os.environ.get("GFRL_TEST_JAX_CACHE", os.path.join(tempfile.gettempdir(), "gfrl_jax_test_cache"))
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

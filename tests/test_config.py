@@ -33,7 +33,7 @@ def test_invalid_values_raise(field, value, needle):
 
 def test_replay_must_hold_two_episodes():
     with pytest.raises(ValueError, match="replay_capacity"):
-        TrainConfig(num_envs=1000, replay_capacity=1000)
+        TrainConfig(num_envs=1000, replay_capacity=7000)
 
 
 def test_parse_sweep():

@@ -1,0 +1,205 @@
+"""Contract tests of the arm tasks (envs/): registry, brax Env interface, shapes, rewards, NaN handling,
+the prior bank and the scripted expert. One env and one set of jitted functions for the whole module."""
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import envs  # noqa: E402  (sets the CPU XLA flag before JAX computes anything)
+from envs.prior import PriorBank  # noqa: E402
+from gfrl_jax import flow as gflow  # noqa: E402
+
+B = 8
+N = 32
+METRIC_KEYS = ("success", "subgoal", "d_grip", "nan", "reward/approach", "reward/subgoal", "reward/flow",
+               "reward/success", "reward/total")
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs.make("pick_place", num_keypoints=N)
+
+
+@pytest.fixture(scope="module")
+def fns(env):
+    policy = envs.scripted_expert(env)
+    return {
+        "reset": jax.jit(jax.vmap(env.reset)),
+        "step": jax.jit(jax.vmap(env.step)),
+        "policy": jax.jit(jax.vmap(policy)),
+        "keypoints": jax.jit(jax.vmap(env.keypoints)),
+    }
+
+
+@pytest.fixture(scope="module")
+def state0(fns):
+    return fns["reset"](jax.random.split(jax.random.PRNGKey(0), B))
+
+
+@pytest.fixture(scope="module")
+def expert_run(env, fns, state0):
+    """Full expert episodes of the B envs (Python loop over the shared jitted step)."""
+    state, rewards = state0, []
+    keys = jax.random.split(jax.random.PRNGKey(1), env.episode_length)
+    for t in range(env.episode_length):
+        state = fns["step"](state, fns["policy"](state, jax.random.split(keys[t], B)))
+        rewards.append(np.asarray(state.reward))
+    return state, np.stack(rewards)
+
+
+# ---- registry -----------------------------------------------------------------------------------------
+def test_registry_names():
+    assert envs.TASKS == ("pick_place",)
+    assert set(envs.TASKS) <= set(envs.ALL_TASKS) and len(envs.ALL_TASKS) == 10
+    with pytest.raises(ValueError, match="pick_place"):
+        envs.make("no_such_task")
+    with pytest.raises(ValueError, match="not implemented"):
+        envs.make("pouring")
+
+
+def test_bad_overrides_raise():
+    with pytest.raises(ValueError, match="num_keypoints"):
+        envs.make("pick_place", not_a_field=1)
+    with pytest.raises(ValueError, match=r"\(32, 64, 128\)"):
+        envs.make("pick_place", num_keypoints=50)
+    with pytest.raises(ValueError, match="flow_scale"):
+        envs.make("pick_place", flow_scale=-1.0)
+    with pytest.raises(ValueError, match="episode_length"):
+        envs.make("pick_place", episode_length=0)
+    cfg = envs.default_config("pick_place")
+    assert cfg.episode_length == 100 and cfg.num_keypoints == 128 and cfg.lookahead_k == 4
+
+
+# ---- contract -----------------------------------------------------------------------------------------
+def test_reset_contract(env, fns, state0):
+    assert env.backend == "mjx" and env.action_size == 7
+    assert env.observation_size == 31 + 5 * env.config.lookahead_k
+    assert state0.obs.shape == (B, env.observation_size)
+    assert np.all(np.isfinite(np.asarray(state0.obs)))
+    info = state0.info
+    t = env.episode_length + 1
+    assert info["step"].dtype == jnp.int32 and np.all(np.asarray(info["step"]) == 0)
+    assert info["init"].shape == (B, env.init_size)
+    assert info["prior"].centroid.shape == (B, t, 2) and info["prior"].rotation.shape == (B, t)
+    assert info["kp"].local.shape == (B, N, 3)
+    assert info["kp_uv0"].shape == (B, N, 2) and info["kp_vis0"].shape == (B, N)
+    assert info["centroid3d0"].shape == (B, 3)
+    assert info["target_pos"].shape == (B, 3) and info["target_rot"].shape == (B, 3, 3)
+    assert np.all(np.asarray(info["demo_index"]) == -1)
+    for k in METRIC_KEYS:
+        assert state0.metrics[k].shape == (B,), k
+    kp = fns["keypoints"](state0)
+    assert kp.shape == (B, N, 3)
+    # Without noise the first-frame keypoints are the tracked ones; the mug is in view.
+    np.testing.assert_allclose(np.asarray(kp[..., :2]), np.asarray(info["kp_uv0"]), atol=1e-4)
+    assert np.asarray(kp[..., 2]).mean() > 0.5
+    assert np.all((np.asarray(kp[..., :2]) > 0) & (np.asarray(kp[..., :2]) < 480))
+
+
+def test_random_inits_within_ranges(state0):
+    init = np.asarray(state0.info["init"])
+    assert np.all((init[:, 0] >= 0.42) & (init[:, 0] <= 0.76) & (init[:, 1] >= -0.10) & (init[:, 1] <= 0.02))
+    assert np.all((init[:, 3] >= 0.42) & (init[:, 3] <= 0.65) & (init[:, 4] >= 0.24) & (init[:, 4] <= 0.32))
+    assert np.all(np.hypot(init[:, 0] - init[:, 3], init[:, 1] - init[:, 4]) >= 0.15)
+    assert len(np.unique(init[:, 0])) == B  # different keys -> different inits
+    mug = np.asarray(state0.pipeline_state.qpos)[:, -7:-5]
+    np.testing.assert_allclose(mug, init[:, :2], atol=1e-6)
+
+
+def test_same_key_same_state(fns, state0):
+    again = fns["reset"](jax.random.split(jax.random.PRNGKey(0), B))
+    for a, b in zip(jax.tree_util.tree_leaves(state0), jax.tree_util.tree_leaves(again), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_step_contract_and_observation_layout(env, fns, state0):
+    action = jax.random.uniform(jax.random.PRNGKey(3), (B, 7), minval=-1.0, maxval=1.0)
+    s = fns["step"](state0, action)
+    obs = np.asarray(s.obs)
+    assert obs.shape == (B, env.observation_size) and np.all(np.isfinite(obs))
+    r = np.asarray(s.reward)
+    assert np.all((r >= 0) & (r <= 1))
+    np.testing.assert_allclose(r, np.asarray(s.metrics["reward/total"]), atol=1e-6)
+    assert np.all(np.asarray(s.info["step"]) == 1) and np.all(np.asarray(s.done) == 0)
+    k = env.config.lookahead_k
+    d = s.pipeline_state
+    np.testing.assert_allclose(obs[:, 12:15], np.asarray(d.site_xpos[:, env.tcp_id]), atol=1e-6)
+    np.testing.assert_allclose(obs[:, 27 + 5 * k:30 + 5 * k], np.asarray(s.info["centroid3d0"]), atol=1e-6)
+    np.testing.assert_allclose(obs[:, -1], 1.0 / env.episode_length, atol=1e-7)
+    # The target moved by the scaled (clipped) action displacement.
+    np.testing.assert_allclose(np.asarray(s.info["target_pos"] - state0.info["target_pos"]),
+                               np.asarray(action[:, :3]) * env.config.pos_scale, atol=1e-5)
+    # Eq. 4 against the zero prior, recomputed from the observed δ-flow in the observation.
+    tr = obs[:, 24:26] * env.config.image_size
+    rot = obs[:, 26] * env.config.rot_obs_scale
+    want = 1.0 - np.clip((tr**2).sum(-1) + rot**2, 0, env.config.flow_scale) / env.config.flow_scale
+    np.testing.assert_allclose(np.asarray(s.metrics["reward/delta"]), want, atol=1e-4)
+    # Eq. 5 from the logged terms.
+    hybrid = gflow.hybrid_reward(s.metrics["d_grip"], s.metrics["subgoal"], s.metrics["success"],
+                                 s.metrics["reward/delta"])
+    np.testing.assert_allclose(np.asarray(hybrid), r, atol=1e-6)
+
+
+def test_nan_marks_done_and_stays_finite(fns, state0):
+    qpos = state0.pipeline_state.qpos.at[0, 0].set(jnp.nan)
+    bad = state0.replace(pipeline_state=state0.pipeline_state.replace(qpos=qpos))
+    s = fns["step"](bad, jnp.zeros((B, 7)))
+    nan = np.asarray(s.metrics["nan"])
+    assert nan[0] == 1 and np.all(nan[1:] == 0)
+    assert np.asarray(s.done)[0] == 1 and np.all(np.asarray(s.done)[1:] == 0)
+    assert np.asarray(s.info["truncation"])[0] == 0 and np.asarray(s.reward)[0] == 0
+    assert np.all(np.isfinite(np.asarray(s.obs)))
+    assert np.all(np.isfinite(np.asarray(s.pipeline_state.qpos)))
+
+
+# ---- the scripted expert ------------------------------------------------------------------------------
+def test_expert_solves_pick_place(env, expert_run):
+    state, rewards = expert_run
+    success = np.asarray(state.metrics["success"])
+    assert success.sum() >= 7, success
+    assert np.all(np.asarray(state.done) == 1) and np.all(np.asarray(state.info["truncation"]) == 1)
+    assert np.all(np.asarray(state.metrics["nan"]) == 0)
+    assert np.all((rewards >= 0) & (rewards <= 1))
+    # The grasp subgoal was passed through: the reward rose above the approach-only bound α.
+    assert np.all(rewards.max(0) > env.config.alpha)
+    assert np.all(np.isfinite(np.asarray(state.obs)))
+
+
+# ---- the prior bank and reset_to ----------------------------------------------------------------------
+def test_bank_reset_carries_demo(env, state0):
+    t = env.episode_length + 1
+    rng = np.random.default_rng(0)
+    d = 3
+    prior = gflow.DeltaFlow(centroid=jnp.asarray(rng.normal(size=(d, t, 2)), jnp.float32),
+                            translation=jnp.asarray(rng.normal(size=(d, t, 2)), jnp.float32),
+                            rotation=jnp.asarray(rng.normal(size=(d, t)), jnp.float32))
+    bank = PriorBank(init=jnp.asarray(state0.info["init"][:d]), prior=prior)
+    benv = env.with_bank(bank)
+    assert env.bank is None and benv.bank is bank
+    s = jax.jit(jax.vmap(benv.reset))(jax.random.split(jax.random.PRNGKey(5), 4))
+    idx = np.asarray(s.info["demo_index"])
+    assert np.all((idx >= 0) & (idx < d))
+    np.testing.assert_allclose(np.asarray(s.info["init"]), np.asarray(bank.init)[idx])
+    np.testing.assert_allclose(np.asarray(s.info["prior"].rotation), np.asarray(prior.rotation)[idx])
+    # The look-ahead prior in the observation is frames 1..k of the demo's prior.
+    k = env.config.lookahead_k
+    np.testing.assert_allclose(np.asarray(s.obs[:, 27:27 + 2 * k]).reshape(4, k, 2),
+                               np.asarray(prior.centroid)[idx, 1:k + 1] / env.config.image_size, atol=1e-6)
+    with pytest.raises(ValueError, match="frames"):
+        env.with_bank(PriorBank(init=bank.init, prior=jax.tree_util.tree_map(lambda x: x[:, :5], prior)))
+
+
+def test_brax_training_wrapper(env):
+    from brax.envs.wrappers import training
+
+    wrapped = training.wrap(env, episode_length=env.episode_length, action_repeat=1)
+    s = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(7), 2))
+    s = jax.jit(wrapped.step)(s, jnp.zeros((2, env.action_size)))
+    assert s.obs.shape == (2, env.observation_size)
+    assert np.all(np.isfinite(np.asarray(s.obs)))
+    assert np.all(np.asarray(s.info["steps"]) == 1)
