@@ -69,6 +69,8 @@ class TrainConfig:
     """Include the replay buffer in checkpoints, so `--resume` loses nothing (costs disk)."""
     stop_at_success: float = 0.0
     """Stop early once every seed's eval success reaches this (0: never, run to total_env_steps)."""
+    max_wall_s: float = 0.0
+    """Stop (evaluate, checkpoint) after the chunk that passes this wall-clock budget, compilation included (0: none)."""
     # Reward and env knobs (passed to `envs.make`); the first five are sweepable.
     lr: float = 1e-4
     """Adam learning rate (sweepable)."""
@@ -116,6 +118,7 @@ class TrainConfig:
             "tau": self.tau > 0,
             "lookahead_k": self.lookahead_k >= 1,
             "stop_at_success": 0.0 <= self.stop_at_success <= 1.0,
+            "max_wall_s": self.max_wall_s >= 0.0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:

@@ -99,7 +99,7 @@ class Program(NamedTuple):
 def program_key(cfg: TrainConfig) -> TrainConfig:
     """The part of a config that determines the compiled program (run bookkeeping fields cleared)."""
     return dataclasses.replace(cfg, run_dir="", resume=False, total_env_steps=1, stop_at_success=0.0, eval_every=1,
-                               checkpoint_every=1, checkpoint_replay=True)
+                               checkpoint_every=1, checkpoint_replay=True, max_wall_s=0.0)
 
 
 @functools.lru_cache(maxsize=4)
@@ -292,7 +292,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
             train_time += dt
         metrics["timing/chunk_s"] = np.full(n_members, dt)
         metrics["timing/env_steps_per_s"] = np.full(n_members, per_chunk * n_members / dt)
-        last = c == n_chunks - 1
+        out_of_time = cfg.max_wall_s > 0 and time.time() - t_start >= cfg.max_wall_s
+        last = c == n_chunks - 1 or out_of_time
         if (c + 1) % cfg.eval_every == 0 or last:
             te = time.time()
             eval_res = eval_now(runner, c)
@@ -313,6 +314,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
                 post["eval"] = "/".join(f"{s:.2f}" for s in np.asarray(eval_res["eval/success"]))
             bar.set_postfix(post)
             bar.update(per_chunk)
+        if out_of_time:
+            break
         if cfg.stop_at_success > 0 and eval_res and np.min(eval_res["eval/success"]) >= cfg.stop_at_success:
             save_checkpoint(run_dir, c + 1, runner, cfg.checkpoint_replay)
             break

@@ -203,3 +203,22 @@ def test_brax_training_wrapper(env):
     assert s.obs.shape == (2, env.observation_size)
     assert np.all(np.isfinite(np.asarray(s.obs)))
     assert np.all(np.asarray(s.info["steps"]) == 1)
+
+
+def test_trainer_reward_matches_env_reward(env, expert_run):
+    """The trainer recomputes eq. 5 from the env's signals (so C, α, β, τ can be swept); at the env's own
+    hyperparameters it must equal the env's reward, and flow_err2 must reproduce eq. 4's R_δ."""
+    from gfrl_jax.config import TrainConfig
+    from gfrl_jax.train import HParams, task_reward
+
+    state, _ = expert_run
+    c = env.config
+    hp = HParams.from_config(TrainConfig(), flow_scale=c.flow_scale, alpha=c.alpha, beta=c.beta, tau=c.tau)
+    np.testing.assert_allclose(np.asarray(task_reward(state.metrics, hp)), np.asarray(state.reward), atol=1e-6)
+    r_delta = 1.0 - np.clip(np.asarray(state.metrics["flow_err2"]) / c.flow_scale, 0.0, 1.0)
+    np.testing.assert_allclose(r_delta, np.asarray(state.metrics["reward/delta"]), atol=1e-6)
+    # a different C changes the flow term only where the subgoal holds without success
+    hp2 = hp.replace(flow_scale=jax.numpy.float32(c.flow_scale / 10))
+    m = np.asarray(state.metrics["subgoal"]) * (1 - np.asarray(state.metrics["success"]))
+    same = np.isclose(np.asarray(task_reward(state.metrics, hp2)), np.asarray(state.reward))
+    assert np.all(same[m == 0])

@@ -1,0 +1,77 @@
+"""Success rate of a task's scripted expert over many random resets (issue 2: >= 95 % of 1000 for PickNPlace).
+
+    python experiments/expert_success.py --task pick_place --episodes 1000 [--chunk 125]
+
+Rolls the expert out on device (jitted, vmapped over `--chunk` envs at a time, `lax.scan` over the horizon) and
+prints a Markdown row: task, device, episodes, success at the last step, success at any step, NaNs, seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import jax
+import numpy as np
+import tyro
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    task: str = "pick_place"
+    episodes: int = 1000
+    chunk: int = 125
+    """Envs per compiled rollout (the CPU prefers small chunks)."""
+    seed: int = 0
+    out: str = ""
+
+
+def main(a: Args) -> dict:
+    import envs
+
+    env = envs.make(a.task)
+    policy = envs.scripted_expert(env)
+
+    @jax.jit
+    def rollout(keys):
+        def one(key):
+            k0, k1 = jax.random.split(key)
+            state = env.reset(k0)
+
+            def body(carry, k):
+                state, any_s, nan = carry
+                state = env.step(state, policy(state, k))
+                return (state, jax.numpy.maximum(any_s, state.metrics["success"]),
+                        jax.numpy.maximum(nan, state.metrics["nan"])), None
+
+            (state, any_s, nan), _ = jax.lax.scan(body, (state, 0.0, 0.0), jax.random.split(k1, env.episode_length))
+            return state.metrics["success"], any_s, nan
+
+        return jax.vmap(one)(keys)
+
+    t0 = time.time()
+    final, anys, nans = [], [], []
+    n_chunks = -(-a.episodes // a.chunk)
+    for c in range(n_chunks):
+        keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(a.seed), c), a.chunk)
+        f, s, n = jax.device_get(rollout(keys))
+        final.append(f)
+        anys.append(s)
+        nans.append(n)
+    final = np.concatenate(final)[: a.episodes]
+    anys = np.concatenate(anys)[: a.episodes]
+    nans = np.concatenate(nans)[: a.episodes]
+    res = {"task": a.task, "device": jax.devices()[0].device_kind, "episodes": a.episodes,
+           "success_final": float(final.mean()), "success_any": float(anys.mean()), "nan_episodes": int(nans.sum()),
+           "seconds": round(time.time() - t0, 1), "date": time.strftime("%Y-%m-%d")}
+    print(f"| {res['task']} | {res['device']} | {res['episodes']} | {100 * res['success_final']:.1f} | "
+          f"{100 * res['success_any']:.1f} | {res['nan_episodes']} | {res['seconds']} |")
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(res, f, indent=2)
+    return res
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
