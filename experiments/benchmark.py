@@ -38,6 +38,8 @@ class Args:
     """Timed repetitions (after one compile call); the best is reported."""
     train_chunks: int = 3
     """Timed training chunks (after one compile chunk)."""
+    num_demos: int = 256
+    """Demos built for the training measurement if none exist yet (the prior only shapes rewards here)."""
     out: str = ""
     """Write the results as JSON here."""
 
@@ -138,7 +140,9 @@ def main(a: Args) -> dict:
     import envs
     from gfrl_jax.config import preset
 
-    cfg = dataclasses.replace(preset(a.preset), task=a.task, num_envs=a.num_envs, num_seeds=a.num_seeds,
+    base = preset(a.preset)
+    cfg = dataclasses.replace(base, task=a.task, num_envs=a.num_envs, num_seeds=a.num_seeds,
+                              demos=dataclasses.replace(base.demos, num_demos=a.num_demos),
                               replay_capacity=max(preset(a.preset).replay_capacity, a.num_envs * 200))
     env = envs.make(a.task, num_keypoints=cfg.num_keypoints, lookahead_k=cfg.lookahead_k)
     res = {"task": a.task, "device": jax.devices()[0].device_kind, "date": time.strftime("%Y-%m-%d"),

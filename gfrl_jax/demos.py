@@ -35,6 +35,7 @@ from gfrl_jax import keypoints as gkp
 
 FORMAT_VERSION = 1
 MOTION_THRESHOLD_PX = 50.0
+CPU_MAX_BATCH = 128
 
 
 def default_path(task: str, embodiment: str = "arm") -> str:
@@ -89,6 +90,10 @@ def build_demos(
     env = envs.make(task, **{**(env_overrides or {}), "num_keypoints": 128})
     policy = envs.scripted_expert(env)
     rollout = _rollout_fn(env, policy)
+    if jax.default_backend() == "cpu":
+        # XLA:CPU was seen to hang (idle, no progress) on one compiled rollout of 250+ arm envs; chunks of up to
+        # CPU_MAX_BATCH run fine, so the CPU builds in chunks of that size.
+        batch = min(batch, CPU_MAX_BATCH)
     batch = min(batch, num_demos)
     n_batches = -(-num_demos // batch)
     key = jax.random.PRNGKey(seed)
