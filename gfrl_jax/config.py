@@ -70,7 +70,7 @@ class TrainConfig:
     stop_at_success: float = 0.0
     """Stop early once every seed's eval success reaches this (0: never, run to total_env_steps)."""
     max_wall_s: float = 0.0
-    """Stop (evaluate, checkpoint) after the chunk that passes this wall-clock budget, compilation included (0: none)."""
+    """Stop (evaluate, checkpoint) after the chunk that passes this wall-clock budget, compile included (0: none)."""
     # Reward and env knobs (passed to `envs.make`); the first five are sweepable.
     lr: float = 1e-4
     """Adam learning rate (sweepable)."""
