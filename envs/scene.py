@@ -60,7 +60,7 @@ FINGER_OPEN = 0.06  # finger slide (m) when fully open; 0 = closed (pads touchin
 TCP_OFFSET = 0.12  # flange -> tcp along the tool axis (m)
 # The gripper pointing straight down, fingers closing along world y: columns = tool x, y, z axes.
 R_DOWN = np.diag(np.array([-1.0, 1.0, -1.0], np.float32))
-HOME_TCP = (0.45, 0.1, 0.3)
+HOME_TCP = (0.55, -0.02, 0.18)
 
 
 @dataclasses.dataclass(frozen=True)
