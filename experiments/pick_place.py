@@ -26,6 +26,8 @@ class Args:
     total_env_steps: int = 0
     """0: the preset's."""
     stop_at: float = 0.95
+    max_wall_s: float = 600.0
+    """Wall-clock budget per run, compilation included (the issue's 10 minutes); 0: none."""
     baselines: tuple[str, ...] = ("genflowrl", "psr")
     """Which runs: genflowrl (β = 0.75) and/or psr (β = 0)."""
     num_envs: int = 0
@@ -37,7 +39,7 @@ def main(a: Args) -> list[dict]:
     from gfrl_jax.run import train
 
     base = preset(a.preset)
-    over = {"num_seeds": a.num_seeds, "stop_at_success": a.stop_at}
+    over = {"num_seeds": a.num_seeds, "stop_at_success": a.stop_at, "max_wall_s": a.max_wall_s}
     if a.total_env_steps:
         over["total_env_steps"] = a.total_env_steps
     if a.num_envs:
