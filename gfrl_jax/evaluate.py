@@ -43,7 +43,7 @@ def restore_run(run_dir: str, eval_episodes: int | None = None):
     desc, hps, keys = grun.members(cfg)
     template = prog.init(keys, hps)
     _, runner = grun.restore_checkpoint(run_dir, template, cfg.checkpoint_replay)
-    return cfg, prog, runner, hps, desc, demo_path
+    return cfg, prog, grun.commit_to_device(runner), hps, desc, demo_path
 
 
 def evaluate_run(run_dir: str, episodes: int | None = None, seed: int = 123) -> dict[str, Any]:

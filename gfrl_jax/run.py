@@ -208,6 +208,12 @@ def _ckpt_manager(run_dir: str):
     )
 
 
+def commit_to_device(tree: Any) -> Any:
+    """Place a pytree on the default device explicitly. Freshly initialised and restored states then carry the
+    same (committed) sharding, so a resumed run reuses the compiled chunk instead of compiling it again."""
+    return jax.device_put(tree, jax.sharding.SingleDeviceSharding(jax.devices()[0]))
+
+
 def save_checkpoint(run_dir: str, step: int, runner: Any, keep_replay: bool) -> None:
     import orbax.checkpoint as ocp
 
@@ -267,6 +273,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         print(f"[gfrl] resumed {run_dir} after chunk {start_chunk}")
         if not cfg.checkpoint_replay:  # the replay was not checkpointed: the next episode refills it at random
             runner = runner.replace(learn_from=runner.env_steps + cfg.num_envs * env.episode_length)
+    runner = commit_to_device(runner)
     jax.block_until_ready(runner)
     compile_s = {"init": time.time() - t0}
 
