@@ -10,8 +10,8 @@ tasks; ``envs.ALL_TASKS`` the ten task names of the project (registered or not y
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable  # noqa: E402
-from typing import Any  # noqa: E402
+import importlib
+from typing import Any
 
 import gfrl_jax._xla  # noqa: E402,F401  (sets the CPU XLA flags before JAX starts; see its docstring)
 from envs.arm_env import ArmEnv, ArmTaskConfig  # noqa: E402
@@ -22,17 +22,27 @@ from envs.prior import PriorBank  # noqa: E402
 ALL_TASKS = ("pick_place", "pouring", "opening", "folding", "pivoting", "assembly", "door_close",
              "coffee_push", "lever_pull", "stick_pull")
 
-# name -> (env class, default-config factory)
-_REGISTRY: dict[str, tuple[type[ArmEnv], Callable[[], ArmTaskConfig]]] = {
-    "pick_place": (PickPlace, PickPlaceConfig),
+# name -> (module, env class, config class); a task module is imported on first use.
+_REGISTRY: dict[str, tuple[str, str, str]] = {
+    "pick_place": ("envs.pick_place", "PickPlace", "PickPlaceConfig"),
+    "pouring": ("envs.pouring", "Pouring", "PouringConfig"),
+    "opening": ("envs.opening", "Opening", "OpeningConfig"),
+    "folding": ("envs.folding", "Folding", "FoldingConfig"),
+    "pivoting": ("envs.pivoting", "Pivoting", "PivotingConfig"),
 }
 TASKS: tuple[str, ...] = tuple(t for t in ALL_TASKS if t in _REGISTRY)
 
 
+def _entry(name: str) -> tuple[type[ArmEnv], type[ArmTaskConfig]]:
+    _check_name(name)
+    module, env_cls, cfg_cls = _REGISTRY[name]
+    mod = importlib.import_module(module)
+    return getattr(mod, env_cls), getattr(mod, cfg_cls)
+
+
 def default_config(name: str) -> ArmTaskConfig:
     """The frozen default config of task ``name``."""
-    _check_name(name)
-    return _REGISTRY[name][1]()
+    return _entry(name)[1]()
 
 
 def _check_name(name: str) -> None:
@@ -43,8 +53,7 @@ def _check_name(name: str) -> None:
 
 def make(name: str, bank: PriorBank | None = None, **overrides: Any) -> ArmEnv:
     """Builds task ``name`` with config ``overrides``; raises ValueError for unknown names / fields / values."""
-    _check_name(name)
-    cls, factory = _REGISTRY[name]
+    cls, factory = _entry(name)
     cfg = factory()
     fields = sorted(f.name for f in dataclasses.fields(cfg))
     unknown = sorted(set(overrides) - set(fields))

@@ -2,12 +2,18 @@
 
 One agent step (paper Sec. 3.3; 0.1 s of simulated time as in the original suite):
 
+Embodiments (``config.embodiment``): ``"arm"``, the UR5e-like arm that RL trains; ``"floating"``, the
+same gripper on six joints with no arm (3 slides, 3 hinges; the second demonstrator, Im2Flow2Act's
+"sphere agent" in spirit): the target tcp pose of step 1 below becomes its joint targets directly,
+so the scripted experts, which command only that target pose, drive both bodies. In the floating
+embodiment the arm-joint slots of the observation hold the six hand joints.
+
 1. ``action [7] ∈ [−1, 1]``: ``a[0:3] · pos_scale`` moves the target tcp position (world frame,
    clipped to the workspace box), ``a[3:6] · rot_scale`` is an axis-angle (world frame) applied to
    the target tcp rotation, ``a[6]`` is the gripper (−1 open … +1 closed).
-2. On-device DLS IK (:func:`envs.ik.dls_ik`, warm-started from the previous joint targets) turns
-   the target pose into the six arm position targets; the two finger targets both come from
-   ``a[6]``.
+2. Arm: on-device DLS IK (:func:`envs.ik.dls_ik`, warm-started from the previous joint targets)
+   turns the target pose into the six arm position targets; the two finger targets both come
+   from ``a[6]``. Floating: the six hand joints' targets put the tcp at the target pose directly.
 3. ``n_substeps`` MJX physics steps.
 4. The object keypoints chosen at reset are tracked (projection + occlusion rays,
    :func:`gfrl_jax.keypoints.track`), tracking noise is added if configured, the observed δ-flow
@@ -85,6 +91,7 @@ class ArmTaskConfig:
       rot_obs_scale: δ-flow rotation divisor in the observation (px²).
       workspace_low, workspace_high: box the target tcp position is clipped to (m).
       scene: physics settings of the MJCF scene.
+      embodiment: the body in the scene, ``"arm"`` or ``"floating"`` (module docstring).
     """
 
     episode_length: int = 100
@@ -107,6 +114,7 @@ class ArmTaskConfig:
     workspace_low: tuple[float, float, float] = (0.25, -0.35, 0.03)
     workspace_high: tuple[float, float, float] = (0.85, 0.45, 0.45)
     scene: scene.SceneConfig = scene.SceneConfig()
+    embodiment: str = "arm"
 
     def __post_init__(self) -> None:
         def positive_int(name: str) -> None:
@@ -129,6 +137,8 @@ class ArmTaskConfig:
             raise ValueError(f"noise must be a gfrl_jax.noise.TrackingNoise, got {type(self.noise).__name__}")
         if any(lo >= hi for lo, hi in zip(self.workspace_low, self.workspace_high, strict=True)):
             raise ValueError("workspace_low must be < workspace_high in every axis")
+        if self.embodiment not in scene.EMBODIMENTS:
+            raise ValueError(f"embodiment must be one of {scene.EMBODIMENTS}, got {self.embodiment!r}")
 
 
 def axis_angle_to_matrix(v: jax.Array) -> jax.Array:
@@ -201,20 +211,25 @@ class ArmEnv(Env):
     # ---- construction -----------------------------------------------------------------------------
     def __init__(self, config: ArmTaskConfig, bank: PriorBank | None = None):
         self._config = config
-        model = scene.build_model(self.objects_xml(), self.contact_pairs(), config.scene)
+        model = scene.build_model(self.objects_xml(), self.contact_pairs(), config.scene, config.embodiment)
         self._mj_model = model
         self._mjx_model = mjx.put_model(model)
         self._camera_id = int(model.camera("task").id)
-        self._arm = ik.ArmKinematics.from_model(model, "tcp", scene.ARM_JOINTS, scene.ARM_RANGE)
+        self._floating = config.embodiment == "floating"
         aq, ad, fq, fd = scene.arm_indices(model)
         self._arm_qadr, self._arm_dadr, self._finger_qadr = aq, ad, fq
-        self._tcp_id = self._arm.site_id
+        self._tcp_id = int(model.site("tcp").id)
         self._body_id = int(model.body(self.object_body).id)
         self._geom_ids = tuple(int(model.geom(g).id) for g in self.object_geoms)
-        self._home = scene.home_qpos(model)
         data = mujoco.MjData(model)
-        data.qpos[aq] = self._home
         data.qpos[fq] = scene.FINGER_OPEN
+        if self._floating:
+            self._arm = None
+            self._home = np.zeros((6,), np.float32)  # hand joints at the home pose
+        else:
+            self._arm = ik.ArmKinematics.from_model(model, "tcp", scene.ARM_JOINTS, scene.ARM_RANGE)
+            self._home = scene.home_qpos(model)
+        data.qpos[aq] = self._home
         data.ctrl[:6] = self._home
         data.ctrl[6:8] = scene.FINGER_OPEN
         mujoco.mj_forward(model, data)
@@ -287,13 +302,18 @@ class ArmEnv(Env):
 
     @property
     def home_qpos(self) -> np.ndarray:
-        """``[6]`` arm angles of the reset pose (tcp at ``scene.HOME_TCP``, pointing down)."""
+        """``[6]`` arm angles (floating: hand joints, zeros) of the reset pose (tcp at ``scene.HOME_TCP``, pointing
+        down)."""
         return self._home
+
+    @property
+    def embodiment(self) -> str:
+        return self._config.embodiment
 
     # ---- keypoints and flow -----------------------------------------------------------------------
     def _track(self, d: mjx.Data, kp: gkp.Keypoints) -> jax.Array:
         s = self._config.image_size
-        return gkp.track(self._mjx_model, d, self._camera_id, self._body_id, self._geom_ids, kp, s, s,
+        return gkp.track(self._mjx_model, d, self._camera_id, self._geom_ids, kp, s, s,
                          self._config.check_visibility)
 
     def keypoints(self, state: State) -> jax.Array:
@@ -327,9 +347,10 @@ class ArmEnv(Env):
         ahead_c = prior.centroid[idx] / s  # [k, 2]
         ahead_f = jnp.concatenate([prior.translation[idx] / s, prior.rotation[idx, None] / cfg.rot_obs_scale],
                                   axis=-1)  # [k, 3]
+        arm_q, arm_v = d.qpos[self._arm_qadr], 0.1 * d.qvel[self._arm_dadr]
         parts = [
-            d.qpos[self._arm_qadr],
-            0.1 * d.qvel[self._arm_dadr],
+            arm_q,
+            arm_v,
             d.site_xpos[self._tcp_id],
             rot[:, 0],
             rot[:, 1],
@@ -366,6 +387,26 @@ class ArmEnv(Env):
         }
         return metrics["reward/total"], metrics
 
+    def _hand_targets(self, d: mjx.Data, target_pos: jax.Array, target_rot: jax.Array) -> jax.Array:
+        """Floating embodiment: ``[6]`` hand joint targets putting the tcp at ``target_pos`` / ``target_rot``.
+
+        Slides: the flange point (TCP_OFFSET above the tcp along the tool axis) minus its home position.
+        Hinges: ZYX Euler angles of ``target_rot @ R_DOWNᵀ = Rz(yaw) Ry(pitch) Rx(roll)``, yaw and roll unwrapped
+        to the nearest turn of the current joint angle (no 2π spins); pitch is kept within (−π/2, π/2).
+        """
+        flange = target_pos - target_rot[:, 2] * scene.TCP_OFFSET
+        home = jnp.asarray(scene.HOME_TCP, jnp.float32) - jnp.asarray(scene.R_DOWN[:, 2]) * scene.TCP_OFFSET
+        m = target_rot @ jnp.asarray(scene.R_DOWN).T
+        yaw = jnp.arctan2(m[1, 0], m[0, 0])
+        pitch = jnp.arcsin(jnp.clip(-m[2, 0], -1.0, 1.0))
+        roll = jnp.arctan2(m[2, 1], m[2, 2])
+        cur = d.qpos[self._arm_qadr]
+
+        def unwrap(angle, now):
+            return now + jnp.mod(angle - now + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+
+        return jnp.concatenate([flange - home, jnp.stack([unwrap(yaw, cur[3]), pitch, unwrap(roll, cur[5])])])
+
     # ---- brax Env -----------------------------------------------------------------------------------
     def reset(self, rng: jax.Array) -> State:
         """A new episode: with a bank a uniformly drawn demo (its init and prior), else a random init."""
@@ -395,9 +436,9 @@ class ArmEnv(Env):
         init = jnp.asarray(init, jnp.float32)
         d = self.place(self._data0, init)
         d = mjx.forward(self._mjx_model, d)
-        kp = gkp.select_keypoints(self._mjx_model, d, self._camera_id, self._body_id, self._geom_ids, k_kp,
+        kp = gkp.select_keypoints(self._mjx_model, d, self._camera_id, self._geom_ids, k_kp,
                                   cfg.num_keypoints, cfg.keypoint_grid, cfg.image_size, cfg.image_size)
-        world = gkp.keypoints_world(d, self._body_id, kp)
+        world = gkp.keypoints_world(d, kp)
         w = kp.valid.astype(jnp.float32)
         centroid3d0 = jnp.sum(world * w[:, None], axis=0) / jnp.maximum(jnp.sum(w), 1.0)
         info: dict[str, Any] = {
@@ -431,15 +472,18 @@ class ArmEnv(Env):
         target_pos = jnp.clip(info["target_pos"] + cfg.pos_scale * a[:3],
                               jnp.asarray(cfg.workspace_low), jnp.asarray(cfg.workspace_high))
         target_rot = orthonormalize(axis_angle_to_matrix(cfg.rot_scale * a[3:6]) @ info["target_rot"])
-        q_arm = ik.dls_ik(self._mjx_model, d0, d0.ctrl[:6], target_pos, target_rot, self._arm,
-                          cfg.ik_iterations, cfg.ik_damping)
         finger = scene.FINGER_OPEN * 0.5 * (1.0 - a[6])
-        ctrl = jnp.concatenate([q_arm, jnp.stack([finger, finger])])
+        fingers = jnp.stack([finger, finger])
+        if self._floating:
+            q_arm = self._hand_targets(d0, target_pos, target_rot)
+        else:
+            q_arm = ik.dls_ik(self._mjx_model, d0, d0.ctrl[:6], target_pos, target_rot, self._arm,
+                              cfg.ik_iterations, cfg.ik_damping)
 
         def physics(_, d):
             return mjx.step(self._mjx_model, d)
 
-        d = jax.lax.fori_loop(0, cfg.n_substeps, physics, d0.replace(ctrl=ctrl))
+        d = jax.lax.fori_loop(0, cfg.n_substeps, physics, d0.replace(ctrl=jnp.concatenate([q_arm, fingers])))
         bad = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
         d = _sanitize(jax.tree_util.tree_map(lambda new, old: jnp.where(bad, old, new), d, d0))
 

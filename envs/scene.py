@@ -61,6 +61,11 @@ TCP_OFFSET = 0.12  # flange -> tcp along the tool axis (m)
 # The gripper pointing straight down, fingers closing along world y: columns = tool x, y, z axes.
 R_DOWN = np.diag(np.array([-1.0, 1.0, -1.0], np.float32))
 HOME_TCP = (0.55, -0.02, 0.18)
+EMBODIMENTS = ("arm", "floating")
+# The floating demonstrator's joints (slides about the home flange point, then yaw / pitch / roll) and gains.
+HAND_JOINTS = ("hand_x", "hand_y", "hand_z", "hand_yaw", "hand_pitch", "hand_roll")
+HAND_KP = (3000.0, 3000.0, 3000.0, 100.0, 100.0, 100.0)
+HAND_KV = (150.0, 150.0, 150.0, 4.0, 4.0, 4.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,6 +101,30 @@ def _look_at_xyaxes(pos: tuple[float, ...], target: tuple[float, ...]) -> str:
     return " ".join(f"{v:.6f}" for v in (*right, *up))
 
 
+def _gripper_inner_xml() -> str:
+    """Contents of the ``gripper`` body (shared by both embodiments): palm, ``tcp`` site, two slide fingers."""
+    return f"""      <inertial pos="0 0 0.05" mass="0.5" diaginertia="0.001 0.001 0.001"/>
+      <geom class="visual" type="box" size="0.03 0.08 0.015" pos="0 0 0.035"
+            rgba="0.2 0.2 0.2 1"/>
+      <site name="tcp" pos="0 0 {TCP_OFFSET}" size="0.005" rgba="1 0 0 1"/>
+      <body name="finger_left" pos="0 0.01 0.07" gravcomp="1">
+        <inertial pos="0 0 0.03" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
+        <joint name="finger_left" type="slide" axis="0 1 0" armature="0.05"
+               damping="5" limited="false"/>
+        <geom class="visual" type="box" size="0.012 0.004 0.025" pos="0 0.012 0.005"/>
+        <geom name="pad_left" class="pad" type="capsule" size="0.01"
+              fromto="0 0 0.03 0 0 0.07"/>
+      </body>
+      <body name="finger_right" pos="0 -0.01 0.07" gravcomp="1">
+        <inertial pos="0 0 0.03" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
+        <joint name="finger_right" type="slide" axis="0 -1 0" armature="0.05"
+               damping="5" limited="false"/>
+        <geom class="visual" type="box" size="0.012 0.004 0.025" pos="0 -0.012 0.005"/>
+        <geom name="pad_right" class="pad" type="capsule" size="0.01"
+              fromto="0 0 0.03 0 0 0.07"/>
+      </body>"""
+
+
 def _arm_xml() -> str:
     """The UR5e-like arm and gripper as nested bodies (positions from the DH parameters)."""
     return f"""
@@ -128,26 +157,7 @@ def _arm_xml() -> str:
                   <joint name="wrist_3" axis="0 1 0" armature="0.05" damping="2" limited="false"/>
                   <geom class="visual" type="capsule" size="0.032" fromto="0 0 0 0 0.0996 0"/>
                   <body name="gripper" pos="0 0.0996 0" quat="0.70710678 -0.70710678 0 0" gravcomp="1">
-                    <inertial pos="0 0 0.05" mass="0.5" diaginertia="0.001 0.001 0.001"/>
-                    <geom class="visual" type="box" size="0.03 0.08 0.015" pos="0 0 0.035"
-                          rgba="0.2 0.2 0.2 1"/>
-                    <site name="tcp" pos="0 0 {TCP_OFFSET}" size="0.005" rgba="1 0 0 1"/>
-                    <body name="finger_left" pos="0 0.01 0.07" gravcomp="1">
-                      <inertial pos="0 0 0.03" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
-                      <joint name="finger_left" type="slide" axis="0 1 0" armature="0.05"
-                             damping="5" limited="false"/>
-                      <geom class="visual" type="box" size="0.012 0.004 0.025" pos="0 0.012 0.005"/>
-                      <geom name="pad_left" class="pad" type="capsule" size="0.01"
-                            fromto="0 0 0.03 0 0 0.07"/>
-                    </body>
-                    <body name="finger_right" pos="0 -0.01 0.07" gravcomp="1">
-                      <inertial pos="0 0 0.03" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
-                      <joint name="finger_right" type="slide" axis="0 -1 0" armature="0.05"
-                             damping="5" limited="false"/>
-                      <geom class="visual" type="box" size="0.012 0.004 0.025" pos="0 -0.012 0.005"/>
-                      <geom name="pad_right" class="pad" type="capsule" size="0.01"
-                            fromto="0 0 0.03 0 0 0.07"/>
-                    </body>
+{_gripper_inner_xml()}
                   </body>
                 </body>
               </body>
@@ -158,19 +168,66 @@ def _arm_xml() -> str:
     </body>"""
 
 
-def build_xml(objects_xml: str, contact_pairs: tuple[tuple[str, str], ...], cfg: SceneConfig) -> str:
-    """The full MJCF text: arm + gripper + table + camera 0 + the task's objects.
+def _floating_xml() -> str:
+    """The floating demonstrator: the same gripper on six joints (slides x, y, z about the home flange point, then
+    hinges yaw z, pitch y, roll x), no arm. At q = 0 the tcp is at ``HOME_TCP`` pointing down."""
+    flange = np.asarray(HOME_TCP) - R_DOWN[:, 2] * TCP_OFFSET
+    inertial = '<inertial pos="0 0 0" mass="0.2" diaginertia="0.001 0.001 0.001"/>'
+    return f"""
+    <body name="hand_x" pos="{' '.join(f'{v:.6f}' for v in flange)}" gravcomp="1">
+      {inertial}
+      <joint name="hand_x" type="slide" axis="1 0 0" armature="0.05" limited="false"/>
+      <body name="hand_y" gravcomp="1">
+        {inertial}
+        <joint name="hand_y" type="slide" axis="0 1 0" armature="0.05" limited="false"/>
+        <body name="hand_z" gravcomp="1">
+          {inertial}
+          <joint name="hand_z" type="slide" axis="0 0 1" armature="0.05" limited="false"/>
+          <body name="hand_yaw" gravcomp="1">
+            {inertial}
+            <joint name="hand_yaw" axis="0 0 1" armature="0.01" limited="false"/>
+            <body name="hand_pitch" gravcomp="1">
+              {inertial}
+              <joint name="hand_pitch" axis="0 1 0" armature="0.01" limited="false"/>
+              <body name="hand_roll" gravcomp="1">
+                {inertial}
+                <joint name="hand_roll" axis="1 0 0" armature="0.01" limited="false"/>
+                <body name="gripper" quat="0 0 1 0" gravcomp="1">
+{_gripper_inner_xml()}
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>"""
+
+
+def build_xml(objects_xml: str, contact_pairs: tuple[tuple[str, str], ...], cfg: SceneConfig,
+              embodiment: str = "arm") -> str:
+    """The full MJCF text: robot + table + camera 0 + the task's objects.
 
     Args:
       objects_xml: ``<body>`` elements of the task objects (worldbody children).
       contact_pairs: ``(geom1, geom2)`` names that may collide (the only collisions of the scene).
       cfg: physics settings.
+      embodiment: ``"arm"`` (the UR5e-like arm with the gripper on its flange) or ``"floating"`` (the same
+        gripper on six hand joints, :func:`_floating_xml`); both have 6 + 2 position actuators.
     """
-    arm = _arm_xml()
-    acts = "\n".join(
-        f'    <position name="{j}" joint="{j}" kp="{kp}" kv="{kv}" ctrlrange="-6.3 6.3"/>'
-        for j, kp, kv in zip(ARM_JOINTS, cfg.arm_kp, cfg.arm_kv, strict=True)
-    )
+    if embodiment not in EMBODIMENTS:
+        raise ValueError(f"unknown embodiment {embodiment!r}; valid: {', '.join(EMBODIMENTS)}")
+    if embodiment == "arm":
+        arm = _arm_xml()
+        acts = "\n".join(
+            f'    <position name="{j}" joint="{j}" kp="{kp}" kv="{kv}" ctrlrange="-6.3 6.3"/>'
+            for j, kp, kv in zip(ARM_JOINTS, cfg.arm_kp, cfg.arm_kv, strict=True)
+        )
+    else:
+        arm = _floating_xml()
+        acts = "\n".join(
+            f'    <position name="{j}" joint="{j}" kp="{kp}" kv="{kv}" ctrlrange="-20 20"/>'
+            for j, kp, kv in zip(HAND_JOINTS, HAND_KP, HAND_KV, strict=True)
+        )
     fingers = "\n".join(
         f'    <position name="{j}" joint="{j}" kp="{cfg.finger_kp}" kv="10" ctrlrange="0 {FINGER_OPEN}"'
         f' forcerange="-{cfg.finger_force} {cfg.finger_force}"/>'
@@ -211,18 +268,21 @@ def build_xml(objects_xml: str, contact_pairs: tuple[tuple[str, str], ...], cfg:
 
 
 def build_model(objects_xml: str, contact_pairs: tuple[tuple[str, str], ...],
-                cfg: SceneConfig = SceneConfig()) -> mujoco.MjModel:
+                cfg: SceneConfig = SceneConfig(), embodiment: str = "arm") -> mujoco.MjModel:
     """Compiles :func:`build_xml` into a ``mujoco.MjModel``."""
-    return mujoco.MjModel.from_xml_string(build_xml(objects_xml, contact_pairs, cfg))
+    return mujoco.MjModel.from_xml_string(build_xml(objects_xml, contact_pairs, cfg, embodiment))
 
 
 def arm_indices(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(arm_qpos [6], arm_dofs [6], finger_qpos [2], finger_dofs [2])`` address arrays (int32)."""
+    """``(arm_qpos [6], arm_dofs [6], finger_qpos [2], finger_dofs [2])`` address arrays (int32); in the
+    floating embodiment's model the "arm" joints are the six hand joints."""
     def addr(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-        ids = [model.joint(n).id for n in names]
+        ids = [model.joint(n).id for n in names if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) >= 0]
         return (np.array([model.jnt_qposadr[i] for i in ids], np.int32),
                 np.array([model.jnt_dofadr[i] for i in ids], np.int32))
     aq, ad = addr(ARM_JOINTS)
+    if len(aq) == 0:
+        aq, ad = addr(HAND_JOINTS)
     fq, fd = addr(FINGER_JOINTS)
     return aq, ad, fq, fd
 

@@ -9,6 +9,8 @@ Measures, for the same env and the same number of envs:
 
     python experiments/benchmark.py --num-envs 2048 --out bench.json
     python experiments/benchmark.py --preset quick --num-envs 16      # CPU smoke run
+    python experiments/benchmark.py --tasks pick_place pouring opening folding pivoting --num-envs 4096 --env-only
+                                                                      # issue 3: physics / env.step per task
 
 Time-to-success is measured by `experiments/pick_place.py` (a full training run), not here.
 """
@@ -26,7 +28,10 @@ import tyro
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-    task: str = "pick_place"
+    tasks: tuple[str, ...] = ("pick_place",)
+    """Tasks to measure, one after another (envs.TASKS)."""
+    env_only: bool = False
+    """Measure physics and env.step only (no training chunk)."""
     preset: str = "h100"
     """Training preset whose agent / batch settings the `train` figure uses."""
     num_envs: int = 2048
@@ -136,31 +141,49 @@ def bench_train(cfg, train_chunks: int) -> dict:
     }
 
 
-def main(a: Args) -> dict:
+def bench_task(a: Args, task: str) -> dict:
     import envs
     from gfrl_jax.config import preset
 
     base = preset(a.preset)
-    cfg = dataclasses.replace(base, task=a.task, num_envs=a.num_envs, num_seeds=a.num_seeds,
+    cfg = dataclasses.replace(base, task=task, num_envs=a.num_envs, num_seeds=a.num_seeds,
                               demos=dataclasses.replace(base.demos, num_demos=a.num_demos),
                               replay_capacity=max(preset(a.preset).replay_capacity, a.num_envs * 200))
-    env = envs.make(a.task, num_keypoints=cfg.num_keypoints, lookahead_k=cfg.lookahead_k)
-    res = {"task": a.task, "device": jax.devices()[0].device_kind, "date": time.strftime("%Y-%m-%d"),
-           "jax": jax.__version__}
+    env = envs.make(task, num_keypoints=cfg.num_keypoints, lookahead_k=cfg.lookahead_k)
+    res = {"task": task, "device": jax.devices()[0].device_kind, "date": time.strftime("%Y-%m-%d"),
+           "jax": jax.__version__, "nv": int(env.mj_model.nv), "ngeom": int(env.mj_model.ngeom),
+           "npair": int(env.mj_model.npair)}
     res["env"] = bench_env(env, a.num_envs, a.steps, a.repeats)
+    e = res["env"]
+    if a.env_only:
+        print(f"| {res['device']} | {task} | {a.num_envs} | nv {res['nv']}, {res['npair']} pairs | "
+              f"{e['physics_steps_per_s']:.3g} | {e['physics_env_steps_per_s']:.3g} | {e['env_steps_per_s']:.3g} | "
+              f"{e['compile_physics_s']:.1f} | {e['compile_env_s']:.1f} |", flush=True)
+        return res
     res["train"] = bench_train(cfg, a.train_chunks)
-    res["train_over_env"] = res["train"]["train_env_steps_per_s"] / (a.num_seeds * res["env"]["env_steps_per_s"])
-    res["train_over_physics"] = res["train"]["train_env_steps_per_s"] / (
-        a.num_seeds * res["env"]["physics_env_steps_per_s"])
-    if a.out:
-        with open(a.out, "w") as f:
-            json.dump(res, f, indent=2)
-    e, t = res["env"], res["train"]
-    print(f"| {res['device']} | {a.task} | {a.num_envs} | {e['physics_steps_per_s']:.3g} | "
+    res["train_over_env"] = res["train"]["train_env_steps_per_s"] / (a.num_seeds * e["env_steps_per_s"])
+    res["train_over_physics"] = res["train"]["train_env_steps_per_s"] / (a.num_seeds * e["physics_env_steps_per_s"])
+    t = res["train"]
+    print(f"| {res['device']} | {task} | {a.num_envs} | {e['physics_steps_per_s']:.3g} | "
           f"{e['physics_env_steps_per_s']:.3g} | {e['env_steps_per_s']:.3g} | {t['train_env_steps_per_s']:.3g} "
           f"| {res['train_over_physics']:.2f} | {res['train_over_env']:.2f} | {e['compile_env_s']:.1f} | "
-          f"{t['compile_chunk_s']:.1f} |")
+          f"{t['compile_chunk_s']:.1f} |", flush=True)
     return res
+
+
+def main(a: Args) -> list[dict]:
+    import envs
+
+    for t in a.tasks:
+        if t not in envs.TASKS:
+            raise ValueError(f"unknown task {t!r}; valid tasks: {', '.join(envs.TASKS)}")
+    out = []
+    for t in a.tasks:
+        out.append(bench_task(a, t))
+        if a.out:  # written after every task, so a cut-off run keeps what it measured
+            with open(a.out, "w") as f:
+                json.dump(out, f, indent=2)
+    return out
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ class BuildDemosArgs:
     heldout_fraction: float = 0.25
     """Fraction of demos held out for evaluation."""
     embodiment: str = "arm"
-    """Demonstrating body: arm."""
+    """Demonstrating body: arm, or floating (the gripper with no arm; its flows condition the arm's RL)."""
     batch: int = 256
     """Demos rolled out per compiled batch."""
 

@@ -31,8 +31,8 @@ class DemoConfig:
     """Expert rollouts to attempt when the dataset is built on first use (only successful ones are kept)."""
     heldout_fraction: float = 0.25
     """Fraction of demos (by initial state) kept out of training and used for evaluation."""
-    embodiment: Literal["arm"] = "arm"
-    """Body that performed the demonstrations."""
+    embodiment: Literal["arm", "floating"] = "arm"
+    """Body that performed the demonstrations: the arm's own expert, or the floating gripper (cross-embodiment)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,6 +187,7 @@ def preset(name: str) -> TrainConfig:
         "h100": TrainConfig(
             num_envs=2048,
             num_seeds=3,
+            lr=3e-4,  # swept on the H100 (RESULTS.md): 1e-4 0.56, 3e-4 0.93, 1e-3 0.88 held-out success at 344 s
             total_env_steps=30_000_000,
             episodes_per_chunk=4,
             updates_per_step=2,

@@ -75,19 +75,25 @@ def build_demos(
 ) -> str:
     """Roll the scripted expert out from `num_demos` random resets and write the successful flows to `out_path`.
 
+    `embodiment` is the demonstrating body (`envs.scene.EMBODIMENTS`: "arm", or "floating", the gripper with no
+    arm); the RL env that later draws these flows is always the arm.
+
     `env_overrides` go to `envs.make` (e.g. a shorter `episode_length`; N is always 128); `keep_failures` keeps
     unsuccessful rollouts too (for smoke tests with horizons too short to succeed).
     """
     import envs  # the env registry lives beside this package
+    from envs.scene import EMBODIMENTS
 
-    if embodiment != "arm":
-        raise ValueError(f"unknown embodiment {embodiment!r}; valid: arm")
+    if embodiment not in EMBODIMENTS:
+        raise ValueError(f"unknown embodiment {embodiment!r}; valid: {', '.join(EMBODIMENTS)}")
     if num_demos < 2:
         raise ValueError(f"num_demos must be >= 2, got {num_demos}")
     if not 0.0 < heldout_fraction < 1.0:
         raise ValueError(f"heldout_fraction must be in (0, 1), got {heldout_fraction}")
     out_path = out_path or default_path(task, embodiment)
-    env = envs.make(task, **{**(env_overrides or {}), "num_keypoints": 128})
+    # The demonstrating body: the flow is about the object, so a dataset built with the floating gripper
+    # conditions the arm's RL exactly as one built with the arm does (cross-embodiment, issue 3).
+    env = envs.make(task, **{**(env_overrides or {}), "num_keypoints": 128, "embodiment": embodiment})
     policy = envs.scripted_expert(env)
     rollout = _rollout_fn(env, policy)
     if jax.default_backend() == "cpu":

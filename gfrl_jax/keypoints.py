@@ -9,8 +9,10 @@ In simulation we know the scene, so the detector, SAM and the tracker become geo
 * the "detector box" is the image box of the object's geoms (:func:`object_bbox_uv`);
 * the on-object filter casts a camera ray through each grid pixel (``mujoco.mjx.ray``) and keeps
   rays whose first hit is one of the object's geoms (:func:`select_keypoints`);
-* the hit points are stored in the object's body frame, so the object's pose carries them
-  (:func:`keypoints_world`); tracking is projection plus an occlusion test (:func:`track`);
+* each hit point is stored in the frame of the body its geom belongs to, so the pose of that
+  body carries it (:func:`keypoints_world`): one body for a rigid object, one per particle for
+  the particle cloth, the moving part for an articulated object; tracking is projection plus an
+  occlusion test (:func:`track`);
 * :func:`motion_filter` is the paper's moving filter on a 2-D trajectory.
 """
 
@@ -30,16 +32,19 @@ _CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in 
 
 @flax.struct.dataclass
 class Keypoints:
-    """Keypoints fixed on an object.
+    """Keypoints fixed on an object's bodies.
 
     Attributes:
-      local: ``[N, 3]`` positions in the object's BODY frame (m).
+      local: ``[N, 3]`` positions in the frame of body ``body[i]`` (m).
       valid: ``[N]`` bool; all False when the ray casting found no surface point of the object
         (then ``local`` is zeros).
+      body: ``[N]`` int32 body id carrying each point (the body of the geom its ray hit; the
+        first object geom's body when nothing was hit).
     """
 
     local: jax.Array
     valid: jax.Array
+    body: jax.Array
 
 
 def _is_object_geom(geom_id: jax.Array, geom_ids: tuple[int, ...]) -> jax.Array:
@@ -103,7 +108,6 @@ def select_keypoints(
     mx: mjx.Model,
     dx: mjx.Data,
     camera: int,
-    body_id: int,
     geom_ids: tuple[int, ...],
     key: jax.Array,
     num_points: int = 128,
@@ -116,8 +120,8 @@ def select_keypoints(
     The paper's grid-in-box sampling and SAM filter (appendix "Flow Post Processing"):
     a uniform ``grid x grid`` lattice of pixel centres inside :func:`object_bbox_uv`
     (``u_j = u_min + (j + 0.5) (u_max − u_min) / grid``, likewise v); a camera ray through each;
-    the rays whose first hit is one of ``geom_ids`` are kept (on-object filter) and their hit
-    points are lifted into body ``body_id``'s frame.
+    the rays whose first hit is one of ``geom_ids`` are kept (on-object filter) and each hit
+    point is lifted into the frame of the body owning the geom it hit (``mx.geom_bodyid``).
 
     Sampling (fixed output shape): with ``K`` hits, if ``K ≥ num_points`` the points are drawn
     without replacement; otherwise every hit is used once (in random order) and the remaining
@@ -127,15 +131,14 @@ def select_keypoints(
     Args:
       mx, dx: MJX model and data (after forward kinematics).
       camera: camera id (static int).
-      body_id: the object's body id (static int), the frame the points are stored in.
-      geom_ids: the object's geom ids (static tuple).
+      geom_ids: the object's geom ids (static tuple; they may belong to several bodies).
       key: PRNG key for the sampling.
       num_points: N, the number of keypoints (static; the paper samples 128).
       grid: lattice size per axis (static; the paper uses 32).
       width, height: image size (static).
 
     Returns:
-      :class:`Keypoints` with ``local [N, 3]`` and ``valid [N]``.
+      :class:`Keypoints` with ``local [N, 3]``, ``valid [N]`` and ``body [N]``.
     """
     box = object_bbox_uv(mx, dx, camera, geom_ids, width, height)
     frac = (jnp.arange(grid, dtype=jnp.float32) + 0.5) / grid
@@ -146,8 +149,10 @@ def select_keypoints(
     dist, gid = _cast(mx, dx, origin, dirs)
     hit = _is_object_geom(gid, geom_ids) & (dist >= 0)  # [G]
     world = origin + dist[:, None] * dirs  # [G, 3]
-    rot = dx.xmat[body_id].reshape(3, 3)
-    local = (world - dx.xpos[body_id]) @ rot  # R^T (p - x)
+    fallback = int(np.asarray(mx.geom_bodyid)[geom_ids[0]])
+    body = jnp.where(hit, jnp.asarray(mx.geom_bodyid)[jnp.maximum(gid, 0)], fallback).astype(jnp.int32)  # [G]
+    rot = dx.xmat[body].reshape(-1, 3, 3)
+    local = jnp.einsum("gji,gj->gi", rot, world - dx.xpos[body])  # R^T (p - x) per hit
 
     n_grid = grid * grid
     k_perm, k_rep = jax.random.split(key)
@@ -164,13 +169,13 @@ def select_keypoints(
     any_hit = num_hits > 0
     valid = jnp.broadcast_to(any_hit, (num_points,))
     local = jnp.where(any_hit, local[idx], 0.0)
-    return Keypoints(local=local, valid=valid)
+    return Keypoints(local=local, valid=valid, body=jnp.where(any_hit, body[idx], fallback).astype(jnp.int32))
 
 
-def keypoints_world(dx: mjx.Data, body_id: int, kp: Keypoints) -> jax.Array:
-    """``[N, 3]`` world positions of the keypoints under the body's current pose."""
-    rot = dx.xmat[body_id].reshape(3, 3)
-    return kp.local @ rot.T + dx.xpos[body_id]
+def keypoints_world(dx: mjx.Data, kp: Keypoints) -> jax.Array:
+    """``[N, 3]`` world positions of the keypoints under their bodies' current poses."""
+    rot = dx.xmat[kp.body].reshape(-1, 3, 3)
+    return jnp.einsum("nij,nj->ni", rot, kp.local) + dx.xpos[kp.body]
 
 
 def visibility(
@@ -205,7 +210,6 @@ def track(
     mx: mjx.Model,
     dx: mjx.Data,
     camera: int,
-    body_id: int,
     geom_ids: tuple[int, ...],
     kp: Keypoints,
     width: int = 480,
@@ -219,11 +223,11 @@ def track(
 
     Args:
       mx, dx, camera, width, height: as in :func:`gfrl_jax.camera.project`.
-      body_id, geom_ids: the object's body and geoms (static).
+      geom_ids: the object's geoms (static).
       kp: keypoints from :func:`select_keypoints`.
       check_visibility: cast occlusion rays (static); False skips them (cheaper).
     """
-    world = keypoints_world(dx, body_id, kp)
+    world = keypoints_world(dx, kp)
     uv, depth = project(mx, dx, camera, world, width, height)
     vis = kp.valid & (depth > 0)
     vis = vis & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)

@@ -13,6 +13,7 @@ values of one swept hyperparameter) are one vmapped program. A run folder holds:
 
 from __future__ import annotations
 
+import concurrent.futures
 import csv
 import dataclasses
 import functools
@@ -281,6 +282,20 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         k = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), chunk_idx), n_members)
         return jax.device_get(v_eval(runner.agent.params, k, hps))
 
+    # Compile the evaluation program in a second thread while the first chunk compiles (XLA compiles outside the
+    # GIL): the two compiles overlap instead of adding up (on the H100, 81 s + 54 s before the first eval). The
+    # warm-up evaluates a copy of the initial parameters (the chunk donates the runner) and is discarded.
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+    params0 = jax.tree_util.tree_map(jnp.copy, runner.agent.params)
+
+    def warm_eval() -> float:
+        t = time.time()
+        k = jax.random.split(jax.random.PRNGKey(0), n_members)
+        jax.block_until_ready(v_eval(params0, k, hps))
+        return time.time() - t
+
+    warm = pool.submit(warm_eval)
+
     bar = None
     if progress:
         from tqdm import tqdm
@@ -302,10 +317,10 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         out_of_time = cfg.max_wall_s > 0 and time.time() - t_start >= cfg.max_wall_s
         last = c == n_chunks - 1 or out_of_time
         if (c + 1) % cfg.eval_every == 0 or last:
-            te = time.time()
-            eval_res = eval_now(runner, c)
             if "eval" not in compile_s:
-                compile_s["eval"] = time.time() - te
+                compile_s["eval"] = warm.result()  # compiled beside the first chunk (overlapped)
+                pool.shutdown()
+            eval_res = eval_now(runner, c)
             metrics.update(eval_res)
             succ = np.asarray(eval_res["eval/success"])
             for thr in (0.9, 0.95):
@@ -328,6 +343,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
             break
     if bar is not None:
         bar.close()
+    pool.shutdown(wait=True)
     logger.plot()
     done_chunks = c + 1 - start_chunk if n_chunks > start_chunk else 0
     timed = max(done_chunks - 1, 1)

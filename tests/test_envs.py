@@ -54,12 +54,12 @@ def expert_run(env, fns, state0):
 
 # ---- registry -----------------------------------------------------------------------------------------
 def test_registry_names():
-    assert envs.TASKS == ("pick_place",)
+    assert envs.TASKS[:5] == ("pick_place", "pouring", "opening", "folding", "pivoting")
     assert set(envs.TASKS) <= set(envs.ALL_TASKS) and len(envs.ALL_TASKS) == 10
     with pytest.raises(ValueError, match="pick_place"):
         envs.make("no_such_task")
     with pytest.raises(ValueError, match="not implemented"):
-        envs.make("pouring")
+        envs.make("assembly")
 
 
 def test_bad_overrides_raise():

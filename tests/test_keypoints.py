@@ -85,7 +85,7 @@ def scene():
 def select(scene):
     return jax.jit(
         lambda dx, key: select_keypoints(
-            scene.mx, dx, 0, scene.body, scene.obj_geoms, key, num_points=NUM, grid=GRID, width=W, height=H
+            scene.mx, dx, 0, scene.obj_geoms, key, num_points=NUM, grid=GRID, width=W, height=H
         )
     )
 
@@ -134,7 +134,7 @@ def test_keypoints_on_surface_and_in_bbox(scene, kp):
     assert isinstance(kp, Keypoints)
     assert kp.local.shape == (NUM, 3) and kp.valid.shape == (NUM,) and kp.valid.dtype == bool
     assert bool(jnp.all(kp.valid))
-    world = keypoints_world(scene.dx0, scene.body, kp)
+    world = keypoints_world(scene.dx0, kp)
     assert np.max(_surface_distance(_to_body(scene.d0, scene.body, world))) < 1e-4
     box = np.asarray(object_bbox_uv(scene.mx, scene.dx0, 0, scene.obj_geoms, W, H))
     assert 0 <= box[0] < box[2] <= W and 0 <= box[1] < box[3] <= H
@@ -172,8 +172,8 @@ def test_bbox_contains_all_surface_projections(scene):
 
 def test_keypoints_move_rigidly(scene, kp, moved):
     d1, dx1 = moved
-    world0 = np.asarray(keypoints_world(scene.dx0, scene.body, kp), np.float64)
-    world1 = np.asarray(keypoints_world(dx1, scene.body, kp), np.float64)
+    world0 = np.asarray(keypoints_world(scene.dx0, kp), np.float64)
+    world1 = np.asarray(keypoints_world(dx1, kp), np.float64)
     ref1 = np.asarray(kp.local, np.float64) @ d1.xmat[scene.body].reshape(3, 3).T + d1.xpos[scene.body]
     np.testing.assert_allclose(world1, ref1, atol=1e-5)
     assert np.max(np.abs(world1 - world0)) > 0.02
@@ -184,7 +184,7 @@ def test_keypoints_move_rigidly(scene, kp, moved):
     assert np.max(_surface_distance(_to_body(d1, scene.body, world1))) < 1e-4
     # Projection after the move equals the camera reference on the recomputed world points.
     uv1, _ = project(scene.mx, dx1, 0, jnp.asarray(world1, jnp.float32), W, H)
-    tr = jax.jit(lambda dx: track(scene.mx, dx, 0, scene.body, scene.obj_geoms, kp, W, H))(dx1)
+    tr = jax.jit(lambda dx: track(scene.mx, dx, 0, scene.obj_geoms, kp, W, H))(dx1)
     np.testing.assert_allclose(tr[:, :2], uv1, atol=1e-3)
 
 
@@ -192,7 +192,7 @@ def test_visibility_matches_c_ray_caster(scene, kp, moved):
     d1, dx1 = moved
     vis_fn = jax.jit(lambda dx, p: visibility(scene.mx, dx, 0, p, scene.obj_geoms))
     # At selection time every chosen point is the first hit of its ray: all visible.
-    world0 = keypoints_world(scene.dx0, scene.body, kp)
+    world0 = keypoints_world(scene.dx0, kp)
     assert bool(jnp.all(vis_fn(scene.dx0, world0)))
     # Hand-made points in the rest pose: the front face (+x, towards the camera) behind the
     # occluder and beside it, and the back face (hidden by the box itself).
@@ -206,7 +206,7 @@ def test_visibility_matches_c_ray_caster(scene, kp, moved):
     np.testing.assert_array_equal(got, [False, True, False])
     np.testing.assert_array_equal(got, _ref_visible(scene, scene.d0, pts))
     # After the move some keypoints hide behind the occluder or the box itself.
-    world1 = np.asarray(keypoints_world(dx1, scene.body, kp))
+    world1 = np.asarray(keypoints_world(dx1, kp))
     got1 = np.asarray(vis_fn(dx1, jnp.asarray(world1)))
     np.testing.assert_array_equal(got1, _ref_visible(scene, d1, world1))
     assert 0 < got1.sum() < NUM
@@ -228,7 +228,6 @@ def test_zero_hits_gives_invalid_finite_points(scene):
         scene.mx,
         scene.dx0,
         0,
-        scene.body,
         (scene.buried,),
         jax.random.PRNGKey(0),
         num_points=8,
@@ -239,7 +238,7 @@ def test_zero_hits_gives_invalid_finite_points(scene):
     assert kp0.local.shape == (8, 3)
     assert not bool(jnp.any(kp0.valid))
     assert bool(jnp.all(jnp.isfinite(kp0.local)))
-    tr = track(scene.mx, scene.dx0, 0, scene.body, (scene.buried,), kp0, W, H)
+    tr = track(scene.mx, scene.dx0, 0, (scene.buried,), kp0, W, H)
     np.testing.assert_array_equal(tr[:, 2], 0.0)
 
 
@@ -249,7 +248,6 @@ def test_few_hits_sample_with_replacement_covering_every_hit(scene):
         scene.mx,
         scene.dx0,
         0,
-        scene.body,
         scene.obj_geoms,
         jax.random.PRNGKey(4),
         num_points=num,
@@ -287,15 +285,15 @@ def test_track_flags_and_vmap(scene, kp, moved):
     d1, dx1 = moved
     far, dx_far = scene.data(np.array([0.0, 3.0, 0.05]), np.array([1.0, 0, 0, 0]))  # out of the image
     batched = jax.tree.map(lambda *x: jnp.stack(x), scene.dx0, dx1, dx_far)
-    fn = jax.jit(jax.vmap(lambda dx: track(scene.mx, dx, 0, scene.body, scene.obj_geoms, kp, W, H)), donate_argnums=())
+    fn = jax.jit(jax.vmap(lambda dx: track(scene.mx, dx, 0, scene.obj_geoms, kp, W, H)), donate_argnums=())
     out = np.asarray(fn(batched))
     assert out.shape == (3, NUM, 3)
     np.testing.assert_array_equal(out[0, :, 2], 1.0)
-    world1 = np.asarray(keypoints_world(dx1, scene.body, kp))
+    world1 = np.asarray(keypoints_world(dx1, kp))
     np.testing.assert_array_equal(out[1, :, 2], _ref_visible(scene, d1, world1).astype(np.float32))
     np.testing.assert_array_equal(out[2, :, 2], 0.0)
     assert np.all(np.isfinite(out))
-    no_vis = jax.jit(lambda dx: track(scene.mx, dx, 0, scene.body, scene.obj_geoms, kp, W, H, check_visibility=False))
+    no_vis = jax.jit(lambda dx: track(scene.mx, dx, 0, scene.obj_geoms, kp, W, H, check_visibility=False))
     np.testing.assert_array_equal(no_vis(dx1)[:, 2], 1.0)  # in view, occlusion not checked
     np.testing.assert_array_equal(no_vis(dx_far)[:, 2], 0.0)
 
@@ -331,3 +329,46 @@ def test_motion_filter_matches_reference():
     swept = jax.jit(jax.vmap(motion_filter, in_axes=(None, 0)))(jnp.asarray(uv), thr)
     np.testing.assert_array_equal(swept[1], _ref_motion_filter(uv, 60.0))
     np.testing.assert_array_equal(swept[0], _ref_motion_filter(uv, 10.0))
+
+
+TWO_BODY_XML = f"""
+<mujoco>
+  <worldbody>
+    <camera name="cam" pos="{CAM_POS[0]} {CAM_POS[1]} {CAM_POS[2]}"
+            xyaxes="{_look_at_xyaxes(CAM_POS, (0.0, 0.0, 0.05))}" fovy="45"/>
+    <body name="left" pos="0 -0.05 0.05">
+      <freejoint/>
+      <geom name="left" type="box" size="0.03 0.03 0.03" rgba="1 0 0 1"/>
+    </body>
+    <body name="right" pos="0 0.05 0.05">
+      <joint name="slide" type="slide" axis="1 0 0"/>
+      <geom name="right" type="sphere" size="0.03" rgba="0 0 1 1"/>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+def test_keypoints_follow_the_body_of_the_geom_they_hit():
+    """An object of two independently moving bodies (a particle cloth, a drawer in a cabinet): each point is
+    stored in its own hit body's frame and moves with that body only."""
+    m = mujoco.MjModel.from_xml_string(TWO_BODY_XML)
+    mx = mjx.put_model(m)
+    geoms = (m.geom("left").id, m.geom("right").id)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    kp = select_keypoints(mx, mjx.put_data(m, d), 0, geoms, jax.random.PRNGKey(0), num_points=32, grid=16,
+                          width=W, height=H)
+    body = np.asarray(kp.body)
+    assert set(body.tolist()) == {m.body("left").id, m.body("right").id}
+    world0 = np.asarray(keypoints_world(mjx.put_data(m, d), kp))
+    # Move only the right body (slide 0.04 m along x) and rotate the left one about z.
+    d.qpos[m.jnt_qposadr[m.joint("slide").id]] = 0.04
+    d.qpos[3:7] = [np.cos(0.3), 0.0, 0.0, np.sin(0.3)]
+    mujoco.mj_forward(m, d)
+    world1 = np.asarray(keypoints_world(mjx.put_data(m, d), kp))
+    on_right = body == m.body("right").id
+    shift = world1[on_right] - world0[on_right]
+    np.testing.assert_allclose(shift, np.broadcast_to([0.04, 0, 0], shift.shape), atol=1e-5)
+    rot = d.xmat[m.body("left").id].reshape(3, 3)
+    ref_left = (world0[~on_right] - [0, -0.05, 0.05]) @ rot.T + d.xpos[m.body("left").id]
+    np.testing.assert_allclose(world1[~on_right], ref_left, atol=1e-5)

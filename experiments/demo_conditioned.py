@@ -1,0 +1,84 @@
+"""The demo-conditioned experiment (Table 2, first row): GenFlowRL on each task, 3 seeds vmapped in one program, and
+the pure sparse reward baseline (PSR: β = 0, no flow term) run the same way beside it; optionally with the flows of
+the floating demonstrator instead of the arm's own expert (cross-embodiment, issue 3).
+
+    python experiments/demo_conditioned.py --tasks pick_place --out-dir runs/demo_cond            # GPU: preset h100
+    python experiments/demo_conditioned.py --tasks pick_place pouring --embodiment floating        # cross-embodiment
+    python experiments/demo_conditioned.py --preset quick --tasks pick_place --out-dir /tmp/dc     # CPU smoke run
+
+Each run stops early once every seed's held-out success reaches `--stop-at` (wall-clock to 90 % / 95 % and env
+steps are recorded by the run itself) or at `--max-wall-s`. Prints one Markdown table row per run for RESULTS.md
+and writes results.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+import tyro
+
+BASELINES = {"genflowrl": 0.75, "psr": 0.0}  # name -> β of eq. 5
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    tasks: tuple[str, ...] = ("pick_place",)
+    """Tasks to run (envs.TASKS)."""
+    preset: str = "h100"
+    out_dir: str = "runs/demo_conditioned"
+    num_seeds: int = 3
+    total_env_steps: int = 0
+    """0: the preset's."""
+    stop_at: float = 0.95
+    max_wall_s: float = 600.0
+    """Wall-clock budget per run, compilation included (issue 2's 10 minutes); 0: none."""
+    baselines: tuple[str, ...] = ("genflowrl", "psr")
+    """Which runs: genflowrl (β = 0.75) and/or psr (β = 0)."""
+    embodiment: str = "arm"
+    """Body whose expert demonstrated the flows: arm, or floating (cross-embodiment)."""
+    num_envs: int = 0
+    """0: the preset's."""
+
+
+def main(a: Args) -> list[dict]:
+    import envs
+    from gfrl_jax.config import preset
+    from gfrl_jax.run import train
+
+    for t in a.tasks:
+        if t not in envs.TASKS:
+            raise ValueError(f"unknown task {t!r}; valid tasks: {', '.join(envs.TASKS)}")
+    for b in a.baselines:
+        if b not in BASELINES:
+            raise ValueError(f"unknown baseline {b!r}; valid: {', '.join(BASELINES)}")
+    base = preset(a.preset)
+    over = {"num_seeds": a.num_seeds, "stop_at_success": a.stop_at, "max_wall_s": a.max_wall_s}
+    if a.total_env_steps:
+        over["total_env_steps"] = a.total_env_steps
+    if a.num_envs:
+        over["num_envs"] = a.num_envs
+    rows = []
+    print("| task | run | demos by | device | seeds | eval episodes | success % per seed | mean % | env steps / seed "
+          "| wall s | time to |")
+    for task in a.tasks:
+        for name in a.baselines:
+            cfg = dataclasses.replace(
+                base, task=task, beta=BASELINES[name], run_dir=os.path.join(a.out_dir, f"{task}_{a.embodiment}_{name}"),
+                demos=dataclasses.replace(base.demos, embodiment=a.embodiment), **over)
+            s = train(cfg)
+            succ = np.array(s["eval_success"])
+            rows.append({"task": task, "run": name, "beta": BASELINES[name], "embodiment": a.embodiment, **s})
+            print(f"| {task} | {name} | {a.embodiment} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "
+                  f"{' / '.join(f'{100 * x:.1f}' for x in succ)} | {100 * succ.mean():.1f} | "
+                  f"{s['env_steps_per_member']:.3g} | {s['wall_s']:.0f} | {json.dumps(s['time_to'])} |", flush=True)
+    os.makedirs(a.out_dir, exist_ok=True)
+    with open(os.path.join(a.out_dir, "results.json"), "w") as f:
+        json.dump(rows, f, indent=2, default=str)
+    return rows
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
