@@ -29,6 +29,7 @@ class Args:
 
 def main(a: Args) -> dict:
     import envs
+    from gfrl_jax.rollout import episode
 
     env = envs.make(a.task)
     policy = envs.scripted_expert(env)
@@ -36,17 +37,8 @@ def main(a: Args) -> dict:
     @jax.jit
     def rollout(keys):
         def one(key):
-            k0, k1 = jax.random.split(key)
-            state = env.reset(k0)
-
-            def body(carry, k):
-                state, any_s, nan = carry
-                state = env.step(state, policy(state, k))
-                return (state, jax.numpy.maximum(any_s, state.metrics["success"]),
-                        jax.numpy.maximum(nan, state.metrics["nan"])), None
-
-            (state, any_s, nan), _ = jax.lax.scan(body, (state, 0.0, 0.0), jax.random.split(k1, env.episode_length))
-            return state.metrics["success"], any_s, nan
+            state, (success, nan) = episode(env, policy, key, lambda s: (s.metrics["success"], s.metrics["nan"]))
+            return state.metrics["success"], success[1:].max(), nan[1:].max()
 
         return jax.vmap(one)(keys)
 

@@ -32,6 +32,7 @@ import numpy as np
 
 from gfrl_jax import flow as gflow
 from gfrl_jax import keypoints as gkp
+from gfrl_jax.rollout import episode
 
 FORMAT_VERSION = 1
 MOTION_THRESHOLD_PX = 50.0
@@ -46,16 +47,7 @@ def _rollout_fn(env, policy):
     """Jitted batched expert rollout: keys [B] → (init [B,P], flow [B,T+1,N,3], success [B])."""
 
     def one(key):
-        k_reset, k_pol = jax.random.split(key)
-        state = env.reset(k_reset)
-
-        def body(state, k):
-            state = env.step(state, policy(state, k))
-            return state, env.keypoints(state)
-
-        kp0 = env.keypoints(state)
-        state, kps = jax.lax.scan(body, state, jax.random.split(k_pol, env.episode_length))
-        flow = jnp.concatenate([kp0[None], kps], axis=0)
+        state, flow = episode(env, policy, key, env.keypoints)
         return state.info["init"], flow, state.metrics["success"]
 
     return jax.jit(jax.vmap(one))

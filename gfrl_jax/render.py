@@ -14,23 +14,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gfrl_jax.rollout import episode
+
 
 def rollout(env, policy, key: jax.Array):
     """One episode on device. `policy(state, key) -> action`. Returns qpos [T+1, nq], keypoints [T+1, N, 3],
     the final state's success and the demo index it was reset from."""
 
     def run(key):
-        k_reset, k_pol = jax.random.split(key)
-        state = env.reset(k_reset)
-
-        def body(state, k):
-            state = env.step(state, policy(state, k))
-            return state, (state.pipeline_state.qpos, env.keypoints(state))
-
-        first = (state.pipeline_state.qpos, env.keypoints(state))
-        state, (qs, kps) = jax.lax.scan(body, state, jax.random.split(k_pol, env.episode_length))
-        qpos = jnp.concatenate([first[0][None], qs])
-        kp = jnp.concatenate([first[1][None], kps])
+        state, (qpos, kp) = episode(env, policy, key, lambda s: (s.pipeline_state.qpos, env.keypoints(s)))
         return qpos, kp, state.metrics["success"], state.info["demo_index"]
 
     return jax.device_get(jax.jit(run)(key))
