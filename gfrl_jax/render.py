@@ -18,12 +18,17 @@ from gfrl_jax.rollout import episode
 
 
 def rollout(env, policy, key: jax.Array):
-    """One episode on device. `policy(state, key) -> action`. Returns qpos [T+1, nq], keypoints [T+1, N, 3],
-    the final state's success and the demo index it was reset from."""
+    """One episode on device. `policy(state, key) -> action`. Returns the scene pose per frame (a dict of qpos
+    [T+1, nq], mocap_pos [T+1, nmocap, 3], mocap_quat [T+1, nmocap, 4]: per-env objects such as the plate, bowl,
+    wall and cabinets are mocap bodies), keypoints [T+1, N, 3], the final state's success and the demo index."""
+
+    def pose(s):
+        d = s.pipeline_state
+        return {"qpos": d.qpos, "mocap_pos": d.mocap_pos, "mocap_quat": d.mocap_quat}
 
     def run(key):
-        state, (qpos, kp) = episode(env, policy, key, lambda s: (s.pipeline_state.qpos, env.keypoints(s)))
-        return qpos, kp, state.metrics["success"], state.info["demo_index"]
+        state, (poses, kp) = episode(env, policy, key, lambda s: (pose(s), env.keypoints(s)))
+        return poses, kp, state.metrics["success"], state.info["demo_index"]
 
     return jax.device_get(jax.jit(run)(key))
 
@@ -62,9 +67,12 @@ def draw_flows(frame: np.ndarray, observed: np.ndarray, prior: np.ndarray | None
     return frame
 
 
-def render_video(env, qpos: np.ndarray, keypoints: np.ndarray, prior_flow: np.ndarray | None, out_path: str,
-                 size: int = 480, fps: int = 10) -> str:
-    """Render qpos `[T+1, nq]` from the task camera with flows drawn; writes `.mp4` (or `.gif`)."""
+def render_video(env, poses: dict[str, np.ndarray] | np.ndarray, keypoints: np.ndarray,
+                 prior_flow: np.ndarray | None, out_path: str, size: int = 480, fps: int = 10) -> str:
+    """Render the frames of `poses` from the task camera with flows drawn; writes `.mp4` (or `.gif`).
+
+    `poses`: as returned by :func:`rollout` (qpos `[T+1, nq]` and the mocap poses), or a bare qpos array (the
+    mocap bodies then stay at their model poses)."""
     import imageio
     import mujoco
 
@@ -75,8 +83,13 @@ def render_video(env, qpos: np.ndarray, keypoints: np.ndarray, prior_flow: np.nd
     obs_track, prior_track = [], []
     scale = size / 480.0
     try:
-        for t in range(len(qpos)):
-            data.qpos[:] = qpos[t]
+        if not isinstance(poses, dict):
+            poses = {"qpos": np.asarray(poses)}
+        for t in range(len(poses["qpos"])):
+            data.qpos[:] = poses["qpos"][t]
+            if "mocap_pos" in poses and model.nmocap:
+                data.mocap_pos[:] = poses["mocap_pos"][t]
+                data.mocap_quat[:] = poses["mocap_quat"][t]
             mujoco.mj_forward(model, data)
             renderer.update_scene(data, camera=env.camera_id)
             frame = renderer.render().copy()
@@ -123,11 +136,11 @@ def render_run(run_dir: str, out: str = "", member: int = 0, seed: int = 0, expe
         def policy(state, k):
             return prog.trainer.agent.act(params, state.obs, k, jnp.zeros(()), True)
 
-    qpos, kp, success, demo_index = rollout(eval_env, policy, jax.random.PRNGKey(seed))
+    poses, kp, success, demo_index = rollout(eval_env, policy, jax.random.PRNGKey(seed))
     data, _ = gdemos.load_demos(demo_path)
     held = data["flow"][data["split"] == 1].astype(np.float32)
     prior = held[int(demo_index)] if int(demo_index) >= 0 else None
     out = out or os.path.join(run_dir, f"rollout_member{member}{'_expert' if expert else ''}.mp4")
-    path = render_video(eval_env, qpos, kp, prior, out)
+    path = render_video(eval_env, poses, kp, prior, out)
     print(f"[gfrl] wrote {path} (success at the last step: {bool(success > 0.5)})")
     return path
