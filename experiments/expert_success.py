@@ -1,9 +1,9 @@
 """Success rate of a task's scripted expert over many random resets (issue 2: >= 95 % of 1000 for PickNPlace).
 
-    python experiments/expert_success.py --task pick_place --episodes 1000 [--chunk 125]
+    python experiments/expert_success.py --task pick_place --episodes 1000 [--chunk 125] [--embodiment floating]
 
 Rolls the expert out on device (jitted, vmapped over `--chunk` envs at a time, `lax.scan` over the horizon) and
-prints a Markdown row: task, device, episodes, success at the last step, success at any step, NaNs, seconds.
+prints a Markdown row: task, embodiment, device, episodes, success at the last step, success at any step, NaNs, seconds.
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ class Args:
     chunk: int = 125
     """Envs per compiled rollout (the CPU prefers small chunks)."""
     seed: int = 0
+    embodiment: str = "arm"
+    """Demonstrating body: arm, or floating (the gripper with no arm)."""
     out: str = ""
 
 
@@ -31,7 +33,7 @@ def main(a: Args) -> dict:
     import envs
     from gfrl_jax.rollout import episode
 
-    env = envs.make(a.task)
+    env = envs.make(a.task, embodiment=a.embodiment)
     policy = envs.scripted_expert(env)
 
     @jax.jit
@@ -54,10 +56,10 @@ def main(a: Args) -> dict:
     final = np.concatenate(final)[: a.episodes]
     anys = np.concatenate(anys)[: a.episodes]
     nans = np.concatenate(nans)[: a.episodes]
-    res = {"task": a.task, "device": jax.devices()[0].device_kind, "episodes": a.episodes,
+    res = {"task": a.task, "embodiment": a.embodiment, "device": jax.devices()[0].device_kind, "episodes": a.episodes,
            "success_final": float(final.mean()), "success_any": float(anys.mean()), "nan_episodes": int(nans.sum()),
            "seconds": round(time.time() - t0, 1), "date": time.strftime("%Y-%m-%d")}
-    print(f"| {res['task']} | {res['device']} | {res['episodes']} | {100 * res['success_final']:.1f} | "
+    print(f"| {res['task']} | {a.embodiment} | {res['device']} | {res['episodes']} | {100 * res['success_final']:.1f} | "
           f"{100 * res['success_any']:.1f} | {res['nan_episodes']} | {res['seconds']} |")
     if a.out:
         with open(a.out, "w") as f:
