@@ -1,0 +1,305 @@
+"""Folding (Im2Flow2Act suite, SPEC.md §4): fold a square cloth diagonally by its handled corner.
+
+Objects. The cloth is a ``grid × grid`` lattice of particles spanning a 0.324 m square (the original:
+9 × 9 at 4.05 cm; our default is 7 × 7 at 5.4 cm, see Cost below). MJX has no flex, so each particle is
+a body with three slide joints (x, y, z; it never rotates), a sphere of radius 8 mm (the original's)
+that collides with the table, a flat visual disc (radius 0.72 × spacing, so the discs cover the cloth;
+what the camera and the keypoints see) and ``CLOTH_MASS / grid²`` of mass (the original: 81 × 1.5 g).
+Neighbours (4-connected) are joined by limited spatial tendons: a link may slacken but never stretch
+beyond the lattice spacing, so the cloth bends and folds freely (no bending or shear stiffness; ours).
+The particles do not collide with one another (ours: the pairs would cost more than the rest of the
+scene), so a folded layer lies in, not on, the layer below. Particle (0, 0), the handle corner, also
+carries the handle: an upright 3 × 3 × 4.5 cm box (z ∈ [0.01, 0.055]) of 0.1 kg (the original: a
+15 × 1 × 9 cm plate of 0.1 kg on a free body pinned to the corner); as the particle never rotates the
+box keeps its world yaw of π/4, i.e. its faces face the two layouts' nominal fold diagonals. Measured:
+an upright 20 g capsule slipped down out of the closed pads when lifted (MuJoCo's soft-contact
+regularisation grows with the inverse mass); at 0.1 kg it held but was squeezed out sideways (round on
+round pads) during the carry; the box holds.
+The cloth is placed through the particles' slide joints (``qpos`` = lattice position − model position;
+MJX does not carry jointed children of a mocap body). Collisions: every particle–table (sphere–plane,
+1 contact each), left pad–handle, right pad–handle (capsule–box).
+
+Frames. The cloth frame has its origin at the handle corner particle, and the cloth spans ``[0, L]²``
+along its +x and +y axes (L = ``CLOTH_SIDE``), so the fold diagonal from particle (0, 0) to particle
+(grid − 1, grid − 1) points along ``φ = yaw + π/4`` (world).
+
+Randomisation vector ``init [4]`` = (cloth centre x, cloth centre y, yaw offset δ, layout):
+layout ∈ {0, 1} (equal odds), centre x ∈ [0.52, 0.58], y ∈ [0.02, 0.08], δ ∈ [−π/8, π/8] (the original's
+yaw range). Layout 0 puts the handle at the cloth's near corner on the +y side (fold diagonal towards
++x, −y: ``φ = −π/4 + δ``), layout 1 at the near corner on the −y side (towards +x, +y: ``φ = π/4 + δ``):
+the original's two layouts likewise put the handle at a near corner, on the +y or on the −y side, at yaws
+0 and π/2 (±π/8). The positions are ours (the original's handle ranges would put parts of the cloth
+outside camera 0): over the whole range every particle, on the table or 0.15 m above it, projects inside
+the 480 × 480 image (tests/test_folding.py), and the far corner stays at x ≤ 0.79, within the arm's reach
+with the tool pointing down.
+
+Metrics (eq. 5; the original has no success test, SPEC.md §4, so all three are ours):
+  * ``success``: the handle corner (particle (0, 0)) lies within ``fold_radius`` = 0.05 m (xy) of the
+    opposite corner (particle (grid − 1, grid − 1), where it is now), it is set down (its centre below
+    ``set_down_height`` = 0.04 m; at rest 0.008 m) and the xy convex hull of all particles covers at most
+    ``area_ratio`` = 0.65 of the flat cloth's L² (a diagonal fold halves it: the expert's folds measure
+    0.47–0.50). Release is not required: a corner still held at the table counts (the handle cannot
+    be set down much lower than it is held, and the flow prior, not the success test, asks for the
+    retreat);
+  * ``subgoal`` (handle grasped): the handle corner lifted ≥ ``lift_height`` = 0.02 m above its resting
+    height while the tcp is within ``grasp_radius`` = 0.04 m of the handle centre;
+  * ``d_grip``: distance from the tcp to the handle centre (m).
+
+Cost, and the default grid (ours). Measured on the shared 2-core CPU at 16 envs, Newton solver with 5
+iterations as in every task (experiments/benchmark.py's two rollouts):
+
+================  ===================  ==================  =====  ========  ===============
+scene             physics steps/s      env.step steps/s    nv     contacts  constraint rows
+================  ===================  ==================  =====  ========  ===============
+PickNPlace        21 190               1 655               14     8         32
+Folding 9 × 9     253                  21                  251    85        484
+Folding 7 × 7     545                  53                  155    53        296
+Folding 5 × 5     2 139                200                 83     29        156
+================  ===================  ==================  =====  ========  ===============
+
+At 9 × 9 a step costs 84 PickNPlace steps (1000 expert episodes: ≈ 80 min on this CPU): MJX's Newton
+Hessian, the implicit integrator's factorisation and the tendon terms are dense in nv (a profile of one
+9 × 9 step: the tendon-armature terms, computed although the armature is zero, take ≈ 40 %), so the cost
+grows like nv² × rows, 4× less at 7 × 7. The default 7 × 7 (5.4 cm spacing) still folds like a cloth at
+2.2× the speed of 9 × 9; ``grid=9`` (and 5) stay selectable, and the expert folds all three (16 of 16
+random resets each). The CG solver is 1.6–2.3× faster but, at 5 iterations, lets the links stretch and the
+grasp slip (0 of 16 folds): not used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from envs.arm_env import ArmEnv, ArmTaskConfig
+from envs.prior import PriorBank
+
+VALID_GRIDS = (5, 7, 9)
+CLOTH_SIDE = 0.324  # m; the original's 9 × 9 at 4.05 cm
+CLOTH_MASS = 0.1215  # kg; the original's 81 particles × 1.5 g
+PARTICLE_RADIUS = 0.008  # m (the original's)
+PARTICLE_DAMPING = 0.01  # N s / m on each slide joint (ours: calms the light particles)
+DISC_SCALE = 0.72  # visual disc radius / spacing (> 1/√2: the discs cover the lattice cells)
+DISC_HALF_THICKNESS = 0.002  # m; the discs' top is flush with the spheres' top
+HANDLE_HALF = (0.015, 0.015, 0.0225)  # m; an upright box on the corner particle, z ∈ [0.01, 0.055]
+# The particle bodies never rotate, so the handle keeps this world yaw: its faces face the two layouts'
+# nominal fold diagonals (±π/4), which the expert closes the fingers along.
+HANDLE_YAW = np.pi / 4
+HANDLE_MASS = 0.1  # kg (the original's handle: 0.1 kg)
+HANDLE_Z = 0.0325  # m: handle centre above the table when the cloth lies flat
+DEFAULT_ORIGIN = (0.4, -0.16)  # m; the handle corner in the model (every reset moves it)
+CENTRE_X = (0.52, 0.58)
+CENTRE_Y = (0.02, 0.08)
+YAW_RANGE = np.pi / 8
+# World angle of the fold diagonal (handle -> opposite corner) at δ = 0, per layout.
+LAYOUT_DIAGONAL = (-np.pi / 4, np.pi / 4)
+HULL_DIRECTIONS = 512  # support directions of the convex-hull area (see hull_area)
+
+
+@dataclasses.dataclass(frozen=True)
+class FoldingConfig(ArmTaskConfig):
+    """Folding settings: the shared :class:`~envs.arm_env.ArmTaskConfig` plus the cloth and the thresholds.
+
+    Attributes:
+      grid: particles per cloth side, one of ``VALID_GRIDS``; the side stays 0.324 m.
+      fold_radius: handle corner – opposite corner xy distance for success (m; ours).
+      set_down_height: the handle corner's centre must be below this for success (m; ours).
+      area_ratio: convex-hull area of the folded cloth / L² for success (ours; a diagonal fold: 0.5).
+      lift_height: lift of the handle corner above rest that counts as grasped (m; ours).
+      grasp_radius: tcp – handle-centre distance that counts as grasped (m; ours).
+    """
+
+    grid: int = 7
+    fold_radius: float = 0.05
+    set_down_height: float = 0.04
+    area_ratio: float = 0.65
+    lift_height: float = 0.02
+    grasp_radius: float = 0.04
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.grid not in VALID_GRIDS:
+            raise ValueError(f"grid must be one of {VALID_GRIDS}, got {self.grid!r}")
+        for name in ("fold_radius", "set_down_height", "lift_height", "grasp_radius"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0.0 < float(self.area_ratio) < 1.0:
+            raise ValueError(f"area_ratio must be in (0, 1), got {self.area_ratio!r}")
+
+
+def default_config() -> FoldingConfig:
+    """The Folding defaults."""
+    return FoldingConfig()
+
+
+def hull_area(points: jax.Array, num_directions: int = HULL_DIRECTIONS) -> jax.Array:
+    """Area of the convex hull of ``points [P, 2]`` (m²), fixed-shape and jittable.
+
+    For ``num_directions`` unit directions u_k spread evenly over the circle, the support point
+    ``argmax_i ⟨p_i, u_k⟩`` is a hull vertex and the sequence of support points walks the hull
+    counter-clockwise (repeats add nothing); the shoelace formula over it gives the area. Exact
+    when every hull vertex is the support point of some u_k, i.e. when each hull angle's exterior
+    angle exceeds 2π / num_directions; otherwise a sliver is missed (an underestimate).
+    """
+    theta = jnp.arange(num_directions, dtype=points.dtype) * (2.0 * jnp.pi / num_directions)
+    dirs = jnp.stack([jnp.cos(theta), jnp.sin(theta)], axis=-1)  # [K, 2]
+    idx = jnp.argmax(points @ dirs.T, axis=0)  # [K]
+    v = points[idx]  # [K, 2]
+    w = jnp.roll(v, -1, axis=0)
+    return 0.5 * jnp.sum(v[:, 0] * w[:, 1] - v[:, 1] * w[:, 0])
+
+
+class Folding(ArmEnv):
+    """Folding on the UR5e-like arm (see the module docstring); ``Folding(config, bank=None)``."""
+
+    name = "folding"
+    init_size = 4
+    object_body = "cloth_0_0"
+
+    def __init__(self, config: FoldingConfig | None = None, bank: PriorBank | None = None):
+        config = config if config is not None else default_config()
+        n = config.grid
+        self._grid = n
+        self._spacing = CLOTH_SIDE / (n - 1)
+        cells = [(i, j) for i in range(n) for j in range(n)]
+        self.object_geoms = (("handle",) + tuple(f"cloth_disc_{i}_{j}" for i, j in cells)
+                             + tuple(f"cloth_ball_{i}_{j}" for i, j in cells))
+        super().__init__(config, bank)
+        model = self._mj_model
+        self._particle_ids = np.array([model.body(f"cloth_{i}_{j}").id for i, j in cells], np.int32)
+        self._far_id = int(model.body(f"cloth_{n - 1}_{n - 1}").id)
+        self._handle_geom = int(model.geom("handle").id)
+        ij = np.array(cells, np.float32) * self._spacing
+        self._lattice_local = jnp.asarray(ij)  # [grid², 2] (i s, j s)
+        default = np.concatenate([ij + np.asarray(DEFAULT_ORIGIN, np.float32),
+                                  np.full((len(cells), 1), PARTICLE_RADIUS, np.float32)], axis=1)
+        self._lattice_default = jnp.asarray(default)  # [grid², 3] body positions in the model
+        joints = [model.body_jntadr[b] + a for b in self._particle_ids for a in range(3)]
+        self._cloth_qadr = np.array([model.jnt_qposadr[jn] for jn in joints], np.int32)
+        self._cloth_dadr = np.array([model.jnt_dofadr[jn] for jn in joints], np.int32)
+
+    # ---- scene --------------------------------------------------------------------------------------
+    def objects_xml(self) -> str:
+        """The particle bodies (world children at the lattice's default placement), then the tendons.
+
+        The tendons are a top-level MJCF section: the text closes ``<worldbody>``, adds ``<tendon>``
+        and reopens ``<worldbody>`` (MuJoCo merges repeated sections).
+        """
+        n, s, r = self._grid, self._spacing, PARTICLE_RADIUS
+        mass = CLOTH_MASS / (n * n)
+        disc = DISC_SCALE * s
+        hx, hy, hz = HANDLE_HALF
+        bodies = []
+        for i in range(n):
+            for j in range(n):
+                extra = ""
+                body_mass = mass
+                if i == 0 and j == 0:
+                    body_mass = mass + HANDLE_MASS
+                    extra = (f'\n      <geom name="handle" class="visual" type="box" size="{hx} {hy} {hz}" '
+                             f'pos="0 0 {HANDLE_Z - r:.5f}" euler="0 0 {HANDLE_YAW:.6f}" rgba="0.15 0.3 0.75 1"/>')
+                x, y = DEFAULT_ORIGIN[0] + i * s, DEFAULT_ORIGIN[1] + j * s
+                bodies.append(f"""
+    <body name="cloth_{i}_{j}" pos="{x:.5f} {y:.5f} {r}">
+      <inertial pos="0 0 0" mass="{body_mass:.6f}" diaginertia="1e-7 1e-7 1e-7"/>
+      <joint name="cloth_{i}_{j}_x" type="slide" axis="1 0 0" damping="{PARTICLE_DAMPING}"/>
+      <joint name="cloth_{i}_{j}_y" type="slide" axis="0 1 0" damping="{PARTICLE_DAMPING}"/>
+      <joint name="cloth_{i}_{j}_z" type="slide" axis="0 0 1" damping="{PARTICLE_DAMPING}"/>
+      <geom name="cloth_ball_{i}_{j}" class="visual" type="sphere" size="{r}" rgba="0.85 0.8 0.7 1"/>
+      <geom name="cloth_disc_{i}_{j}" class="visual" type="ellipsoid" size="{disc:.5f} {disc:.5f} {DISC_HALF_THICKNESS}"
+            pos="0 0 {r - DISC_HALF_THICKNESS:.5f}" rgba="{_disc_rgba(i, j)}"/>
+      <site name="cloth_site_{i}_{j}"/>{extra}
+    </body>""")
+        links = []
+        for i in range(n):
+            for j in range(n):
+                for di, dj in ((1, 0), (0, 1)):
+                    if i + di < n and j + dj < n:
+                        links.append(f'    <spatial limited="true" range="0 {s:.6f}">'
+                                     f'<site site="cloth_site_{i}_{j}"/><site site="cloth_site_{i + di}_{j + dj}"/>'
+                                     "</spatial>")
+        return "".join(bodies) + "\n  </worldbody>\n  <tendon>\n" + "\n".join(links) + "\n  </tendon>\n  <worldbody>"
+
+    def contact_pairs(self) -> tuple[tuple[str, str], ...]:
+        n = self._grid
+        balls = tuple((f"cloth_ball_{i}_{j}", "table") for i in range(n) for j in range(n))
+        return balls + (("pad_left", "handle"), ("pad_right", "handle"))
+
+    # ---- randomisation -------------------------------------------------------------------------------
+    def sample_init(self, key: jax.Array) -> jax.Array:
+        """``[4]`` = (centre x, centre y, yaw offset, layout), see the module docstring."""
+        k_x, k_y, k_yaw, k_layout = jax.random.split(key, 4)
+        cx = jax.random.uniform(k_x, (), minval=CENTRE_X[0], maxval=CENTRE_X[1])
+        cy = jax.random.uniform(k_y, (), minval=CENTRE_Y[0], maxval=CENTRE_Y[1])
+        yaw = jax.random.uniform(k_yaw, (), minval=-YAW_RANGE, maxval=YAW_RANGE)
+        layout = jax.random.bernoulli(k_layout).astype(jnp.float32)
+        return jnp.stack([cx, cy, yaw, layout]).astype(jnp.float32)
+
+    @staticmethod
+    def diagonal_angle(init: jax.Array) -> jax.Array:
+        """World angle φ (rad) of the fold diagonal (handle corner -> opposite corner) of ``init [4]``."""
+        base = jnp.where(init[3] > 0.5, LAYOUT_DIAGONAL[1], LAYOUT_DIAGONAL[0])
+        return base + init[2]
+
+    def lattice(self, init: jax.Array) -> jax.Array:
+        """``[grid², 3]`` flat-cloth particle centres (world, m) for ``init [4]``, row-major over (i, j).
+
+        The cloth frame: origin at the handle corner, rotated by ``φ − π/4`` about z, so that particle
+        (i, j) sits at ``origin + R (i s, j s)`` and the diagonal points along φ.
+        """
+        yaw = self.diagonal_angle(init) - 0.25 * jnp.pi
+        c, s = jnp.cos(yaw), jnp.sin(yaw)
+        rot = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
+        half = jnp.full((2,), 0.5 * CLOTH_SIDE, jnp.float32)
+        origin = init[:2] - rot @ half
+        xy = origin + self._lattice_local @ rot.T
+        return jnp.concatenate([xy, jnp.full((xy.shape[0], 1), PARTICLE_RADIUS, xy.dtype)], axis=-1)
+
+    def place(self, d: mjx.Data, init: jax.Array) -> mjx.Data:
+        offset = (self.lattice(init) - self._lattice_default).reshape(-1)  # slide-joint displacements
+        qpos = d.qpos.at[self._cloth_qadr].set(offset)
+        qvel = d.qvel.at[self._cloth_dadr].set(0.0)
+        return d.replace(qpos=qpos, qvel=qvel)
+
+    # ---- privileged state (metrics and the expert) ----------------------------------------------------
+    @property
+    def grid(self) -> int:
+        return self._grid
+
+    def particles(self, d: mjx.Data) -> jax.Array:
+        """``[grid², 3]`` particle centres (world, m), row-major over (i, j)."""
+        return d.xpos[self._particle_ids]
+
+    def handle_pos(self, d: mjx.Data) -> jax.Array:
+        """``[3]`` centre of the handle box (the grasp point)."""
+        return d.geom_xpos[self._handle_geom]
+
+    def corner_pos(self, d: mjx.Data) -> jax.Array:
+        """``[3]`` centre of the handle corner particle (0, 0)."""
+        return d.xpos[self._body_id]
+
+    def target_pos(self, d: mjx.Data) -> jax.Array:
+        """``[3]`` centre of the opposite corner particle (grid − 1, grid − 1), the fold target."""
+        return d.xpos[self._far_id]
+
+    def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
+        cfg: FoldingConfig = self._config  # type: ignore[assignment]
+        corner = self.corner_pos(d)
+        near = jnp.linalg.norm(corner[:2] - self.target_pos(d)[:2]) < cfg.fold_radius
+        down = corner[2] < cfg.set_down_height
+        folded = hull_area(self.particles(d)[:, :2]) <= cfg.area_ratio * CLOTH_SIDE ** 2
+        success = near & down & folded
+        d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - self.handle_pos(d))
+        lifted = corner[2] - PARTICLE_RADIUS >= cfg.lift_height
+        subgoal = lifted & (d_grip < cfg.grasp_radius)
+        return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip
+
+
+def _disc_rgba(i: int, j: int) -> str:
+    """A two-tone check pattern (visual only: it makes the cloth's motion readable in renders)."""
+    return "0.85 0.78 0.62 1" if (i + j) % 2 == 0 else "0.78 0.68 0.5 1"

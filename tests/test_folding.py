@@ -1,0 +1,182 @@
+"""Folding-specific checks (the shared contract is tests/test_tasks.py): the ranges of `sample_init` and the
+lattice it places, the cloth and its handle in camera 0's view over the whole randomisation range (flat and
+lifted), the convex-hull area against SciPy, and the success / subgoal / d_grip test on hand-made cloth states
+against a host-side NumPy + SciPy + MuJoCo (C) reference. No step is compiled here: one jitted kinematics +
+metrics function for the module."""
+
+import itertools
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from mujoco import mjx  # noqa: E402
+from scipy.spatial import ConvexHull  # noqa: E402
+
+import envs  # noqa: E402
+from envs import folding as fd  # noqa: E402
+from gfrl_jax import project  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs.make("folding", num_keypoints=32)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="grid"):
+        fd.FoldingConfig(grid=6)
+    with pytest.raises(ValueError, match="area_ratio"):
+        fd.FoldingConfig(area_ratio=1.2)
+    with pytest.raises(ValueError, match="fold_radius"):
+        fd.FoldingConfig(fold_radius=0.0)
+
+
+def particle_positions(env, qpos: np.ndarray) -> np.ndarray:
+    """``[grid², 3]`` particle centres of ``qpos`` by MuJoCo (C) kinematics."""
+    m = env.mj_model
+    data = mujoco.MjData(m)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(m, data)
+    return np.stack([data.xpos[m.body(f"cloth_{i}_{j}").id] for i in range(env.grid) for j in range(env.grid)])
+
+
+def test_sample_init_ranges_and_placement(env):
+    inits = np.asarray(jax.vmap(env.sample_init)(jax.random.split(jax.random.PRNGKey(0), 512)))
+    for i, (lo, hi) in enumerate((fd.CENTRE_X, fd.CENTRE_Y, (-fd.YAW_RANGE, fd.YAW_RANGE))):
+        assert np.all((inits[:, i] >= lo) & (inits[:, i] <= hi)), i
+        assert inits[:, i].max() - inits[:, i].min() > 0.8 * (hi - lo), i  # the range is covered
+    assert set(np.unique(inits[:, 3])) == {0.0, 1.0} and 0.4 < inits[:, 3].mean() < 0.6
+    # The placement (MuJoCo C kinematics of the placed qpos): a flat square of side L centred on (x, y), the
+    # handle corner -> far corner diagonal along φ, every link at the lattice spacing.
+    n, s = env.grid, fd.CLOTH_SIDE / (env.grid - 1)
+    d0 = mjx.put_data(env.mj_model, mujoco.MjData(env.mj_model))
+    for init in inits[:4]:
+        p = particle_positions(env, np.asarray(env.place(d0, jnp.asarray(init)).qpos)).reshape(n, n, 3)
+        np.testing.assert_allclose(p[..., 2], fd.PARTICLE_RADIUS, atol=1e-6)
+        np.testing.assert_allclose(p[..., :2].mean((0, 1)), init[:2], atol=1e-5)
+        diag = p[-1, -1, :2] - p[0, 0, :2]
+        phi = (fd.LAYOUT_DIAGONAL[1] if init[3] > 0.5 else fd.LAYOUT_DIAGONAL[0]) + init[2]
+        np.testing.assert_allclose(np.arctan2(diag[1], diag[0]), phi, atol=1e-5)
+        np.testing.assert_allclose(np.linalg.norm(diag), np.sqrt(2.0) * fd.CLOTH_SIDE, atol=1e-5)
+        np.testing.assert_allclose(np.linalg.norm(np.diff(p, axis=0), axis=-1), s, atol=1e-5)
+        np.testing.assert_allclose(np.linalg.norm(np.diff(p, axis=1), axis=-1), s, atol=1e-5)
+
+
+def test_in_view_over_the_range(env):
+    m = env.mj_model
+    data = mujoco.MjData(m)
+    mujoco.mj_forward(m, data)
+    dx = mjx.put_data(m, data)
+    hx, hy, hz = fd.HANDLE_HALF
+    points = []
+    for x, y, yaw, layout in itertools.product(fd.CENTRE_X, fd.CENTRE_Y, (-fd.YAW_RANGE, 0.0, fd.YAW_RANGE),
+                                                (0.0, 1.0)):
+        lattice = np.asarray(env.lattice(jnp.array([x, y, yaw, layout], jnp.float32)))
+        for lift in (0.0, 0.15):  # flat, and the whole cloth 0.15 m up (a bound on any lifted part)
+            points.append(lattice + [0.0, 0.0, lift])
+            points.append(lattice[:1] + [0.0, 0.0, lift + fd.HANDLE_Z - fd.PARTICLE_RADIUS + hz])  # handle top
+    uv, depth = project(env.mjx_model, dx, env.camera_id, jnp.asarray(np.concatenate(points, 0), jnp.float32))
+    uv, depth = np.asarray(uv), np.asarray(depth)
+    assert np.all(depth > 0)
+    assert np.all((uv > 10) & (uv < env.config.image_size - 10)), (uv.min(0), uv.max(0))
+
+
+def test_hull_area_matches_scipy(env):
+    rng = np.random.default_rng(0)
+    clouds = [rng.normal(size=(49, 2)) * rng.uniform(0.02, 0.2, size=2) for _ in range(20)]
+    clouds += [rng.uniform(-0.2, 0.2, size=(49, 2)) for _ in range(20)]
+    flat = np.asarray(env.lattice(jnp.array([0.55, 0.05, 0.3, 1.0], jnp.float32)))[:, :2]
+    clouds.append(flat)
+    area = np.asarray(jax.jit(jax.vmap(fd.hull_area))(jnp.asarray(np.stack(clouds), jnp.float32)))
+    reference = np.array([ConvexHull(c).volume for c in clouds])
+    np.testing.assert_allclose(area, reference, rtol=2e-3)
+    np.testing.assert_allclose(area[-1], fd.CLOTH_SIDE ** 2, rtol=1e-5)
+
+
+def folded(lattice: np.ndarray, n: int) -> np.ndarray:
+    """The lattice ``[n², 3]`` folded along its anti-diagonal i + j = n − 1: particle (i, j) with i + j < n − 1
+    moves onto (n − 1 − j, n − 1 − i), so corner (0, 0) lands on corner (n − 1, n − 1)."""
+    p = lattice.reshape(n, n, 3).copy()
+    out = p.copy()
+    for i, j in itertools.product(range(n), range(n)):
+        if i + j < n - 1:
+            out[i, j] = p[n - 1 - j, n - 1 - i]
+    return out.reshape(-1, 3)
+
+
+def hand_made_cases(env):
+    """(name, particle centres [grid², 3]) of flat, folded, almost folded, held and lifted cloths."""
+    n = env.grid
+    flat = np.asarray(env.lattice(jnp.array([0.55, 0.05, 0.2, 0.0], jnp.float32)), np.float64)
+    fold = folded(flat, n)
+    diag = (flat[-1] - flat[0]) / np.linalg.norm(flat[-1] - flat[0])
+
+    def corner_moved(points, delta):
+        out = points.copy()
+        out[0] += delta
+        return out
+
+    # The handle centre on the home tcp (the tcp of a fresh MjData at the home pose): the corner held up.
+    m = env.mj_model
+    data = mujoco.MjData(m)
+    data.qpos[env._arm_qadr] = env.home_qpos
+    mujoco.mj_kinematics(m, data)
+    tcp = data.site_xpos[env.tcp_id].copy()
+    held_corner = tcp - [0.0, 0.0, fd.HANDLE_Z - fd.PARTICLE_RADIUS]
+    return [
+        ("flat", flat),
+        ("folded", fold),
+        ("folded, corner 3 cm short", corner_moved(fold, -0.03 * diag)),
+        ("folded, corner 7 cm short", corner_moved(fold, -0.07 * diag)),
+        ("folded, corner held 5 cm up", corner_moved(fold, [0.0, 0.0, 0.05])),
+        ("only the corner on the target", corner_moved(flat, flat[-1] - flat[0])),
+        ("corner held at the tcp", corner_moved(flat, held_corner - flat[0])),
+    ]
+
+
+def reference_metrics(env, points: np.ndarray, qpos: np.ndarray):
+    """Host-side reference of `task_metrics`: SciPy hull, NumPy distances, MuJoCo (C) tcp and handle."""
+    cfg = env.config
+    m = env.mj_model
+    data = mujoco.MjData(m)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(m, data)
+    corner, target = points[0], points[-1]
+    area = ConvexHull(points[:, :2]).volume
+    success = (np.linalg.norm(corner[:2] - target[:2]) < cfg.fold_radius and corner[2] < cfg.set_down_height
+               and area <= cfg.area_ratio * fd.CLOTH_SIDE ** 2)
+    d_grip = np.linalg.norm(data.site_xpos[env.tcp_id] - data.geom_xpos[m.geom("handle").id])
+    subgoal = corner[2] - fd.PARTICLE_RADIUS >= cfg.lift_height and d_grip < cfg.grasp_radius
+    return float(success), float(subgoal), d_grip
+
+
+def test_metrics_match_reference(env):
+    cases = hand_made_cases(env)
+    m = env.mj_model
+    base = mujoco.MjData(m)
+    base.qpos[env._arm_qadr] = env.home_qpos
+    qpos = []
+    for _, points in cases:
+        q = base.qpos.copy()
+        q[env._cloth_qadr] = (points - np.asarray(env._lattice_default)).reshape(-1)
+        qpos.append(q)
+    qpos = np.stack(qpos)
+    d0 = mjx.put_data(m, base)
+
+    @jax.jit
+    @jax.vmap
+    def metrics(q):
+        return env.task_metrics(mjx.kinematics(env.mjx_model, d0.replace(qpos=q)), {})
+
+    success, subgoal, d_grip = (np.asarray(a) for a in metrics(jnp.asarray(qpos, jnp.float32)))
+    expected_success = {"folded": 1.0, "folded, corner 3 cm short": 1.0}
+    for i, (name, points) in enumerate(cases):
+        ref_s, ref_g, ref_d = reference_metrics(env, points, qpos[i])
+        assert success[i] == ref_s == expected_success.get(name, 0.0), name
+        assert subgoal[i] == ref_g == float(name == "corner held at the tcp"), name
+        np.testing.assert_allclose(d_grip[i], ref_d, atol=1e-4, err_msg=name)
