@@ -59,8 +59,9 @@ def main(a: Args) -> dict:
     res = {"task": a.task, "embodiment": a.embodiment, "device": jax.devices()[0].device_kind, "episodes": a.episodes,
            "success_final": float(final.mean()), "success_any": float(anys.mean()), "nan_episodes": int(nans.sum()),
            "seconds": round(time.time() - t0, 1), "date": time.strftime("%Y-%m-%d")}
-    print(f"| {res['task']} | {a.embodiment} | {res['device']} | {res['episodes']} | {100 * res['success_final']:.1f} | "
-          f"{100 * res['success_any']:.1f} | {res['nan_episodes']} | {res['seconds']} |")
+    print(f"| {res['task']} | {a.embodiment} | {res['device']} | {res['episodes']} | "
+          f"{100 * res['success_final']:.1f} | {100 * res['success_any']:.1f} | {res['nan_episodes']} | "
+          f"{res['seconds']} |")
     if a.out:
         with open(a.out, "w") as f:
             json.dump(res, f, indent=2)
