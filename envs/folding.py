@@ -64,6 +64,10 @@ grows like nv² × rows, 4× less at 7 × 7. The default 7 × 7 (5.4 cm spacing)
 2.2× the speed of 9 × 9; ``grid=9`` (and 5) stay selectable, and the expert folds all three (16 of 16
 random resets each). The CG solver is 1.6–2.3× faster but, at 5 iterations, lets the links stretch and the
 grasp slip (0 of 16 folds): not used.
+
+Measured (CPU, 2026-12-13): the scripted expert (envs/experts/folding.py) folds the default 7 × 7 cloth in
+100.0 % of 1000 random resets (final step and any step), 0 NaN episodes (experiments/expert_success.py,
+2468 s); with the floating gripper 125 of 125. Random actions (16 envs × 100 steps): no NaN.
 """
 
 from __future__ import annotations
