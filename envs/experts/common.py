@@ -29,3 +29,12 @@ def down_rot(yaw: jax.Array) -> jax.Array:
 def p_law(goal: jax.Array, target: jax.Array, scale: float, limit: float | jax.Array = 1.0) -> jax.Array:
     """The saturated proportional law of every expert: ``clip((goal − target) / scale, −limit, limit)``."""
     return jnp.clip((goal - target) / scale, -limit, limit)
+
+
+def finish_action(pos_a: jax.Array, rot_a: jax.Array, closed: jax.Array, noise: float, key: jax.Array) -> jax.Array:
+    """``[7]`` action of every expert: position part, rotation part, gripper (+1 closed, −1 open), plus
+    N(0, noise²) on every component when ``noise > 0``, clipped to [−1, 1]."""
+    action = jnp.concatenate([pos_a, rot_a, jnp.where(closed, 1.0, -1.0)[None]])
+    if noise > 0.0:
+        action = action + noise * jax.random.normal(key, action.shape)
+    return jnp.clip(action, -1.0, 1.0)

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import State
 
-from envs.experts.common import Policy, down_rot, p_law, yaw_of
+from envs.experts.common import Policy, down_rot, finish_action, p_law, yaw_of
 from envs.folding import HANDLE_Z, LAYOUT_DIAGONAL, Folding
 from envs.ik import rotation_error
 
@@ -66,9 +66,6 @@ def expert(env: Folding, noise: float = 0.0) -> Policy:
         speed = jnp.where(phase == 4, CARRY_SPEED, jnp.where(phase == 3, LIFT_SPEED, 1.0))
         pos_a = p_law(goals[phase], target_pos, cfg.pos_scale, speed)
         rot_a = jnp.clip(rotation_error(target_rot, down_rot(yaw_goal)) / cfg.rot_scale, -1.0, 1.0)
-        action = jnp.concatenate([pos_a, rot_a, jnp.where(closed, 1.0, -1.0)[None]])
-        if noise > 0.0:
-            action = action + noise * jax.random.normal(key, action.shape)
-        return jnp.clip(action, -1.0, 1.0)
+        return finish_action(pos_a, rot_a, closed, noise, key)
 
     return policy

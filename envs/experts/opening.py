@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import State
 
-from envs.experts.common import Policy, down_rot, p_law, yaw_of
+from envs.experts.common import Policy, down_rot, finish_action, p_law, yaw_of
 from envs.ik import rotation_error
 from envs.opening import Opening, handle_rest, pull_axis
 
@@ -53,9 +53,6 @@ def expert(env: Opening, noise: float = 0.0) -> Policy:
         # Tool yaw ψ = yaw − π/2: the fingers close along (−sin ψ, cos ψ, 0) = u; kept while lifting.
         yaw_goal = jnp.where(phase == 0, yaw_of(target_rot), init[3] - 0.5 * jnp.pi)
         rot_a = jnp.clip(rotation_error(target_rot, down_rot(yaw_goal)) / cfg.rot_scale, -1.0, 1.0)
-        action = jnp.concatenate([pos_a, rot_a, jnp.where(closed, 1.0, -1.0)[None]])
-        if noise > 0.0:
-            action = action + noise * jax.random.normal(key, action.shape)
-        return jnp.clip(action, -1.0, 1.0)
+        return finish_action(pos_a, rot_a, closed, noise, key)
 
     return policy

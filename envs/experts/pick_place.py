@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import State
 
-from envs.experts.common import Policy, down_rot, yaw_of
+from envs.experts.common import Policy, down_rot, finish_action, yaw_of
 from envs.ik import rotation_error
 from envs.mug import MUG_HALF
 from envs.pick_place import PickPlace
@@ -85,9 +85,6 @@ def expert(env: PickPlace, noise: float = 0.0) -> Policy:
         speed = jnp.where(phase == 4, CARRY_SPEED, 1.0)
         pos_a = jnp.clip((goals[phase] - target_pos) / cfg.pos_scale, -speed, speed)
         rot_a = jnp.clip(rotation_error(target_rot, down_rot(yaw_goal)) / cfg.rot_scale, -1.0, 1.0)
-        action = jnp.concatenate([pos_a, rot_a, jnp.where(closed, 1.0, -1.0)[None]])
-        if noise > 0.0:
-            action = action + noise * jax.random.normal(key, action.shape)
-        return jnp.clip(action, -1.0, 1.0)
+        return finish_action(pos_a, rot_a, closed, noise, key)
 
     return policy

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from brax.envs.base import State
 
 from envs.arm_env import axis_angle_to_matrix
-from envs.experts.common import Policy, down_rot
+from envs.experts.common import Policy, down_rot, finish_action
 from envs.experts.pick_place import CARRY_SPEED, GRASP_PHASES, HOVER_Z, mug_grasp_goals, mug_grasp_yaw
 from envs.ik import rotation_error
 from envs.pouring import Pouring
@@ -105,9 +105,6 @@ def expert(env: Pouring, noise: float = 0.0) -> Policy:
         tilt_a = tilt_a * jnp.minimum(1.0, TILT_SPEED / (jnp.linalg.norm(tilt_a) + 1e-9))  # keeps the direction
         rot_a = jnp.where(t >= p_pour, tilt_a, level_a)
         closed = phase >= 2
-        action = jnp.concatenate([pos_a, rot_a, jnp.where(closed, 1.0, -1.0)[None]])
-        if noise > 0.0:
-            action = action + noise * jax.random.normal(key, action.shape)
-        return jnp.clip(action, -1.0, 1.0)
+        return finish_action(pos_a, rot_a, closed, noise, key)
 
     return policy
