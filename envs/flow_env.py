@@ -1,0 +1,412 @@
+"""The embodiment-independent base of every task: keypoint flow tracking and the δ-flow hybrid reward.
+
+Both task suites share this pipeline; they differ only in the robot and how an action drives it:
+:class:`envs.arm_env.ArmEnv` (the Im2Flow2Act suite: a UR5e-like arm with on-device IK, or the floating
+gripper) and :class:`envs.metaworld.base.MetaWorldEnv` (the MetaWorld suite: a Sawyer-like hand on a mocap
+weld). After the embodiment's control and physics (:meth:`FlowTaskEnv._actuate`), one agent step:
+
+1. tracks the object keypoints chosen at reset (projection + occlusion rays,
+   :func:`gfrl_jax.keypoints.track`) and adds tracking noise if configured;
+2. computes the observed δ-flow of the two frames ``[uv⁰, uvᵗ]`` (eqs. 1–2) and compares it with prior
+   frame t (eq. 4);
+3. computes the hybrid reward (eq. 5) from the task's ``success``, ``subgoal`` and ``d_grip``.
+
+The flow part of every observation (``flow_obs_size = 9 + 5 k`` floats; k = ``lookahead_k``), after the
+embodiment's own robot features:
+
+====================  =====  ====================================================================
+offset                size   content (normalisation)
+====================  =====  ====================================================================
+``0``                 2      observed keypoint centroid ``P̄ᵗ`` / image_size
+``2``                 3      observed δ-flow ``T_Rᵗ``: translation / image_size, rotation / rot_obs_scale
+``5``                 2k     prior centroids ``P̄_G^{t+1:t+k}`` / image_size (frame indices clamped)
+``5 + 2k``            3k     prior δ-flows ``T_G^{t+1:t+k}`` (same scaling as ``T_R``), k rows of 3
+``5 + 5k``            3      3-D centroid of the object's keypoints in the first frame (m, world)
+``8 + 5k``            1      phase t / episode_length
+====================  =====  ====================================================================
+
+Done: ``done = 1`` at ``step == episode_length`` (``info["truncation"] = 1``) or when the physics produced a
+non-finite ``qpos``/``qvel`` (``metrics["nan"] = 1``, truncation 0; the state is rolled back to the previous
+step's data with non-finite entries zeroed, the reward is 0 and the observation finite). Success does not end
+the episode. There is no auto-reset.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+from envs.prior import PriorBank, zero_prior
+from gfrl_jax import flow as gflow
+from gfrl_jax import keypoints as gkp
+from gfrl_jax import noise as gnoise
+from gfrl_jax.flow import DeltaFlow
+
+VALID_NUM_KEYPOINTS = (32, 64, 128)
+
+
+def positive_fields(cfg: Any, names: tuple[str, ...], kind: str = "number") -> None:
+    """Raise ValueError naming the field unless every ``cfg.<name>`` is a positive int (``kind="int"``) or a
+    number > 0 (``kind="number"``)."""
+    for name in names:
+        v = getattr(cfg, name)
+        if kind == "int":
+            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                raise ValueError(f"{name} must be a positive int, got {v!r}")
+        elif not float(v) > 0:
+            raise ValueError(f"{name} must be > 0, got {v!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class FlowTaskConfig:
+    """Settings of the keypoint flow and the reward, shared by every task of both suites.
+
+    Attributes:
+      episode_length: agent steps per episode (the prior has episode_length + 1 frames).
+      num_keypoints: N, keypoints tracked on the object; one of 32, 64, 128 (the paper: 128).
+      keypoint_grid: lattice size of the keypoint selection (the paper: 32 × 32).
+      lookahead_k: k, prior frames t+1 … t+k in the observation (Sec. 3.3; unpublished, ours: 4).
+      flow_scale: C of eq. 4 in px² (unpublished; ours: 2500 px², i.e. a δ-flow 50 px off scores 0).
+      alpha, beta, tau: eq. 5 weights (paper: 0.25, 0.75, 10).
+      image_size: the camera image side in px (the paper: 480); keypoints live in these pixels.
+      check_visibility: cast occlusion rays when tracking (an occluded keypoint is not visible).
+      noise: tracking noise added to the observed keypoints (Table 4); off by default.
+      rot_obs_scale: δ-flow rotation divisor in the observation (px²).
+    """
+
+    episode_length: int = 100
+    num_keypoints: int = 128
+    keypoint_grid: int = 32
+    lookahead_k: int = 4
+    flow_scale: float = 2500.0
+    alpha: float = 0.25
+    beta: float = 0.75
+    tau: float = 10.0
+    image_size: int = 480
+    check_visibility: bool = True
+    noise: gnoise.TrackingNoise = gnoise.TrackingNoise()
+    rot_obs_scale: float = 1000.0
+
+    def __post_init__(self) -> None:
+        positive_fields(self, ("episode_length", "keypoint_grid", "lookahead_k", "image_size"), "int")
+        if self.num_keypoints not in VALID_NUM_KEYPOINTS:
+            raise ValueError(f"num_keypoints must be one of {VALID_NUM_KEYPOINTS}, got {self.num_keypoints!r}")
+        positive_fields(self, ("flow_scale", "rot_obs_scale"))
+        for name in ("alpha", "beta", "tau"):
+            if not float(getattr(self, name)) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not isinstance(self.noise, gnoise.TrackingNoise):
+            raise ValueError(f"noise must be a gfrl_jax.noise.TrackingNoise, got {type(self.noise).__name__}")
+
+
+def sanitize(tree: Any) -> Any:
+    """Zeroes every non-finite entry of the floating leaves of a pytree."""
+    def fix(x):
+        if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating):
+            return jnp.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
+        return x
+    return jax.tree_util.tree_map(fix, tree)
+
+
+class FlowTaskEnv(Env):
+    """Base class of every task (brax ``Env``, backend "mjx").
+
+    A task provides (class attributes / methods): ``name``, ``init_size`` (P), ``object_body`` and
+    ``object_geoms`` (the tracked object), :meth:`objects_xml`, :meth:`contact_pairs`, :meth:`sample_init`,
+    :meth:`place` and :meth:`task_metrics`. An embodiment provides :meth:`_build_model`,
+    :meth:`_initial_data`, :meth:`_robot_info`, :meth:`_actuate`, :meth:`_robot_obs`, ``robot_obs_size``
+    and ``action_size``. The scene must have a camera ``camera_name`` and a site ``"tcp"`` (the grasp
+    centre).
+
+    Construction: ``Task(config, bank=None)``. With a :class:`~envs.prior.PriorBank`, ``reset`` draws a demo
+    uniformly (its ``init`` and prior); without, it samples a random init and a zero prior.
+    :meth:`with_bank` returns a copy with another bank (the compiled scene is shared).
+    """
+
+    name: str = "task"
+    init_size: int = 0
+    object_body: str = ""
+    object_geoms: tuple[str, ...] = ()
+    camera_name: str = "task"
+    robot_obs_size: int = 0
+
+    # ---- task hooks -------------------------------------------------------------------------------
+    def objects_xml(self) -> str:
+        """MJCF ``<body>`` elements of the task objects."""
+        raise NotImplementedError
+
+    def contact_pairs(self) -> tuple[tuple[str, str], ...]:
+        """Geom-name pairs allowed to collide."""
+        raise NotImplementedError
+
+    def sample_init(self, key: jax.Array) -> jax.Array:
+        """A random randomisation vector ``[P]`` (float32)."""
+        raise NotImplementedError
+
+    def place(self, d: mjx.Data, init: jax.Array) -> mjx.Data:
+        """Writes the objects' initial state for ``init [P]`` into ``d`` (qpos / qvel / mocap)."""
+        raise NotImplementedError
+
+    def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``(success, subgoal, d_grip)`` float32 scalars of eq. 5 for the data ``d``."""
+        raise NotImplementedError
+
+    # ---- embodiment hooks ---------------------------------------------------------------------------
+    def _build_model(self) -> mujoco.MjModel:
+        """The compiled scene: robot + the task's objects and contact pairs."""
+        raise NotImplementedError
+
+    def _initial_data(self, model: mujoco.MjModel) -> mujoco.MjData:
+        """Host-side data of the robot's home pose, forward kinematics done (objects at their model pose)."""
+        raise NotImplementedError
+
+    def _robot_info(self, d: mjx.Data) -> dict[str, Any]:
+        """Entries of ``state.info`` the embodiment carries, at reset (after :meth:`place` and forward)."""
+        raise NotImplementedError
+
+    def _actuate(self, d: mjx.Data, info: dict[str, Any], action: jax.Array) -> tuple[mjx.Data, dict[str, Any]]:
+        """Control and physics of one agent step for ``action`` (clipped to [−1, 1]); returns the data after
+        the physics and the updated robot entries of ``info``."""
+        raise NotImplementedError
+
+    def _robot_obs(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
+        """``[robot_obs_size]`` robot features that open the observation."""
+        raise NotImplementedError
+
+    # ---- construction -----------------------------------------------------------------------------
+    def __init__(self, config: FlowTaskConfig, bank: PriorBank | None = None):
+        self._config = config
+        model = self._build_model()
+        self._mj_model = model
+        self._mjx_model = mjx.put_model(model)
+        self._camera_id = int(model.camera(self.camera_name).id)
+        self._tcp_id = int(model.site("tcp").id)
+        self._body_id = int(model.body(self.object_body).id)
+        self._geom_ids = tuple(int(model.geom(g).id) for g in self.object_geoms)
+        self._data0 = mjx.put_data(model, self._initial_data(model))
+        self._bank: PriorBank | None = None
+        self._set_bank(bank)
+
+    def _set_bank(self, bank: PriorBank | None) -> None:
+        if bank is not None:
+            t = self._config.episode_length + 1
+            if bank.init.ndim != 2 or bank.init.shape[1] != self.init_size:
+                raise ValueError(f"bank.init must be [D, {self.init_size}], got {tuple(bank.init.shape)}")
+            if bank.horizon != t or bank.prior.centroid.shape != (bank.size, t, 2):
+                raise ValueError(f"bank.prior must have T = episode_length + 1 = {t} frames, "
+                                 f"got centroid {tuple(bank.prior.centroid.shape)}")
+        self._bank = bank
+
+    def with_bank(self, bank: PriorBank | None) -> FlowTaskEnv:
+        """A shallow copy of this env that draws from ``bank`` at reset (None: random inits)."""
+        env = object.__new__(type(self))
+        env.__dict__.update(self.__dict__)
+        env._set_bank(bank)
+        return env
+
+    # ---- properties -------------------------------------------------------------------------------
+    @property
+    def config(self) -> FlowTaskConfig:
+        return self._config
+
+    @property
+    def bank(self) -> PriorBank | None:
+        return self._bank
+
+    @property
+    def episode_length(self) -> int:
+        return self._config.episode_length
+
+    @property
+    def flow_obs_size(self) -> int:
+        return 9 + 5 * self._config.lookahead_k
+
+    @property
+    def observation_size(self) -> int:
+        return self.robot_obs_size + self.flow_obs_size
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        return self._mj_model
+
+    @property
+    def mjx_model(self) -> mjx.Model:
+        return self._mjx_model
+
+    @property
+    def camera_id(self) -> int:
+        return self._camera_id
+
+    @property
+    def tcp_id(self) -> int:
+        """Site id of the tcp (grasp centre)."""
+        return self._tcp_id
+
+    @property
+    def object_body_id(self) -> int:
+        return self._body_id
+
+    # ---- keypoints and flow -----------------------------------------------------------------------
+    def _track(self, d: mjx.Data, kp: gkp.Keypoints) -> jax.Array:
+        s = self._config.image_size
+        return gkp.track(self._mjx_model, d, self._camera_id, self._geom_ids, kp, s, s,
+                         self._config.check_visibility)
+
+    def keypoints(self, state: State) -> jax.Array:
+        """``[N, 3]`` (u, v, visible) of the object keypoints in the current state, noise-free."""
+        return self._track(state.pipeline_state, state.info["kp"])
+
+    def _observe(self, d: mjx.Data, info: dict[str, Any], t: jax.Array, key: jax.Array,
+                 noise_state: gnoise.NoiseState) -> tuple[jax.Array, jax.Array, gnoise.NoiseState]:
+        """Tracked (and noised) ``uv [N, 2]``, ``visible [N]`` at step t and the next noise state."""
+        obs_kp = self._track(d, info["kp"])
+        uv, vis = obs_kp[:, :2], obs_kp[:, 2] > 0.5
+        cfg = self._config
+        if cfg.noise.enabled:
+            noise_state, offset = gnoise.noise_step(noise_state, key, t, cfg.episode_length, cfg.noise)
+            uv = uv + offset
+        return uv, vis, noise_state
+
+    def _observed_flow(self, uv0: jax.Array, vis0: jax.Array, uv: jax.Array, vis: jax.Array) -> DeltaFlow:
+        """δ-flow (eqs. 1–2) of the two frames ``[uv⁰, uvᵗ]``; fields of frame t (``centroid [2]`` …)."""
+        f = gflow.delta_flow(jnp.stack([uv0, uv]), jnp.stack([vis0, vis]))
+        return jax.tree_util.tree_map(lambda x: x[1], f)
+
+    def _flow_obs(self, info: dict[str, Any], observed: DeltaFlow, t: jax.Array) -> jax.Array:
+        """``[flow_obs_size]`` flow features (module docstring)."""
+        cfg = self._config
+        s = float(cfg.image_size)
+        prior: DeltaFlow = info["prior"]
+        horizon = prior.rotation.shape[-1]
+        idx = jnp.minimum(t + 1 + jnp.arange(cfg.lookahead_k), horizon - 1)
+        ahead_c = prior.centroid[idx] / s  # [k, 2]
+        ahead_f = jnp.concatenate([prior.translation[idx] / s, prior.rotation[idx, None] / cfg.rot_obs_scale],
+                                  axis=-1)  # [k, 3]
+        parts = [
+            observed.centroid / s,
+            observed.translation / s,
+            observed.rotation[None] / cfg.rot_obs_scale,
+            ahead_c.reshape(-1),
+            ahead_f.reshape(-1),
+            info["centroid3d0"],
+            (t / cfg.episode_length)[None],
+        ]
+        return jnp.concatenate([jnp.asarray(p, jnp.float32).reshape(-1) for p in parts])
+
+    def _obs(self, d: mjx.Data, info: dict[str, Any], observed: DeltaFlow, t: jax.Array) -> jax.Array:
+        """``[observation_size]``: the robot features, then the flow features; non-finite entries zeroed."""
+        obs = jnp.concatenate([jnp.asarray(self._robot_obs(d, info), jnp.float32).reshape(-1),
+                               self._flow_obs(info, observed, t)])
+        return jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+
+    def _reward(self, d: mjx.Data, info: dict[str, Any], observed: DeltaFlow, t: jax.Array
+                ) -> tuple[jax.Array, dict[str, jax.Array]]:
+        """Eq. 4 against prior frame ``min(t, T − 1)``, then eq. 5; returns ``(reward, metrics)``."""
+        cfg = self._config
+        prior: DeltaFlow = info["prior"]
+        generated = prior.vector()[jnp.minimum(t, prior.rotation.shape[-1] - 1)]
+        observed_vec = jnp.concatenate([observed.translation, observed.rotation[None]])
+        r_delta = gflow.flow_matching_reward(observed_vec, generated, cfg.flow_scale)
+        success, subgoal, d_grip = self.task_metrics(d, info)
+        terms = gflow.reward_terms(d_grip, subgoal, success, r_delta, cfg.alpha, cfg.beta, cfg.tau)
+        metrics = {
+            "success": jnp.asarray(success, jnp.float32),
+            "subgoal": jnp.asarray(subgoal, jnp.float32),
+            "d_grip": jnp.asarray(d_grip, jnp.float32),
+            "reward/delta": jnp.asarray(r_delta, jnp.float32),
+            # ‖T_R − T_G‖² of eq. 4 before scaling: lets a trainer recompute R_δ for a traced (swept) C
+            "flow_err2": jnp.sum((observed_vec - generated) ** 2).astype(jnp.float32),
+            **{k: jnp.asarray(v, jnp.float32) for k, v in terms.items()},
+        }
+        return metrics["reward/total"], metrics
+
+    # ---- brax Env -----------------------------------------------------------------------------------
+    def reset(self, rng: jax.Array) -> State:
+        """A new episode: with a bank a uniformly drawn demo (its init and prior), else a random init."""
+        k_pick, k_init, k_rest = jax.random.split(rng, 3)
+        if self._bank is not None:
+            index = jax.random.randint(k_pick, (), 0, self._bank.size, dtype=jnp.int32)
+            init, prior = self._bank.take(index)
+            return self.reset_to(k_rest, init, prior, index)
+        prior = zero_prior(self._config.episode_length + 1)
+        return self.reset_to(k_rest, self.sample_init(k_init), prior)
+
+    def reset_to(self, rng: jax.Array, init: jax.Array, prior: DeltaFlow,
+                 demo_index: jax.Array | int = -1) -> State:
+        """An episode from an explicit ``init [P]`` and ``prior`` (a :class:`DeltaFlow` of T = L + 1 frames).
+
+        ``state.info``: ``step`` (int32), ``init [P]``, ``prior``, ``kp`` (:class:`Keypoints`),
+        ``kp_uv0 [N, 2]``, ``kp_vis0 [N]`` (first-frame tracked keypoints, noised if configured),
+        ``centroid3d0 [3]``, ``noise`` (the tracking-noise state), ``rng``, ``demo_index`` (int32, −1 without
+        a demo), ``truncation`` (float32), and the embodiment's entries (:meth:`_robot_info`).
+        """
+        cfg = self._config
+        t_frames = cfg.episode_length + 1
+        if prior.rotation.shape != (t_frames,):
+            raise ValueError(f"prior must have T = episode_length + 1 = {t_frames} frames, "
+                             f"got rotation {tuple(prior.rotation.shape)}")
+        k_kp, k_noise0, k_noise, k_next = jax.random.split(rng, 4)
+        init = jnp.asarray(init, jnp.float32)
+        d = self.place(self._data0, init)
+        d = mjx.forward(self._mjx_model, d)
+        kp = gkp.select_keypoints(self._mjx_model, d, self._camera_id, self._geom_ids, k_kp,
+                                  cfg.num_keypoints, cfg.keypoint_grid, cfg.image_size, cfg.image_size)
+        world = gkp.keypoints_world(d, kp)
+        w = kp.valid.astype(jnp.float32)
+        centroid3d0 = jnp.sum(world * w[:, None], axis=0) / jnp.maximum(jnp.sum(w), 1.0)
+        info: dict[str, Any] = {
+            "step": jnp.zeros((), jnp.int32),
+            "init": init,
+            "prior": jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), prior),
+            "kp": kp,
+            "centroid3d0": centroid3d0,
+            "demo_index": jnp.asarray(demo_index, jnp.int32),
+            "truncation": jnp.zeros((), jnp.float32),
+            **self._robot_info(d),
+        }
+        noise_state = gnoise.noise_init(k_noise0, cfg.num_keypoints, cfg.noise)
+        t = jnp.zeros((), jnp.int32)
+        uv0, vis0, noise_state = self._observe(d, info, t, k_noise, noise_state)
+        info.update(kp_uv0=uv0, kp_vis0=vis0, noise=noise_state, rng=k_next)
+        observed = self._observed_flow(uv0, vis0, uv0, vis0)
+        _, metrics = self._reward(d, info, observed, t)
+        metrics["nan"] = jnp.zeros((), jnp.float32)
+        obs = self._obs(d, info, observed, t)
+        zero = jnp.zeros((), jnp.float32)
+        return State(pipeline_state=d, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One agent step (module docstring); pure, jittable, vmappable."""
+        cfg = self._config
+        info = dict(state.info)
+        d0: mjx.Data = state.pipeline_state
+        a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
+        d, robot = self._actuate(d0, info, a)
+        bad = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
+        d = sanitize(jax.tree_util.tree_map(lambda new, old: jnp.where(bad, old, new), d, d0))
+
+        t = info["step"] + 1
+        k_noise, k_next = jax.random.split(info["rng"])
+        info.update(robot, step=t, rng=k_next)
+        uv, vis, noise_state = self._observe(d, info, t, k_noise, info["noise"])
+        info["noise"] = noise_state
+        observed = sanitize(self._observed_flow(info["kp_uv0"], info["kp_vis0"], uv, vis))
+        reward, metrics = self._reward(d, info, observed, t)
+        metrics = sanitize(metrics)
+        metrics["nan"] = bad.astype(jnp.float32)
+        reward = jnp.where(bad, 0.0, reward)
+        at_end = t >= cfg.episode_length
+        info["truncation"] = (at_end & ~bad).astype(jnp.float32)
+        done = (at_end | bad).astype(jnp.float32)
+        obs = self._obs(d, info, observed, t)
+        return state.replace(pipeline_state=d, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
