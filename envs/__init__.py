@@ -1,4 +1,9 @@
-"""Arm manipulation tasks in MJX as brax environments, their registry and scripted experts.
+"""The paper's ten manipulation tasks in MJX as brax environments, their registry and scripted experts.
+
+Two suites (``envs.SUITES``): the Im2Flow2Act suite on the UR5e-like arm (:class:`envs.arm_env.ArmEnv`) and the
+MetaWorld suite on a Sawyer-like mocap hand (:class:`envs.metaworld.base.MetaWorldEnv`, with
+``convention="metaworld"`` for MetaWorld's own 39-D observation); both share the keypoint flow and reward
+pipeline of :class:`envs.flow_env.FlowTaskEnv`.
 
 ``envs.make(name, bank=None, **overrides)`` builds a registered task from its frozen default config
 with ``overrides`` replacing fields (``dataclasses.replace``); ``bank`` (an
@@ -16,6 +21,7 @@ from typing import Any
 import gfrl_jax._xla  # noqa: E402,F401  (sets the CPU XLA flags before JAX starts; see its docstring)
 from envs.arm_env import ArmEnv, ArmTaskConfig  # noqa: E402
 from envs.experts import scripted_expert  # noqa: E402
+from envs.flow_env import FlowTaskConfig, FlowTaskEnv  # noqa: E402
 from envs.pick_place import PickPlace, PickPlaceConfig  # noqa: E402
 from envs.prior import PriorBank  # noqa: E402
 
@@ -29,18 +35,27 @@ _REGISTRY: dict[str, tuple[str, str, str]] = {
     "opening": ("envs.opening", "Opening", "OpeningConfig"),
     "folding": ("envs.folding", "Folding", "FoldingConfig"),
     "pivoting": ("envs.pivoting", "Pivoting", "PivotingConfig"),
+    "assembly": ("envs.metaworld.assembly", "Assembly", "AssemblyConfig"),
+    "door_close": ("envs.metaworld.door_close", "DoorClose", "DoorCloseConfig"),
+    "coffee_push": ("envs.metaworld.coffee_push", "CoffeePush", "CoffeePushConfig"),
+    "lever_pull": ("envs.metaworld.lever_pull", "LeverPull", "LeverPullConfig"),
+    "stick_pull": ("envs.metaworld.stick_pull", "StickPull", "StickPullConfig"),
+}
+SUITES: dict[str, tuple[str, ...]] = {
+    "im2flow2act": ("pick_place", "pouring", "opening", "folding", "pivoting"),
+    "metaworld": ("assembly", "door_close", "coffee_push", "lever_pull", "stick_pull"),
 }
 TASKS: tuple[str, ...] = tuple(t for t in ALL_TASKS if t in _REGISTRY)
 
 
-def _entry(name: str) -> tuple[type[ArmEnv], type[ArmTaskConfig]]:
+def _entry(name: str) -> tuple[type[FlowTaskEnv], type[FlowTaskConfig]]:
     _check_name(name)
     module, env_cls, cfg_cls = _REGISTRY[name]
     mod = importlib.import_module(module)
     return getattr(mod, env_cls), getattr(mod, cfg_cls)
 
 
-def default_config(name: str) -> ArmTaskConfig:
+def default_config(name: str) -> FlowTaskConfig:
     """The frozen default config of task ``name``."""
     return _entry(name)[1]()
 
@@ -51,7 +66,20 @@ def _check_name(name: str) -> None:
         raise ValueError(f"unknown task {name!r}{extra}; valid tasks: {', '.join(TASKS)}")
 
 
-def make(name: str, bank: PriorBank | None = None, **overrides: Any) -> ArmEnv:
+def embodiment_overrides(name: str, embodiment: str) -> dict[str, Any]:
+    """Config overrides for task ``name`` demonstrated by ``embodiment``. The arm tasks take ``"arm"`` or
+    ``"floating"`` (``envs.scene.EMBODIMENTS``); a MetaWorld task has one body, its hand, and accepts only
+    ``"arm"``, the project-wide name of "the RL body's own expert"."""
+    fields = {f.name for f in dataclasses.fields(default_config(name))}
+    if "embodiment" in fields:
+        return {"embodiment": embodiment}
+    if embodiment != "arm":
+        raise ValueError(f"task {name!r} has a single embodiment (its hand): embodiment must be 'arm', got "
+                         f"{embodiment!r}")
+    return {}
+
+
+def make(name: str, bank: PriorBank | None = None, **overrides: Any) -> FlowTaskEnv:
     """Builds task ``name`` with config ``overrides``; raises ValueError for unknown names / fields / values."""
     cls, factory = _entry(name)
     cfg = factory()
@@ -63,5 +91,6 @@ def make(name: str, bank: PriorBank | None = None, **overrides: Any) -> ArmEnv:
     return cls(cfg, bank=bank)
 
 
-__all__ = ["ALL_TASKS", "ArmEnv", "ArmTaskConfig", "PickPlace", "PickPlaceConfig", "PriorBank", "TASKS",
-           "default_config", "make", "scripted_expert"]
+__all__ = ["ALL_TASKS", "SUITES", "ArmEnv", "ArmTaskConfig", "FlowTaskConfig", "FlowTaskEnv", "PickPlace",
+           "PickPlaceConfig", "PriorBank", "TASKS",
+           "default_config", "embodiment_overrides", "make", "scripted_expert"]

@@ -147,7 +147,7 @@ class ArmEnv(FlowTaskEnv):
         mujoco.mj_forward(model, data)
         return data
 
-    def _robot_info(self, d: mjx.Data) -> dict[str, Any]:
+    def _robot_info(self, d: mjx.Data, info: dict[str, Any]) -> dict[str, Any]:
         return {"target_pos": d.site_xpos[self._tcp_id], "target_rot": d.site_xmat[self._tcp_id].reshape(3, 3)}
 
     def _actuate(self, d0: mjx.Data, info: dict[str, Any], a: jax.Array) -> tuple[mjx.Data, dict[str, Any]]:

@@ -78,6 +78,8 @@ class FlowTaskConfig:
       check_visibility: cast occlusion rays when tracking (an occluded keypoint is not visible).
       noise: tracking noise added to the observed keypoints (Table 4); off by default.
       rot_obs_scale: δ-flow rotation divisor in the observation (px²).
+      success_any: the episode counts as a success if any step succeeds (MetaWorld's protocol); False: if
+        its last step does (the Im2Flow2Act suite's). ``metrics["episode_success"]`` follows it.
     """
 
     episode_length: int = 100
@@ -92,6 +94,7 @@ class FlowTaskConfig:
     check_visibility: bool = True
     noise: gnoise.TrackingNoise = gnoise.TrackingNoise()
     rot_obs_scale: float = 1000.0
+    success_any: bool = False
 
     def __post_init__(self) -> None:
         positive_fields(self, ("episode_length", "keypoint_grid", "lookahead_k", "image_size"), "int")
@@ -166,8 +169,9 @@ class FlowTaskEnv(Env):
         """Host-side data of the robot's home pose, forward kinematics done (objects at their model pose)."""
         raise NotImplementedError
 
-    def _robot_info(self, d: mjx.Data) -> dict[str, Any]:
-        """Entries of ``state.info`` the embodiment carries, at reset (after :meth:`place` and forward)."""
+    def _robot_info(self, d: mjx.Data, info: dict[str, Any]) -> dict[str, Any]:
+        """Entries of ``state.info`` the embodiment carries, at reset (after :meth:`place` and forward; ``info``
+        holds the task's entries)."""
         raise NotImplementedError
 
     def _actuate(self, d: mjx.Data, info: dict[str, Any], action: jax.Array) -> tuple[mjx.Data, dict[str, Any]]:
@@ -348,7 +352,12 @@ class FlowTaskEnv(Env):
         ``state.info``: ``step`` (int32), ``init [P]``, ``prior``, ``kp`` (:class:`Keypoints`),
         ``kp_uv0 [N, 2]``, ``kp_vis0 [N]`` (first-frame tracked keypoints, noised if configured),
         ``centroid3d0 [3]``, ``noise`` (the tracking-noise state), ``rng``, ``demo_index`` (int32, −1 without
-        a demo), ``truncation`` (float32), and the embodiment's entries (:meth:`_robot_info`).
+        a demo), ``truncation`` (float32), ``success_any`` (float32, latched success so far), and the
+        embodiment's entries (:meth:`_robot_info`).
+
+        ``state.metrics``: ``success``, ``subgoal``, ``d_grip`` (eq. 5's signals of this step), ``success_any``
+        (latched), ``episode_success`` (the config's protocol: ``success_any`` or ``success``), ``nan``,
+        ``flow_err2``, ``reward/*`` (the terms of eq. 5).
         """
         cfg = self._config
         t_frames = cfg.episode_length + 1
@@ -372,8 +381,8 @@ class FlowTaskEnv(Env):
             "centroid3d0": centroid3d0,
             "demo_index": jnp.asarray(demo_index, jnp.int32),
             "truncation": jnp.zeros((), jnp.float32),
-            **self._robot_info(d),
         }
+        info.update(self._robot_info(d, info))
         noise_state = gnoise.noise_init(k_noise0, cfg.num_keypoints, cfg.noise)
         t = jnp.zeros((), jnp.int32)
         uv0, vis0, noise_state = self._observe(d, info, t, k_noise, noise_state)
@@ -381,6 +390,8 @@ class FlowTaskEnv(Env):
         observed = self._observed_flow(uv0, vis0, uv0, vis0)
         _, metrics = self._reward(d, info, observed, t)
         metrics["nan"] = jnp.zeros((), jnp.float32)
+        info["success_any"] = metrics["success"]
+        metrics["success_any"] = metrics["episode_success"] = metrics["success"]
         obs = self._obs(d, info, observed, t)
         zero = jnp.zeros((), jnp.float32)
         return State(pipeline_state=d, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
@@ -404,6 +415,8 @@ class FlowTaskEnv(Env):
         reward, metrics = self._reward(d, info, observed, t)
         metrics = sanitize(metrics)
         metrics["nan"] = bad.astype(jnp.float32)
+        info["success_any"] = metrics["success_any"] = jnp.maximum(info["success_any"], metrics["success"])
+        metrics["episode_success"] = metrics["success_any"] if cfg.success_any else metrics["success"]
         reward = jnp.where(bad, 0.0, reward)
         at_end = t >= cfg.episode_length
         info["truncation"] = (at_end & ~bad).astype(jnp.float32)

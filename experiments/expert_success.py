@@ -33,7 +33,7 @@ def main(a: Args) -> dict:
     import envs
     from gfrl_jax.rollout import episode
 
-    env = envs.make(a.task, embodiment=a.embodiment)
+    env = envs.make(a.task, **envs.embodiment_overrides(a.task, a.embodiment))
     policy = envs.scripted_expert(env)
 
     @jax.jit

@@ -48,7 +48,7 @@ def _rollout_fn(env, policy):
 
     def one(key):
         state, flow = episode(env, policy, key, env.keypoints)
-        return state.info["init"], flow, state.metrics["success"]
+        return state.info["init"], flow, state.metrics["episode_success"]
 
     return jax.jit(jax.vmap(one))
 
@@ -85,7 +85,8 @@ def build_demos(
     out_path = out_path or default_path(task, embodiment)
     # The demonstrating body: the flow is about the object, so a dataset built with the floating gripper
     # conditions the arm's RL exactly as one built with the arm does (cross-embodiment, issue 3).
-    env = envs.make(task, **{**(env_overrides or {}), "num_keypoints": 128, "embodiment": embodiment})
+    env = envs.make(task, **{**(env_overrides or {}), "num_keypoints": 128,
+                              **envs.embodiment_overrides(task, embodiment)})
     policy = envs.scripted_expert(env)
     rollout = _rollout_fn(env, policy)
     if jax.default_backend() == "cpu":

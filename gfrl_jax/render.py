@@ -28,7 +28,7 @@ def rollout(env, policy, key: jax.Array):
 
     def run(key):
         state, (poses, kp) = episode(env, policy, key, lambda s: (pose(s), env.keypoints(s)))
-        return poses, kp, state.metrics["success"], state.info["demo_index"]
+        return poses, kp, state.metrics["episode_success"], state.info["demo_index"]
 
     return jax.device_get(jax.jit(run)(key))
 

@@ -159,7 +159,7 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
             }
             step_metrics["train/reward"] = jnp.mean(reward)
             step_metrics["train/nan"] = jnp.sum(nan.astype(jnp.float32))
-            step_metrics["train/success"] = jnp.mean(nxt.metrics["success"]) * last
+            step_metrics["train/success"] = jnp.mean(nxt.metrics["episode_success"]) * last
             step_metrics["train/std"] = std
             step_metrics.update(upd_metrics)
             runner = runner.replace(
@@ -197,7 +197,8 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
             body, (state, zeros, zeros), jax.random.split(k_act, eval_env.episode_length)
         )
         return {
-            "eval/success": jnp.mean(state.metrics["success"]),
+            "eval/success": jnp.mean(state.metrics["episode_success"]),  # the task's protocol (config.success_any)
+            "eval/success_last": jnp.mean(state.metrics["success"]),
             "eval/success_any": jnp.mean(any_success),
             "eval/return": jnp.mean(ret),
             "eval/subgoal": jnp.mean(state.metrics["subgoal"]),

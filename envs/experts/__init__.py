@@ -7,14 +7,18 @@ saturated proportional law, ``a = clip((goal − target) / scale, −1, 1)``. Be
 target tcp pose and never the joints, the same expert drives every embodiment (the arm through its
 IK, the floating gripper directly). One module per task, ``envs.experts.<task>``, each with
 ``expert(env, noise=0.0)``; ``noise`` adds N(0, noise²) to every action component (then clipped).
+
+The MetaWorld suite's experts return MetaWorld's 4-D action and read MetaWorld's 39-D observation
+(``env.metaworld_obs(d, info)``, whatever the env's convention), as MetaWorld's own scripted policies do: the
+same phase logic would run on MetaWorld itself.
 """
 
 from __future__ import annotations
 
 import importlib
 
-from envs.arm_env import ArmEnv
 from envs.experts.common import Policy
+from envs.flow_env import FlowTaskEnv
 
 # task name -> module holding its `expert(env, noise)`
 _EXPERTS: dict[str, str] = {
@@ -23,10 +27,15 @@ _EXPERTS: dict[str, str] = {
     "opening": "envs.experts.opening",
     "folding": "envs.experts.folding",
     "pivoting": "envs.experts.pivoting",
+    "assembly": "envs.experts.assembly",
+    "door_close": "envs.experts.door_close",
+    "coffee_push": "envs.experts.coffee_push",
+    "lever_pull": "envs.experts.lever_pull",
+    "stick_pull": "envs.experts.stick_pull",
 }
 
 
-def scripted_expert(env: ArmEnv, noise: float = 0.0) -> Policy:
+def scripted_expert(env: FlowTaskEnv, noise: float = 0.0) -> Policy:
     """The task's scripted demonstrator, ``policy(state, key) -> action [action_size]``."""
     if env.name not in _EXPERTS:
         raise ValueError(f"no scripted expert for task {env.name!r}; available: {', '.join(_EXPERTS)}")
