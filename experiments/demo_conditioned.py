@@ -1,6 +1,7 @@
 """The demo-conditioned experiment (Table 2, first row): GenFlowRL on each task, 3 seeds vmapped in one program, and
-the pure sparse reward baseline (PSR: β = 0, no flow term) run the same way beside it; optionally with the flows of
-the floating demonstrator instead of the arm's own expert (cross-embodiment, issue 3).
+the pure sparse reward baseline (PSR: β = 0, no flow term) run the same way beside it, and for the MetaWorld suite
+RND (PSR + a random-network-distillation novelty bonus); optionally with the flows of the floating demonstrator
+instead of the arm's own expert (cross-embodiment, issue 3).
 
     python experiments/demo_conditioned.py --tasks pick_place --out-dir runs/demo_cond            # GPU: preset h100
     python experiments/demo_conditioned.py --tasks pick_place pouring --embodiment floating        # cross-embodiment
@@ -20,7 +21,8 @@ import os
 import numpy as np
 import tyro
 
-BASELINES = {"genflowrl": 0.75, "psr": 0.0}  # name -> β of eq. 5
+# name -> (β of eq. 5, RND coefficient): GenFlowRL, the pure sparse reward, and sparse reward + RND novelty
+BASELINES = {"genflowrl": (0.75, 0.0), "psr": (0.0, 0.0), "rnd": (0.0, 0.1)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,7 +38,7 @@ class Args:
     max_wall_s: float = 600.0
     """Wall-clock budget per run, compilation included (issue 2's 10 minutes); 0: none."""
     baselines: tuple[str, ...] = ("genflowrl", "psr")
-    """Which runs: genflowrl (β = 0.75) and/or psr (β = 0)."""
+    """Which runs: genflowrl (β = 0.75), psr (β = 0) and/or rnd (β = 0 plus the RND bonus, coef 0.1)."""
     embodiment: str = "arm"
     """Body whose expert demonstrated the flows: arm, or floating (cross-embodiment)."""
     num_envs: int = 0
@@ -65,12 +67,15 @@ def main(a: Args) -> list[dict]:
           "| wall s | time to |")
     for task in a.tasks:
         for name in a.baselines:
+            beta, rnd_coef = BASELINES[name]
             cfg = dataclasses.replace(
-                base, task=task, beta=BASELINES[name], run_dir=os.path.join(a.out_dir, f"{task}_{a.embodiment}_{name}"),
+                base, task=task, beta=beta, run_dir=os.path.join(a.out_dir, f"{task}_{a.embodiment}_{name}"),
+                rnd=dataclasses.replace(base.rnd, coef=rnd_coef),
                 demos=dataclasses.replace(base.demos, embodiment=a.embodiment), **over)
             s = train(cfg)
             succ = np.array(s["eval_success"])
-            rows.append({"task": task, "run": name, "beta": BASELINES[name], "embodiment": a.embodiment, **s})
+            rows.append({"task": task, "run": name, "beta": beta, "rnd_coef": rnd_coef, "embodiment": a.embodiment,
+                         **s})
             print(f"| {task} | {name} | {a.embodiment} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "
                   f"{' / '.join(f'{100 * x:.1f}' for x in succ)} | {100 * succ.mean():.1f} | "
                   f"{s['env_steps_per_member']:.3g} | {s['wall_s']:.0f} | {json.dumps(s['time_to'])} |", flush=True)

@@ -16,6 +16,7 @@ import math
 from typing import Literal
 
 from gfrl_jax.agent.drqv2 import AgentConfig
+from gfrl_jax.agent.rnd import RNDConfig
 
 SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau")
 """Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program."""
@@ -95,6 +96,8 @@ class TrainConfig:
     """DrQv2 agent hyperparameters (batch_size here overrides agent.batch_size)."""
     demos: DemoConfig = dataclasses.field(default_factory=DemoConfig)
     """Demonstration flow dataset."""
+    rnd: RNDConfig = dataclasses.field(default_factory=RNDConfig)
+    """Random network distillation novelty bonus (the RND baseline; off unless rnd.coef > 0)."""
     run_dir: str = ""
     """Run folder (config.json, metrics.csv, TensorBoard, checkpoints, curve PNG); empty: runs/<task>-<time>."""
     resume: bool = False

@@ -11,6 +11,7 @@ import jax
 import numpy as np
 
 from gfrl_jax.agent.drqv2 import AgentConfig
+from gfrl_jax.agent.rnd import RNDConfig
 from gfrl_jax.config import DemoConfig, TrainConfig
 
 
@@ -24,6 +25,7 @@ def load_config(run_dir: str) -> tuple[TrainConfig, dict[str, Any]]:
     c = dict(blob["config"])
     c["agent"] = AgentConfig(**c["agent"])
     c["demos"] = DemoConfig(**c["demos"])
+    c["rnd"] = RNDConfig(**c.get("rnd", {}))
     c["env_overrides"] = tuple(c["env_overrides"])
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     return TrainConfig(**{k: v for k, v in c.items() if k in fields}), blob

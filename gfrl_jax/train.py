@@ -33,6 +33,7 @@ import jax.numpy as jnp
 
 from gfrl_jax import flow
 from gfrl_jax.agent import drqv2, replay
+from gfrl_jax.agent import rnd as grnd
 from gfrl_jax.config import TrainConfig, replay_steps
 
 Metrics = dict[str, jax.Array]
@@ -64,6 +65,7 @@ class RunnerState:
     key: jax.Array
     env_steps: jax.Array  # int32 scalar, env steps of this member so far (all its envs)
     learn_from: jax.Array  # int32 scalar: act at random and skip updates while env_steps < learn_from
+    rnd: Any = None  # grnd.RNDState when cfg.rnd.coef > 0 (the RND baseline), else None
 
 
 class Trainer(NamedTuple):
@@ -98,18 +100,20 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
     agent = drqv2.make_agent(env.observation_size, env.action_size, agent_cfg)
     obs_dtype = jnp.bfloat16 if cfg.replay_dtype == "bfloat16" else jnp.float32
     capacity = replay_steps(cfg)
+    rnd = grnd.make_rnd(env.observation_size, cfg.rnd) if cfg.rnd.enabled else None
     v_reset = jax.vmap(env.reset)
     v_step = jax.vmap(env.step)
     seed_steps = num_envs * horizon  # DrQv2's seed frames: the first episode acts uniformly at random
 
     def init(key: jax.Array, hp: HParams) -> RunnerState:
-        k_agent, k_run = jax.random.split(key)
+        k_agent, k_run, k_rnd = jax.random.split(key, 3)
         return RunnerState(
             agent=agent.init(k_agent, hp.lr),
             replay=replay.replay_init(capacity, num_envs, env.observation_size, env.action_size, obs_dtype),
             key=k_run,
             env_steps=jnp.zeros((), jnp.int32),
             learn_from=jnp.asarray(seed_steps, jnp.int32),
+            rnd=rnd.init(k_rnd) if rnd is not None else None,
         )
 
     def run_episode(runner: RunnerState, hp: HParams) -> tuple[RunnerState, Metrics]:
@@ -126,7 +130,13 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
             action = jnp.where(learning, action, uniform)
             nxt = v_step(env_state, action)
             nan = nxt.metrics["nan"] > 0
-            reward = jnp.where(nan, 0.0, task_reward(nxt.metrics, hp))
+            task_r = jnp.where(nan, 0.0, task_reward(nxt.metrics, hp))
+            reward, rnd_state, rnd_metrics = task_r, runner.rnd, {}
+            if rnd is not None:  # RND baseline: the novelty of s' under the current predictor, then one step on it
+                bonus = rnd.bonus(runner.rnd, nxt.obs)
+                reward = task_r + jnp.where(nan, 0.0, cfg.rnd.coef * bonus)
+                rnd_state, rnd_metrics = rnd.update(runner.rnd, nxt.obs)
+                rnd_metrics["train/rnd_bonus"] = jnp.mean(bonus)
             last = t == horizon - 1
             tr = replay.Transition(
                 obs=env_state.obs,
@@ -157,13 +167,14 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
             step_metrics = {
                 k: jnp.mean(v) for k, v in nxt.metrics.items() if k.startswith("reward/") or k == "subgoal"
             }
-            step_metrics["train/reward"] = jnp.mean(reward)
+            step_metrics["train/reward"] = jnp.mean(task_r)  # the task's reward (eq. 5), without any RND bonus
             step_metrics["train/nan"] = jnp.sum(nan.astype(jnp.float32))
             step_metrics["train/success"] = jnp.mean(nxt.metrics["episode_success"]) * last
             step_metrics["train/std"] = std
             step_metrics.update(upd_metrics)
+            step_metrics.update(rnd_metrics)
             runner = runner.replace(
-                agent=agent_state, replay=buf, key=key, env_steps=runner.env_steps + num_envs
+                agent=agent_state, replay=buf, key=key, env_steps=runner.env_steps + num_envs, rnd=rnd_state
             )
             return (runner, nxt), step_metrics
 

@@ -13,6 +13,7 @@ import pytest
 
 from gfrl_jax import demos as gdemos
 from gfrl_jax.agent.drqv2 import AgentConfig
+from gfrl_jax.agent.rnd import RNDConfig
 from gfrl_jax.config import DemoConfig, TrainConfig
 from gfrl_jax.run import train
 
@@ -48,6 +49,7 @@ def tiny_cfg(workdir, demo_path):
         num_keypoints=32,
         env_overrides=(f"episode_length={HORIZON}",),
         agent=AgentConfig(hidden_dim=32, feature_dim=16),
+        rnd=RNDConfig(coef=0.1, hidden_dim=16, out_dim=8),  # the RND baseline's path: train, checkpoint, resume
         demos=DemoConfig(path=demo_path),
         run_dir=str(workdir / "run"),
     )
@@ -84,6 +86,7 @@ def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
     for r in rows:
         assert 0.0 <= float(r["train/reward"]) <= 1.0
         assert np.isfinite(float(r["train/critic_loss"]))
+        assert float(r["train/rnd_bonus"]) > 0 and np.isfinite(float(r["train/rnd_loss"]))
     assert len(first_run["eval_success"]) == 2
     assert all(0.0 <= s <= 1.0 for s in first_run["eval_success"])
 
