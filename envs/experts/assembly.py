@@ -18,40 +18,46 @@ HOVER = 0.1  # approach height above W (MetaWorld's)
 GRASP_HEIGHT = 0.03  # hand above W when grasping (MetaWorld's)
 DROP = 0.2  # P − DROP: where the hand goes once over the peg (MetaWorld's)
 XY_TOL = 0.02  # MetaWorld's
-GRASP_Z_TOL = 0.05  # MetaWorld's
+HOLD_Z_TOL = 0.05  # the handle is in the hand when within this of W in z (MetaWorld's grasp-phase test)
 LIFT_Z_TOL = 0.04  # MetaWorld's
-GRIP_Z_TOL = 0.12  # MetaWorld's
+CLOSE_Z_TOL = 0.01  # ours: close only once the hand is this close to its grasp height (pads over the whole handle)
+CLOSED = 0.45  # ours: gripper distance (obs[3]) below which the fingers hold the handle (0.5 = pads on its faces)
 
 
 def expert(env: Assembly, noise: float = 0.0) -> Policy:
-    """Assembly demonstrator, MetaWorld's stateless phase logic (first match wins), on ``env.metaworld_obs``:
+    """Assembly demonstrator, MetaWorld's stateless phase logic (first match wins) on ``env.metaworld_obs``, with
+    the grasp test tuned to our hand (ours: MetaWorld closes and lifts on height alone; our pads then pinch only
+    the top of the handle and the nut twists out):
 
-    1. hand xy farther than ``XY_TOL`` from W → go above W by ``HOVER``;
-    2. hand xy within ``XY_TOL`` of P → go to P − ``DROP`` (down over the peg);
-    3. hand z farther than ``GRASP_Z_TOL`` from W → go to W + ``GRASP_HEIGHT`` (descend to the handle);
+    1. hand xy farther than ``XY_TOL`` from W → go above W by ``HOVER``, open;
+    2. handle held and hand xy within ``XY_TOL`` of P → go to P − ``DROP`` (down over the peg);
+    3. handle not held (gripper distance ≥ ``CLOSED`` or W farther than ``HOLD_Z_TOL`` in z) → go to
+       W + ``GRASP_HEIGHT``, closing (``GRIP``) only within ``CLOSE_Z_TOL`` of that height, else open;
     4. hand z farther than ``LIFT_Z_TOL`` from P → straight up to P's height;
     5. otherwise → go to P.
 
-    Gripper ``GRIP`` (closing) once the hand is over W within ``XY_TOL`` and within ``GRIP_Z_TOL`` of it in z,
-    else 0 (open). Action ``GAIN · (to − hand)`` (the env clips it), plus N(0, noise²), clipped to [−1, 1].
+    Action ``GAIN · (to − hand)`` (the env clips it), plus N(0, noise²), clipped to [−1, 1].
     """
     shift = jnp.asarray(GRASP_SHIFT)
     above = jnp.asarray(ABOVE_PEG)
+    up = jnp.array([0.0, 0.0, 1.0])
 
     def policy(state: State, key: jax.Array) -> jax.Array:
         obs = env.metaworld_obs(state.pipeline_state, state.info)
-        hand, handle, goal = obs[0:3], obs[4:7], obs[36:39]
+        hand, opening, handle, goal = obs[0:3], obs[3], obs[4:7], obs[36:39]
         w = handle + shift
         p = goal + above
         far_w = jnp.linalg.norm(hand[:2] - w[:2]) > XY_TOL
-        at_p = jnp.linalg.norm(hand[:2] - p[:2]) <= XY_TOL
-        high_w = jnp.abs(hand[2] - w[2]) > GRASP_Z_TOL
+        held = (opening < CLOSED) & (jnp.abs(hand[2] - w[2]) < HOLD_Z_TOL)
+        at_p = held & (jnp.linalg.norm(hand[:2] - p[:2]) <= XY_TOL)
         low_p = jnp.abs(hand[2] - p[2]) > LIFT_Z_TOL
-        to = jnp.where(far_w, w + jnp.array([0.0, 0.0, HOVER]),
-                       jnp.where(at_p, p - jnp.array([0.0, 0.0, DROP]),
-                                 jnp.where(high_w, w + jnp.array([0.0, 0.0, GRASP_HEIGHT]),
+        grasp = w + GRASP_HEIGHT * up
+        to = jnp.where(far_w, w + HOVER * up,
+                       jnp.where(at_p, p - DROP * up,
+                                 jnp.where(~held, grasp,
                                            jnp.where(low_p, jnp.stack([hand[0], hand[1], p[2]]), p))))
-        grip = jnp.where(far_w | (jnp.abs(hand[2] - w[2]) > GRIP_Z_TOL), 0.0, GRIP)
+        closing = held | (~far_w & (jnp.abs(hand[2] - grasp[2]) < CLOSE_Z_TOL))
+        grip = jnp.where(far_w & ~held, 0.0, jnp.where(closing, GRIP, 0.0))
         action = jnp.concatenate([GAIN * (to - hand), grip[None]])
         if noise > 0.0:
             action = action + noise * jax.random.normal(key, action.shape)
