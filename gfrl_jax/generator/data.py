@@ -1,0 +1,214 @@
+"""The flow generator's dataset: demonstration flows with their first frames, from `gfrl build-demos` files.
+
+:func:`build_dataset` reads any number of demo datasets (:mod:`gfrl_jax.demos`: ``init [D, P]``,
+``flow [D, T+1, N, 3]``, ``split [D]``, ``meta``), of any tasks and both embodiments, and pairs every demo with
+its first frame: the task's env is reset on device to the demo's initial state (``env.reset_to``, batched and
+jitted) and :func:`~gfrl_jax.generator.frame.render_frame` ray-casts the conditioning image of that state.
+
+Choices (ours):
+
+* The frame is rendered in the task's *arm* env whatever embodiment demonstrated: the generator is queried
+  from the RL env, which is always the arm; objects are placed by the same ``init`` in both bodies
+  (``place``), so a floating-gripper demo's flow belongs to the same initial scene; only the robot pixels of
+  its own first frame would differ.
+* Split: the demo file's own ``split`` (0 = train, 1 = held out; every demo has its own random initial state,
+  so this is a split by initial state).
+* Initial keypoints: frame 0 of the flow (the keypoints the expert's env tracked at reset).
+* Text: not stored per example; a training step draws a phrasing of the example's task from
+  :data:`~gfrl_jax.generator.text.INSTRUCTIONS` (:meth:`GeneratorData.text_table`).
+
+Cache: the frames of ``<demos>.npz`` are written to ``<demos>.frames<S>.npz`` (``image [D, S, S, 3]`` float16
+and the fingerprint of the demo file: size, mtime and meta), and reused while the fingerprint matches.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gfrl_jax import demos as gdemos
+from gfrl_jax.generator import frame as gframe
+from gfrl_jax.generator import text as gtext
+
+EMBODIMENTS = ("arm", "floating")
+RENDER_BATCH = 64
+_RESET_KEY = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class GeneratorData:
+    """Host-side (NumPy) generator dataset of D examples.
+
+    Attributes:
+      image: ``[D, S, S, 3]`` float16 first frames (:mod:`~gfrl_jax.generator.frame` channels).
+      kp0: ``[D, N, 2]`` float32 initial keypoints (px, 480 × 480), = ``flow[:, 0, :, :2]``.
+      flow: ``[D, T + 1, N, 3]`` float16 target flows (u, v, visible) in px.
+      task: ``[D]`` int32 index into ``tasks``.
+      split: ``[D]`` int8, 0 = train, 1 = held out.
+      embodiment: ``[D]`` int8 index into :data:`EMBODIMENTS` (the demonstrating body).
+      tasks: task names (``envs.ALL_TASKS`` spelling).
+      sources: the demo files, in order.
+    """
+
+    image: np.ndarray
+    kp0: np.ndarray
+    flow: np.ndarray
+    task: np.ndarray
+    split: np.ndarray
+    embodiment: np.ndarray
+    tasks: tuple[str, ...]
+    sources: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        d = len(self.flow)
+        for name in ("image", "kp0", "task", "split", "embodiment"):
+            if len(getattr(self, name)) != d:
+                raise ValueError(f"GeneratorData.{name} has {len(getattr(self, name))} rows, flow has {d}")
+        if self.flow.ndim != 4 or self.flow.shape[-1] != 3:
+            raise ValueError(f"flow must be [D, T+1, N, 3], got {self.flow.shape}")
+        if d and int(np.max(self.task)) >= len(self.tasks):
+            raise ValueError(f"task index {int(np.max(self.task))} out of range for tasks {self.tasks}")
+
+    @property
+    def size(self) -> int:
+        return len(self.flow)
+
+    @property
+    def horizon(self) -> int:
+        """T: agent steps of a flow (``flow`` has T + 1 frames)."""
+        return int(self.flow.shape[1]) - 1
+
+    @property
+    def num_points(self) -> int:
+        return int(self.flow.shape[2])
+
+    def subset(self, rows: np.ndarray) -> GeneratorData:
+        """The examples ``rows`` (a bool mask or an index array)."""
+        return dataclasses.replace(self, image=self.image[rows], kp0=self.kp0[rows], flow=self.flow[rows],
+                                   task=self.task[rows], split=self.split[rows], embodiment=self.embodiment[rows])
+
+    def select(self, split: str) -> GeneratorData:
+        """``"train"``, ``"heldout"`` or ``"all"`` examples."""
+        if split not in ("train", "heldout", "all"):
+            raise ValueError(f"split must be train, heldout or all; got {split!r}")
+        return self if split == "all" else self.subset(self.split == (1 if split == "heldout" else 0))
+
+    def text_table(self, max_words: int = gtext.DEFAULT_MAX_WORDS, grams: int = gtext.DEFAULT_GRAMS,
+                   buckets: int = gtext.DEFAULT_BUCKETS, paraphrase: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """``(ids [K, R, W, G], count [K])`` phrasings of ``tasks``: the training instructions, or with
+        ``paraphrase`` the held-out ones (:func:`~gfrl_jax.generator.text.phrasing_table`)."""
+        table = gtext.HELDOUT_PARAPHRASES if paraphrase else gtext.INSTRUCTIONS
+        return gtext.phrasing_table(self.tasks, table, max_words, grams, buckets)
+
+
+@functools.lru_cache(maxsize=32)
+def reset_frames(task: str, image_size: int):
+    """``(env, fn)``: the task's arm env and a jitted ``fn(keys [B], inits [B, P]) -> (image [B, S, S, 3],
+    pose)`` that resets each env to ``init`` (``env.reset_to`` with a zero prior) and renders its first frame;
+    ``pose`` = dict of ``qpos [B, nq]``, ``mocap_pos [B, nmocap, 3]``, ``mocap_quat [B, nmocap, 4]`` (enough to
+    rebuild the state on the host). Cached per (task, size): one compile per task."""
+    import envs  # the env registry lives beside this package
+    from envs.prior import zero_prior
+
+    env = envs.make(task, num_keypoints=32)  # N only shapes the unused keypoints of the reset
+    prior = zero_prior(env.episode_length + 1)
+
+    def one(key, init):
+        d = env.reset_to(key, init, prior).pipeline_state
+        img = gframe.env_frame(env, d, image_size)
+        return img, {"qpos": d.qpos, "mocap_pos": d.mocap_pos, "mocap_quat": d.mocap_quat}
+
+    return env, jax.jit(jax.vmap(one))
+
+
+def render_inits(task: str, inits: np.ndarray, image_size: int = 64, batch: int = RENDER_BATCH,
+                 progress: bool = False) -> np.ndarray:
+    """``float16 [D, S, S, 3]`` first frames of task ``task`` from the initial-state vectors ``inits [D, P]``,
+    in chunks of ``batch`` (the last padded, so one compiled program serves every chunk)."""
+    _, fn = reset_frames(task, image_size)
+    inits = np.asarray(inits, np.float32)
+    d = len(inits)
+    batch = max(1, min(batch, d))
+    out = np.zeros((d, image_size, image_size, gframe.NUM_CHANNELS), np.float16)
+    starts = range(0, d, batch)
+    if progress:
+        from tqdm import tqdm
+
+        starts = tqdm(starts, desc=f"frames {task}", unit="batch")
+    for s in starts:
+        chunk = inits[s:s + batch]
+        pad = np.concatenate([chunk, np.repeat(chunk[-1:], batch - len(chunk), axis=0)])
+        keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(_RESET_KEY), s), batch)
+        img, _ = fn(keys, jnp.asarray(pad))
+        out[s:s + len(chunk)] = np.asarray(jax.device_get(img))[:len(chunk)].astype(np.float16)
+    return out
+
+
+def cache_path(demo_path: str, image_size: int) -> str:
+    """``<demos>.frames<S>.npz`` beside the demo file."""
+    root, _ = os.path.splitext(demo_path)
+    return f"{root}.frames{image_size}.npz"
+
+
+def _fingerprint(demo_path: str, meta: dict) -> str:
+    st = os.stat(demo_path)
+    return json.dumps({"size": st.st_size, "mtime_ns": st.st_mtime_ns, "meta": meta}, sort_keys=True)
+
+
+def _frames(demo_path: str, task: str, inits: np.ndarray, meta: dict, image_size: int, cache: bool,
+            progress: bool) -> np.ndarray:
+    path = cache_path(demo_path, image_size)
+    fp = _fingerprint(demo_path, meta)
+    if cache and os.path.exists(path):
+        with np.load(path) as z:
+            if str(z["fingerprint"]) == fp and z["image"].shape[:2] == (len(inits), image_size):
+                return z["image"]
+    image = render_inits(task, inits, image_size, progress=progress)
+    if cache:
+        np.savez(path, image=image, fingerprint=np.array(fp))
+    return image
+
+
+def build_dataset(demo_paths: list[str] | tuple[str, ...] | str, image_size: int = 64, cache: bool = True,
+                  progress: bool = True) -> GeneratorData:
+    """The generator dataset of one or more demo files (module docstring).
+
+    Args:
+      demo_paths: demo dataset paths (``gfrl build-demos`` output); all must share T + 1 and N.
+      image_size: side of the rendered first frames.
+      cache: read / write the frames cache beside each demo file.
+      progress: tqdm bars while rendering.
+
+    Returns:
+      :class:`GeneratorData` with the tasks in first-seen order.
+    """
+    paths = (demo_paths,) if isinstance(demo_paths, str) else tuple(demo_paths)
+    if not paths:
+        raise ValueError("build_dataset needs at least one demo dataset path")
+    tasks: list[str] = []
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("image", "kp0", "flow", "task", "split", "embodiment")}
+    shape = None
+    for path in paths:
+        demo, meta = gdemos.load_demos(path)
+        task, emb = meta["task"], meta.get("embodiment", "arm")
+        if emb not in EMBODIMENTS:
+            raise ValueError(f"{path}: unknown embodiment {emb!r}; valid: {EMBODIMENTS}")
+        flow = np.asarray(demo["flow"])
+        if shape is not None and flow.shape[1:] != shape:
+            raise ValueError(f"{path}: flow frames/points {flow.shape[1:3]} differ from the first file's {shape[:2]}")
+        shape = flow.shape[1:]
+        if task not in tasks:
+            tasks.append(task)
+        parts["image"].append(_frames(path, task, demo["init"], meta, image_size, cache, progress))
+        parts["kp0"].append(flow[:, 0, :, :2].astype(np.float32))
+        parts["flow"].append(flow.astype(np.float16))
+        parts["task"].append(np.full(len(flow), tasks.index(task), np.int32))
+        parts["split"].append(np.asarray(demo["split"], np.int8))
+        parts["embodiment"].append(np.full(len(flow), EMBODIMENTS.index(emb), np.int8))
+    return GeneratorData(**{k: np.concatenate(v) for k, v in parts.items()}, tasks=tuple(tasks), sources=paths)

@@ -1,0 +1,600 @@
+"""Training and evaluation of the flow generator (rectified flow, :mod:`gfrl_jax.generator.model`).
+
+Training (:func:`train_generator`): AdamW on the flow-matching loss
+
+    ``L = Σ w (v_θ(x_t, t | kp0, image, text) − (x₁ − x₀))² / (2 Σ w)``,  ``x_t = (1 − t) x₀ + t x₁``,
+
+with ``x₁`` the example's normalised trajectories (:func:`~gfrl_jax.generator.sampling.encode_targets`),
+``x₀ ~ N(0, I)``, ``t ~ U[0, 1]`` and ``w`` the loss weights (the config's ``loss_mask``), i.e. a mean over
+the supervised coordinates. A step draws ``batch`` training examples uniformly on device, a random phrasing of
+each one's task (:data:`~gfrl_jax.generator.text.INSTRUCTIONS`) and (ours) a random subset of 32, 64 or 128 of
+its keypoints (``point_counts``; the others are hidden from self-attention and the loss), so one model serves
+every N of the envs. Steps run as compiled ``lax.scan`` chunks of ``log_every``; between chunks the host logs
+``metrics.csv``, advances the tqdm bar, and every ``ckpt_every`` steps writes an orbax checkpoint of the whole
+:class:`TrainState` (step, parameters, EMA parameters, optimiser state, key) and ``loss_curve.png``. The batch
+of step s is drawn from ``fold_in(key, s)``, so a resumed run continues exactly as the uninterrupted run would
+have (same batches, same parameters); rows of ``metrics.csv`` logged after the checkpoint are dropped.
+
+Evaluation (:func:`evaluate_generator`, :func:`flow_metrics`) on one split of the data, generated vs the
+expert's true flow, in px of the 480 × 480 image:
+
+* ``ade_px``: per example, the mean over frames 1 … T and points visible in the true flow of
+  ``‖uv_gen − uv_true‖``; then the mean over examples that have a visible point. ``fde_px``: the same at frame T
+  only. ``ade_all_px`` / ``fde_all_px``: over every point (the simulator's true (u, v) exists when occluded).
+* ``delta_tr_px`` / ``delta_rot_px2``: the δ-flow (:func:`gfrl_jax.flow.delta_flow`, eqs. 1–2) errors as the
+  envs see them: the true flow's δ-flow with its visibility mask (the demo-conditioned prior,
+  :func:`gfrl_jax.demos.prior_from_flow`) against the generated flow's with every point visible; per example
+  the mean over frames 1 … T of ``‖δ_tr,gen − δ_tr,true‖`` (px) and ``|δ_rot,gen − δ_rot,true|`` (px²), then
+  the mean over examples. ``*_same_mask``: the generated δ-flow taken with the true mask too (the model's error
+  alone, without the difference between the two masks).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import json
+import os
+import time
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from gfrl_jax import flow as gflow
+from gfrl_jax.generator.data import GeneratorData
+from gfrl_jax.generator.model import FlowGenerator, GeneratorConfig, init_params, param_count
+from gfrl_jax.generator.sampling import encode_targets, jitted_sampler
+
+CSV_FIELDS = ("step", "loss", "grad_norm", "lr", "steps_per_s", "elapsed_s")
+METRIC_KEYS = ("ade_px", "fde_px", "ade_all_px", "fde_all_px", "delta_tr_px", "delta_rot_px2",
+               "delta_tr_px_same_mask", "delta_rot_px2_same_mask")
+EMA_WARMUP = 10.0
+TARGET_CHUNK = 2048
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """Optimisation settings (hashable: they key the compiled training chunk).
+
+    Attributes:
+      steps: total optimiser steps (the learning-rate schedule's length).
+      batch: examples per step.
+      lr: peak learning rate of AdamW.
+      weight_decay: AdamW's decoupled weight decay.
+      warmup: linear warm-up steps (clamped to ``steps // 2``), then cosine decay to ``lr · final_lr_frac``.
+      final_lr_frac: the schedule's end value as a fraction of ``lr``.
+      clip: global gradient-norm clip.
+      ema_decay: decay of the parameters' exponential moving average (evaluated and shipped; 0 = off), with
+        the usual warm-up ``min(decay, (1 + s) / (10 + s))``.
+      point_counts: keypoint subset sizes drawn per example (capped at the data's N); empty: all points.
+    """
+
+    steps: int = 20000
+    batch: int = 128
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    warmup: int = 500
+    final_lr_frac: float = 0.1
+    clip: float = 1.0
+    ema_decay: float = 0.999
+    point_counts: tuple[int, ...] = (32, 64, 128)
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                raise ValueError(f"{name} must be a positive int, got {v!r}")
+        if not float(self.lr) > 0 or not float(self.clip) > 0:
+            raise ValueError(f"lr and clip must be > 0, got {self.lr!r}, {self.clip!r}")
+        if not 0.0 <= float(self.ema_decay) < 1.0 or not 0.0 <= float(self.final_lr_frac) <= 1.0:
+            raise ValueError(f"ema_decay must be in [0, 1) and final_lr_frac in [0, 1]; got {self.ema_decay!r}, "
+                             f"{self.final_lr_frac!r}")
+        if self.warmup < 0 or float(self.weight_decay) < 0:
+            raise ValueError(f"warmup and weight_decay must be >= 0, got {self.warmup!r}, {self.weight_decay!r}")
+        if any((not isinstance(c, int)) or c <= 0 for c in self.point_counts):
+            raise ValueError(f"point_counts must be positive ints, got {self.point_counts!r}")
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Everything a training run carries between steps (and checkpoints).
+
+    Attributes:
+      step: int32 optimiser steps done.
+      params: the generator's parameters.
+      ema: their exponential moving average.
+      opt_state: AdamW's state.
+      key: the run's PRNG key (step s draws from ``fold_in(key, s)``).
+    """
+
+    step: jax.Array
+    params: Any
+    ema: Any
+    opt_state: Any
+    key: jax.Array
+
+
+@flax.struct.dataclass
+class DeviceData:
+    """The training split on device, in the model's layout.
+
+    Attributes:
+      image: ``[D, S, S, 3]`` float16 first frames.
+      kp0: ``[D, N, 2]`` initial keypoints (px).
+      target: ``[D, N, F − 1, 2]`` normalised trajectories ``x₁``.
+      weight: ``[D, N, F − 1]`` loss weights.
+      task: ``[D]`` int32 task index.
+      text_ids: ``[K, R, W, G]`` token ids of each task's training phrasings.
+      text_count: ``[K]`` phrasings per task.
+    """
+
+    image: jax.Array
+    kp0: jax.Array
+    target: jax.Array
+    weight: jax.Array
+    task: jax.Array
+    text_ids: jax.Array
+    text_count: jax.Array
+
+
+def _check_data(cfg: GeneratorConfig, data: GeneratorData) -> None:
+    if data.horizon != cfg.horizon:
+        raise ValueError(f"the data's flows have T = {data.horizon} steps, the config's horizon is {cfg.horizon}")
+    if data.image.shape[1:3] != (cfg.image_size, cfg.image_size):
+        raise ValueError(f"the data's frames are {data.image.shape[1:3]}, the config's image_size is "
+                         f"{cfg.image_size}; rebuild the dataset with image_size={cfg.image_size}")
+
+
+def device_data(cfg: GeneratorConfig, data: GeneratorData) -> DeviceData:
+    """The training split of ``data`` on device (:class:`DeviceData`)."""
+    _check_data(cfg, data)
+    train = data.select("train")
+    if train.size == 0:
+        raise ValueError("the data's training split is empty")
+    targets, weights = [], []
+    for s in range(0, train.size, TARGET_CHUNK):  # chunks: the float32 flows of all frames need not fit at once
+        x1, w = encode_targets(cfg, jnp.asarray(train.flow[s:s + TARGET_CHUNK], jnp.float32))
+        targets.append(x1)
+        weights.append(w)
+    target, weight = jnp.concatenate(targets), jnp.concatenate(weights)
+    ids, count = data.text_table(cfg.max_words, cfg.grams, cfg.text_buckets)
+    return DeviceData(image=jnp.asarray(train.image, jnp.float16), kp0=jnp.asarray(train.kp0, jnp.float32),
+                      target=target, weight=weight, task=jnp.asarray(train.task, jnp.int32),
+                      text_ids=jnp.asarray(ids), text_count=jnp.asarray(count))
+
+
+def schedule(opt: OptimConfig) -> optax.Schedule:
+    """Linear warm-up to ``lr``, then cosine decay to ``lr · final_lr_frac`` at ``steps``."""
+    warmup = min(opt.warmup, opt.steps // 2)
+    return optax.warmup_cosine_decay_schedule(0.0, opt.lr, warmup, max(opt.steps, warmup + 1),
+                                              opt.lr * opt.final_lr_frac)
+
+
+def optimizer(opt: OptimConfig) -> optax.GradientTransformation:
+    """Gradient clipping, then AdamW on :func:`schedule`."""
+    return optax.chain(optax.clip_by_global_norm(opt.clip),
+                       optax.adamw(schedule(opt), weight_decay=opt.weight_decay))
+
+
+def init_state(cfg: GeneratorConfig, opt: OptimConfig, key: jax.Array) -> TrainState:
+    """A fresh :class:`TrainState` from ``key``."""
+    k_init, k_run = jax.random.split(key)
+    params = init_params(cfg, k_init)
+    return TrainState(step=jnp.zeros((), jnp.int32), params=params, ema=jax.tree_util.tree_map(jnp.copy, params),
+                      opt_state=optimizer(opt).init(params), key=k_run)
+
+
+def _point_subset(key: jax.Array, b: int, n: int, counts: tuple[int, ...]) -> jax.Array:
+    """``[B, N]`` bool: a uniformly random subset of ``min(c, N)`` points per example, c drawn from ``counts``."""
+    if not counts:
+        return jnp.ones((b, n), bool)
+    k_c, k_p = jax.random.split(key)
+    sizes = jnp.minimum(jnp.asarray(counts, jnp.int32), n)[jax.random.randint(k_c, (b,), 0, len(counts))]
+    rank = jnp.argsort(jnp.argsort(jax.random.uniform(k_p, (b, n)), axis=1), axis=1)
+    return rank < sizes[:, None]
+
+
+def loss_fn(params, cfg: GeneratorConfig, opt: OptimConfig, dd: DeviceData, key: jax.Array) -> jax.Array:
+    """The flow-matching loss (module docstring) of one random batch of ``opt.batch`` examples."""
+    k_idx, k_phr, k_pts, k_t, k_noise = jax.random.split(key, 5)
+    b = opt.batch
+    idx = jax.random.randint(k_idx, (b,), 0, dd.task.shape[0])
+    task = dd.task[idx]
+    phrasing = jax.random.randint(k_phr, (b,), 0, dd.text_count[task])
+    x1, w = dd.target[idx], dd.weight[idx]
+    keep = _point_subset(k_pts, b, x1.shape[1], opt.point_counts)
+    w = w * keep[..., None]
+    t = jax.random.uniform(k_t, (b,))
+    x0 = jax.random.normal(k_noise, x1.shape)
+    tt = t[:, None, None, None]
+    xt = (1.0 - tt) * x0 + tt * x1
+    v = FlowGenerator(cfg).apply(params, xt, t, dd.kp0[idx], dd.image[idx].astype(jnp.float32),
+                                 dd.text_ids[task, phrasing], keep)
+    err = jnp.sum(jnp.square(v - (x1 - x0)), axis=-1)  # [B, N, F-1]
+    return jnp.sum(w * err) / (2.0 * jnp.maximum(jnp.sum(w), 1.0))
+
+
+@functools.lru_cache(maxsize=8)
+def chunk_fn(cfg: GeneratorConfig, opt: OptimConfig, length: int):
+    """Jitted ``fn(state, dd) -> (state, metrics)``: ``length`` training steps in a ``lax.scan``; ``metrics``
+    holds the chunk's mean ``loss`` and ``grad_norm`` and the last step's ``lr``. Cached per arguments."""
+    tx, sched = optimizer(opt), schedule(opt)
+
+    def chunk(state: TrainState, dd: DeviceData):
+        def step(state: TrainState, _):
+            key = jax.random.fold_in(state.key, state.step)
+            loss, grads = jax.value_and_grad(loss_fn)(state.params, cfg, opt, dd, key)
+            updates, opt_state = tx.update(grads, state.opt_state, state.params)
+            params = optax.apply_updates(state.params, updates)
+            s = state.step.astype(jnp.float32)
+            decay = jnp.minimum(opt.ema_decay, (1.0 + s) / (EMA_WARMUP + s))
+            ema = jax.tree_util.tree_map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema, params)
+            new = state.replace(step=state.step + 1, params=params, ema=ema, opt_state=opt_state)
+            return new, {"loss": loss, "grad_norm": optax.global_norm(grads), "lr": sched(state.step)}
+
+        state, m = jax.lax.scan(step, state, None, length=length)
+        return state, {"loss": jnp.mean(m["loss"]), "grad_norm": jnp.mean(m["grad_norm"]), "lr": m["lr"][-1]}
+
+    return jax.jit(chunk, donate_argnums=0)
+
+
+def _ckpt_manager(run_dir: str):
+    import orbax.checkpoint as ocp
+
+    return ocp.CheckpointManager(os.path.abspath(os.path.join(run_dir, "checkpoints")),
+                                 options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True))
+
+
+def save_checkpoint(run_dir: str, state: TrainState) -> int:
+    """Writes ``state`` as the checkpoint of its step; returns the step."""
+    import orbax.checkpoint as ocp
+
+    step = int(jax.device_get(state.step))
+    mgr = _ckpt_manager(run_dir)
+    mgr.save(step, args=ocp.args.StandardSave(state))
+    mgr.wait_until_finished()
+    mgr.close()
+    return step
+
+
+def restore_checkpoint(run_dir: str, template: TrainState) -> TrainState:
+    """The latest checkpoint of ``run_dir`` in the structure of ``template``."""
+    import orbax.checkpoint as ocp
+
+    mgr = _ckpt_manager(run_dir)
+    step = mgr.latest_step()
+    if step is None:
+        mgr.close()
+        raise FileNotFoundError(f"no generator checkpoint in {run_dir}/checkpoints")
+    state = mgr.restore(step, args=ocp.args.StandardRestore(template))
+    mgr.close()
+    return state
+
+
+def _run_config(cfg: GeneratorConfig, opt: OptimConfig, seed: int, data: GeneratorData) -> dict:
+    return {"generator": dataclasses.asdict(cfg), "optim": dataclasses.asdict(opt), "seed": seed,
+            "data": {"sources": list(data.sources), "tasks": list(data.tasks),
+                     "train": int(np.sum(data.split == 0)), "heldout": int(np.sum(data.split == 1)),
+                     "num_points": data.num_points}}
+
+
+def _configs_from_json(saved: dict) -> tuple[GeneratorConfig, OptimConfig]:
+    optim = dict(saved["optim"])
+    optim["point_counts"] = tuple(optim["point_counts"])
+    return GeneratorConfig(**saved["generator"]), OptimConfig(**optim)
+
+
+def load_generator(run_dir: str, ema: bool = True) -> tuple[Any, GeneratorConfig]:
+    """``(params, cfg)`` of the latest checkpoint of a training run (the EMA parameters unless ``ema=False``)."""
+    with open(os.path.join(run_dir, "config.json")) as f:
+        saved = json.load(f)
+    cfg, opt = _configs_from_json(saved)
+    state = restore_checkpoint(run_dir, init_state(cfg, opt, jax.random.PRNGKey(saved["seed"])))
+    return (state.ema if ema else state.params), cfg
+
+
+def _read_rows(path: str, upto: int) -> list[dict]:
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [r for r in csv.DictReader(f) if int(r["step"]) <= upto]
+
+
+def _write_rows(path: str, rows: list[dict]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def plot_loss(rows: list[dict], path: str) -> str:
+    """``loss`` against ``step`` (log scale) from ``metrics.csv`` rows; writes a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot([int(r["step"]) for r in rows], [float(r["loss"]) for r in rows])
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("flow-matching loss")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def train_generator(
+    cfg: GeneratorConfig,
+    data: GeneratorData,
+    run_dir: str,
+    steps: int = 20000,
+    batch: int = 128,
+    lr: float = 3e-4,
+    resume: bool = False,
+    progress: bool = True,
+    seed: int = 0,
+    log_every: int = 100,
+    ckpt_every: int = 1000,
+    **optim: Any,
+) -> dict[str, Any]:
+    """Trains (or resumes) a flow generator on the training split of ``data`` (module docstring).
+
+    Args:
+      cfg: the generator's config; ``data`` must match its horizon and image size.
+      data: :class:`~gfrl_jax.generator.data.GeneratorData` (its ``split == 0`` rows train).
+      run_dir: output folder: ``config.json``, ``metrics.csv``, ``loss_curve.png``, ``checkpoints/``,
+        ``summary.json``.
+      steps, batch, lr: optimiser steps, batch size and peak learning rate.
+      resume: continue the run in ``run_dir`` from its latest checkpoint (the configs must match).
+      progress: show a tqdm bar.
+      seed: the run's seed (initialisation and every batch).
+      log_every: steps per compiled chunk and ``metrics.csv`` row; divides ``steps`` and ``ckpt_every``.
+      ckpt_every: steps between checkpoints (the last step is always checkpointed).
+      optim: further :class:`OptimConfig` fields (``weight_decay``, ``warmup``, ``ema_decay``,
+        ``point_counts``, ...).
+
+    Returns:
+      The summary (also ``summary.json``): steps, first and last logged loss, parameter count, seconds,
+      steps/s after the first chunk, the first chunk's seconds (compile included), the run directory; and,
+      not in the JSON, ``"state"``: the final :class:`TrainState`.
+    """
+    opt = OptimConfig(steps=steps, batch=batch, lr=lr, **optim)
+    if log_every <= 0 or steps % log_every or ckpt_every <= 0 or ckpt_every % log_every:
+        raise ValueError(f"log_every must divide steps ({steps}) and ckpt_every ({ckpt_every}); got {log_every}")
+    cfg_path = os.path.join(run_dir, "config.json")
+    run_cfg = _run_config(cfg, opt, seed, data)
+    if resume:
+        if not os.path.exists(cfg_path):
+            raise FileNotFoundError(f"resume: no generator run at {run_dir} (missing config.json)")
+        with open(cfg_path) as f:
+            saved = json.load(f)
+        old_cfg, old_opt = _configs_from_json(saved)
+        if (old_cfg, old_opt, saved["seed"]) != (cfg, opt, seed):
+            raise ValueError(f"resume: {run_dir} was trained with other settings: {saved['generator']}, "
+                             f"{saved['optim']}, seed {saved['seed']}")
+    elif os.path.exists(os.path.join(run_dir, "checkpoints")):
+        raise FileExistsError(f"{run_dir} already holds a generator run; pass resume=True or pick another run_dir")
+    os.makedirs(run_dir, exist_ok=True)
+    with open(cfg_path, "w") as f:
+        json.dump(run_cfg, f, indent=2)
+
+    t_start = time.time()
+    dd = device_data(cfg, data)
+    state = init_state(cfg, opt, jax.random.PRNGKey(seed))
+    if resume:
+        state = restore_checkpoint(run_dir, state)
+    # Fresh and restored states committed to one device alike: a resumed run then reuses the compiled chunk.
+    state = jax.device_put(state, jax.sharding.SingleDeviceSharding(jax.devices()[0]))
+    start = int(jax.device_get(state.step))
+    csv_path = os.path.join(run_dir, "metrics.csv")
+    rows = _read_rows(csv_path, start)
+    _write_rows(csv_path, rows)
+    chunk = chunk_fn(cfg, opt, log_every)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=steps, initial=start, desc="generator", unit="step")
+    first_chunk_s, t_run, steps_run = None, None, 0
+    step = start
+    while step < steps:
+        t0 = time.time()
+        state, m = chunk(state, dd)
+        m = jax.device_get(m)
+        step += log_every
+        dt = time.time() - t0
+        if first_chunk_s is None:
+            first_chunk_s, t_run = dt, time.time()
+        else:
+            steps_run += log_every
+        rate = steps_run / max(time.time() - t_run, 1e-9) if steps_run else log_every / dt
+        rows.append({"step": step, "loss": float(m["loss"]), "grad_norm": float(m["grad_norm"]),
+                     "lr": float(m["lr"]), "steps_per_s": round(rate, 2), "elapsed_s": round(time.time() - t_start, 2)})
+        with open(csv_path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=CSV_FIELDS).writerow(rows[-1])
+        if bar is not None:
+            bar.update(log_every)
+            bar.set_postfix(loss=f"{float(m['loss']):.4f}")
+        if step % ckpt_every == 0 or step >= steps:
+            save_checkpoint(run_dir, state)
+            plot_loss(rows, os.path.join(run_dir, "loss_curve.png"))
+    if bar is not None:
+        bar.close()
+    summary = {
+        "steps": steps,
+        "resumed_from": start if resume else None,
+        "loss_first": float(rows[0]["loss"]) if rows else None,
+        "loss_last": float(rows[-1]["loss"]) if rows else None,
+        "params": param_count(state.params),
+        "seconds": round(time.time() - t_start, 2),
+        "first_chunk_s": None if first_chunk_s is None else round(first_chunk_s, 2),
+        "steps_per_s": rows[-1]["steps_per_s"] if rows else None,
+        "run_dir": run_dir,
+    }
+    with open(os.path.join(run_dir, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    summary["state"] = state
+    return summary
+
+
+# ---- evaluation -------------------------------------------------------------------------------------------------
+
+
+def flow_metrics(gen_uv: jax.Array, true_flow: jax.Array) -> dict[str, jax.Array]:
+    """Per-example errors of generated flows (module docstring): ``gen_uv [B, T + 1, N, 2]`` px against
+    ``true_flow [B, T + 1, N, 3]`` (u, v, visible). Returns ``[B]`` arrays for :data:`METRIC_KEYS`, plus the
+    counts ``ade_count`` / ``fde_count`` of visible (frame, point) entries behind ``ade_px`` / ``fde_px``."""
+    gen = jnp.asarray(gen_uv, jnp.float32)
+    true = jnp.asarray(true_flow, jnp.float32)
+    vis = (true[..., 2] > 0.5).astype(jnp.float32)  # [B, T+1, N]
+    err = jnp.linalg.norm(gen - true[..., :2], axis=-1)  # [B, T+1, N]
+    e, v = err[:, 1:], vis[:, 1:]
+    ade_count, fde_count = jnp.sum(v, axis=(1, 2)), jnp.sum(v[:, -1], axis=1)
+    out = {
+        "ade_px": jnp.sum(e * v, axis=(1, 2)) / jnp.maximum(ade_count, 1.0),
+        "fde_px": jnp.sum(e[:, -1] * v[:, -1], axis=1) / jnp.maximum(fde_count, 1.0),
+        "ade_all_px": jnp.mean(e, axis=(1, 2)),
+        "fde_all_px": jnp.mean(e[:, -1], axis=1),
+        "ade_count": ade_count,
+        "fde_count": fde_count,
+    }
+    ref = gflow.delta_flow(true[..., :2], vis)
+    for suffix, mask in (("", None), ("_same_mask", vis)):
+        g = gflow.delta_flow(gen, mask)
+        out[f"delta_tr_px{suffix}"] = jnp.mean(jnp.linalg.norm(g.translation - ref.translation, axis=-1)[:, 1:], 1)
+        out[f"delta_rot_px2{suffix}"] = jnp.mean(jnp.abs(g.rotation - ref.rotation)[:, 1:], axis=1)
+    return out
+
+
+def aggregate(per_example: dict[str, np.ndarray], task: np.ndarray, tasks: tuple[str, ...]) -> dict[str, float]:
+    """Means over examples of :func:`flow_metrics` output (``ade_px`` / ``fde_px`` only over examples with a
+    visible entry), overall and per task (``"<task>/<metric>"``), plus ``examples``."""
+    def means(rows: np.ndarray) -> dict[str, float]:
+        out = {}
+        for k in METRIC_KEYS:
+            sel = rows
+            if k in ("ade_px", "fde_px"):
+                sel = rows & (per_example[k.replace("_px", "_count")] > 0)
+            out[k] = float(np.mean(per_example[k][sel])) if sel.any() else float("nan")
+        return out
+
+    everything = np.ones(len(task), bool)
+    result: dict[str, float] = {"examples": int(len(task)), **means(everything)}
+    for k, name in enumerate(tasks):
+        rows = task == k
+        if rows.any():
+            result.update({f"{name}/{m}": v for m, v in means(rows).items()})
+    return result
+
+
+def evaluate_generator(
+    params,
+    cfg: GeneratorConfig,
+    data: GeneratorData,
+    split: str = "heldout",
+    paraphrase: bool = False,
+    png_path: str | None = None,
+    batch: int = 64,
+    seed: int = 0,
+    steps: int | None = None,
+    max_examples: int | None = None,
+    num_scenes: int = 4,
+) -> dict[str, float]:
+    """Generates a flow for every example of ``split`` and scores it against the true flow (module docstring).
+
+    Example i of task k is conditioned on phrasing ``i mod R_k`` of the task's training instructions, or with
+    ``paraphrase`` of its held-out paraphrases (never trained on). Batches of ``batch`` (the last padded) share
+    one compiled sampler; the noise of batch j is ``fold_in(PRNGKey(seed), j)``. ``png_path``: also writes a
+    figure of generated vs true tracks on ``num_scenes`` scenes (different tasks first).
+
+    Returns:
+      :func:`aggregate`'s dict (px, px²), plus ``paraphrase`` (0/1) and ``sample_steps``.
+    """
+    _check_data(cfg, data)
+    sel = data.select(split)
+    if max_examples is not None:
+        sel = sel.subset(np.arange(min(max_examples, sel.size)))
+    if sel.size == 0:
+        raise ValueError(f"the {split!r} split is empty")
+    ids, count = data.text_table(cfg.max_words, cfg.grams, cfg.text_buckets, paraphrase=paraphrase)
+    phrasing = np.arange(sel.size) % count[sel.task]
+    text = ids[sel.task, phrasing]
+    sampler = jitted_sampler(cfg, steps)
+    metrics_fn = jax.jit(flow_metrics)
+    batch = max(1, min(batch, sel.size))
+    parts: dict[str, list[np.ndarray]] = {}
+    scenes = _scene_rows(sel.task, num_scenes) if png_path is not None else []
+    gens: dict[int, np.ndarray] = {}
+    for j, s in enumerate(range(0, sel.size, batch)):
+        rows = np.arange(s, s + batch).clip(max=sel.size - 1)
+        uv = sampler(params, jnp.asarray(sel.image[rows], jnp.float32), jnp.asarray(sel.kp0[rows]),
+                     jnp.asarray(text[rows]), jax.random.fold_in(jax.random.PRNGKey(seed), j))
+        m = jax.device_get(metrics_fn(uv, jnp.asarray(sel.flow[rows], jnp.float32)))
+        n = min(batch, sel.size - s)
+        for k, v in m.items():
+            parts.setdefault(k, []).append(np.asarray(v)[:n])
+        for i in scenes:
+            if s <= i < s + n:
+                gens[i] = np.asarray(jax.device_get(uv[i - s]))
+    per_example = {k: np.concatenate(v) for k, v in parts.items()}
+    result = aggregate(per_example, sel.task, sel.tasks)
+    result.update(paraphrase=int(paraphrase), sample_steps=cfg.sample_steps if steps is None else int(steps))
+    if png_path is not None:
+        ade = np.where(per_example["ade_count"] > 0, per_example["ade_px"], np.nan)
+        plot_flows(sel, [gens[i] for i in scenes], scenes, png_path, ade)
+    return result
+
+
+def _scene_rows(task: np.ndarray, num_scenes: int) -> list[int]:
+    """Up to ``num_scenes`` example rows: the first of each task, then the next ones in order."""
+    first = [int(np.flatnonzero(task == k)[0]) for k in np.unique(task)]
+    rest = [i for i in range(len(task)) if i not in first]
+    return (first + rest)[:num_scenes]
+
+
+def plot_flows(data: GeneratorData, gen_uv: list[np.ndarray], rows: list[int], path: str,
+               ade: np.ndarray | None = None, max_tracks: int = 24) -> str:
+    """A PNG of generated (red, dashed) vs true (green) keypoint tracks over each scene's first frame (depth in
+    grey, object in blue) for the examples ``rows`` of ``data``; ``gen_uv[j]`` is the ``[T + 1, N, 2]`` px flow
+    generated for ``rows[j]``; centroids drawn thick; ``ade`` (per example of ``data``, NaN where nothing is
+    visible) goes into the titles."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    px = 480.0
+    fig, axes = plt.subplots(1, len(rows), figsize=(3.2 * len(rows), 3.4), squeeze=False)
+    for ax, i, gen in zip(axes[0], rows, gen_uv, strict=True):
+        img = np.asarray(data.image[i], np.float32)
+        rgb = np.repeat(1.0 - 0.7 * img[..., :1], 3, axis=-1)
+        rgb[..., 2] = np.maximum(rgb[..., 2], img[..., 1])
+        ax.imshow(rgb, extent=(0, px, px, 0), interpolation="nearest")
+        true = np.asarray(data.flow[i], np.float32)
+        pts = np.linspace(0, true.shape[1] - 1, min(max_tracks, true.shape[1])).astype(int)
+        for n in pts:
+            ax.plot(true[:, n, 0], true[:, n, 1], color="tab:green", lw=0.8, alpha=0.8)
+            ax.plot(gen[:, n, 0], gen[:, n, 1], color="tab:red", lw=0.8, ls="--", alpha=0.8)
+        ax.plot(*true[..., :2].mean(axis=1).T, color="tab:green", lw=2.5, label="true")
+        ax.plot(*gen.mean(axis=1).T, color="tab:red", lw=2.5, ls="--", label="generated")
+        title = data.tasks[int(data.task[i])]
+        if ade is not None:
+            title += f"  ADE {float(ade[i]):.1f} px" if np.isfinite(ade[i]) else "  (no visible point)"
+        ax.set_title(title, fontsize=9)
+        ax.set_xlim(0, px)
+        ax.set_ylim(px, 0)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    axes[0][0].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,359 @@
+"""The flow generator (gfrl_jax.generator): tokenizer, on-device first frame vs MuJoCo on the host, dataset, model
+shapes for every N, the sampler's determinism and vmapping, a tiny overfit with checkpoint resume, and the
+evaluation metrics against a NumPy reference. Tiny shapes; one compile per program (shared by the tests)."""
+
+import csv
+import dataclasses
+import json
+import os
+import shutil
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import envs
+from gfrl_jax import demos as gdemos
+from gfrl_jax.generator import data as gdata
+from gfrl_jax.generator import frame as gframe
+from gfrl_jax.generator import model as gmodel
+from gfrl_jax.generator import sampling as gsampling
+from gfrl_jax.generator import text as gtext
+from gfrl_jax.generator import train as gtrain
+
+FRAME_SIZE = 32
+T, F, N, D, S = 8, 5, 8, 8, 16
+TINY = gmodel.GeneratorConfig(horizon=T, frames=F, image_size=S, patch_size=8, d_model=32, heads=2, layers=1,
+                              image_layers=0, text_layers=0, text_buckets=256, sample_steps=8)
+
+
+# ---- text -------------------------------------------------------------------------------------------------------
+
+
+def test_tokenizer_is_fixed_and_normalises():
+    assert gtext.fnv1a("") == 0x811C9DC5 and gtext.fnv1a("a") == 0xE40C292C  # FNV-1a 32 test vectors
+    ids = gtext.tokenize("Put the MUG, on the plate!")
+    assert ids.shape == (gtext.DEFAULT_MAX_WORDS, gtext.DEFAULT_GRAMS) and ids.dtype == np.int32
+    np.testing.assert_array_equal(ids, gtext.tokenize("put the mug on the plate"))
+    assert (ids[6:] == 0).all() and (ids[:6, 0] > 0).all()  # 6 words, padding after
+    # "mug": the whole word + 3 trigrams, then padding; ids in [1, buckets - 1]
+    assert (ids[2, :4] > 0).all() and (ids[2, 4:] == 0).all()
+    assert ids[2, 0] == 1 + gtext.fnv1a("<mug>") % (gtext.DEFAULT_BUCKETS - 1)
+    assert ids.max() < gtext.DEFAULT_BUCKETS
+    assert gtext.tokenize("a " * 20).shape[0] == gtext.DEFAULT_MAX_WORDS
+
+
+def _grams(s: str) -> set[int]:
+    ids = gtext.tokenize(s)
+    return set(ids[ids > 0].tolist())
+
+
+def test_instruction_sets_and_paraphrase_overlap():
+    assert set(gtext.INSTRUCTIONS) == set(envs.ALL_TASKS) == set(gtext.HELDOUT_PARAPHRASES)
+    train_grams = {t: set().union(*map(_grams, p)) for t, p in gtext.INSTRUCTIONS.items()}
+    for task, paras in gtext.HELDOUT_PARAPHRASES.items():
+        assert 1 <= len(paras) <= 2 and not set(paras) & set(gtext.INSTRUCTIONS[task])
+        for text in gtext.INSTRUCTIONS[task] + paras:
+            assert len(gtext.words(text)) <= gtext.DEFAULT_MAX_WORDS, text
+        for p in paras:  # an unseen phrasing shares most of its grams with its own task's training phrasings
+            g = _grams(p)
+            own = len(g & train_grams[task]) / len(g)
+            other = max(len(g & train_grams[t]) / len(g) for t in train_grams if t != task)
+            assert own >= 0.5 and own > other, (task, p, own, other)
+    ids, count = gtext.phrasing_table(("pick_place", "door_close"), gtext.HELDOUT_PARAPHRASES)
+    assert ids.shape == (2, 2, gtext.DEFAULT_MAX_WORDS, gtext.DEFAULT_GRAMS) and count.tolist() == [2, 2]
+
+
+def test_text_encoder_masks_padding():
+    enc = gtext.TextEncoder(buckets=256, d_model=16, heads=2, layers=1)
+    ids = jnp.asarray(gtext.tokenize_batch(["open the drawer", "fold the cloth in half"], buckets=256))
+    params = jax.jit(enc.init)(jax.random.PRNGKey(0), ids)
+    apply = jax.jit(enc.apply)
+    tokens, mask = apply(params, ids)
+    assert tokens.shape == (2, gtext.DEFAULT_MAX_WORDS, 16)
+    assert mask.sum(axis=1).tolist() == [3, 5]
+    # padding words do not change the real words' tokens
+    longer = ids.at[0, 3:].set(0)
+    np.testing.assert_allclose(apply(params, longer)[0][0, :3], tokens[0, :3], atol=1e-6)
+
+
+# ---- first frame ------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """Two PickNPlace resets and their frames, through the cached reset-and-render program of the dataset."""
+    env, fn = gdata.reset_frames("pick_place", FRAME_SIZE)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    inits = jax.vmap(env.sample_init)(keys)
+    img, pose = jax.device_get(fn(keys, inits))
+    return env, np.asarray(inits), np.asarray(img), pose
+
+
+def _host_reference(env, pose, i):
+    """Class (0 background, 1 object, 2 other) and normalised depth per pixel from mujoco.mj_ray on the host,
+    plus the class map of MuJoCo's segmentation renderer."""
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = pose["qpos"][i], pose["mocap_pos"][i], pose["mocap_quat"][i]
+    mujoco.mj_forward(m, d)
+    cam = env.camera_id
+    rot, origin = d.cam_xmat[cam].reshape(3, 3), d.cam_xpos[cam]
+    f = 0.5 * FRAME_SIZE / np.tan(np.deg2rad(m.cam_fovy[cam]) / 2)
+    background, obj = set(gframe.background_geoms(m)), set(env._geom_ids)
+
+    def klass(g):
+        return 0 if g < 0 or g in background else (1 if g in obj else 2)
+
+    cls = np.zeros((FRAME_SIZE, FRAME_SIZE), int)
+    depth = np.ones((FRAME_SIZE, FRAME_SIZE))
+    gid = np.zeros(1, np.int32)
+    for r in range(FRAME_SIZE):
+        for c in range(FRAME_SIZE):
+            vec = rot @ np.array([(c + 0.5 - FRAME_SIZE / 2) / f, -(r + 0.5 - FRAME_SIZE / 2) / f, -1.0])
+            vec /= np.linalg.norm(vec)
+            dist = mujoco.mj_ray(m, d, origin, vec, None, 1, -1, gid)
+            cls[r, c] = klass(int(gid[0]))
+            if gid[0] >= 0:
+                z = dist * float(vec @ -rot[:, 2])
+                depth[r, c] = np.clip((z - gframe.DEPTH_NEAR) / (gframe.DEPTH_FAR - gframe.DEPTH_NEAR), 0, 1)
+    renderer = mujoco.Renderer(m, FRAME_SIZE, FRAME_SIZE)
+    try:
+        renderer.enable_segmentation_rendering()
+        renderer.update_scene(d, camera=cam)
+        seg = renderer.render()
+    finally:
+        renderer.close()
+    is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+    seg_cls = np.vectorize(klass)(np.where(is_geom, seg[..., 0], -1))
+    return cls, depth, seg_cls
+
+
+def test_render_frame_matches_host_mujoco(frames):
+    env, _, img, pose = frames
+    assert img.shape == (2, FRAME_SIZE, FRAME_SIZE, gframe.NUM_CHANNELS) and img.dtype == np.float32
+    for i in range(2):
+        cls, depth, seg_cls = _host_reference(env, pose, i)
+        ours = np.where(img[i, ..., 1] > 0.5, 1, np.where(img[i, ..., 2] > 0.5, 2, 0))
+        assert (cls == 1).sum() >= 10 and (cls == 2).sum() >= 10  # the mug and the robot/plate are in view
+        assert (ours == cls).mean() == 1.0
+        np.testing.assert_allclose(img[i, ..., 0], depth, atol=1e-4)
+        assert (ours == seg_cls).mean() >= 0.99  # the renderer's pixel grid (rasterisation at pixel centres)
+    assert set(np.unique(img[..., 1:])) <= {0.0, 1.0}
+
+
+def test_build_dataset_renders_and_caches(frames, tmp_path, monkeypatch):
+    env, inits, img, _ = frames
+    flow = np.random.default_rng(0).uniform(0, 480, (2, env.episode_length + 1, N, 3)).astype(np.float16)
+    flow[..., 2] = 1
+    meta = {"format_version": gdemos.FORMAT_VERSION, "task": "pick_place", "embodiment": "floating"}
+    path = str(tmp_path / "pick_place_floating.npz")
+    np.savez(path, init=inits, flow=flow, split=np.array([0, 1], np.int8), meta=np.array(json.dumps(meta)))
+    data = gdata.build_dataset([path], image_size=FRAME_SIZE, progress=False)
+    assert data.size == 2 and data.tasks == ("pick_place",) and data.horizon == env.episode_length
+    np.testing.assert_allclose(data.image, img.astype(np.float16))  # the arm env's frame of the same init
+    np.testing.assert_array_equal(data.kp0, flow[:, 0, :, :2].astype(np.float32))
+    assert data.embodiment.tolist() == [1, 1] and data.select("heldout").size == 1
+    assert os.path.exists(gdata.cache_path(path, FRAME_SIZE))
+
+    def no_render(*a, **k):
+        raise AssertionError("the frames cache was not used")
+
+    monkeypatch.setattr(gdata, "render_inits", no_render)
+    again = gdata.build_dataset(path, image_size=FRAME_SIZE, progress=False)
+    np.testing.assert_array_equal(again.image, data.image)
+
+
+# ---- model and sampler ------------------------------------------------------------------------------------------
+
+
+def test_config_validation_names_valid_values():
+    with pytest.raises(ValueError, match=r"valid values are \[2, 3, 5, 6, 11"):
+        gmodel.GeneratorConfig(frames=8)
+    with pytest.raises(ValueError, match="sampler must be one of"):
+        gmodel.GeneratorConfig(sampler="rk4")
+    with pytest.raises(ValueError, match="patch_size must divide"):
+        gmodel.GeneratorConfig(patch_size=7)
+    assert gmodel.frame_times(gmodel.GeneratorConfig()).tolist() == list(range(0, 101, 5))
+
+
+@pytest.fixture(scope="module")
+def tiny_params():
+    return gmodel.init_params(TINY, jax.random.PRNGKey(0))
+
+
+def _inputs(b, n, seed=0):
+    k = jax.random.split(jax.random.PRNGKey(seed), 3)
+    image = jax.random.uniform(k[0], (b, S, S, 3))
+    kp0 = jax.random.uniform(k[1], (b, n, 2)) * 480.0
+    text = jnp.asarray(np.broadcast_to(gtext.tokenize("put the mug on the plate", buckets=TINY.text_buckets),
+                                       (b, TINY.max_words, TINY.grams)))
+    return image, kp0, text
+
+
+def test_model_any_num_keypoints_and_equivariance(tiny_params):
+    model = gmodel.FlowGenerator(TINY)
+    apply = jax.jit(model.apply)
+    for n in (32, 64, 128):
+        image, kp0, text = _inputs(2, n)
+        x = jax.random.normal(jax.random.PRNGKey(n), (2, n, F - 1, 2))
+        t = jnp.array([0.3, 0.8])
+        if n == 64:  # shapes only (no third compile)
+            out = jax.eval_shape(model.apply, tiny_params, x, t, kp0, image, text)
+            assert out.shape == x.shape
+            continue
+        v = apply(tiny_params, x, t, kp0, image, text)
+        assert v.shape == x.shape and bool(jnp.all(jnp.isfinite(v)))
+        if n == 32:  # one token per keypoint: permuting the keypoints permutes the output
+            perm = jax.random.permutation(jax.random.PRNGKey(1), n)
+            vp = apply(tiny_params, x[:, perm], t, kp0[:, perm], image, text)
+            np.testing.assert_allclose(vp, v[:, perm], atol=1e-5)
+    shapes = jax.eval_shape(lambda k: gmodel.init_params(TINY, k, num_points=128), jax.random.PRNGKey(0))
+    assert jax.tree_util.tree_map(jnp.shape, shapes) == jax.tree_util.tree_map(jnp.shape, tiny_params)
+
+
+def test_encode_decode_round_trip():
+    cfg = TINY
+    rng = np.random.default_rng(1)
+    flow = rng.uniform(0, 480, (3, T + 1, N, 3)).astype(np.float32)
+    flow[..., 2] = rng.uniform(size=(3, T + 1, N)) > 0.3
+    x1, w = gsampling.encode_targets(cfg, flow)
+    assert x1.shape == (3, N, F - 1, 2) and w.shape == (3, N, F - 1) and bool(jnp.all(w == 1))
+    idx = gmodel.frame_times(cfg)  # 0, 2, 4, 6, 8
+    uv = np.asarray(gsampling.decode_uv(cfg, x1, flow[:, 0, :, :2]))
+    np.testing.assert_allclose(uv[:, idx], flow[:, idx, :, :2], atol=1e-3)
+    np.testing.assert_allclose(uv[:, 1], 0.5 * (flow[:, 0, :, :2] + flow[:, 2, :, :2]), atol=1e-3)
+    vis_cfg = dataclasses.replace(TINY, loss_mask="visible")
+    _, wv = gsampling.encode_targets(vis_cfg, flow)
+    np.testing.assert_array_equal(np.asarray(wv), np.swapaxes(flow[..., 2][:, idx[1:]], 1, 2))
+
+
+def test_sample_deterministic_and_vmappable(tiny_params):
+    image, kp0, text = _inputs(D, N)
+    fn = gsampling.jitted_sampler(TINY)
+    key = jax.random.PRNGKey(7)
+    uv = fn(tiny_params, image, kp0, text, key)
+    assert uv.shape == (D, T + 1, N, 2)
+    np.testing.assert_array_equal(np.asarray(uv[:, 0]), np.asarray(kp0))  # frame 0 = kp0 exactly
+    np.testing.assert_array_equal(np.asarray(fn(tiny_params, image, kp0, text, key)), np.asarray(uv))
+    other = fn(tiny_params, image, kp0, text, jax.random.PRNGKey(8))
+    assert float(jnp.max(jnp.abs(other[:, 1:] - uv[:, 1:]))) > 1e-3
+    # vmapped over a leading axis of 2 (e.g. two groups of envs), each with its own key
+    keys = jnp.stack([key, jax.random.PRNGKey(8)])
+    vm = jax.jit(jax.vmap(lambda k, im: gsampling.sample(tiny_params, TINY, im, kp0, text, k)))(
+        keys, jnp.stack([image, image]))
+    np.testing.assert_allclose(vm[0], uv, atol=1e-3)
+    np.testing.assert_allclose(vm[1], other, atol=1e-3)
+
+
+# ---- training and evaluation ------------------------------------------------------------------------------------
+
+
+def _synthetic_data() -> gdata.GeneratorData:
+    """8 scenes: each moves its keypoints by its own translation and rotation about their centroid."""
+    rng = np.random.default_rng(0)
+    kp0 = rng.uniform(100, 380, (D, N, 2)).astype(np.float32)
+    shift = rng.uniform(-120, 120, (D, 1, 2))
+    angle = rng.uniform(-0.5, 0.5, D)
+    centre = kp0.mean(axis=1, keepdims=True)
+    flow = np.ones((D, T + 1, N, 3), np.float32)
+    for i in range(T + 1):
+        a = angle * i / T
+        rot = np.stack([np.stack([np.cos(a), -np.sin(a)], -1), np.stack([np.sin(a), np.cos(a)], -1)], -2)
+        flow[:, i, :, :2] = centre + np.einsum("dij,dnj->dni", rot, kp0 - centre) + shift * i / T
+    image = rng.uniform(0, 1, (D, S, S, 3)).astype(np.float16)
+    return gdata.GeneratorData(image=image, kp0=kp0, flow=flow.astype(np.float16), task=np.zeros(D, np.int32),
+                               split=np.zeros(D, np.int8), embodiment=np.zeros(D, np.int8), tasks=("pick_place",))
+
+
+def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
+    data = _synthetic_data()
+    run = str(tmp_path / "run")
+    kw = dict(steps=300, batch=8, lr=3e-3, progress=False, log_every=50, ckpt_every=150, warmup=20, ema_decay=0.0)
+    summary = gtrain.train_generator(TINY, data, run, **kw)
+    opt = gtrain.OptimConfig(steps=300, batch=8, lr=3e-3, warmup=20, ema_decay=0.0)
+    dd = gtrain.device_data(TINY, data)
+    loss_fn = jax.jit(lambda p, k: gtrain.loss_fn(p, TINY, opt, dd, k))
+    fixed = [jax.random.PRNGKey(100 + i) for i in range(4)]
+    params0 = gtrain.init_state(TINY, opt, jax.random.PRNGKey(0)).params  # the run's initial parameters (seed 0)
+    before = np.mean([float(loss_fn(params0, k)) for k in fixed])
+    final = summary["state"].params
+    after = np.mean([float(loss_fn(final, k)) for k in fixed])
+    assert after * 5 <= before, (before, after)
+    with open(os.path.join(run, "metrics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == [50, 100, 150, 200, 250, 300]
+    assert os.path.exists(os.path.join(run, "loss_curve.png"))
+
+    # a run killed after step 150: its last checkpoint and later rows are lost; resume continues exactly
+    shutil.rmtree(os.path.join(run, "checkpoints", "300"))
+    with open(os.path.join(run, "metrics.csv"), "a") as f:
+        f.write("175,9,9,9,9,9\n")
+    resumed = gtrain.train_generator(TINY, data, run, resume=True, **kw)
+    assert resumed["resumed_from"] == 150
+    for a, b in zip(jax.tree_util.tree_leaves(final), jax.tree_util.tree_leaves(resumed["state"].params),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with open(os.path.join(run, "metrics.csv")) as f:
+        assert [int(r["step"]) for r in csv.DictReader(f)] == [50, 100, 150, 200, 250, 300]
+    params, cfg = gtrain.load_generator(run, ema=False)
+    assert cfg == TINY
+    np.testing.assert_array_equal(np.asarray(jax.tree_util.tree_leaves(params)[0]),
+                                  np.asarray(jax.tree_util.tree_leaves(final)[0]))
+    with pytest.raises(ValueError, match="other settings"):
+        gtrain.train_generator(TINY, data, run, resume=True, **{**kw, "lr": 1e-3})
+
+    png = str(tmp_path / "flows.png")
+    trained = gtrain.evaluate_generator(final, TINY, data, split="train", png_path=png)
+    untrained = gtrain.evaluate_generator(tiny_params, TINY, data, split="train", paraphrase=True)
+    assert os.path.exists(png) and trained["examples"] == D and untrained["paraphrase"] == 1
+    assert trained["ade_px"] < 0.3 * untrained["ade_px"], (trained["ade_px"], untrained["ade_px"])
+    assert trained["pick_place/ade_px"] == trained["ade_px"]
+
+
+def _np_delta(points, vis):
+    """eqs. 1–2 with the per-frame mask w = vis^t · vis^0, frame by frame in NumPy."""
+    t_len = points.shape[0]
+    tr, rot = np.zeros((t_len, 2)), np.zeros(t_len)
+    for t in range(t_len):
+        w = vis[t] * vis[0]
+        if w.sum() == 0:
+            continue
+        c_t = (w[:, None] * points[t]).sum(0) / w.sum()
+        c_0 = (w[:, None] * points[0]).sum(0) / w.sum()
+        a, b = points[t] - c_t, points[0] - c_0
+        tr[t] = c_t - c_0
+        rot[t] = (w * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])).sum() / w.sum()
+    return tr, rot
+
+
+def test_flow_metrics_match_numpy():
+    rng = np.random.default_rng(3)
+    b, t1, n = 3, 4, 5
+    true = rng.uniform(0, 480, (b, t1, n, 3))
+    true[..., 2] = 1.0
+    true[0, 2, 1, 2] = 0.0  # occluded entries
+    true[0, -1, 3, 2] = 0.0
+    true[2, ..., 2] = 0.0  # an example with nothing visible (motion-filtered)
+    gen = true[..., :2] + rng.normal(0, 5, (b, t1, n, 2))
+    m = jax.device_get(gtrain.flow_metrics(jnp.asarray(gen), jnp.asarray(true)))
+    for i in range(b):
+        vis = true[i, ..., 2]
+        err = np.linalg.norm(gen[i] - true[i, ..., :2], axis=-1)
+        ade = (err[1:] * vis[1:]).sum() / max(vis[1:].sum(), 1)
+        fde = (err[-1] * vis[-1]).sum() / max(vis[-1].sum(), 1)
+        np.testing.assert_allclose([m["ade_px"][i], m["fde_px"][i]], [ade, fde], rtol=1e-5)
+        np.testing.assert_allclose(m["ade_all_px"][i], err[1:].mean(), rtol=1e-5)
+        tr_t, rot_t = _np_delta(true[i, ..., :2], vis)
+        tr_g, rot_g = _np_delta(gen[i], np.ones_like(vis))
+        np.testing.assert_allclose(m["delta_tr_px"][i], np.linalg.norm(tr_g - tr_t, axis=-1)[1:].mean(), rtol=1e-4)
+        np.testing.assert_allclose(m["delta_rot_px2"][i], np.abs(rot_g - rot_t)[1:].mean(), rtol=1e-4)
+        tr_s, rot_s = _np_delta(gen[i], vis)
+        np.testing.assert_allclose(m["delta_tr_px_same_mask"][i], np.linalg.norm(tr_s - tr_t, axis=-1)[1:].mean(),
+                                   rtol=1e-4, atol=1e-6)
+    agg = gtrain.aggregate({k: np.asarray(v) for k, v in m.items()}, np.array([0, 0, 1]), ("a", "b"))
+    np.testing.assert_allclose(agg["ade_px"], m["ade_px"][:2].mean(), rtol=1e-6)  # example 2 has none visible
+    np.testing.assert_allclose(agg["ade_all_px"], m["ade_all_px"].mean(), rtol=1e-6)
+    assert np.isnan(agg["b/ade_px"]) and agg["examples"] == 3
