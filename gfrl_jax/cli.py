@@ -1,4 +1,5 @@
-"""The `gfrl` command: build-demos, train, eval, render (a thin tyro layer over the config tree).
+"""The `gfrl` command: build-demos, train, eval, render, train-generator, eval-generator (a thin tyro layer over the
+config tree).
 
     gfrl build-demos --task pick_place --num-demos 2048
     gfrl train --task pick_place --preset quick            # any TrainConfig field: --num-envs, --beta, ...
@@ -6,6 +7,8 @@
     gfrl train --run-dir runs/x --resume
     gfrl eval --run-dir runs/x --episodes 512
     gfrl render --run-dir runs/x --out rollout.mp4
+    gfrl train-generator --demos data/pick_place_arm.npz data/pouring_floating.npz --run-dir runs/gen
+    gfrl eval-generator --run-dir runs/gen --demos data/pick_place_arm.npz [--paraphrase]
 """
 
 from __future__ import annotations
@@ -17,8 +20,9 @@ import sys
 import tyro
 
 from gfrl_jax.config import PRESETS, preset
+from gfrl_jax.generator.model import GeneratorConfig
 
-COMMANDS = ("build-demos", "train", "eval", "render")
+COMMANDS = ("build-demos", "train", "eval", "render", "train-generator", "eval-generator")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +71,40 @@ class RenderArgs:
     """Render the scripted expert instead of the learned policy."""
 
 
+@dataclasses.dataclass(frozen=True)
+class TrainGeneratorArgs:
+    """Train the flow generator (rectified flow over keypoint trajectories) on demo flow datasets."""
+
+    demos: tuple[str, ...]
+    """Demo datasets written by `gfrl build-demos` (any tasks and embodiments, same episode length)."""
+    run_dir: str = "runs/generator"
+    steps: int = 20000
+    batch: int = 128
+    lr: float = 3e-4
+    seed: int = 0
+    resume: bool = False
+    """Continue the run in run_dir from its last checkpoint."""
+    log_every: int = 100
+    ckpt_every: int = 1000
+    generator: GeneratorConfig = dataclasses.field(default_factory=GeneratorConfig)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalGeneratorArgs:
+    """Score a trained generator on held-out initial states: ADE / FDE (px at 480 × 480) and δ-flow errors."""
+
+    run_dir: str
+    """Run folder written by `gfrl train-generator`."""
+    demos: tuple[str, ...]
+    """Demo datasets to evaluate on (their held-out split)."""
+    paraphrase: bool = False
+    """Condition on the held-out paraphrases of each task's instruction (never trained on)."""
+    split: str = "heldout"
+    png: str = ""
+    """Figure of generated vs true tracks; empty: <run_dir>/flows_<split>[_paraphrase].png."""
+    seed: int = 0
+
+
 def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
     name, rest, i = "default", [], 0
     while i < len(argv):
@@ -89,6 +127,15 @@ def _print_table(rows: list[dict], keys: list[str]) -> None:
     print("  ".join(k.ljust(w) for k, w in zip(keys, widths, strict=True)))
     for r in rows:
         print("  ".join(f"{r.get(k, '')}".ljust(w) for k, w in zip(keys, widths, strict=True)))
+
+
+def _check_paths(paths: tuple[str, ...]) -> None:
+    import os
+
+    missing = [p for p in paths if not os.path.exists(p)]
+    if missing:
+        raise FileNotFoundError(f"no demo dataset at {', '.join(missing)}; write one with "
+                                "`gfrl build-demos --task TASK [--embodiment floating]`")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -130,6 +177,35 @@ def main(argv: list[str] | None = None) -> int:
             out = evaluate_run(a.run_dir, a.episodes, a.seed)
             rows = [{k: (f"{v:.3f}" if isinstance(v, float) else v) for k, v in m.items()} for m in out["members"]]
             _print_table(rows, ["member", "seed", "value", "eval/success", "eval/success_any", "eval/return"])
+        elif cmd == "train-generator":
+            a = tyro.cli(TrainGeneratorArgs, args=rest, prog="gfrl train-generator")
+            from gfrl_jax.generator.data import build_dataset
+            from gfrl_jax.generator.train import train_generator
+
+            _check_paths(a.demos)
+            data = build_dataset(list(a.demos), a.generator.image_size)
+            s = train_generator(a.generator, data, a.run_dir, a.steps, a.batch, a.lr, a.resume, seed=a.seed,
+                                log_every=a.log_every, ckpt_every=a.ckpt_every)
+            s.pop("state")
+            print(json.dumps(s, default=str))
+        elif cmd == "eval-generator":
+            a = tyro.cli(EvalGeneratorArgs, args=rest, prog="gfrl eval-generator")
+            import os
+
+            from gfrl_jax.generator.data import build_dataset
+            from gfrl_jax.generator.train import evaluate_generator, load_generator
+
+            _check_paths(a.demos)
+            params, gcfg = load_generator(a.run_dir)
+            data = build_dataset(list(a.demos), gcfg.image_size)
+            png = a.png or os.path.join(a.run_dir, f"flows_{a.split}{'_paraphrase' if a.paraphrase else ''}.png")
+            res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed)
+            with open(os.path.join(a.run_dir, f"eval_{a.split}{'_paraphrase' if a.paraphrase else ''}.json"),
+                      "w") as f:
+                json.dump(res, f, indent=2)
+            rows = [{"metric": k, "value": f"{v:.3f}" if isinstance(v, float) else v} for k, v in res.items()]
+            _print_table(rows, ["metric", "value"])
+            print(f"figure: {png}")
         else:
             a = tyro.cli(RenderArgs, args=rest, prog="gfrl render")
             from gfrl_jax.render import render_run
