@@ -195,6 +195,7 @@ class FlowTaskEnv(Env):
         self._geom_ids = tuple(int(model.geom(g).id) for g in self.object_geoms)
         self._data0 = mjx.put_data(model, self._initial_data(model))
         self._bank: PriorBank | None = None
+        self._generator: Any = None
         self._set_bank(bank)
 
     def _set_bank(self, bank: PriorBank | None) -> None:
@@ -213,6 +214,20 @@ class FlowTaskEnv(Env):
         env.__dict__.update(self.__dict__)
         env._set_bank(bank)
         return env
+
+    def with_generator(self, generator: Any) -> FlowTaskEnv:
+        """A shallow copy of this env in the language-conditioned setting: ``reset`` draws a random init and
+        ``generator(env, d, kp_uv0 [N, 2], key) -> DeltaFlow`` (a
+        :class:`gfrl_jax.generator.prior.PriorGenerator`) makes its prior from the first frame; no bank."""
+        env = object.__new__(type(self))
+        env.__dict__.update(self.__dict__)
+        env._set_bank(None)
+        env._generator = generator
+        return env
+
+    @property
+    def generator(self) -> Any:
+        return self._generator
 
     # ---- properties -------------------------------------------------------------------------------
     @property
@@ -338,6 +353,8 @@ class FlowTaskEnv(Env):
     def reset(self, rng: jax.Array) -> State:
         """A new episode: with a bank a uniformly drawn demo (its init and prior), else a random init."""
         k_pick, k_init, k_rest = jax.random.split(rng, 3)
+        if self._generator is not None:
+            return self.reset_to(k_rest, self.sample_init(k_init), None)
         if self._bank is not None:
             index = jax.random.randint(k_pick, (), 0, self._bank.size, dtype=jnp.int32)
             init, prior = self._bank.take(index)
@@ -345,9 +362,10 @@ class FlowTaskEnv(Env):
         prior = zero_prior(self._config.episode_length + 1)
         return self.reset_to(k_rest, self.sample_init(k_init), prior)
 
-    def reset_to(self, rng: jax.Array, init: jax.Array, prior: DeltaFlow,
+    def reset_to(self, rng: jax.Array, init: jax.Array, prior: DeltaFlow | None,
                  demo_index: jax.Array | int = -1) -> State:
-        """An episode from an explicit ``init [P]`` and ``prior`` (a :class:`DeltaFlow` of T = L + 1 frames).
+        """An episode from an explicit ``init [P]`` and ``prior`` (a :class:`DeltaFlow` of T = L + 1 frames;
+        None with a generator attached: the generated prior of this first frame, :meth:`with_generator`).
 
         ``state.info``: ``step`` (int32), ``init [P]``, ``prior``, ``kp`` (:class:`Keypoints`),
         ``kp_uv0 [N, 2]``, ``kp_vis0 [N]`` (first-frame tracked keypoints, noised if configured),
@@ -361,6 +379,11 @@ class FlowTaskEnv(Env):
         """
         cfg = self._config
         t_frames = cfg.episode_length + 1
+        generate = prior is None
+        if generate:
+            if self._generator is None:
+                raise ValueError("reset_to: prior is None but no generator is attached (env.with_generator)")
+            prior = zero_prior(t_frames)  # replaced below, once the first frame's keypoints are tracked
         if prior.rotation.shape != (t_frames,):
             raise ValueError(f"prior must have T = episode_length + 1 = {t_frames} frames, "
                              f"got rotation {tuple(prior.rotation.shape)}")
@@ -387,6 +410,9 @@ class FlowTaskEnv(Env):
         t = jnp.zeros((), jnp.int32)
         uv0, vis0, noise_state = self._observe(d, info, t, k_noise, noise_state)
         info.update(kp_uv0=uv0, kp_vis0=vis0, noise=noise_state, rng=k_next)
+        if generate:  # language-conditioned: the prior generated from this first frame
+            gen = self._generator(self, d, uv0, jax.random.fold_in(rng, 7))
+            info["prior"] = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), gen)
         observed = self._observed_flow(uv0, vis0, uv0, vis0)
         _, metrics = self._reward(d, info, observed, t)
         metrics["nan"] = jnp.zeros((), jnp.float32)

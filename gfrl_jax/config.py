@@ -96,6 +96,14 @@ class TrainConfig:
     """DrQv2 agent hyperparameters (batch_size here overrides agent.batch_size)."""
     demos: DemoConfig = dataclasses.field(default_factory=DemoConfig)
     """Demonstration flow dataset."""
+    prior: Literal["demos", "generator"] = "demos"
+    """Where each episode's flow prior comes from: a demonstration's (demo-conditioned, Table 2's first row) or
+    the trained flow generator's, sampled from a random initial state's first frame and the task text
+    (language-conditioned, its second row)."""
+    generator_dir: str = ""
+    """`gfrl train-generator` run folder (prior = generator)."""
+    generator_paraphrase: bool = False
+    """With prior = generator: condition on the task's held-out paraphrases instead of its training instructions."""
     rnd: RNDConfig = dataclasses.field(default_factory=RNDConfig)
     """Random network distillation novelty bonus (the RND baseline; off unless rnd.coef > 0)."""
     run_dir: str = ""
@@ -131,6 +139,10 @@ class TrainConfig:
             )
         if self.num_keypoints not in (32, 64, 128):
             raise ValueError(f"num_keypoints must be one of 32, 64, 128, got {self.num_keypoints}")
+        if self.prior not in ("demos", "generator"):
+            raise ValueError(f"prior must be 'demos' or 'generator', got {self.prior!r}")
+        if self.prior == "generator" and not self.generator_dir:
+            raise ValueError("prior='generator' needs generator_dir: a `gfrl train-generator` run folder")
         if self.replay_capacity < self.num_envs * 8:
             raise ValueError(
                 f"replay_capacity={self.replay_capacity} must hold at least 8 steps of every env "

@@ -59,7 +59,10 @@ def env_overrides(cfg: TrainConfig) -> dict[str, Any]:
 
 
 def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
-    """Path of the run's demo dataset, building it with the scripted expert on first use."""
+    """Path of the run's demo dataset, building it with the scripted expert on first use ("" for a
+    language-conditioned run: its priors come from the generator)."""
+    if cfg.prior == "generator":
+        return ""
     path = cfg.demos.path or gdemos.default_path(cfg.task, cfg.demos.embodiment)
     if not os.path.exists(path):
         print(f"[gfrl] no demo dataset at {path}: building {cfg.demos.num_demos} expert demos (first use)")
@@ -77,10 +80,19 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
 
 
 def make_envs(cfg: TrainConfig, demo_path: str):
-    """(train env drawing train demos, eval env drawing held-out demos)."""
+    """(train env drawing train demos, eval env drawing held-out demos); with ``cfg.prior == "generator"`` one
+    language-conditioned env for both (random initial states, generated priors)."""
     import envs
 
     ov = env_overrides(cfg)
+    if cfg.prior == "generator":  # language-conditioned: random inits, priors generated at every reset
+        from gfrl_jax.generator.prior import PriorGenerator
+        from gfrl_jax.generator.train import load_generator
+
+        params, gcfg = load_generator(cfg.generator_dir)
+        gen = PriorGenerator.for_task(params, gcfg, cfg.task, cfg.generator_paraphrase)
+        env = envs.make(cfg.task, **ov).with_generator(gen)
+        return env, env
     train_bank, _ = gdemos.load_bank(demo_path, "train")
     held_bank, _ = gdemos.load_bank(demo_path, "heldout")
     return envs.make(cfg.task, bank=train_bank, **ov), envs.make(cfg.task, bank=held_bank, **ov)
