@@ -21,6 +21,7 @@ TOUCH_OPENING = 0.8  # obs[3] below which the pads are about to touch the mug
 HELD_OPENING = (0.4, 0.7)  # obs[3] in this range: the fingers have closed on the mug (fully closed: 0.28)
 DRAG_SPEED = 0.5  # action bound while dragging the mug
 HELD_RADIUS = 0.03  # hand–mug xy distance that still counts as holding it (m)
+HELD_HEIGHT = 0.03  # hand height above the straddling height that still counts as holding it (m)
 CLEAR = 0.12  # hand height above the mug base at which the open pads clear the mug top (m)
 NUDGE = 0.02  # low hand: xy errors below this are corrected in place, larger ones by rising first (m)
 
@@ -35,7 +36,8 @@ def expert(env: CoffeePush, noise: float = 0.0) -> Policy:
         hand, opening, mug, goal = obs[0:3], obs[3], obs[4:7], obs[36:39]
         down = mug + jnp.array([0.0, 0.0, HAND_DROP])
         xy_err = jnp.linalg.norm(hand[:2] - mug[:2])
-        held = (opening > HELD_OPENING[0]) & (opening < HELD_OPENING[1]) & (xy_err < HELD_RADIUS) & (hand[2] - down[2] < 0.03)
+        closed_on_mug = (opening > HELD_OPENING[0]) & (opening < HELD_OPENING[1])
+        held = closed_on_mug & (xy_err < HELD_RADIUS) & (hand[2] - down[2] < HELD_HEIGHT)
         aligned = xy_err < ALIGN
         is_low = jnp.abs(hand[2] - down[2]) < LOW
         above = jnp.concatenate([mug[:2], (mug[2] + HOVER)[None]])

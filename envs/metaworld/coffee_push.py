@@ -16,18 +16,23 @@ Objects.
 * The mug, a free body ``mug`` whose frame origin is MetaWorld's ``obj`` (the base): a vertical capsule
   ``mug_body`` of radius 0.028 spanning z 0.002 … 0.068 above the origin (MetaWorld's cylinder, radius 0.028,
   half-height 0.033 at z 0.035; capsule ≈ cylinder: MJX collides capsules cheaply and casts rays at them), a
-  C-shaped handle of three thin visual capsules on its +x side where MetaWorld's handle is (x 0.034, z 0.042),
+  C-shaped handle of three thin visual capsules on its +x side (ours, for looks) where MetaWorld's handle
+  cylinder is (x 0.034, z 0.042),
   and a foot ``mug_foot_x`` / ``mug_foot_y``: two crossed horizontal capsules (radius ``FOOT_RADIUS``, reaching
   ``FOOT_REACH`` from the axis) whose bottoms are the cylinder's base (z 0.002). Ours: the capsule alone is
   nearly a sphere (its straight part is 1.2 cm long) and would roll; the crossed foot gives it a flat four-point
   stand (plane–capsule contacts, two each). Mass 0.11 kg (MetaWorld's 0.1 + 0.01).
 * The coffee machine, a mocap body ``coffee_machine`` at goal + (0, 0.22, 0) (per-env pose through
-  ``mocap_pos``; no joint): MetaWorld's boxes (main box, upper box, spout frame), spout and button as visual
-  geoms. Only the main box ``machine_body`` collides, with the mug (it stops a mug pushed 9 cm past the goal);
-  MetaWorld's button slide is left out (coffee-push never presses it).
+  ``mocap_pos``; no joint): MetaWorld's boxes (main box, upper box, spout frame) and, as visual capsules
+  (ours: capsule ≈ cylinder), its spout and button. Only the main box ``machine_body`` collides, with the mug:
+  it stops a mug pushed 9.4 cm past the goal (ours; this pair costs ≈ 10 % of the CPU physics speed, measured
+  at 16 envs). MetaWorld's button slide and small spout cylinder are left out (coffee-push never presses it).
 
-Collisions (5 pairs): the mug body with the two finger pads and with the machine's main box, the two foot
-capsules with the table plane.
+Collisions (5 pairs): the mug body with the two finger pads, with MetaWorld's pad contact (condim 4, friction
+``PAD_FRICTION``: sliding 2, torsional 0.1; the scene's default pad pairs are condim 3), the mug body with the
+machine's main box, the two foot capsules with the table plane. Why condim 4 (measured, same expert, same 64
+keys): with condim-3 pad pairs (no torsional friction about the pad–mug normal) the expert solves 53 of 64
+resets, with condim 4 64 of 64.
 
 Randomisation vector ``init [6]`` = MetaWorld's rand vec: (mug x, mug y, mug z, goal x, goal y, goal z).
 Branch-free resampling (ours, for a fixed shape): ``CANDIDATES`` vectors are drawn and the first one with
@@ -44,7 +49,9 @@ Metrics (eq. 5):
     point between the pads when they straddle the mug low, as MetaWorld's policy grasps it).
 
 Camera: ``corner2`` (MetaWorld's; fovy 60). The mug is in view over the whole randomisation range, start and
-goal (tests/test_coffee_push.py).
+goal (tests/test_coffee_push.py). Ours, measured over 8 expert episodes (32 keypoints): a mean 89 % of the
+keypoints stay visible (``corner``: 68 %, ``corner3``: 86 %; the hand hides the rest); the mug's longest path
+(start corner to the opposite goal corner) spans 55 px (``corner``: 35, ``corner3``: 79).
 """
 
 from __future__ import annotations
@@ -60,6 +67,7 @@ from mujoco import mjx
 from envs.flow_env import positive_fields
 from envs.metaworld import scene as mw_scene
 from envs.metaworld.base import MetaWorldEnv, MetaWorldTaskConfig
+from envs.metaworld.geometry import capsule_gap, scipy_quat_xyzw
 from envs.prior import PriorBank
 
 # MetaWorld's randomisation (§B3).
@@ -176,46 +184,6 @@ def sample_rand_vec(key: jax.Array, candidates: int = CANDIDATES) -> jax.Array:
     valid = dist >= MIN_SEPARATION
     i = jnp.where(jnp.any(valid), jnp.argmax(valid), jnp.argmax(dist))
     return cand[i]
-
-
-def scipy_quat_xyzw(mat: jax.Array) -> jax.Array:
-    """``[4]`` (x, y, z, w) unit quaternion of the rotation matrix ``mat [3, 3]`` with scipy's sign convention
-    (``Rotation.from_matrix(mat).as_quat()``, which MetaWorld's observations use): the component chosen by the
-    largest of (m00, m11, m22, trace) is positive."""
-    m = mat
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    # One candidate per choice (scipy's four branches), each [x, y, z, w].
-    cands = jnp.stack([
-        jnp.stack([1 - tr + 2 * m[0, 0], m[1, 0] + m[0, 1], m[2, 0] + m[0, 2], m[2, 1] - m[1, 2]]),
-        jnp.stack([m[0, 1] + m[1, 0], 1 - tr + 2 * m[1, 1], m[2, 1] + m[1, 2], m[0, 2] - m[2, 0]]),
-        jnp.stack([m[0, 2] + m[2, 0], m[1, 2] + m[2, 1], 1 - tr + 2 * m[2, 2], m[1, 0] - m[0, 1]]),
-        jnp.stack([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1], 1 + tr]),
-    ])
-    q = cands[jnp.argmax(jnp.stack([m[0, 0], m[1, 1], m[2, 2], tr]))]
-    return q / jnp.linalg.norm(q)
-
-
-def segment_distance(p0: jax.Array, p1: jax.Array, q0: jax.Array, q1: jax.Array) -> jax.Array:
-    """Shortest distance (m) between the segments ``p0 p1`` and ``q0 q1`` (each end ``[3]``)."""
-    u, v, w = p1 - p0, q1 - q0, p0 - q0
-    a, b, c = jnp.dot(u, u), jnp.dot(u, v), jnp.dot(v, v)
-    dd, e = jnp.dot(u, w), jnp.dot(v, w)
-    den = a * c - b * b
-    s = jnp.clip(jnp.where(den > 1e-12, (b * e - c * dd) / jnp.maximum(den, 1e-12), 0.0), 0.0, 1.0)
-    t = jnp.clip((b * s + e) / jnp.maximum(c, 1e-12), 0.0, 1.0)
-    s = jnp.clip((b * t - dd) / jnp.maximum(a, 1e-12), 0.0, 1.0)  # best s for the clamped t
-    return jnp.linalg.norm((p0 + s * u) - (q0 + t * v))
-
-
-def capsule_gap(d: mjx.Data, g1: int, g2: int, size1: np.ndarray, size2: np.ndarray) -> jax.Array:
-    """Surface distance (m, < 0 when they overlap) of the capsule geoms ``g1`` and ``g2`` with sizes
-    ``(radius, half-length)``."""
-    def ends(g, size):
-        c = d.geom_xpos[g]
-        a = d.geom_xmat[g].reshape(3, 3)[:, 2] * float(size[1])
-        return c - a, c + a
-
-    return segment_distance(*ends(g1, size1), *ends(g2, size2)) - float(size1[0]) - float(size2[0])
 
 
 class CoffeePush(MetaWorldEnv):
