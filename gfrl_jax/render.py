@@ -82,6 +82,10 @@ def render_video(env, poses: dict[str, np.ndarray] | np.ndarray, keypoints: np.n
     frames = []
     obs_track, prior_track = [], []
     scale = size / 480.0
+    # A camera whose image "up" (its y axis) points below the horizon, as MetaWorld's corner views do, renders
+    # upside down (in MetaWorld too); such videos are flipped after drawing so that the world's up is up.
+    mujoco.mj_forward(model, data)
+    upside_down = bool(data.cam_xmat[env.camera_id].reshape(3, 3)[2, 1] < 0)
     try:
         if not isinstance(poses, dict):
             poses = {"qpos": np.asarray(poses)}
@@ -103,7 +107,8 @@ def render_video(env, poses: dict[str, np.ndarray] | np.ndarray, keypoints: np.n
                 pv = pr[:, 2] > 0.5
                 if pv.any():
                     prior_track.append(pr[pv, :2].mean(0))
-            frames.append(draw_flows(frame, kp, pr, obs_track, prior_track, scale))
+            frame = draw_flows(frame, kp, pr, obs_track, prior_track, scale)
+            frames.append(frame[::-1, ::-1].copy() if upside_down else frame)
     finally:
         renderer.close()
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
