@@ -57,7 +57,7 @@ def expert(env: Assembly, noise: float = 0.0) -> Policy:
                                  jnp.where(~held, grasp,
                                            jnp.where(low_p, jnp.stack([hand[0], hand[1], p[2]]), p))))
         closing = held | (~far_w & (jnp.abs(hand[2] - grasp[2]) < CLOSE_Z_TOL))
-        grip = jnp.where(far_w & ~held, 0.0, jnp.where(closing, GRIP, 0.0))
+        grip = jnp.where(closing, GRIP, 0.0)
         action = jnp.concatenate([GAIN * (to - hand), grip[None]])
         if noise > 0.0:
             action = action + noise * jax.random.normal(key, action.shape)

@@ -9,19 +9,26 @@ Objects.
 
 * The nut (``RoundNut``), a free body in MetaWorld's frame: its origin is the ring centre, its local −y the
   handle direction, and it starts turned 90° about z (quat (0.7071, 0, 0, 0.7071)) so the handle points to
-  world +x. MetaWorld's collision geometry, with its masses (0.22 kg in all): the ring is ``RING_CAPSULES`` = 8
-  tangential capsules (radius 0.019, half-length 0.015, 0.02 kg each) on a circle of radius 0.048 (hole radius
-  0.029); the handle is a box of half sizes (0.019, 0.038, 0.016) (0.04 kg) centred 0.13 m from the ring
-  centre (site ``RoundNut-8``); the rod joining them (MetaWorld's cylinder, radius 0.012, 0.02 kg) is a
-  visual capsule here (ours: it never touches anything in the task). Site ``RoundNut`` marks the ring centre.
+  world +x. MetaWorld's handle: a box of half sizes (0.019, 0.038, 0.016) (0.04 kg) centred 0.13 m from the ring
+  centre (site ``RoundNut-8``). MetaWorld's ring is 8 tangential capsules (radius 0.019, half-length 0.015,
+  0.02 kg each) on a circle of radius 0.048, a hole of radius 0.029. Ours: ``RING_CAPSULES`` = 4 capsules of
+  MetaWorld's radius at MetaWorld's 0.048 from the centre, meeting at the corners (half-length 0.048): a square
+  ring with the same tube, the same hole at its sides (inscribed radius 0.029; a threaded peg of radius 0.02 can
+  then sit at most 0.013 m off the ring centre, inside the 0.02 success radius) and the same ring mass (0.16 kg).
+  Measured (CPU, one shared core, 16 envs, ``mjx.step``, interleaved best of 7): 4 capsules 8.5k physics
+  steps/s, 8 (MetaWorld's) 3.4k, 8 with half of them on the table 4.7k, 6 4.2k (CoffeePush: 8.0k); on a quieter
+  core the final scene ran 14.3k (CoffeePush 14.3k, LeverPull 32k). The expert succeeds with 4 or 8 alike (16/16
+  episodes each). The rod joining ring and handle (MetaWorld's cylinder, radius 0.012,
+  0.02 kg) is a visual capsule here (ours: it touches nothing in the task). Site ``RoundNut`` marks the ring
+  centre. Total mass 0.22 kg, as MetaWorld's.
 * The peg, a mocap body (per-env position through ``mocap_pos``) at MetaWorld's ``target − (0, 0, 0.05)``: a
   capsule of radius 0.02 whose top is the goal (z 0.1) (ours: MetaWorld's peg is a cylinder of radius 0.02,
   half-height 0.05; a capsule collides cheaply with the ring capsules in MJX, and its round top guides the
   ring on). Site ``pegTop`` marks the goal.
 
 Collisions (``contact_pairs``): the two finger pads with the handle box (capsule–box), each ring capsule with
-the peg (capsule–capsule) and with the table plane (capsule–plane). Nothing else of the task collides (the
-handle never reaches the table: its bottom is 4 mm above it with the nut at rest, as in MetaWorld).
+the peg (capsule–capsule) and with the table plane (capsule–plane): 10 pairs. Nothing else of the task collides
+(ours: the handle never reaches the table, its bottom is 4 mm above it with the nut at rest, as in MetaWorld).
 
 Randomisation vector ``init [6]`` = MetaWorld's rand vec: (nut x, y, z, goal x, y, z); the nut is always
 (0, 0.6, 0.02), the goal uniform in MetaWorld's box. MetaWorld redraws while the nut and goal are closer than
@@ -31,12 +38,22 @@ Observation slots (MetaWorld's ``_get_pos_objects`` / ``_get_quat_objects``): ob
 ``RoundNut-8``, obs[7:11] the nut body quaternion in MuJoCo's wxyz order ((0.7071, 0, 0, 0.7071) at rest),
 obs[11:18] zeros. Goal = the peg top.
 
+Camera (ours): MetaWorld's ``corner3``. It sees the nut over the whole task at every corner of the goal range
+(tests/test_assembly.py projects the nut at rest, lifted 0.2 m and on the peg); over 8 expert episodes with 64
+keypoints it showed as much motion as ``corner`` and more than ``corner2``, with the steadiest visibility (the hand
+and peg hide least of the nut): keypoint-centroid motion 70–90 px, visible fraction 0.75 on average (min 0.62),
+against corner 74–90 px, 0.81 (min 0.45) and corner2 52–66 px, 0.70 (min 0.55).
+
 Metrics (eq. 5):
   * ``success`` (MetaWorld's ``_reward_pos``): the ring centre (site ``RoundNut``) within
     ``success_radius`` = 0.02 m of the peg top in xy and below it (target z − ring z > 0);
   * ``subgoal`` (grasp, ours): both finger pads touch the handle box (MJX contact distance below
-    ``contact_distance`` on both pad–handle pairs);
+    ``contact_distance`` on both pad–handle pairs); MetaWorld's own grasp flag is a caging reward ≥ 0.5;
   * ``d_grip``: distance from the tcp to the handle site (MetaWorld's caging target) (m).
+
+Measured (CPU): the scripted expert (envs/experts/assembly.py) succeeds in 100.0 % of 1000 random resets (final
+step and any step), 0 NaN episodes, within 100 agent steps (experiments/expert_success.py, 333 s on a shared core);
+first success at agent step 34–37 (16 episodes); with action noise N(0, 0.1²) 32/32, N(0, 0.3²) 19/32.
 """
 
 from __future__ import annotations
@@ -64,11 +81,13 @@ PEG_DROP = 0.05  # peg body below the target (MetaWorld: peg.pos = target − (0
 
 # The nut (assembly_peg.xml), in its own frame: ring centre at the origin, handle along −y.
 NUT_QUAT = (float(np.cos(np.pi / 4)), 0.0, 0.0, float(np.sin(np.pi / 4)))  # 90° about z: handle to world +x
-RING_CAPSULES = 8
-RING_RADIUS = 0.048  # circle of the capsule centres
-RING_TUBE = 0.019  # capsule radius
-RING_HALF = 0.015  # capsule half-length (tangential)
-RING_MASS = 0.02  # per capsule
+# Ours: 4 ring capsules (a square ring) instead of MetaWorld's 8 (radius 0.019, half-length 0.015, 0.02 kg each) —
+# same tube radius, hole (inscribed radius 0.029) and ring mass (0.16 kg); 2.5x faster physics (module docstring).
+RING_CAPSULES = 4
+RING_RADIUS = 0.048  # distance of the capsule centres from the ring centre (MetaWorld's)
+RING_TUBE = 0.019  # capsule radius (MetaWorld's)
+RING_HALF = float(RING_RADIUS * np.tan(np.pi / RING_CAPSULES))  # capsule half-length: neighbours meet at the corners
+RING_MASS = 0.16 / RING_CAPSULES  # per capsule (MetaWorld's ring: 8 x 0.02 kg)
 HANDLE_OFFSET = 0.13  # handle centre (site RoundNut-8) from the ring centre along −y
 HANDLE_HALF = (0.019, 0.038, 0.016)
 HANDLE_MASS = 0.04
@@ -100,7 +119,7 @@ class AssemblyConfig(MetaWorldTaskConfig):
     hand_low: tuple[float, float, float] = HAND_LOW
     hand_high: tuple[float, float, float] = HAND_HIGH
     hand_init: tuple[float, float, float] = HAND_INIT
-    camera: str = "corner2"
+    camera: str = "corner3"
     success_radius: float = 0.02
     contact_distance: float = 0.002
 
