@@ -54,12 +54,13 @@ def expert_run(env, fns, state0):
 
 # ---- registry -----------------------------------------------------------------------------------------
 def test_registry_names():
-    assert envs.TASKS[:5] == ("pick_place", "pouring", "opening", "folding", "pivoting")
-    assert set(envs.TASKS) <= set(envs.ALL_TASKS) and len(envs.ALL_TASKS) == 10
+    assert envs.TASKS == envs.ALL_TASKS and len(envs.ALL_TASKS) == 10
+    assert envs.SUITES["im2flow2act"] + envs.SUITES["metaworld"] == envs.TASKS
     with pytest.raises(ValueError, match="pick_place"):
         envs.make("no_such_task")
-    with pytest.raises(ValueError, match="not implemented"):
-        envs.make("assembly")
+    with pytest.raises(ValueError, match="single embodiment"):
+        envs.embodiment_overrides("assembly", "floating")
+    assert envs.embodiment_overrides("pouring", "floating") == {"embodiment": "floating"}
 
 
 def test_bad_overrides_raise():

@@ -21,15 +21,18 @@ Objects.
 * The safe (``doorlockB``), a mocap body at the door position (per-env pose through ``mocap_pos``; no joint):
   MetaWorld's collision boxes (side walls, top and bottom slabs, back wall) as visual geoms. Ours: the safe does
   not collide; nothing of the task touches it (the door stops at its hinge limit, as in MetaWorld).
-* The door, a world body placed by two slides ``door_x`` / ``door_y`` (armature and damping ``PLACE_DAMPING``,
-  the approach of :mod:`envs.opening`: MJX 3.17 leaves a jointed child of a moved mocap body at the model pose)
-  and then the hinge ``doorjoint`` (MetaWorld's). The pushes of the expert move the placement by < 0.05 mm
-  over an episode (tests/test_door_close.py). MetaWorld's z range is a single value, 0.15: the door's height
-  is that of the model (the init's z is that constant). Geoms: the panel box ``door_panel`` (MetaWorld's), the
-  handle stem ``door_handle_stem`` (MetaWorld's stem cylinder as a capsule, radius 0.013) and grip
-  ``door_handle_bar`` (its thicker grip cylinder as a capsule, radius 0.023, stretched over the thinner grip's
-  length 0.306 … 0.456 m); the rosette and the thin grip are visual capsules (ours: capsule ≈ cylinder, cheap
-  in MJX). Inertia (ours; MetaWorld's comes from meshes): the panel box's, mass 2.23, at the panel centre.
+* The door, a world body placed by two slides ``door_x`` / ``door_y`` (armature ``PLACE_ARMATURE``, damping
+  ``PLACE_DAMPING``; the approach of :mod:`envs.opening`: MJX 3.17 leaves a jointed child of a moved mocap body
+  at the model pose) and then the hinge ``doorjoint`` (MetaWorld's). The expert's push and the door hitting its
+  stop move the placement by ≤ 0.13 mm over an episode (125 expert episodes; with armature = damping = 10⁵ it
+  was 1 mm). The hinge limit keeps MetaWorld's (MuJoCo's default) softness: swept shut at the expert's speed the
+  door passes its stop by ≤ 0.083 rad for a moment and settles within 0.006 rad of it. MetaWorld's z range is a
+  single value, 0.15: the door's height is that of the model (the init's z is that constant).
+* Geoms: the panel box ``door_panel`` (MetaWorld's), the handle stem ``door_handle_stem`` (MetaWorld's stem
+  cylinder as a capsule, radius 0.013) and grip ``door_handle_bar`` (its thicker grip cylinder as a capsule,
+  radius 0.023, stretched over the thinner grip's length 0.306 … 0.456 m); the rosette and the thin grip are
+  visual capsules (ours: capsule ≈ cylinder, cheap in MJX). Inertia (ours; MetaWorld's comes from meshes): the
+  panel box's, mass 2.23, at the panel centre.
 
 Collisions (7 pairs): the two finger pads with the panel (capsule–box), the stem and the grip
 (capsule–capsule); the palm with the panel.
@@ -45,8 +48,10 @@ Metrics (eq. 5):
 Observation quaternion (ours): MetaWorld reports the orientation of the handle mesh's principal axes, which the
 facts do not give; here it is the door link's (a rotation by the hinge angle about z), (x, y, z, w) order.
 
-Camera: ``corner3`` (MetaWorld's, high over the front right); the door, open and shut, is in view over the whole
-randomisation range (tests/test_door_close.py).
+Camera: ``corner`` (MetaWorld's, low at the front left). It faces the handle side of the door, open and shut:
+keypoints chosen on the open door stay 89 % visible once it is shut (``corner2``: 7 %, ``corner3``: 15 %,
+``topview``: 46 %; the others see the inner face, which ends inside the safe; 8 resets, 128 keypoints). The door,
+open and shut, is in view over the whole randomisation range (tests/test_door_close.py).
 """
 
 from __future__ import annotations
@@ -98,7 +103,8 @@ SAFE_BOXES = (
     ((0.188, 0.012, 0.126), (0.0, 0.094, 0.0)),
 )
 
-PLACE_DAMPING = 1.0e5  # ours: armature and damping of the placement slides (kg, N s/m)
+PLACE_ARMATURE = 1.0e4  # ours: placement slides' armature (kg) and damping (N s/m); see the module docstring
+PLACE_DAMPING = 1.0e6
 DOOR_BODY = "door_link"
 SAFE_BODY = "doorlockB"
 PANEL_GEOM = "door_panel"
@@ -123,7 +129,7 @@ class DoorCloseConfig(MetaWorldTaskConfig):
     hand_low: tuple[float, float, float] = HAND_LOW
     hand_high: tuple[float, float, float] = HAND_HIGH
     hand_init: tuple[float, float, float] = HAND_INIT
-    camera: str = "corner3"
+    camera: str = "corner"
     success_distance: float = 0.08
     contact_distance: float = 0.002
 
@@ -194,7 +200,7 @@ class DoorClose(MetaWorldEnv):
         safe = "\n".join(f'      <geom class="visual" type="box" size="{_f(*h)}" pos="{_f(*p)}" rgba="{SAFE_RGBA}"/>'
                          for h, p in SAFE_BOXES)
         hinge = np.asarray(DOOR_MODEL) + np.asarray(HINGE_OFFSET)
-        place = "\n".join(f'      <joint name="door_{n}" type="slide" axis="{_f(*a)}" armature="{PLACE_DAMPING:g}" '
+        place = "\n".join(f'      <joint name="door_{n}" type="slide" axis="{_f(*a)}" armature="{PLACE_ARMATURE:g}" '
                           f'damping="{PLACE_DAMPING:g}" limited="false"/>'
                           for n, a in (("x", (1, 0, 0)), ("y", (0, 1, 0))))
         return f"""
@@ -256,11 +262,12 @@ class DoorClose(MetaWorldEnv):
 
     def hand_door_distance(self, d: mjx.Data) -> jax.Array:
         """The smallest MJX contact distance (m) between a hand geom (pads, palm) and the door (1 when none)."""
-        g0, g1 = d.contact.geom[:, 0], d.contact.geom[:, 1]
+        contact = d._impl.contact  # MJX 3.17: Data.contact is deprecated
+        g0, g1 = contact.geom[:, 0], contact.geom[:, 1]
         mask = jnp.zeros(g0.shape, bool)
         for a, b in self._pair_geoms:
             mask = mask | ((g0 == a) & (g1 == b)) | ((g0 == b) & (g1 == a))
-        return jnp.min(jnp.where(mask, d.contact.dist, 1.0))
+        return jnp.min(jnp.where(mask, contact.dist, 1.0))
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: DoorCloseConfig = self._config  # type: ignore[assignment]

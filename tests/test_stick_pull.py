@@ -1,0 +1,150 @@
+"""StickPull specifics (the shared contract is tests/test_metaworld.py): the randomisation against MetaWorld's boxes,
+the success test on hand-made states against a NumPy reference written from MetaWorld's definition
+(``evaluate_state`` / ``_stick_is_inserted``), the observation slots and goal (the reset insertion site at
+MetaWorld's measured (0.2, 0.6, 0.132) among them), the reset placement and the slide limits, and stick and
+thermos in view of the task camera at the extreme inits and thermos positions. One env, one compiled
+``mjx.forward`` over a batch of hand-made states (no ``step`` compile)."""
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import itertools  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from mujoco import mjx  # noqa: E402
+
+import envs  # noqa: E402
+from envs.metaworld import stick_pull as sp  # noqa: E402
+from gfrl_jax.camera import project  # noqa: E402
+
+# Hand-made states: thermos slide offsets, stick centre relative to the insertion site, stick yaw, goal xy.
+SLIDES = ((0.0, 0.09), (0.2, -0.05), (0.15, -0.1), (-0.2, 0.2))
+STICK_REL = ((-0.06, -0.01, 0.0), (-0.045, -0.01, 0.0), (0.0, -0.02, 0.0), (0.0, -0.05, 0.0), (0.0, -0.01, 0.065),
+             (-0.3, 0.0, -0.112))
+YAWS = (0.0, 0.3)
+GOALS = ((0.4, 0.5), (0.45, 0.45), (0.35, 0.55))
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    """(w, x, y, z) of a rotation by ``yaw`` about z."""
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def reference(slides, stick_rel, yaw, goal) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """NumPy, from MetaWorld's definitions: insertion site, stick centre, stick end and ``success``."""
+    ins = np.array([0.2 + slides[0], 0.6 + slides[1] - 0.09, 0.132])
+    stick = ins + np.asarray(stick_rel)
+    end = stick + 0.05 * np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    target = np.array([goal[0], goal[1], 0.02])
+    inserted = end[0] >= ins[0] and abs(end[1] - ins[1]) <= 0.04 and abs(end[2] - ins[2]) <= 0.06
+    return ins, stick, end, bool(np.linalg.norm(ins - target) <= 0.12 and inserted)
+
+
+@pytest.fixture(scope="module")
+def probe():
+    env = envs.make("stick_pull", num_keypoints=32)
+    cases = list(itertools.product(SLIDES, STICK_REL, YAWS, GOALS))
+    # view cases: the stick at the corners of its range (at rest), the thermos at its reset and travel extremes
+    for sx, sy in itertools.product((sp.STICK_LOW[0], sp.STICK_HIGH[0]), (sp.STICK_LOW[1], sp.STICK_HIGH[1])):
+        for slides in ((0.0, 0.09), (0.2, -0.15), (0.2, 0.0), (0.1, -0.15)):
+            cases.append((slides, (sx, sy), None, (0.4, 0.5)))
+    init, qs = [], []
+    for slides, rel, yaw, goal in cases:
+        if yaw is None:  # a view case: the stick at rest where MetaWorld puts it
+            stick, quat = np.array([rel[0], rel[1], 0.02]), yaw_quat(0.0)
+        else:
+            _, stick, _, _ = reference(slides, rel, yaw, goal)
+            quat = yaw_quat(yaw)
+        init.append([stick[0], stick[1], 0.0005, goal[0], goal[1], 0.02])
+        qs.append(np.concatenate([stick, quat, slides]))
+    init, qs = jnp.asarray(np.array(init), jnp.float32), jnp.asarray(np.array(qs), jnp.float32)
+
+    @jax.jit
+    @jax.vmap
+    def look(init, q):
+        d = env.place(env._data0, init)
+        qpos = d.qpos.at[env._stick_qadr:env._stick_qadr + 7].set(q[:7]).at[env._slide_qadr].set(q[7:9])
+        d = mjx.forward(env.mjx_model, d.replace(qpos=qpos))
+        info = {"init": init}
+        success, subgoal, d_grip = env.task_metrics(d, info)
+        corners = []
+        for g in env._geom_ids:
+            size = jnp.asarray(env.mj_model.geom_aabb[g][3:])
+            centre = jnp.asarray(env.mj_model.geom_aabb[g][:3])
+            local = centre + jnp.asarray(list(itertools.product((-1.0, 1.0), repeat=3))) * size
+            corners.append(d.geom_xpos[g] + local @ d.geom_xmat[g].reshape(3, 3).T)
+        uv, depth = project(env.mjx_model, d, env.camera_id, jnp.concatenate(corners), 480, 480)
+        return {"success": success, "subgoal": subgoal, "d_grip": d_grip, "slots": env.object_slots(d, info),
+                "goal": env.goal(info), "ins": env.insertion_pos(d), "end": env.stick_end(d), "uv": uv,
+                "depth": depth}
+
+    return {"env": env, "cases": cases, "out": jax.tree_util.tree_map(np.asarray, look(init, qs))}
+
+
+def test_sample_init_is_metaworlds_boxes():
+    env = envs.make("stick_pull", num_keypoints=32)
+    x = np.asarray(jax.vmap(env.sample_init)(jax.random.split(jax.random.PRNGKey(0), 4000)))
+    lo = np.asarray((*sp.STICK_LOW, *sp.GOAL_LOW))
+    hi = np.asarray((*sp.STICK_HIGH, *sp.GOAL_HIGH))
+    assert x.shape == (4000, 6) and np.all(x >= lo - 1e-6) and np.all(x <= hi + 1e-6)
+    for k in range(6):
+        span = hi[k] - lo[k]
+        assert x[:, k].min() < lo[k] + 0.02 * span and x[:, k].max() > hi[k] - 0.02 * span
+    # MetaWorld redraws while ‖stick_xy − goal_xy‖ < 0.1: never needed
+    assert np.linalg.norm(x[:, 0:2] - x[:, 3:5], axis=1).min() >= 0.35 - 1e-6
+
+
+def test_reset_layout_and_limits():
+    env = envs.make("stick_pull", num_keypoints=32)
+    init = jnp.asarray([-0.03, 0.61, 0.0004, 0.41, 0.47, 0.0200], jnp.float32)
+    d = jax.jit(env.place)(env._data0, init)
+    qpos = np.asarray(d.qpos)
+    # the stick flat at (x, y, 0.02), the thermos slides at MetaWorld's reset (0, 0.09)
+    np.testing.assert_allclose(qpos[env._stick_qadr:env._stick_qadr + 7], (-0.03, 0.61, 0.02, 1, 0, 0, 0), atol=1e-6)
+    np.testing.assert_allclose(qpos[env._slide_qadr], sp.THERMOS_RESET, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(env.goal({"init": init})), (0.41, 0.47, 0.02), atol=1e-6)
+    m = env.mj_model
+    for j in ("obj_slidex", "obj_slidey"):  # MetaWorld's limited ±0.2 slides
+        assert m.jnt_limited[m.joint(j).id] and np.allclose(m.jnt_range[m.joint(j).id], (-0.2, 0.2))
+    assert np.isclose(m.body(sp.THERMOS_BODY).mass[0], sp.THERMOS_MASS)
+    assert np.isclose(m.body(sp.STICK_BODY).mass[0], sp.STICK_MASS)
+
+
+def test_success_matches_reference(probe):
+    out, cases = probe["out"], probe["cases"]
+    n = len(SLIDES) * len(STICK_REL) * len(YAWS) * len(GOALS)
+    want = []
+    for i, (slides, rel, yaw, goal) in enumerate(cases[:n]):
+        ins, stick, end, ok = reference(slides, rel, yaw, goal)
+        np.testing.assert_allclose(out["ins"][i], ins, atol=1e-5)
+        np.testing.assert_allclose(out["end"][i], end, atol=1e-5)
+        want.append(ok)
+    want = np.array(want)
+    np.testing.assert_array_equal(out["success"][:n] > 0.5, want)
+    assert 0 < want.sum() < n
+
+
+def test_slots_and_goal(probe):
+    out, cases = probe["out"], probe["cases"]
+    for i, (slides, rel, yaw, goal) in enumerate(cases):
+        slots = out["slots"][i]
+        np.testing.assert_allclose(out["goal"][i], (goal[0], goal[1], 0.02), atol=1e-6)
+        w, x, y, z = yaw_quat(0.0 if yaw is None else yaw)
+        np.testing.assert_allclose(slots[3:7], (x, y, z, w), atol=1e-5)  # scipy order
+        np.testing.assert_allclose(slots[7:10], out["ins"][i], atol=1e-6)
+        np.testing.assert_array_equal(slots[10:], 0.0)
+        if yaw is not None:
+            np.testing.assert_allclose(slots[0:3], reference(slides, rel, yaw, goal)[1], atol=1e-5)
+    assert np.all(out["subgoal"] == 0)  # nothing is held in these states
+
+
+def test_objects_in_view(probe):
+    assert probe["env"].config.camera == "corner3"
+    n = len(SLIDES) * len(STICK_REL) * len(YAWS) * len(GOALS)
+    uv, depth = probe["out"]["uv"][n:], probe["out"]["depth"][n:]
+    assert np.all(depth > 0)
+    assert np.all((uv > 0) & (uv < 480)), (uv.min(), uv.max())
