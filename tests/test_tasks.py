@@ -34,7 +34,6 @@ def task(request):
         "reset": jax.jit(jax.vmap(env.reset)),
         "step": jax.jit(jax.vmap(env.step)),
         "policy": jax.jit(jax.vmap(policy)),
-        "keypoints": jax.jit(jax.vmap(env.keypoints)),
     }
     state0 = fns["reset"](jax.random.split(jax.random.PRNGKey(0), B))
     # Full expert episodes (Python loop over the shared jitted step).
@@ -52,7 +51,7 @@ def test_registered(task):
 
 
 def test_reset_contract(task):
-    env, fns, state0 = task["env"], task["fns"], task["state0"]
+    env, state0 = task["env"], task["state0"]
     assert env.backend == "mjx" and env.action_size == 7
     assert env.observation_size == 31 + 5 * env.config.lookahead_k
     assert state0.obs.shape == (B, env.observation_size)
@@ -64,10 +63,12 @@ def test_reset_contract(task):
     for k in METRIC_KEYS:
         assert state0.metrics[k].shape == (B,), k
     assert np.all(np.asarray(state0.metrics["success"]) == 0), "a task must not start solved"
-    kp = np.asarray(fns["keypoints"](state0))
-    assert kp.shape == (B, N, 3)
-    assert kp[..., 2].mean() > 0.5, "the object must be in view of camera 0 at reset"
-    assert np.all((kp[..., :2] > 0) & (kp[..., :2] < env.config.image_size))
+    # the first frame's tracked keypoints (env.keypoints at reset; tracking noise is off by default): no second
+    # compile of the tracking code
+    uv, vis = np.asarray(info["kp_uv0"]), np.asarray(info["kp_vis0"])
+    assert uv.shape == (B, N, 2)
+    assert vis.mean() > 0.5, "the object must be in view of camera 0 at reset"
+    assert np.all((uv > 0) & (uv < env.config.image_size))
 
 
 def test_same_key_same_state(task):
