@@ -128,8 +128,6 @@ class AssemblyConfig(MetaWorldTaskConfig):
         for name in ("success_radius", "contact_distance"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        if self.camera not in mw_scene.CAMERAS:
-            raise ValueError(f"camera must be one of {tuple(mw_scene.CAMERAS)}, got {self.camera!r}")
 
 
 def default_config() -> AssemblyConfig:

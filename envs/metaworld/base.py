@@ -58,8 +58,8 @@ class MetaWorldTaskConfig(FlowTaskConfig):
       action_scale: mocap displacement per unit action per MetaWorld step (MetaWorld's 1/100 m).
       hand_low, hand_high: box the mocap is clipped to (MetaWorld's mocap_low / mocap_high = hand limits).
       hand_init: the hand's start position (MetaWorld's ``hand_init_pos`` of the task).
-      camera: the task camera keypoints are projected from (a scene camera, ``envs.metaworld.scene.CAMERAS``,
-        or one the task adds).
+      camera: the task camera keypoints are projected from, one of the scene's cameras
+        (``envs.metaworld.scene.CAMERAS``).
       success_any: an episode succeeds if any step succeeds (MetaWorld's protocol, the default here); False:
         the last step.
       partially_observable: zero the goal in the 39-D observation (MetaWorld's ML setting); the MT setting
@@ -88,6 +88,8 @@ class MetaWorldTaskConfig(FlowTaskConfig):
         positive_fields(self, ("action_scale",))
         if any(lo >= hi for lo, hi in zip(self.hand_low, self.hand_high, strict=True)):
             raise ValueError("hand_low must be < hand_high in every axis")
+        if self.camera not in mw_scene.CAMERAS:
+            raise ValueError(f"camera must be one of {tuple(mw_scene.CAMERAS)}, got {self.camera!r}")
         if not all(lo <= x <= hi for lo, x, hi in zip(self.hand_low, self.hand_init, self.hand_high, strict=True)):
             raise ValueError(f"hand_init {self.hand_init} must lie in the hand box {self.hand_low} … {self.hand_high}")
 

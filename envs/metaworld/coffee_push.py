@@ -119,8 +119,6 @@ class CoffeePushConfig(MetaWorldTaskConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         positive_fields(self, ("success_radius", "contact_tolerance"))
-        if self.camera not in mw_scene.CAMERAS:
-            raise ValueError(f"camera must be one of {tuple(mw_scene.CAMERAS)}, got {self.camera!r}")
 
 
 def default_config() -> CoffeePushConfig:

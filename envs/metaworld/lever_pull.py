@@ -127,8 +127,6 @@ class LeverPullConfig(MetaWorldTaskConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         positive_fields(self, ("success_angle", "contact_tolerance"))
-        if self.camera not in mw_scene.CAMERAS:
-            raise ValueError(f"camera must be one of {tuple(mw_scene.CAMERAS)}, got {self.camera!r}")
         if not 0.5 * np.pi + self.success_angle <= HINGE_RANGE[1]:
             raise ValueError(f"success_angle must keep the success window inside the hinge range {HINGE_RANGE}, "
                              f"got {self.success_angle!r}")
