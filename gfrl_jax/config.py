@@ -37,6 +37,29 @@ class DemoConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class DistributedConfig:
+    """Several hosts (`jax.distributed.initialize`); leave empty on one host. Every host runs the same `gfrl train`
+    command with its own `process_id`; the run then uses the devices of all hosts (`parallel` must not be none)."""
+
+    coordinator: str = ""
+    """`host:port` of process 0, reachable from every host; "auto" lets JAX detect the cluster (SLURM, Open MPI,
+    cloud TPU); empty: one host, no initialisation."""
+    num_processes: int = 1
+    """Hosts taking part (with an explicit coordinator)."""
+    process_id: int = 0
+    """This host's index in [0, num_processes)."""
+
+    def __post_init__(self):
+        if self.num_processes < 1 or not 0 <= self.process_id < self.num_processes:
+            raise ValueError(f"distributed: need num_processes >= 1 and 0 <= process_id < num_processes, got "
+                             f"num_processes={self.num_processes}, process_id={self.process_id}")
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.coordinator)
+
+
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """A demo-conditioned GenFlowRL training run (DrQv2-style agent on the δ-flow hybrid reward)."""
 
@@ -106,6 +129,14 @@ class TrainConfig:
     """With prior = generator: condition on the task's held-out paraphrases instead of its training instructions."""
     rnd: RNDConfig = dataclasses.field(default_factory=RNDConfig)
     """Random network distillation novelty bonus (the RND baseline; off unless rnd.coef > 0)."""
+    parallel: Literal["none", "seeds", "data"] = "none"
+    """How a run spreads over several devices (`gfrl_jax.parallel`): none (one device); seeds (the members, seeds
+    × swept values, are split over the devices, each device training its own members); data (every member's envs,
+    replay buffer, update batch and evaluation episodes are split over the devices, gradients averaged)."""
+    num_devices: int = 0
+    """Devices to spread over when parallel is not none (0: every device JAX sees, `jax.devices()`)."""
+    distributed: DistributedConfig = dataclasses.field(default_factory=DistributedConfig)
+    """Several hosts: `jax.distributed.initialize` settings."""
     run_dir: str = ""
     """Run folder (config.json, metrics.csv, TensorBoard, checkpoints, curve PNG); empty: runs/<task>-<time>."""
     resume: bool = False
@@ -130,6 +161,7 @@ class TrainConfig:
             "lookahead_k": self.lookahead_k >= 1,
             "stop_at_success": 0.0 <= self.stop_at_success <= 1.0,
             "max_wall_s": self.max_wall_s >= 0.0,
+            "num_devices": self.num_devices >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -139,6 +171,10 @@ class TrainConfig:
             )
         if self.num_keypoints not in (32, 64, 128):
             raise ValueError(f"num_keypoints must be one of 32, 64, 128, got {self.num_keypoints}")
+        if self.parallel not in ("none", "seeds", "data"):
+            raise ValueError(f"parallel must be one of none, seeds, data; got {self.parallel!r}")
+        if self.distributed.enabled and self.parallel == "none":
+            raise ValueError("a multi-host run (distributed.coordinator set) needs parallel=seeds or parallel=data")
         if self.prior not in ("demos", "generator"):
             raise ValueError(f"prior must be 'demos' or 'generator', got {self.prior!r}")
         if self.prior == "generator" and not self.generator_dir:

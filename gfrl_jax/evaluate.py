@@ -12,7 +12,7 @@ import numpy as np
 
 from gfrl_jax.agent.drqv2 import AgentConfig
 from gfrl_jax.agent.rnd import RNDConfig
-from gfrl_jax.config import DemoConfig, TrainConfig
+from gfrl_jax.config import DemoConfig, DistributedConfig, TrainConfig
 
 
 def load_config(run_dir: str) -> tuple[TrainConfig, dict[str, Any]]:
@@ -26,6 +26,7 @@ def load_config(run_dir: str) -> tuple[TrainConfig, dict[str, Any]]:
     c["agent"] = AgentConfig(**c["agent"])
     c["demos"] = DemoConfig(**c["demos"])
     c["rnd"] = RNDConfig(**c.get("rnd", {}))
+    c["distributed"] = DistributedConfig(**c.get("distributed", {}))
     c["env_overrides"] = tuple(c["env_overrides"])
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     return TrainConfig(**{k: v for k, v in c.items() if k in fields}), blob
@@ -45,14 +46,14 @@ def restore_run(run_dir: str, eval_episodes: int | None = None):
     desc, hps, keys = grun.members(cfg)
     template = prog.init(keys, hps)
     _, runner = grun.restore_checkpoint(run_dir, template, cfg.checkpoint_replay)
-    return cfg, prog, grun.commit_to_device(runner), hps, desc, demo_path
+    return cfg, prog, prog.layout.place(runner), hps, desc, demo_path
 
 
 def evaluate_run(run_dir: str, episodes: int | None = None, seed: int = 123) -> dict[str, Any]:
     """Evaluate every member of a run on held-out demos; returns per-member metrics."""
     cfg, prog, runner, hps, desc, _ = restore_run(run_dir, episodes)
     keys = jax.random.split(jax.random.PRNGKey(seed), len(desc))
-    res = jax.device_get(prog.evaluate(runner.agent.params, keys, hps))
+    res = prog.layout.to_host(prog.evaluate(runner.agent.params, keys, hps))
     out = {"run_dir": run_dir, "episodes": cfg.eval_episodes, "members": []}
     for m, d in enumerate(desc):
         out["members"].append({**d, **{k: float(np.asarray(v)[m]) for k, v in res.items()}})

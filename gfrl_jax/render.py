@@ -136,7 +136,7 @@ def render_run(run_dir: str, out: str = "", member: int = 0, seed: int = 0, expe
     if expert:
         policy = envs.scripted_expert(eval_env)
     else:
-        params = jax.tree_util.tree_map(lambda x: x[member], runner.agent.params)
+        params = prog.layout.member_params(runner.agent.params, member)
 
         def policy(state, k):
             return prog.trainer.agent.act(params, state.obs, k, jnp.zeros(()), True)

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gfrl_jax import demos as gdemos
+from gfrl_jax import parallel as gpar
 from gfrl_jax.config import TrainConfig, num_chunks, parse_sweep, steps_per_chunk
 from gfrl_jax.train import HParams, make_trainer
 
@@ -99,7 +100,8 @@ def make_envs(cfg: TrainConfig, demo_path: str):
 
 
 class Program(NamedTuple):
-    """The compiled functions of a run (vmapped over members) and the envs they close over."""
+    """The compiled functions of a run (over all members, laid out on devices by `layout`) and the envs they
+    close over."""
 
     env: Any
     eval_env: Any
@@ -107,6 +109,7 @@ class Program(NamedTuple):
     init: Any
     chunk: Any
     evaluate: Any
+    layout: gpar.Layout
 
 
 def program_key(cfg: TrainConfig) -> TrainConfig:
@@ -116,16 +119,23 @@ def program_key(cfg: TrainConfig) -> TrainConfig:
 
 
 @functools.lru_cache(maxsize=4)
-def _program(key_cfg: TrainConfig, demo_path: str) -> Program:
+def _program(key_cfg: TrainConfig, demo_path: str, emulate_shards: int) -> Program:
+    num_members = len(members(key_cfg)[0])
+    layout = gpar.make_layout(key_cfg, num_members, emulate_shards)  # checks the split before building anything
     env, eval_env = make_envs(key_cfg, demo_path)
-    trainer = make_trainer(key_cfg, env, eval_env)
-    return Program(env, eval_env, trainer, jax.jit(jax.vmap(trainer.init)),
-                   jax.jit(jax.vmap(trainer.chunk), donate_argnums=0), jax.jit(jax.vmap(trainer.evaluate)))
+    sharded = layout.num_shards > 1
+    trainer = make_trainer(key_cfg, env, eval_env, num_shards=layout.num_shards,
+                           data_axis=gpar.DATA_AXIS if sharded else None)
+    init, chunk, evaluate = gpar.compile_program(layout, trainer.init, trainer.chunk, trainer.evaluate)
+    return Program(env, eval_env, trainer, init, chunk, evaluate, layout)
 
 
-def program(cfg: TrainConfig, demo_path: str) -> Program:
-    """Build (or reuse, within one process: resuming or evaluating the same run compiles nothing new) a program."""
-    return _program(program_key(cfg), demo_path)
+def program(cfg: TrainConfig, demo_path: str, emulate_shards: int = 0) -> Program:
+    """Build (or reuse, within one process: resuming or evaluating the same run compiles nothing new) a program.
+
+    `emulate_shards = n` builds the data-parallel program of `n` shards on one device (`gfrl_jax.parallel`), the
+    single-device reference of a `parallel="data"` run over `n` devices."""
+    return _program(program_key(cfg), demo_path, emulate_shards)
 
 
 def members(cfg: TrainConfig) -> tuple[list[dict[str, Any]], HParams, jax.Array]:
@@ -149,19 +159,18 @@ def members(cfg: TrainConfig) -> tuple[list[dict[str, Any]], HParams, jax.Array]
 class RunLogger:
     """CSV + TensorBoard + learning-curve PNG of one run folder."""
 
-    def __init__(self, run_dir: str, member_desc: list[dict[str, Any]]):
-        self.run_dir, self.members = run_dir, member_desc
+    def __init__(self, run_dir: str, member_desc: list[dict[str, Any]], write: bool = True):
+        self.run_dir, self.members, self.write = run_dir, member_desc, write
         self.csv_path = os.path.join(run_dir, "metrics.csv")
         self.rows: list[dict[str, Any]] = []
         if os.path.exists(self.csv_path):
             with open(self.csv_path) as f:
                 self.rows = list(csv.DictReader(f))
-        try:
+        self.tb = None
+        if write:  # only one process of a multi-host run writes the run folder's logs
             from tensorboardX import SummaryWriter
 
             self.tb = SummaryWriter(os.path.join(run_dir, "tb"))
-        except ImportError:  # pragma: no cover - tensorboardX is a dependency
-            self.tb = None
 
     def log(self, chunk: int, env_steps: int, wall: float, metrics: dict[str, np.ndarray]) -> None:
         for m, d in enumerate(self.members):
@@ -169,10 +178,12 @@ class RunLogger:
                    "seed": d["seed"], "sweep_value": d["value"]}
             row.update({k: float(np.asarray(v)[m]) for k, v in sorted(metrics.items())})
             self.rows.append(row)
-            if self.tb is not None:
+            if self.tb is not None and self.write:
                 for k, v in row.items():
                     if "/" in k:
                         self.tb.add_scalar(f"member{m}/{k}", v, env_steps)
+        if not self.write:
+            return
         keys = sorted({k for r in self.rows for k in r}, key=lambda k: (k.count("/") > 0, k))
         with open(self.csv_path, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=keys)
@@ -189,6 +200,8 @@ class RunLogger:
 
         rows = [r for r in self.rows if r.get(metric) not in (None, "", "nan")]
         path = os.path.join(self.run_dir, "curve.png")
+        if not self.write:
+            return path
         fig, ax = plt.subplots(figsize=(6, 4))
         groups: dict[str, dict[int, list[float]]] = {}
         for r in rows:
@@ -221,12 +234,6 @@ def _ckpt_manager(run_dir: str):
     )
 
 
-def commit_to_device(tree: Any) -> Any:
-    """Place a pytree on the default device explicitly. Freshly initialised and restored states then carry the
-    same (committed) sharding, so a resumed run reuses the compiled chunk instead of compiling it again."""
-    return jax.device_put(tree, jax.sharding.SingleDeviceSharding(jax.devices()[0]))
-
-
 def save_checkpoint(run_dir: str, step: int, runner: Any, keep_replay: bool) -> None:
     import orbax.checkpoint as ocp
 
@@ -255,6 +262,8 @@ def restore_checkpoint(run_dir: str, template: Any, keep_replay: bool) -> tuple[
 def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) a training run; returns its summary (also written to `summary.json`)."""
     t_start = time.time()
+    gpar.initialize_distributed(cfg.distributed)  # several hosts: before anything starts a JAX backend
+    primary = gpar.is_primary()
     run_dir = cfg.run_dir or os.path.join("runs", f"{cfg.task}-{time.strftime('%Y%m%d-%H%M%S')}")
     cfg_path = os.path.join(run_dir, "config.json")
     if cfg.resume:
@@ -263,17 +272,18 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     elif os.path.exists(os.path.join(run_dir, "checkpoints")):
         raise FileExistsError(f"{run_dir} already holds a run; pass --resume to continue it or pick another --run-dir")
     os.makedirs(run_dir, exist_ok=True)
-    demo_path = ensure_demos(cfg, progress)
+    demo_path = ensure_demos(cfg, progress and primary)
     prog = program(cfg, demo_path)
-    env = prog.env
+    env, layout = prog.env, prog.layout
     desc, hps, keys = members(cfg)
     n_members = len(desc)
-    with open(cfg_path, "w") as f:
-        json.dump({"config": dataclasses.asdict(cfg), "members": desc, "demos": demo_path,
-                   "devices": [str(d) for d in jax.devices()]}, f, indent=2, default=str)
+    if primary:
+        with open(cfg_path, "w") as f:
+            json.dump({"config": dataclasses.asdict(cfg), "members": desc, "demos": demo_path,
+                       "devices": [str(d) for d in gpar.select_devices(cfg)]}, f, indent=2, default=str)
 
     v_init, v_chunk, v_eval = prog.init, prog.chunk, prog.evaluate
-    logger = RunLogger(run_dir, desc)
+    logger = RunLogger(run_dir, desc, write=primary)
     horizon = env.episode_length
     n_chunks = num_chunks(cfg, horizon)
     per_chunk = steps_per_chunk(cfg, horizon)
@@ -286,13 +296,13 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         print(f"[gfrl] resumed {run_dir} after chunk {start_chunk}")
         if not cfg.checkpoint_replay:  # the replay was not checkpointed: the next episode refills it at random
             runner = runner.replace(learn_from=runner.env_steps + cfg.num_envs * env.episode_length)
-    runner = commit_to_device(runner)
+    runner = layout.place(runner)  # fresh and restored states share one sharding: no recompile on resume
     jax.block_until_ready(runner)
     compile_s = {"init": time.time() - t0}
 
     def eval_now(runner, chunk_idx):
         k = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), chunk_idx), n_members)
-        return jax.device_get(v_eval(runner.agent.params, k, hps))
+        return layout.to_host(v_eval(runner.agent.params, k, hps))
 
     # Compile the evaluation program in a second thread while the first chunk compiles (XLA compiles outside the
     # GIL): the two compiles overlap instead of adding up (on the H100, 81 s + 54 s before the first eval). The
@@ -309,7 +319,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     warm = pool.submit(warm_eval)
 
     bar = None
-    if progress:
+    if progress and primary:
         from tqdm import tqdm
 
         bar = tqdm(total=n_chunks * per_chunk, initial=start_chunk * per_chunk, unit="step", unit_scale=True,
@@ -318,7 +328,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     for c in range(start_chunk, n_chunks):
         tc = time.time()
         runner, metrics = v_chunk(runner, hps)
-        metrics = jax.device_get(metrics)
+        metrics = layout.to_host(metrics)
         dt = time.time() - tc
         if c == start_chunk:
             compile_s["chunk"] = dt  # first call compiles; timed separately from run time
@@ -371,8 +381,11 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         "time_to": {str(k): v for k, v in hit.items()},
         "wall_s": round(time.time() - t_start, 1),
         "device": str(jax.devices()[0].device_kind),
+        "parallel": cfg.parallel,
+        "num_devices": len(gpar.select_devices(cfg)),
         "run_dir": run_dir,
     }
-    with open(os.path.join(run_dir, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=2)
+    if primary:
+        with open(os.path.join(run_dir, "summary.json"), "w") as f:
+            json.dump(summary, f, indent=2)
     return summary

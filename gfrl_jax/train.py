@@ -11,6 +11,13 @@ jits them once:
   episode holds far more than DrQv2's 4000 frames); the same compiled program serves it (a traced flag).
 - `evaluate(params, key, hp) -> metrics`: deterministic rollouts from held-out demos.
 
+Data-parallel training (`gfrl_jax.parallel`, `TrainConfig.parallel = "data"`): with `num_shards = D > 1` the
+functions describe one *shard* of a member: `num_envs / D` envs with their own replay buffer (the same number of
+vector steps), `batch_size / D` transitions per update and `eval_episodes / D` evaluation episodes. Gradients,
+RND moments and every metric are averaged over the named axis `data_axis` (`lax.pmean`), so all shards of a member
+hold the same parameters, and an update is the one of a global batch of `batch_size` stratified over shards. Shard
+`i` draws its envs' randomness from `fold_in(key, i)`; its parameters from the member's key.
+
 Episodes are synchronous: every env is reset together at the start of an episode (the task's horizon is a fixed
 100 agent steps and success does not end an episode), so there is no per-step reset and no `lax.cond` that vmap
 would turn into computing both branches. An env whose physics produced a NaN (`metrics["nan"]`) is restarted from
@@ -93,20 +100,39 @@ def _tree_where(mask: jax.Array, a: Any, b: Any) -> Any:
     return jax.tree_util.tree_map(sel, a, b)
 
 
-def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
-    """Build the pure training functions of one member for `env` (train bank) and `eval_env` (held-out bank)."""
-    num_envs, horizon = cfg.num_envs, env.episode_length
-    agent_cfg = drqv2.AgentConfig(**{**cfg.agent.__dict__, "batch_size": cfg.batch_size})
-    agent = drqv2.make_agent(env.observation_size, env.action_size, agent_cfg)
+def make_trainer(
+    cfg: TrainConfig, env: Any, eval_env: Any, num_shards: int = 1, data_axis: str | None = None
+) -> Trainer:
+    """Build the pure training functions of one member (or, with `num_shards > 1`, of one data-parallel shard
+    of a member, collectives over the named axis `data_axis`) for `env` (train bank) and `eval_env` (held-out)."""
+    if num_shards > 1 and data_axis is None:
+        raise ValueError("make_trainer: num_shards > 1 needs data_axis, the axis the shards are mapped over")
+    for name in ("num_envs", "batch_size", "eval_episodes"):
+        if getattr(cfg, name) % num_shards:
+            raise ValueError(f"data-parallel over {num_shards} shards needs {name} divisible by {num_shards}, "
+                             f"got {getattr(cfg, name)}")
+    horizon = env.episode_length
+    num_envs = cfg.num_envs // num_shards  # this shard's envs
+    batch_size = cfg.batch_size // num_shards
+    eval_episodes = cfg.eval_episodes // num_shards
+    agent_cfg = drqv2.AgentConfig(**{**cfg.agent.__dict__, "batch_size": batch_size})
+    agent = drqv2.make_agent(env.observation_size, env.action_size, agent_cfg, axis_name=data_axis)
     obs_dtype = jnp.bfloat16 if cfg.replay_dtype == "bfloat16" else jnp.float32
-    capacity = replay_steps(cfg)
-    rnd = grnd.make_rnd(env.observation_size, cfg.rnd) if cfg.rnd.enabled else None
+    capacity = replay_steps(cfg)  # vector steps: every shard keeps as many steps of its own envs
+    rnd = grnd.make_rnd(env.observation_size, cfg.rnd, axis_name=data_axis) if cfg.rnd.enabled else None
     v_reset = jax.vmap(env.reset)
     v_step = jax.vmap(env.step)
-    seed_steps = num_envs * horizon  # DrQv2's seed frames: the first episode acts uniformly at random
+    seed_steps = cfg.num_envs * horizon  # DrQv2's seed frames: the first episode acts uniformly at random
+
+    def shard_mean(tree):
+        return tree if data_axis is None else jax.lax.pmean(tree, data_axis)
+
+    def shard_key(key: jax.Array) -> jax.Array:
+        return key if data_axis is None else jax.random.fold_in(key, jax.lax.axis_index(data_axis))
 
     def init(key: jax.Array, hp: HParams) -> RunnerState:
         k_agent, k_run, k_rnd = jax.random.split(key, 3)
+        k_run = shard_key(k_run)  # parameters are the member's; env randomness is the shard's own
         return RunnerState(
             agent=agent.init(k_agent, hp.lr),
             replay=replay.replay_init(capacity, num_envs, env.observation_size, env.action_size, obs_dtype),
@@ -153,7 +179,7 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
 
                 def one_update(a_state, k):
                     k_s, k_u = jax.random.split(k)
-                    batch = replay.replay_sample(buf, k_s, cfg.batch_size, agent_cfg.n_step, agent_cfg.gamma)
+                    batch = replay.replay_sample(buf, k_s, batch_size, agent_cfg.n_step, agent_cfg.gamma)
                     return agent.update(a_state, batch, k_u, std)
 
                 new_state, upd_metrics = jax.lax.scan(
@@ -168,13 +194,15 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
                 k: jnp.mean(v) for k, v in nxt.metrics.items() if k.startswith("reward/") or k == "subgoal"
             }
             step_metrics["train/reward"] = jnp.mean(task_r)  # the task's reward (eq. 5), without any RND bonus
-            step_metrics["train/nan"] = jnp.sum(nan.astype(jnp.float32))
+            nan_count = jnp.sum(nan.astype(jnp.float32))
             step_metrics["train/success"] = jnp.mean(nxt.metrics["episode_success"]) * last
             step_metrics["train/std"] = std
             step_metrics.update(upd_metrics)
             step_metrics.update(rnd_metrics)
+            step_metrics = shard_mean(step_metrics)
+            step_metrics["train/nan"] = nan_count if data_axis is None else jax.lax.psum(nan_count, data_axis)
             runner = runner.replace(
-                agent=agent_state, replay=buf, key=key, env_steps=runner.env_steps + num_envs, rnd=rnd_state
+                agent=agent_state, replay=buf, key=key, env_steps=runner.env_steps + cfg.num_envs, rnd=rnd_state
             )
             return (runner, nxt), step_metrics
 
@@ -192,8 +220,8 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
         return runner, out
 
     def evaluate(params: drqv2.AgentParams, key: jax.Array, hp: HParams) -> Metrics:
-        k_reset, k_act = jax.random.split(key)
-        state = jax.vmap(eval_env.reset)(jax.random.split(k_reset, cfg.eval_episodes))
+        k_reset, k_act = jax.random.split(shard_key(key))
+        state = jax.vmap(eval_env.reset)(jax.random.split(k_reset, eval_episodes))
 
         def body(carry, k):
             state, ret, any_success = carry
@@ -203,17 +231,17 @@ def make_trainer(cfg: TrainConfig, env: Any, eval_env: Any) -> Trainer:
             any_success = jnp.maximum(any_success, state.metrics["success"])
             return (state, ret, any_success), None
 
-        zeros = jnp.zeros((cfg.eval_episodes,), jnp.float32)
+        zeros = jnp.zeros((eval_episodes,), jnp.float32)
         (state, ret, any_success), _ = jax.lax.scan(
             body, (state, zeros, zeros), jax.random.split(k_act, eval_env.episode_length)
         )
-        return {
+        return shard_mean({
             "eval/success": jnp.mean(state.metrics["episode_success"]),  # the task's protocol (config.success_any)
             "eval/success_last": jnp.mean(state.metrics["success"]),
             "eval/success_any": jnp.mean(any_success),
             "eval/return": jnp.mean(ret),
             "eval/subgoal": jnp.mean(state.metrics["subgoal"]),
             "eval/d_grip": jnp.mean(state.metrics["d_grip"]),
-        }
+        })
 
     return Trainer(init=init, chunk=chunk, evaluate=evaluate, agent=agent)

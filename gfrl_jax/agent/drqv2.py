@@ -160,11 +160,18 @@ def _global_norm(tree) -> jax.Array:
     return optax.global_norm(tree).astype(jnp.float32)
 
 
-def make_agent(obs_size: int, action_size: int, cfg: AgentConfig) -> Agent:
+def make_agent(obs_size: int, action_size: int, cfg: AgentConfig, axis_name: str | None = None) -> Agent:
     """Build the DrQv2 agent for a flat observation ``[O]`` and actions in ``[−1, 1]^A``.
 
     All returned functions are pure, jittable and vmappable (over seeds and over ``lr`` / ``std``).
+    ``axis_name`` (data-parallel training, `gfrl_jax.parallel`): ``update`` averages both gradients and its
+    metrics over that named axis (``lax.pmean``), so every shard of a member applies the same step from its own
+    local batch, as one update on the union of the batches would (equal shard batch sizes).
     """
+
+    def mean_over_shards(tree):
+        return tree if axis_name is None else jax.lax.pmean(tree, axis_name)
+
     if obs_size < 1 or action_size < 1:
         raise ValueError(f"make_agent needs obs_size >= 1 and action_size >= 1, got {obs_size}, {action_size}")
     actor = Actor(action_size=action_size, feature_dim=cfg.feature_dim, hidden_dim=cfg.hidden_dim)
@@ -237,6 +244,7 @@ def make_agent(obs_size: int, action_size: int, cfg: AgentConfig) -> Agent:
             return loss, 0.5 * (jnp.mean(q1) + jnp.mean(q2))
 
         (critic_loss, q_mean), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(params.critic)
+        critic_grads = mean_over_shards(critic_grads)
         critic_updates, critic_opt = tx.update(critic_grads, state.critic_opt, params.critic)
         critic_params = optax.apply_updates(params.critic, critic_updates)
 
@@ -248,6 +256,7 @@ def make_agent(obs_size: int, action_size: int, cfg: AgentConfig) -> Agent:
             return -jnp.mean(jnp.minimum(q1, q2))
 
         actor_loss, actor_grads = jax.value_and_grad(actor_loss_fn)(params.actor)
+        actor_grads = mean_over_shards(actor_grads)
         actor_updates, actor_opt = tx.update(actor_grads, state.actor_opt, params.actor)
         actor_params = optax.apply_updates(params.actor, actor_updates)
 
@@ -268,6 +277,6 @@ def make_agent(obs_size: int, action_size: int, cfg: AgentConfig) -> Agent:
             "train/critic_grad_norm": _global_norm(critic_grads),
             "train/actor_grad_norm": _global_norm(actor_grads),
         }
-        return new_state, {k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()}
+        return new_state, mean_over_shards({k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()})
 
     return Agent(init=init, act=act, stddev=stddev, update=update)

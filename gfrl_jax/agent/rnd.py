@@ -84,10 +84,16 @@ class Moments:
     def zeros(cls, shape: tuple[int, ...]) -> Moments:
         return cls(jnp.zeros(shape, jnp.float32), jnp.ones(shape, jnp.float32), jnp.asarray(1e-4, jnp.float32))
 
-    def update(self, x: jax.Array) -> Moments:
-        """Merge the batch ``x [B, ...]`` (Chan et al.'s parallel formula)."""
-        b_mean, b_var = jnp.mean(x, axis=0), jnp.var(x, axis=0)
-        b_count = jnp.asarray(x.shape[0], jnp.float32)
+    def update(self, x: jax.Array, axis_name: str | None = None) -> Moments:
+        """Merge the batch ``x [B, ...]`` (Chan et al.'s parallel formula). With ``axis_name`` the batch is the
+        union of every shard's ``x`` along that named axis (data-parallel training; equal shard sizes)."""
+        if axis_name is None:
+            b_mean, b_var = jnp.mean(x, axis=0), jnp.var(x, axis=0)
+            b_count = jnp.asarray(x.shape[0], jnp.float32)
+        else:
+            b_mean = jax.lax.pmean(jnp.mean(x, axis=0), axis_name)
+            b_var = jax.lax.pmean(jnp.mean(jnp.square(x - b_mean), axis=0), axis_name)
+            b_count = jax.lax.psum(jnp.asarray(x.shape[0], jnp.float32), axis_name)
         total = self.count + b_count
         delta = b_mean - self.mean
         mean = self.mean + delta * b_count / total
@@ -113,7 +119,9 @@ class RND(NamedTuple):
     update: Callable[[RNDState, jax.Array], tuple[RNDState, dict[str, jax.Array]]]
 
 
-def make_rnd(obs_size: int, cfg: RNDConfig) -> RND:
+def make_rnd(obs_size: int, cfg: RNDConfig, axis_name: str | None = None) -> RND:
+    """The RND functions for observations ``[O]``. ``axis_name`` (data-parallel training): moments, predictor
+    gradients and the loss are merged over that named axis, so every shard keeps the same RND state."""
     net = _Net(cfg.hidden_dim, cfg.out_dim)
     tx = optax.adam(cfg.lr)
 
@@ -136,7 +144,7 @@ def make_rnd(obs_size: int, cfg: RNDConfig) -> RND:
         return err / jnp.sqrt(state.err.var + 1e-8)
 
     def update(state: RNDState, obs: jax.Array) -> tuple[RNDState, dict[str, jax.Array]]:
-        state = state.replace(obs=state.obs.update(obs.astype(jnp.float32)))
+        state = state.replace(obs=state.obs.update(obs.astype(jnp.float32), axis_name))
         x = _normalise(state, obs)
 
         def loss_fn(p):
@@ -144,9 +152,11 @@ def make_rnd(obs_size: int, cfg: RNDConfig) -> RND:
             return jnp.mean(e), e
 
         (loss, err), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.predictor)
+        if axis_name is not None:
+            grads, loss = jax.lax.pmean((grads, loss), axis_name)
         upd, opt = tx.update(grads, state.opt, state.predictor)
         state = state.replace(predictor=optax.apply_updates(state.predictor, upd), opt=opt,
-                              err=state.err.update(jax.lax.stop_gradient(err)))
+                              err=state.err.update(jax.lax.stop_gradient(err), axis_name))
         return state, {"train/rnd_loss": loss}
 
     return RND(init=init, bonus=bonus, update=update)

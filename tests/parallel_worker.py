@@ -1,0 +1,92 @@
+"""Run by tests/test_parallel.py in a fresh process with 4 forced CPU devices (the device count is fixed when JAX
+starts, so it cannot be changed inside the test process).
+
+    python tests/parallel_worker.py OUT_DIR MODE        # MODE: seeds | data
+
+seeds: the members of a run (2 seeds × 2 values of β) trained on one device (`parallel="none"`) and sharded
+over 4 devices (`parallel="seeds"`). data: the 4-shard data-parallel program emulated on one device and sharded
+over 4 devices (`parallel="data"`). Each trains two chunks (the random seed episode, then one with updates, RND
+on) and writes `OUT_DIR/MODE.json`: per program the metrics of both chunks, the actor's parameters per member,
+and the sharding of the replay buffer, for the test to compare.
+"""
+
+from __future__ import annotations
+
+import faulthandler
+import json
+import os
+import sys
+import time
+
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
+os.environ["JAX_PLATFORMS"] = "cpu"
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+import gfrl_jax  # noqa: E402,F401  (CPU XLA flags first)
+from gfrl_jax import demos as gdemos  # noqa: E402
+from gfrl_jax import run as grun  # noqa: E402
+from gfrl_jax.agent.drqv2 import AgentConfig  # noqa: E402
+from gfrl_jax.agent.rnd import RNDConfig  # noqa: E402
+from gfrl_jax.config import DemoConfig, TrainConfig  # noqa: E402
+
+TASK = "lever_pull"  # the cheapest scene to compile (no arm, no IK); the trainer is the same for every task
+HORIZON = 5
+NUM_ENVS = 8
+
+
+def config(demo_path: str, parallel: str) -> TrainConfig:
+    return TrainConfig(
+        task=TASK, num_envs=NUM_ENVS, num_seeds=2, sweep="beta=0,0.75", total_env_steps=NUM_ENVS * HORIZON * 2,
+        episodes_per_chunk=1, batch_size=32, replay_capacity=NUM_ENVS * HORIZON * 4, eval_episodes=8,
+        num_keypoints=32, env_overrides=(f"episode_length={HORIZON}",),
+        agent=AgentConfig(hidden_dim=32, feature_dim=16), rnd=RNDConfig(coef=0.1, hidden_dim=16, out_dim=8),
+        demos=DemoConfig(path=demo_path), parallel=parallel,
+    )
+
+
+def train_two_chunks(cfg: TrainConfig, demo_path: str, emulate_shards: int = 0) -> dict:
+    t0 = time.time()
+    prog = grun.program(cfg, demo_path, emulate_shards)
+    _, hps, keys = grun.members(cfg)
+    runner = prog.layout.place(prog.init(keys, hps))
+    chunks = []
+    for _ in range(2):
+        runner, metrics = prog.chunk(runner, hps)
+        chunks.append({k: np.asarray(v).tolist() for k, v in prog.layout.to_host(metrics).items()})
+    actor = jax.device_get(runner.agent.params.actor)
+    leaves = jax.tree_util.tree_leaves(actor)
+    replay_leaf = jax.tree_util.tree_leaves(runner.replay)[0]
+    return {
+        "chunks": chunks,
+        "actor": [np.asarray(x).tolist() for x in leaves],
+        "replay_shape": list(replay_leaf.shape),
+        "replay_devices": len(replay_leaf.sharding.device_set),
+        "replay_spec": str(getattr(replay_leaf.sharding, "spec", "")),
+        "num_shards": prog.layout.num_shards,
+        "seconds": round(time.time() - t0, 1),
+    }
+
+
+def main(out_dir: str, mode: str) -> None:
+    faulthandler.dump_traceback_later(500, exit=True)  # a hung XLA:CPU run fails with a traceback
+    assert len(jax.devices()) == 4, jax.devices()
+    demo_path = os.path.join(out_dir, f"{TASK}.npz")
+    if not os.path.exists(demo_path):
+        gdemos.build_demos(TASK, num_demos=8, out_path=demo_path, batch=8, heldout_fraction=0.25, progress=False,
+                           env_overrides={"episode_length": HORIZON}, keep_failures=True)
+    if mode == "seeds":
+        out = {"reference": train_two_chunks(config(demo_path, "none"), demo_path),
+               "sharded": train_two_chunks(config(demo_path, "seeds"), demo_path)}
+    elif mode == "data":
+        out = {"reference": train_two_chunks(config(demo_path, "data"), demo_path, emulate_shards=4),
+               "sharded": train_two_chunks(config(demo_path, "data"), demo_path)}
+    else:
+        raise SystemExit(f"mode must be seeds or data, got {mode!r}")
+    with open(os.path.join(out_dir, f"{mode}.json"), "w") as f:
+        json.dump(out, f)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2])

@@ -1,0 +1,85 @@
+"""Multi-device layouts (`gfrl_jax.parallel`) on 4 forced CPU devices, against their one-device references.
+
+The device count is fixed when JAX starts, so each layout is trained in a fresh process (tests/parallel_worker.py)
+and compared here: `parallel="seeds"` against the plain one-device run of the same members, `parallel="data"`
+against the same 4-shard program emulated on one device (shards as a named vmap axis).
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from gfrl_jax import parallel as gpar
+from gfrl_jax.config import DistributedConfig, TrainConfig
+
+WORKER = os.path.join(os.path.dirname(__file__), "parallel_worker.py")
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("parallel")
+    res = {}
+    for mode in ("seeds", "data"):
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+        p = subprocess.run([sys.executable, WORKER, str(out), mode], capture_output=True, text=True, timeout=900,
+                           env=env)
+        assert p.returncode == 0, f"{mode} worker failed:\n{p.stdout[-3000:]}\n{p.stderr[-6000:]}"
+        with open(out / f"{mode}.json") as f:
+            res[mode] = json.load(f)
+    return res
+
+
+def _assert_same_run(ref: dict, got: dict) -> None:
+    for c, (a, b) in enumerate(zip(ref["chunks"], got["chunks"], strict=True)):
+        assert set(a) == set(b)
+        for k in a:
+            np.testing.assert_allclose(b[k], a[k], rtol=2e-4, atol=2e-5, err_msg=f"chunk {c + 1}: {k}")
+    for a, b in zip(ref["actor"], got["actor"], strict=True):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=2e-4, atol=2e-5)
+
+
+def test_seed_sharding_matches_one_device(results):
+    ref, got = results["seeds"]["reference"], results["seeds"]["sharded"]
+    _assert_same_run(ref, got)
+    assert ref["replay_devices"] == 1 and got["replay_devices"] == 4
+    assert "members" in got["replay_spec"]
+    # the second chunk learned (updates ran) and members with different seeds learned different things
+    loss = np.asarray(got["chunks"][1]["train/critic_loss"])
+    assert np.all(np.isfinite(loss)) and loss[0] != loss[1]
+
+
+def test_data_parallel_matches_emulated_shards(results):
+    ref, got = results["data"]["reference"], results["data"]["sharded"]
+    _assert_same_run(ref, got)
+    assert got["num_shards"] == 4 and got["replay_devices"] == 4 and "data" in got["replay_spec"]
+    members, shards = got["replay_shape"][:2]
+    assert (members, shards) == (4, 4)
+    assert got["replay_shape"][3] == 2  # each shard keeps its own 8 / 4 envs' transitions
+    for leaf in got["actor"]:  # the all-reduced gradients keep every shard's parameters identical
+        x = np.asarray(leaf)
+        assert x.shape[:2] == (4, 4)
+        np.testing.assert_array_equal(x, np.broadcast_to(x[:, :1], x.shape))
+    loss = np.asarray(got["chunks"][1]["train/critic_loss"])
+    assert np.all(np.isfinite(loss)) and loss[0] != loss[1]
+
+
+def test_layout_checks_name_what_to_change():
+    cfg = TrainConfig(parallel="seeds", num_seeds=3)
+    with pytest.raises(ValueError, match="divisible by 2"):
+        gpar.check_layout(cfg, num_members=3, num_devices=2)
+    gpar.check_layout(cfg, num_members=4, num_devices=2)
+    cfg = TrainConfig(parallel="data", num_envs=1022)
+    with pytest.raises(ValueError, match="num_envs divisible by 4"):
+        gpar.check_layout(cfg, num_members=1, num_devices=4)
+    with pytest.raises(ValueError, match="parallel must be one of none, seeds, data"):
+        TrainConfig(parallel="pmap")
+    with pytest.raises(ValueError, match="needs parallel=seeds or parallel=data"):
+        TrainConfig(distributed=DistributedConfig(coordinator="10.0.0.1:1234", num_processes=2))
+    with pytest.raises(ValueError, match="process_id"):
+        DistributedConfig(coordinator="auto", num_processes=2, process_id=2)
+    with pytest.raises(ValueError, match="JAX sees only"):
+        gpar.select_devices(TrainConfig(parallel="data", num_devices=64))
