@@ -108,6 +108,18 @@ class FlowTaskConfig:
             raise ValueError(f"noise must be a gfrl_jax.noise.TrackingNoise, got {type(self.noise).__name__}")
 
 
+def contact_distance(d: mjx.Data, pairs: Any) -> jax.Array:
+    """Smallest MJX contact distance (m) over the contacts between any geom pair of ``pairs`` (``(a, b)`` geom
+    ids, either order), 1.0 when none of them is in the contact list. Reads MJX's contact array (``d._impl``:
+    ``Data.contact`` is deprecated in MJX 3.17)."""
+    contact = d._impl.contact
+    g0, g1 = contact.geom[:, 0], contact.geom[:, 1]
+    mask = jnp.zeros(g0.shape, bool)
+    for a, b in pairs:
+        mask = mask | ((g0 == a) & (g1 == b)) | ((g0 == b) & (g1 == a))
+    return jnp.min(jnp.where(mask, contact.dist, 1.0))
+
+
 def sanitize(tree: Any) -> Any:
     """Zeroes every non-finite entry of the floating leaves of a pytree."""
     def fix(x):

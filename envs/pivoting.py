@@ -53,6 +53,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs.arm_env import ArmEnv, ArmTaskConfig
+from envs.flow_env import contact_distance
 from envs.prior import PriorBank
 
 BLOCK_HALF = (0.04, 0.08, 0.02)  # half sizes (m) along the block's x (width), y (long axis), z (thickness)
@@ -190,13 +191,7 @@ class Pivoting(ArmEnv):
 
     def pad_contact(self, d: mjx.Data) -> jax.Array:
         """Smallest distance (m) of the pad–block contacts (large when no pad is near the block)."""
-        g0, g1 = d.contact.geom[:, 0], d.contact.geom[:, 1]
-
-        def is_pad(g):
-            return (g == self._pad_geoms[0]) | (g == self._pad_geoms[1])
-
-        mask = (is_pad(g0) & (g1 == self._block_geom)) | (is_pad(g1) & (g0 == self._block_geom))
-        return jnp.min(jnp.where(mask, d.contact.dist, 1.0))
+        return contact_distance(d, [(pad, self._block_geom) for pad in self._pad_geoms])
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: PivotingConfig = self._config  # type: ignore[assignment]

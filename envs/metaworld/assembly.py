@@ -66,6 +66,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from envs.flow_env import contact_distance
 from envs.metaworld import scene as mw_scene
 from envs.metaworld.base import MetaWorldEnv, MetaWorldTaskConfig
 from envs.prior import PriorBank
@@ -235,13 +236,7 @@ class Assembly(MetaWorldEnv):
     def pad_handle_distances(self, d: mjx.Data) -> jax.Array:
         """``[2]`` MJX contact distances (m) of the right / left pad to the handle box (smallest over each pair's
         contacts)."""
-        g0, g1 = d.contact.geom[:, 0], d.contact.geom[:, 1]
-
-        def one(pad: int) -> jax.Array:
-            mask = ((g0 == pad) & (g1 == self._handle_geom)) | ((g1 == pad) & (g0 == self._handle_geom))
-            return jnp.min(jnp.where(mask, d.contact.dist, 1.0))
-
-        return jnp.stack([one(p) for p in self._pad_geoms])
+        return jnp.stack([contact_distance(d, [(pad, self._handle_geom)]) for pad in self._pad_geoms])
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: AssemblyConfig = self._config  # type: ignore[assignment]

@@ -64,7 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from envs.flow_env import positive_fields
+from envs.flow_env import contact_distance, positive_fields
 from envs.metaworld import scene as mw_scene
 from envs.metaworld.base import MetaWorldEnv, MetaWorldTaskConfig
 from envs.prior import PriorBank
@@ -260,12 +260,7 @@ class DoorClose(MetaWorldEnv):
 
     def hand_door_distance(self, d: mjx.Data) -> jax.Array:
         """The smallest MJX contact distance (m) between a hand geom (pads, palm) and the door (1 when none)."""
-        contact = d._impl.contact  # MJX 3.17: Data.contact is deprecated
-        g0, g1 = contact.geom[:, 0], contact.geom[:, 1]
-        mask = jnp.zeros(g0.shape, bool)
-        for a, b in self._pair_geoms:
-            mask = mask | ((g0 == a) & (g1 == b)) | ((g0 == b) & (g1 == a))
-        return jnp.min(jnp.where(mask, contact.dist, 1.0))
+        return contact_distance(d, self._pair_geoms)
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: DoorCloseConfig = self._config  # type: ignore[assignment]

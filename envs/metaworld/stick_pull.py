@@ -72,7 +72,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from envs.flow_env import positive_fields
+from envs.flow_env import contact_distance, positive_fields
 from envs.metaworld import scene as mw_scene
 from envs.metaworld.base import MetaWorldEnv, MetaWorldTaskConfig
 from envs.prior import PriorBank
@@ -270,14 +270,7 @@ class StickPull(MetaWorldEnv):
     def pad_stick_distances(self, d: mjx.Data) -> jax.Array:
         """``[2]`` MJX contact distances (m) of the right / left pad to the stick (smallest over each pair's
         contacts; 1 when none)."""
-        contact = d._impl.contact  # MJX 3.17: Data.contact is deprecated
-        g0, g1 = contact.geom[:, 0], contact.geom[:, 1]
-
-        def one(pad: int) -> jax.Array:
-            mask = ((g0 == pad) & (g1 == self._stick_geom)) | ((g1 == pad) & (g0 == self._stick_geom))
-            return jnp.min(jnp.where(mask, contact.dist, 1.0))
-
-        return jnp.stack([one(p) for p in self._pad_geoms])
+        return jnp.stack([contact_distance(d, [(pad, self._stick_geom)]) for pad in self._pad_geoms])
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: StickPullConfig = self._config  # type: ignore[assignment]
