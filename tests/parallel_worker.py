@@ -7,7 +7,8 @@ seeds: the members of a run (2 seeds × 2 values of β) trained on one device (`
 over 4 devices (`parallel="seeds"`). data: the 4-shard data-parallel program emulated on one device and sharded
 over 4 devices (`parallel="data"`). Each trains two chunks (the random seed episode, then one with updates, RND
 on) and writes `OUT_DIR/MODE.json`: per program the metrics of both chunks, the actor's parameters per member,
-and the sharding of the replay buffer, for the test to compare.
+and the sharding of the replay buffer, for the test to compare; the sharded runner also makes an orbax
+checkpoint round trip (values and sharding kept: `--resume` of a multi-device run).
 """
 
 from __future__ import annotations
@@ -46,7 +47,21 @@ def config(demo_path: str, parallel: str) -> TrainConfig:
     )
 
 
-def train_two_chunks(cfg: TrainConfig, demo_path: str, emulate_shards: int = 0) -> dict:
+def checkpoint_round_trip(prog, runner, keys, hps, ckpt_dir: str) -> dict:
+    """Save the runner with orbax and restore it into a fresh template: same values, same sharding?"""
+    grun.save_checkpoint(ckpt_dir, 2, runner, keep_replay=True)
+    template = prog.layout.place(prog.init(keys, hps))
+    step, restored = grun.restore_checkpoint(ckpt_dir, template, keep_replay=True)
+    restored = prog.layout.place(restored)
+    pairs = list(zip(jax.tree_util.tree_leaves(runner), jax.tree_util.tree_leaves(restored), strict=True))
+    return {
+        "restored_step": step,
+        "restored_equal": all(bool(np.array_equal(jax.device_get(a), jax.device_get(b))) for a, b in pairs),
+        "restored_sharding_same": all(a.sharding == b.sharding for a, b in pairs),
+    }
+
+
+def train_two_chunks(cfg: TrainConfig, demo_path: str, emulate_shards: int = 0, ckpt_dir: str = "") -> dict:
     t0 = time.time()
     prog = grun.program(cfg, demo_path, emulate_shards)
     _, hps, keys = grun.members(cfg)
@@ -58,7 +73,9 @@ def train_two_chunks(cfg: TrainConfig, demo_path: str, emulate_shards: int = 0) 
     actor = jax.device_get(runner.agent.params.actor)
     leaves = jax.tree_util.tree_leaves(actor)
     replay_leaf = jax.tree_util.tree_leaves(runner.replay)[0]
+    extra = checkpoint_round_trip(prog, runner, keys, hps, ckpt_dir) if ckpt_dir else {}
     return {
+        **extra,
         "chunks": chunks,
         "actor": [np.asarray(x).tolist() for x in leaves],
         "replay_shape": list(replay_leaf.shape),
@@ -78,10 +95,12 @@ def main(out_dir: str, mode: str) -> None:
                            env_overrides={"episode_length": HORIZON}, keep_failures=True)
     if mode == "seeds":
         out = {"reference": train_two_chunks(config(demo_path, "none"), demo_path),
-               "sharded": train_two_chunks(config(demo_path, "seeds"), demo_path)}
+               "sharded": train_two_chunks(config(demo_path, "seeds"), demo_path,
+                                           ckpt_dir=os.path.join(out_dir, "ckpt_seeds"))}
     elif mode == "data":
         out = {"reference": train_two_chunks(config(demo_path, "data"), demo_path, emulate_shards=4),
-               "sharded": train_two_chunks(config(demo_path, "data"), demo_path)}
+               "sharded": train_two_chunks(config(demo_path, "data"), demo_path,
+                                           ckpt_dir=os.path.join(out_dir, "ckpt_data"))}
     else:
         raise SystemExit(f"mode must be seeds or data, got {mode!r}")
     with open(os.path.join(out_dir, f"{mode}.json"), "w") as f:

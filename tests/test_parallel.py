@@ -67,6 +67,12 @@ def test_data_parallel_matches_emulated_shards(results):
     assert np.all(np.isfinite(loss)) and loss[0] != loss[1]
 
 
+@pytest.mark.parametrize("mode", ["seeds", "data"])
+def test_sharded_checkpoint_round_trip(results, mode):
+    got = results[mode]["sharded"]
+    assert got["restored_step"] == 2 and got["restored_equal"] and got["restored_sharding_same"]
+
+
 def test_layout_checks_name_what_to_change():
     cfg = TrainConfig(parallel="seeds", num_seeds=3)
     with pytest.raises(ValueError, match="divisible by 2"):
