@@ -5,8 +5,8 @@ starts, so it cannot be changed inside the test process).
 
 seeds: the members of a run (2 seeds × 2 values of β) trained on one device (`parallel="none"`) and sharded
 over 4 devices (`parallel="seeds"`). data: the 4-shard data-parallel program emulated on one device and sharded
-over 4 devices (`parallel="data"`). Each trains two chunks (the random seed episode, then one with updates, RND
-on) and writes `OUT_DIR/MODE.json`: per program the metrics of both chunks, the actor's parameters per member,
+over 4 devices (`parallel="data"`, with RND on). Each trains two chunks (the random seed episode, then one with
+updates) and writes `OUT_DIR/MODE.json`: per program the metrics of both chunks, the actor's parameters per member,
 and the sharding of the replay buffer, for the test to compare; the sharded runner also makes an orbax
 checkpoint round trip (values and sharding kept: `--resume` of a multi-device run).
 """
@@ -38,11 +38,13 @@ NUM_ENVS = 8
 
 
 def config(demo_path: str, parallel: str) -> TrainConfig:
+    # RND only where its moments and gradients are all-reduced (data); seeds shards whole members, RND or not
+    rnd = RNDConfig(coef=0.1, hidden_dim=16, out_dim=8) if parallel == "data" else RNDConfig()
     return TrainConfig(
         task=TASK, num_envs=NUM_ENVS, num_seeds=2, sweep="beta=0,0.75", total_env_steps=NUM_ENVS * HORIZON * 2,
         episodes_per_chunk=1, batch_size=32, replay_capacity=NUM_ENVS * HORIZON * 4, eval_episodes=8,
         num_keypoints=32, env_overrides=(f"episode_length={HORIZON}",),
-        agent=AgentConfig(hidden_dim=32, feature_dim=16), rnd=RNDConfig(coef=0.1, hidden_dim=16, out_dim=8),
+        agent=AgentConfig(hidden_dim=32, feature_dim=16), rnd=rnd,
         demos=DemoConfig(path=demo_path), parallel=parallel,
     )
 
