@@ -19,7 +19,11 @@ import os
 import sys
 import time
 
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
+# Single-threaded Eigen: XLA:CPU's Eigen pool was seen to wedge here (idle, forever) while materialising the result
+# of the vmapped 4-shard program on the 2-core CI machine, a known XLA:CPU hang on vmap graphs that this flag avoids
+# (PyAutoLabs/PyAutoFit#1530: 12 passes / 0 hangs with it, 2 / 14 without).
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+                           " --xla_cpu_multi_thread_eigen=false").strip()
 os.environ["JAX_PLATFORMS"] = "cpu"
 
 import jax  # noqa: E402
