@@ -36,7 +36,6 @@ from gfrl_jax.config import DistributedConfig, TrainConfig
 
 DATA_AXIS = "data"
 MEMBER_AXIS = "members"
-MODES = ("none", "seeds", "data")
 
 
 def initialize_distributed(dcfg: DistributedConfig) -> None:
@@ -83,12 +82,16 @@ def check_layout(cfg: TrainConfig, num_members: int, num_devices: int) -> None:
 
 class Layout(NamedTuple):
     """Where a run's arrays live: `mode` (none | seeds | data), `num_shards` (data shards per member; 1 unless
-    mode is data), the `mesh` (None: one device), and `emulate` (data shards as a vmap axis on one device)."""
+    mode is data) and the `mesh` (None: one device)."""
 
     mode: str
     num_shards: int
     mesh: Mesh | None
-    emulate: bool = False
+
+    @property
+    def emulate(self) -> bool:
+        """Data shards as a named vmap axis on one device (no mesh)."""
+        return self.mode == "data" and self.mesh is None
 
     def sharding(self, ndim: int) -> jax.sharding.Sharding:
         """Sharding of a runner leaf with `ndim` dimensions (leading `[M]`, or `[M, n]` for data)."""
@@ -120,7 +123,7 @@ class Layout(NamedTuple):
 def make_layout(cfg: TrainConfig, num_members: int, emulate_shards: int = 0) -> Layout:
     """The layout of a run; `emulate_shards = n > 0` gives the data layout with `n` shards on one device."""
     if emulate_shards:
-        return Layout("data", emulate_shards, None, emulate=True)
+        return Layout("data", emulate_shards, None)
     devices = select_devices(cfg)
     check_layout(cfg, num_members, len(devices))
     if cfg.parallel == "none":
@@ -149,7 +152,7 @@ def compile_program(layout: Layout, init: Callable, chunk: Callable, evaluate: C
 
     `chunk` donates the runner. For the data layout the shard functions must use collectives over
     `DATA_AXIS` (`make_trainer(..., num_shards=n, data_axis=DATA_AXIS)`)."""
-    if layout.mode == "none" or (layout.mode == "seeds" and layout.mesh is None):
+    if layout.mode == "none":
         return (jax.jit(jax.vmap(init)), jax.jit(jax.vmap(chunk), donate_argnums=0), jax.jit(jax.vmap(evaluate)))
     if layout.mode == "seeds":
         spec = PartitionSpec(MEMBER_AXIS)
