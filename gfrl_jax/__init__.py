@@ -13,12 +13,14 @@ Environments live in the sibling package ``envs`` (``envs.make``, ``envs.TASKS``
 """
 
 import gfrl_jax._xla  # noqa: F401  (first: XLA flags must precede the JAX backend start)
+from gfrl_jax._xla import enable_compile_cache
 from gfrl_jax.camera import pixel_rays, project
 from gfrl_jax.flow import DeltaFlow, delta_flow, flow_matching_reward, hybrid_reward, reward_terms
 
 __all__ = [
     "DeltaFlow",
     "delta_flow",
+    "enable_compile_cache",
     "flow_matching_reward",
     "hybrid_reward",
     "pixel_rays",

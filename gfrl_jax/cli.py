@@ -149,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gfrl: unknown command {cmd!r}; valid commands: {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
     try:
+        from gfrl_jax._xla import enable_compile_cache
+
+        enable_compile_cache()  # $GFRL_JAX_CACHE, default ~/.cache/gfrl_jax/xla; "off" disables
         if cmd == "build-demos":
             a = tyro.cli(BuildDemosArgs, args=rest, prog="gfrl build-demos")
             from gfrl_jax.demos import build_demos, load_demos

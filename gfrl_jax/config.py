@@ -87,6 +87,11 @@ class TrainConfig:
     """Evaluate every this many chunks (and at the end)."""
     eval_episodes: int = 512
     """Parallel evaluation episodes per seed, reset from held-out demos."""
+    eval_in_background: bool = False
+    """Compile the evaluation program in a second thread once the first training chunk has compiled, while
+    training goes on, instead of before the first evaluation: its compile time (~1 min on the H100) leaves the
+    wall clock. Evaluations due before it is ready are skipped (the curve starts a few chunks later); the
+    training itself is unchanged. The last chunk always evaluates."""
     checkpoint_every: int = 4
     """Save an orbax checkpoint every this many chunks (and at the end)."""
     checkpoint_replay: bool = True
@@ -246,6 +251,7 @@ def preset(name: str) -> TrainConfig:
             replay_capacity=4_000_000,
             eval_every=1,
             eval_episodes=512,
+            eval_in_background=True,
             checkpoint_every=1000,
             checkpoint_replay=False,
             agent=AgentConfig(std_schedule_steps=5_000_000),

@@ -115,7 +115,8 @@ class Program(NamedTuple):
 def program_key(cfg: TrainConfig) -> TrainConfig:
     """The part of a config that determines the compiled program (run bookkeeping fields cleared)."""
     return dataclasses.replace(cfg, run_dir="", resume=False, total_env_steps=1, stop_at_success=0.0, eval_every=1,
-                               checkpoint_every=1, checkpoint_replay=True, max_wall_s=0.0)
+                               checkpoint_every=1, checkpoint_replay=True, max_wall_s=0.0,
+                               eval_in_background=False)
 
 
 @functools.lru_cache(maxsize=4)
@@ -304,9 +305,12 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         k = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), chunk_idx), n_members)
         return layout.to_host(v_eval(runner.agent.params, k, hps))
 
-    # Compile the evaluation program in a second thread while the first chunk compiles (XLA compiles outside the
-    # GIL): the two compiles overlap instead of adding up (on the H100, 81 s + 54 s before the first eval). The
-    # warm-up evaluates a copy of the initial parameters (the chunk donates the runner) and is discarded.
+    # The evaluation program's first call (its compile) runs in a second thread; XLA compiles outside the GIL. Two
+    # GPU compiles at once slow each other about as much as they overlap (H100: chunk 81 s + eval 54 s one after
+    # the other, 136 s + 97 s side by side), so by default the eval compile starts with the first chunk (it
+    # costs nothing extra on a CPU that compiles single-threaded) and the first evaluation waits for it; with
+    # `eval_in_background` it starts after the first chunk has compiled and evaluations are skipped until it is
+    # ready. The warm-up evaluates a copy of the initial parameters (the chunk donates the runner), discarded.
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
     params0 = jax.tree_util.tree_map(jnp.copy, runner.agent.params)
 
@@ -316,7 +320,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         jax.block_until_ready(v_eval(params0, k, hps))
         return time.time() - t
 
-    warm = pool.submit(warm_eval)
+    warm = None if cfg.eval_in_background else pool.submit(warm_eval)
 
     bar = None
     if progress and primary:
@@ -332,16 +336,18 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         dt = time.time() - tc
         if c == start_chunk:
             compile_s["chunk"] = dt  # first call compiles; timed separately from run time
+            if warm is None:
+                warm = pool.submit(warm_eval)
         else:
             train_time += dt
         metrics["timing/chunk_s"] = np.full(n_members, dt)
         metrics["timing/env_steps_per_s"] = np.full(n_members, per_chunk * n_members / dt)
         out_of_time = cfg.max_wall_s > 0 and time.time() - t_start >= cfg.max_wall_s
         last = c == n_chunks - 1 or out_of_time
-        if (c + 1) % cfg.eval_every == 0 or last:
-            if "eval" not in compile_s:
-                compile_s["eval"] = warm.result()  # compiled beside the first chunk (overlapped)
-                pool.shutdown()
+        due = (c + 1) % cfg.eval_every == 0 or last
+        if due and "eval" not in compile_s and (last or not cfg.eval_in_background or warm.done()):
+            compile_s["eval"] = warm.result()  # compiled beside the first chunk(s)
+        if due and "eval" in compile_s:
             eval_res = eval_now(runner, c)
             metrics.update(eval_res)
             succ = np.asarray(eval_res["eval/success"])

@@ -12,8 +12,8 @@ import pytest  # noqa: E402
 import gfrl_jax  # noqa: E402,F401  (sets the CPU XLA flags before any test computes)
 
 _CACHE = os.environ.get("GFRL_TEST_JAX_CACHE", os.path.join(tempfile.gettempdir(), "gfrl_jax_test_cache"))
-jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+os.environ["GFRL_JAX_CACHE"] = _CACHE  # the `gfrl` command's own cache (`gfrl_jax.enable_compile_cache`): the same
+gfrl_jax.enable_compile_cache(_CACHE)
 
 
 SLOW_FIRST = ("test_parallel.py",)  # minutes in a subprocess: started first, so the other xdist worker overlaps it

@@ -100,6 +100,27 @@ def test_resume_continues_from_checkpoint(first_run, tiny_cfg):
     assert sorted(set(chunks)) == [1, 2, 3]  # nothing lost, nothing repeated
 
 
+def _rows(run_dir, max_chunk=2):
+    with open(os.path.join(run_dir, "metrics.csv")) as f:
+        return {(r["chunk"], r["member"]): r for r in csv.DictReader(f) if int(r["chunk"]) <= max_chunk}
+
+
+def test_background_eval_trains_the_same(first_run, tiny_cfg, workdir):
+    """`eval_in_background` only moves the eval compile off the wall clock: the same program (no recompile), the
+    same training metrics chunk for chunk, and the last chunk is always evaluated."""
+    ref = _rows(tiny_cfg.run_dir)  # read before the resume test appends chunk 3
+    cfg = dataclasses.replace(tiny_cfg, eval_in_background=True, run_dir=str(workdir / "bg"))
+    s = train(cfg, progress=False)
+    rows = _rows(cfg.run_dir)
+    assert rows.keys() == ref.keys()
+    for k, r in rows.items():
+        for name in ("train/critic_loss", "train/actor_loss", "train/reward", "reward/total"):
+            assert r[name] == ref[k][name], (k, name)
+    assert rows[("2", "0")]["eval/success"] != ""  # the last chunk evaluates whether or not the compile finished
+    assert s["eval_success"] == first_run["eval_success"]
+    assert "eval" in s["compile_s"]
+
+
 def test_refuses_to_overwrite_a_run(first_run, tiny_cfg):
     with pytest.raises(FileExistsError, match="--resume"):
         train(tiny_cfg, progress=False)
