@@ -103,19 +103,20 @@ def bench_env(env, num_envs: int, steps: int, repeats: int) -> dict:
 
 
 def bench_train(cfg, train_chunks: int) -> dict:
+    """The training chunk of `gfrl train` itself (`gfrl_jax.run.program`: the same compiled program and device
+    layout as a run of `cfg`), timed over `train_chunks` chunks after the one that compiles."""
     from gfrl_jax import run as grun
     from gfrl_jax.config import steps_per_chunk
-    from gfrl_jax.train import make_trainer
 
     demo_path = grun.ensure_demos(cfg)
-    env, eval_env = grun.make_envs(cfg, demo_path)
+    prog = grun.program(cfg, demo_path)
+    env = prog.env
     desc, hps, keys = grun.members(cfg)
-    tr = make_trainer(cfg, env, eval_env)
     t0 = time.time()
-    runner = jax.jit(jax.vmap(tr.init))(keys, hps)
+    runner = prog.layout.place(prog.init(keys, hps))
     jax.block_until_ready(runner)
     warm_s = time.time() - t0
-    chunk = jax.jit(jax.vmap(tr.chunk), donate_argnums=0)
+    chunk = prog.chunk
     t0 = time.time()
     runner, m = chunk(runner, hps)
     jax.block_until_ready(m)

@@ -8,7 +8,8 @@ values of one swept hyperparameter) are one vmapped program. A run folder holds:
 - `tb/` — the same scalars for TensorBoard,
 - `checkpoints/` — orbax checkpoints of every member's agent (and replay, unless disabled),
 - `curve.png` — eval success against env steps, mean ± std over seeds per swept value,
-- `summary.json` — final eval results, compile time, env steps/s.
+- `summary.json` — final eval results, compile times (`compile_s`: init, lower — tracing the chunk —, chunk,
+  eval — tracing and compiling it —; loaded from the persistent cache when it holds them), env steps/s.
 """
 
 from __future__ import annotations
@@ -301,26 +302,38 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     jax.block_until_ready(runner)
     compile_s = {"init": time.time() - t0}
 
+    # The chunk is traced and lowered first, here; the evaluation program is traced, lowered and compiled in a
+    # second thread only after that (tracing both at once numbers their private functions in a racy order, which
+    # changes the program text, and so the persistent-cache key, from one run to the next; while the thread
+    # traces, this thread only compiles and runs executables). XLA compiles outside the GIL. Two GPU compiles at
+    # once slow each other about as much as they overlap (H100: chunk 81 s + eval 54 s one after the other,
+    # 136 s + 97 s side by side), so by default the eval is prepared beside the chunk's compile (which gains on a
+    # CPU, where each compile is single-threaded) and the first evaluation waits for it; with
+    # `eval_in_background` it starts after the chunk's compile, while training runs, and evaluations are skipped
+    # until it is ready. The eval is lowered from the parameters' shapes and shardings: the runner is donated.
+    t0 = time.time()
+    lowered_chunk = v_chunk.lower(runner, hps)
+    compile_s["lower"] = time.time() - t0
+    eval_keys0 = jax.random.split(jax.random.PRNGKey(0), n_members)
+    params_spec = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding),
+                                         runner.agent.params)
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+
+    def compile_eval() -> tuple[Any, float]:
+        t = time.time()
+        return v_eval.lower(params_spec, eval_keys0, hps).compile(), time.time() - t
+
+    warm = None if cfg.eval_in_background else pool.submit(compile_eval)
+    t0 = time.time()
+    run_chunk = lowered_chunk.compile()
+    compile_s["chunk"] = time.time() - t0
+    if warm is None:
+        warm = pool.submit(compile_eval)
+    run_eval = None
+
     def eval_now(runner, chunk_idx):
         k = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), chunk_idx), n_members)
-        return layout.to_host(v_eval(runner.agent.params, k, hps))
-
-    # The evaluation program's first call (its compile) runs in a second thread; XLA compiles outside the GIL. Two
-    # GPU compiles at once slow each other about as much as they overlap (H100: chunk 81 s + eval 54 s one after
-    # the other, 136 s + 97 s side by side), so by default the eval compile starts with the first chunk (it
-    # costs nothing extra on a CPU that compiles single-threaded) and the first evaluation waits for it; with
-    # `eval_in_background` it starts after the first chunk has compiled and evaluations are skipped until it is
-    # ready. The warm-up evaluates a copy of the initial parameters (the chunk donates the runner), discarded.
-    pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
-    params0 = jax.tree_util.tree_map(jnp.copy, runner.agent.params)
-
-    def warm_eval() -> float:
-        t = time.time()
-        k = jax.random.split(jax.random.PRNGKey(0), n_members)
-        jax.block_until_ready(v_eval(params0, k, hps))
-        return time.time() - t
-
-    warm = None if cfg.eval_in_background else pool.submit(warm_eval)
+        return layout.to_host(run_eval(runner.agent.params, k, hps))
 
     bar = None
     if progress and primary:
@@ -331,23 +344,18 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     train_time, eval_res, hit = 0.0, {}, {}
     for c in range(start_chunk, n_chunks):
         tc = time.time()
-        runner, metrics = v_chunk(runner, hps)
+        runner, metrics = run_chunk(runner, hps)
         metrics = layout.to_host(metrics)
         dt = time.time() - tc
-        if c == start_chunk:
-            compile_s["chunk"] = dt  # first call compiles; timed separately from run time
-            if warm is None:
-                warm = pool.submit(warm_eval)
-        else:
-            train_time += dt
+        train_time += dt
         metrics["timing/chunk_s"] = np.full(n_members, dt)
         metrics["timing/env_steps_per_s"] = np.full(n_members, per_chunk * n_members / dt)
         out_of_time = cfg.max_wall_s > 0 and time.time() - t_start >= cfg.max_wall_s
         last = c == n_chunks - 1 or out_of_time
         due = (c + 1) % cfg.eval_every == 0 or last
-        if due and "eval" not in compile_s and (last or not cfg.eval_in_background or warm.done()):
-            compile_s["eval"] = warm.result()  # compiled beside the first chunk(s)
-        if due and "eval" in compile_s:
+        if due and run_eval is None and (last or not cfg.eval_in_background or warm.done()):
+            run_eval, compile_s["eval"] = warm.result()  # compiled beside the first chunk(s)
+        if due and run_eval is not None:
             eval_res = eval_now(runner, c)
             metrics.update(eval_res)
             succ = np.asarray(eval_res["eval/success"])
@@ -374,7 +382,6 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     pool.shutdown(wait=True)
     logger.plot()
     done_chunks = c + 1 - start_chunk if n_chunks > start_chunk else 0
-    timed = max(done_chunks - 1, 1)
     summary = {
         "task": cfg.task,
         "members": desc,
@@ -383,7 +390,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         "eval_episodes": cfg.eval_episodes,
         "env_steps_per_member": int((c + 1) * per_chunk) if n_chunks > start_chunk else 0,
         "compile_s": {k: round(v, 2) for k, v in compile_s.items()},
-        "train_env_steps_per_s": (per_chunk * n_members * timed / train_time) if train_time > 0 else None,
+        "train_env_steps_per_s": (per_chunk * n_members * done_chunks / train_time) if train_time > 0 else None,
         "time_to": {str(k): v for k, v in hit.items()},
         "wall_s": round(time.time() - t_start, 1),
         "device": str(jax.devices()[0].device_kind),
