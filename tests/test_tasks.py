@@ -111,3 +111,24 @@ def test_expert_episode(task):
     # The subgoal was passed through on the way: the reward rose above the approach-only bound α.
     assert np.all(rewards.max(0) > env.config.alpha)
     assert np.all(np.isfinite(np.asarray(state.obs)))
+
+
+def test_reset_position_stage_is_enough(task):
+    """Reset runs only MJX's position stage (`mjx.fwd_position`): a step from it equals a step from the fully
+    forwarded data (one task: the check costs a compile of the vmapped forward pass). Not bit for bit: the
+    separately compiled forward pass recomputes the poses the step reads with other float rounding (~3e-8)."""
+    if task["name"] != "pouring":
+        pytest.skip("checked on one task")
+    from mujoco import mjx
+
+    env, fns, state0 = task["env"], task["fns"], task["state0"]
+    full = jax.jit(jax.vmap(lambda d: mjx.forward(env.mjx_model, d)))(state0.pipeline_state)
+    action = jax.random.uniform(jax.random.PRNGKey(5), (B, 7), minval=-1.0, maxval=1.0)
+    a = fns["step"](state0, action)
+    b = fns["step"](state0.replace(pipeline_state=full), action)
+    assert np.abs(np.asarray(full.qacc)).max() > 1.0  # the forward pass did produce what reset skips
+    for name, tol in (("qpos", 1e-6), ("qvel", 1e-5)):  # the contact solver amplifies the rounding in qvel
+        np.testing.assert_allclose(np.asarray(getattr(a.pipeline_state, name)),
+                                   np.asarray(getattr(b.pipeline_state, name)), rtol=0, atol=tol, err_msg=name)
+    np.testing.assert_allclose(np.asarray(a.obs), np.asarray(b.obs), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(a.reward), np.asarray(b.reward), rtol=0, atol=1e-6)
