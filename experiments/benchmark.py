@@ -12,7 +12,8 @@ Measures, for the same env and the same number of envs:
     python experiments/benchmark.py --tasks pick_place pouring opening folding pivoting --num-envs 4096 --env-only
                                                                       # issue 3: physics / env.step per task
 
-Time-to-success is measured by `experiments/pick_place.py` (a full training run), not here.
+Time-to-success is measured by full training runs (`experiments/demo_conditioned.py`, or `gfrl train
+--stop-at-success` with `experiments/run_table.py`), not here.
 """
 
 from __future__ import annotations
