@@ -74,6 +74,7 @@ from mujoco import mjx
 
 from envs import scene
 from envs.arm_env import ArmEnv, ArmTaskConfig
+from envs.mjcf import numbers as _f
 from envs.prior import PriorBank
 
 # Randomisation ranges (SPEC.md §4).
@@ -155,10 +156,6 @@ def default_config() -> OpeningConfig:
     """The Opening defaults."""
     return OpeningConfig()
 
-
-def _f(*values: float) -> str:
-    """Space-separated MJCF numbers."""
-    return " ".join(f"{v:.6g}" for v in values)
 
 
 def _cabinet_xml(k: int, v: DrawerVariant) -> str:

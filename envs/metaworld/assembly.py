@@ -69,6 +69,7 @@ from mujoco import mjx
 from envs.flow_env import contact_distance
 from envs.metaworld import scene as mw_scene
 from envs.metaworld.base import MetaWorldEnv, MetaWorldTaskConfig
+from envs.mjcf import numbers as _f
 from envs.prior import PriorBank
 
 # MetaWorld's ranges (sawyer_assembly_peg_v3.py).
@@ -135,10 +136,6 @@ def default_config() -> AssemblyConfig:
     """The Assembly defaults."""
     return AssemblyConfig()
 
-
-def _f(*values: float) -> str:
-    """Space-separated MJCF numbers."""
-    return " ".join(f"{v:.6g}" for v in values)
 
 
 def _ring_xml() -> str:

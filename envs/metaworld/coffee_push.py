@@ -68,6 +68,7 @@ from envs.flow_env import positive_fields
 from envs.metaworld import scene as mw_scene
 from envs.metaworld.base import MetaWorldEnv, MetaWorldTaskConfig
 from envs.metaworld.geometry import capsule_gap, scipy_quat_xyzw
+from envs.mjcf import numbers as _f
 from envs.prior import PriorBank
 
 # MetaWorld's randomisation (§B3).
@@ -125,10 +126,6 @@ def default_config() -> CoffeePushConfig:
     """The CoffeePush defaults."""
     return CoffeePushConfig()
 
-
-def _f(*values: float) -> str:
-    """Space-separated MJCF numbers."""
-    return " ".join(f"{v:.6g}" for v in values)
 
 
 def _mug_xml() -> str:

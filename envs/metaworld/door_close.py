@@ -67,6 +67,7 @@ from mujoco import mjx
 from envs.flow_env import contact_distance, positive_fields
 from envs.metaworld import scene as mw_scene
 from envs.metaworld.base import MetaWorldEnv, MetaWorldTaskConfig
+from envs.mjcf import numbers as _f
 from envs.prior import PriorBank
 
 # MetaWorld's ranges and reset values (sawyer_door_close_v3.py).
@@ -142,10 +143,6 @@ def default_config() -> DoorCloseConfig:
     """The DoorClose defaults."""
     return DoorCloseConfig()
 
-
-def _f(*values: float) -> str:
-    """Space-separated MJCF numbers."""
-    return " ".join(f"{float(v):.6g}" for v in values)
 
 
 def door_inertia() -> tuple[float, float, float]:

@@ -71,6 +71,7 @@ from envs.flow_env import positive_fields
 from envs.metaworld import scene as mw_scene
 from envs.metaworld.base import MetaWorldEnv, MetaWorldTaskConfig
 from envs.metaworld.geometry import scipy_quat_xyzw, segment_distance
+from envs.mjcf import numbers as _f
 from envs.prior import PriorBank
 
 # MetaWorld's randomisation and reset values (§B4).
@@ -136,10 +137,6 @@ def default_config() -> LeverPullConfig:
     """The LeverPull defaults."""
     return LeverPullConfig()
 
-
-def _f(*values: float) -> str:
-    """Space-separated MJCF numbers."""
-    return " ".join(f"{v:.6g}" for v in values)
 
 
 def hinge_of(base: jax.Array) -> jax.Array:

@@ -44,6 +44,8 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from envs.mjcf import numbers
+
 PAD_GEOMS = ("rightpad_geom", "leftpad_geom")
 PALM_GEOM = "palm"
 FINGER_JOINTS = ("r_close", "l_close")
@@ -93,7 +95,7 @@ class MetaWorldSceneConfig:
 
 
 def _v(values) -> str:
-    return " ".join(f"{float(x):.6g}" for x in values)
+    return numbers(*values)
 
 
 def _hand_xml(hand_init: tuple[float, float, float], mass: float) -> str:

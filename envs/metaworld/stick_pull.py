@@ -75,6 +75,7 @@ from mujoco import mjx
 from envs.flow_env import contact_distance, positive_fields
 from envs.metaworld import scene as mw_scene
 from envs.metaworld.base import MetaWorldEnv, MetaWorldTaskConfig
+from envs.mjcf import numbers as _f
 from envs.prior import PriorBank
 
 # MetaWorld's ranges and reset values (sawyer_stick_pull_v3.py).
@@ -155,10 +156,6 @@ def default_config() -> StickPullConfig:
     """The StickPull defaults."""
     return StickPullConfig()
 
-
-def _f(*values: float) -> str:
-    """Space-separated MJCF numbers."""
-    return " ".join(f"{float(v):.6g}" for v in values)
 
 
 def sample_rand_vec(key: jax.Array) -> jax.Array:
