@@ -35,6 +35,8 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from envs import mjcf
+
 CAMERA_POS = (1.2178, 0.0298, 0.5278)
 CAMERA_TARGET = (0.5, 0.05, 0.05)
 CAMERA_FOVY = 42.5
@@ -235,19 +237,8 @@ def build_xml(objects_xml: str, contact_pairs: tuple[tuple[str, str], ...], cfg:
     )
     pairs = "\n".join(f'    <pair geom1="{a}" geom2="{b}" condim="3" friction="1.0 1.0 0.005 0.0001 0.0001"/>'
                       for a, b in contact_pairs)
-    return f"""
-<mujoco model="gfrl_table">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{cfg.timestep}" iterations="{cfg.iterations}" ls_iterations="{cfg.ls_iterations}"
-          integrator="implicitfast" solver="Newton" cone="pyramidal">
-    <flag eulerdamp="disable"/>
-  </option>
-  <visual><global offwidth="480" offheight="480"/></visual>
-  <default>
-    <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>
-    <default class="visual"><geom group="1"/></default>
-    <default class="pad"><geom group="2" rgba="0.1 0.1 0.1 1" friction="1.0 0.005 0.0001"/></default>
-  </default>
+    head = mjcf.preamble("gfrl_table", cfg.timestep, cfg.iterations, cfg.ls_iterations, "1.0 0.005 0.0001")
+    return f"""{head}
   <worldbody>
     <light pos="0.5 0 1.5" dir="0 0 -1" directional="true"/>
     <geom name="table" type="plane" size="1.5 1.5 0.05" rgba="0.55 0.42 0.3 1"/>

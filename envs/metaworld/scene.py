@@ -44,6 +44,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from envs import mjcf
 from envs.mjcf import numbers
 
 PAD_GEOMS = ("rightpad_geom", "leftpad_geom")
@@ -152,19 +153,8 @@ def build_xml(objects_xml: str, contact_pairs: tuple[tuple[str, str], ...], hand
                      for n, (p, q, f) in CAMERAS.items())
     acts = "\n".join(f'    <position name="{j}" joint="{j}" kp="{cfg.finger_kp}" ctrlrange="-1 1"/>'
                      for j in FINGER_JOINTS)
-    return f"""
-<mujoco model="gfrl_metaworld">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{cfg.timestep}" iterations="{cfg.iterations}" ls_iterations="{cfg.ls_iterations}"
-          integrator="implicitfast" solver="Newton" cone="pyramidal">
-    <flag eulerdamp="disable"/>
-  </option>
-  <visual><global offwidth="480" offheight="480"/></visual>
-  <default>
-    <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>
-    <default class="visual"><geom group="1"/></default>
-    <default class="pad"><geom group="2" rgba="0.1 0.1 0.1 1"/></default>
-  </default>
+    head = mjcf.preamble("gfrl_metaworld", cfg.timestep, cfg.iterations, cfg.ls_iterations)
+    return f"""{head}
   <worldbody>
     <light pos="0 0.6 1.5" dir="0 0 -1" directional="true"/>
     <geom name="table" type="plane" pos="0 0.6 0" size="0.7 0.4 0.05" rgba="0.55 0.42 0.3 1"/>
