@@ -2,13 +2,14 @@
 
     python experiments/multi_gpu.py --out multi_gpu.json                        # all GPUs of the host, preset h100
     XLA_FLAGS=--xla_force_host_platform_device_count=4 JAX_PLATFORMS=cpu \\
-        python experiments/multi_gpu.py --preset quick --task lever_pull --num-envs 16 --chunks 2   # CPU smoke run
+        python experiments/multi_gpu.py --preset quick --task lever_pull --num-envs 16 --num-envs-sweep 16 \\
+        --seeds 4 --chunks 2                                                                     # CPU smoke run
 
 Four `gfrl train` runs, each a full run through `gfrl_jax.run.train` (compilation included in its wall-clock):
 
 1. `data, 1 device`: one member with `--num-envs` envs on the first device (`parallel=none`);
 2. `data, n devices`: the same member with `parallel=data` over n devices (each holds num_envs / n envs);
-   the figure is the ratio of the two runs' training env steps/s (the chunks after the first, which compiles);
+   the figure is the ratio of the two runs' training env steps/s (chunk execution only; compiling is timed apart);
 3. `sweep, 1 device`: `--seeds` seeds vmapped on one device, `--num-envs-sweep` envs each;
 4. `sweep, n devices`: the same seeds with `parallel=seeds`; the figure is the ratio of the two wall-clocks.
 
@@ -49,6 +50,7 @@ def run_one(base, label: str, horizon: int, chunks: int, **over) -> dict:
     from gfrl_jax.config import steps_per_chunk
     from gfrl_jax.run import train
 
+    over.setdefault("replay_capacity", max(base.replay_capacity, over["num_envs"] * 8))  # >= 8 steps of every env
     cfg = dataclasses.replace(base, **over)
     cfg = dataclasses.replace(cfg, total_env_steps=steps_per_chunk(cfg, horizon) * chunks,
                               run_dir=os.path.join(tempfile.mkdtemp(prefix="gfrl_mgpu_"), label))
@@ -75,7 +77,7 @@ def main(a: Args) -> list[dict]:
                                checkpoint_replay=False, num_devices=n)
     ensure_demos(base)
     horizon = envs.make(a.task).episode_length
-    common = {"horizon": horizon, "chunks": a.chunks, "replay_capacity": max(base.replay_capacity, a.num_envs * 8)}
+    common = {"horizon": horizon, "chunks": a.chunks}
     runs = [
         run_one(base, "data_1dev", num_envs=a.num_envs, num_seeds=1, parallel="none", **common),
         run_one(base, f"data_{n}dev", num_envs=a.num_envs, num_seeds=1, parallel="data", **common),
