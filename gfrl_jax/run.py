@@ -261,6 +261,43 @@ def restore_checkpoint(run_dir: str, template: Any, keep_replay: bool) -> tuple[
     return step, restored
 
 
+def compile_programs(prog: Program, runner: Any, hps: HParams, eval_in_background: bool,
+                     pool: concurrent.futures.Executor) -> tuple[Any, concurrent.futures.Future, dict[str, float]]:
+    """Ahead-of-time compile a run's training chunk (here) and its evaluation (in `pool`).
+
+    Returns the chunk executable, a future of `(evaluation executable, its trace + compile seconds)` and the
+    seconds spent lowering and compiling the chunk (`{"lower": s, "chunk": s}`).
+
+    The chunk is traced and lowered first; the evaluation is traced, lowered and compiled in the pool only after
+    that. Tracing both at once numbers their private functions in a racy order, which changes the program text,
+    and so the persistent-cache key, from one run to the next; while the pool traces, the caller only compiles
+    and runs executables. XLA compiles outside the GIL. Two GPU compiles at once slow each other about as much as
+    they overlap (H100: chunk 81 s + eval 54 s one after the other, 136 s + 97 s side by side), so by default the
+    evaluation is prepared beside the chunk's compile (a gain on a CPU, where each compile is single-threaded);
+    with `eval_in_background` it starts after the chunk's compile, behind the running training. The evaluation
+    is lowered from the parameters' shapes and shardings, since the chunk donates the runner.
+    """
+    t0 = time.time()
+    lowered_chunk = prog.chunk.lower(runner, hps)
+    times = {"lower": time.time() - t0}
+    n_members = jax.tree_util.tree_leaves(hps)[0].shape[0]
+    eval_keys0 = jax.random.split(jax.random.PRNGKey(0), n_members)
+    params_spec = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding),
+                                         runner.agent.params)
+
+    def compile_eval() -> tuple[Any, float]:
+        t = time.time()
+        return prog.evaluate.lower(params_spec, eval_keys0, hps).compile(), time.time() - t
+
+    warm = None if eval_in_background else pool.submit(compile_eval)
+    t0 = time.time()
+    run_chunk = lowered_chunk.compile()
+    times["chunk"] = time.time() - t0
+    if warm is None:
+        warm = pool.submit(compile_eval)
+    return run_chunk, warm, times
+
+
 def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) a training run; returns its summary (also written to `summary.json`)."""
     t_start = time.time()
@@ -284,14 +321,13 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
             json.dump({"config": dataclasses.asdict(cfg), "members": desc, "demos": demo_path,
                        "devices": [str(d) for d in gpar.select_devices(cfg)]}, f, indent=2, default=str)
 
-    v_init, v_chunk, v_eval = prog.init, prog.chunk, prog.evaluate
     logger = RunLogger(run_dir, desc, write=primary)
     horizon = env.episode_length
     n_chunks = num_chunks(cfg, horizon)
     per_chunk = steps_per_chunk(cfg, horizon)
 
     t0 = time.time()
-    runner = v_init(keys, hps)
+    runner = prog.init(keys, hps)
     start_chunk = 0
     if cfg.resume:
         start_chunk, runner = restore_checkpoint(run_dir, runner, cfg.checkpoint_replay)
@@ -302,33 +338,9 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     jax.block_until_ready(runner)
     compile_s = {"init": time.time() - t0}
 
-    # The chunk is traced and lowered first, here; the evaluation program is traced, lowered and compiled in a
-    # second thread only after that (tracing both at once numbers their private functions in a racy order, which
-    # changes the program text, and so the persistent-cache key, from one run to the next; while the thread
-    # traces, this thread only compiles and runs executables). XLA compiles outside the GIL. Two GPU compiles at
-    # once slow each other about as much as they overlap (H100: chunk 81 s + eval 54 s one after the other,
-    # 136 s + 97 s side by side), so by default the eval is prepared beside the chunk's compile (which gains on a
-    # CPU, where each compile is single-threaded) and the first evaluation waits for it; with
-    # `eval_in_background` it starts after the chunk's compile, while training runs, and evaluations are skipped
-    # until it is ready. The eval is lowered from the parameters' shapes and shardings: the runner is donated.
-    t0 = time.time()
-    lowered_chunk = v_chunk.lower(runner, hps)
-    compile_s["lower"] = time.time() - t0
-    eval_keys0 = jax.random.split(jax.random.PRNGKey(0), n_members)
-    params_spec = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding),
-                                         runner.agent.params)
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
-
-    def compile_eval() -> tuple[Any, float]:
-        t = time.time()
-        return v_eval.lower(params_spec, eval_keys0, hps).compile(), time.time() - t
-
-    warm = None if cfg.eval_in_background else pool.submit(compile_eval)
-    t0 = time.time()
-    run_chunk = lowered_chunk.compile()
-    compile_s["chunk"] = time.time() - t0
-    if warm is None:
-        warm = pool.submit(compile_eval)
+    run_chunk, warm, times = compile_programs(prog, runner, hps, cfg.eval_in_background, pool)
+    compile_s.update(times)
     run_eval = None
 
     def eval_now(runner, chunk_idx):
