@@ -404,8 +404,9 @@ class FlowTaskEnv(Env):
         d = self.place(self._data0, init)
         # Position stage only (kinematics, collision, constraint rows): reset reads poses and contacts, never
         # accelerations, and `mjx.step` recomputes the whole forward pass from qpos/qvel; skipping the velocity,
-        # actuation and solver stages leaves every rollout bit-identical and cuts the reset's program by ~18 %
-        # (measured: 16,855 → 13,879 StableHLO ops for PickNPlace), in the chunk and the evaluation alike.
+        # actuation and solver stages leaves the rollouts unchanged and cuts the reset's program by ~18 %
+        # (`experiments/program_size.py`: 16,855 → 13,878 StableHLO ops for PickNPlace), in the chunk and the
+        # evaluation alike.
         d = mjx.fwd_position(self._mjx_model, d)
         kp = gkp.select_keypoints(self._mjx_model, d, self._camera_id, self._geom_ids, k_kp,
                                   cfg.num_keypoints, cfg.keypoint_grid, cfg.image_size, cfg.image_size)

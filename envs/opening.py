@@ -157,7 +157,6 @@ def default_config() -> OpeningConfig:
     return OpeningConfig()
 
 
-
 def _cabinet_xml(k: int, v: DrawerVariant) -> str:
     """Variant k's cabinet: a mocap body in the cabinet frame (module docstring), visual panels."""
     hw, hh = 0.5 * v.width + GAP, 0.5 * v.height + GAP  # half sizes of the opening

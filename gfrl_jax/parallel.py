@@ -14,9 +14,10 @@ several hosts after `jax.distributed.initialize`:
   ``"data"`` (`lax.pmean`, an all-reduce per update). Runner states carry a shard axis, `[M, n, ...]`; the
   parameters are equal along it.
 
-The data layout can also run on a single device (`emulate=True`): the shard axis is then a named `vmap`
-axis instead of a mesh axis, and the collectives reduce over it. It computes the same thing as `n` devices up to
-floating-point order, which is how the tests check the sharded program (`tests/test_parallel.py`).
+The data layout can also run on a single device (`Layout.emulate`, built by `run.program(..., emulate_shards=n)`):
+the shard axis is then a named `vmap` axis instead of a mesh axis, and the collectives reduce over it. It computes
+the same thing as `n` devices up to floating-point order, which is how the tests check the sharded program
+(`tests/test_parallel.py`).
 
 The compiled functions keep the signatures of the one-device program: `init(keys [M], hps [M]) -> runner`,
 `chunk(runner, hps) -> (runner, metrics [M])`, `evaluate(params, keys [M], hps [M]) -> metrics [M]`.
@@ -74,10 +75,15 @@ def check_layout(cfg: TrainConfig, num_members: int, num_devices: int) -> None:
             f"{num_members}) to be divisible by {num_devices}; change --num-seeds/--sweep or --num-devices"
         )
     if cfg.parallel == "data":
-        for name in ("num_envs", "batch_size", "eval_episodes"):
-            if getattr(cfg, name) % num_devices:
-                raise ValueError(f"parallel=data over {num_devices} devices needs {name} divisible by "
-                                 f"{num_devices}, got {getattr(cfg, name)}")
+        check_data_split(cfg, num_devices, "devices")
+
+
+def check_data_split(cfg: TrainConfig, num_shards: int, what: str = "shards") -> None:
+    """Raise a ValueError unless every member's envs, update batch and eval episodes split into `num_shards`."""
+    for name in ("num_envs", "batch_size", "eval_episodes"):
+        if getattr(cfg, name) % num_shards:
+            raise ValueError(f"parallel=data over {num_shards} {what} needs {name} divisible by {num_shards}, "
+                             f"got {getattr(cfg, name)}")
 
 
 class Layout(NamedTuple):

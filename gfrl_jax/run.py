@@ -180,7 +180,7 @@ class RunLogger:
                    "seed": d["seed"], "sweep_value": d["value"]}
             row.update({k: float(np.asarray(v)[m]) for k, v in sorted(metrics.items())})
             self.rows.append(row)
-            if self.tb is not None and self.write:
+            if self.tb is not None:
                 for k, v in row.items():
                     if "/" in k:
                         self.tb.add_scalar(f"member{m}/{k}", v, env_steps)

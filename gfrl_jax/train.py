@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 
 from gfrl_jax import flow
+from gfrl_jax import parallel as gpar
 from gfrl_jax.agent import drqv2, replay
 from gfrl_jax.agent import rnd as grnd
 from gfrl_jax.config import TrainConfig, replay_steps
@@ -107,10 +108,7 @@ def make_trainer(
     of a member, collectives over the named axis `data_axis`) for `env` (train bank) and `eval_env` (held-out)."""
     if num_shards > 1 and data_axis is None:
         raise ValueError("make_trainer: num_shards > 1 needs data_axis, the axis the shards are mapped over")
-    for name in ("num_envs", "batch_size", "eval_episodes"):
-        if getattr(cfg, name) % num_shards:
-            raise ValueError(f"data-parallel over {num_shards} shards needs {name} divisible by {num_shards}, "
-                             f"got {getattr(cfg, name)}")
+    gpar.check_data_split(cfg, num_shards)
     horizon = env.episode_length
     num_envs = cfg.num_envs // num_shards  # this shard's envs
     batch_size = cfg.batch_size // num_shards

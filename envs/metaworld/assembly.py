@@ -137,7 +137,6 @@ def default_config() -> AssemblyConfig:
     return AssemblyConfig()
 
 
-
 def _ring_xml() -> str:
     """The ring's capsules: centres on the circle of radius ``RING_RADIUS``, axes tangential."""
     out = []

@@ -127,7 +127,6 @@ def default_config() -> CoffeePushConfig:
     return CoffeePushConfig()
 
 
-
 def _mug_xml() -> str:
     r, z0, z1 = MUG_RADIUS, MUG_BOTTOM + MUG_RADIUS, MUG_TOP - MUG_RADIUS
     fz, fl = MUG_BOTTOM + FOOT_RADIUS, FOOT_REACH - FOOT_RADIUS

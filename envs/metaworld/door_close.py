@@ -144,7 +144,6 @@ def default_config() -> DoorCloseConfig:
     return DoorCloseConfig()
 
 
-
 def door_inertia() -> tuple[float, float, float]:
     """Diagonal inertia (kg m²) of the panel box of mass ``DOOR_MASS`` about its centre."""
     a, b, c = (2.0 * h for h in PANEL_HALF)

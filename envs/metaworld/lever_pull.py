@@ -138,7 +138,6 @@ def default_config() -> LeverPullConfig:
     return LeverPullConfig()
 
 
-
 def hinge_of(base: jax.Array) -> jax.Array:
     """``[3]`` the hinge position for the base position ``base [3]``."""
     return base + jnp.asarray(HINGE_OFFSET, base.dtype)

@@ -157,7 +157,6 @@ def default_config() -> StickPullConfig:
     return StickPullConfig()
 
 
-
 def sample_rand_vec(key: jax.Array) -> jax.Array:
     """``[6]`` MetaWorld's rand vec (stick xyz, goal xyz), uniform in its boxes (module docstring)."""
     lo = jnp.asarray((*STICK_LOW, *GOAL_LOW), jnp.float32)
