@@ -93,7 +93,7 @@ def train_two_chunks(cfg: TrainConfig, demo_path: str, emulate_shards: int = 0, 
 
 
 def main(out_dir: str, mode: str) -> None:
-    faulthandler.dump_traceback_later(500, exit=True)  # a hung XLA:CPU run fails with a traceback
+    faulthandler.dump_traceback_later(360, exit=True)  # a hung XLA:CPU run exits with a traceback (~2 min normal)
     assert len(jax.devices()) == 4, jax.devices()
     demo_path = os.path.join(out_dir, f"{TASK}.npz")
     if not os.path.exists(demo_path):

@@ -17,16 +17,24 @@ from gfrl_jax import parallel as gpar
 from gfrl_jax.config import DistributedConfig, TrainConfig
 
 WORKER = os.path.join(os.path.dirname(__file__), "parallel_worker.py")
+TIMEOUT_MARK = "Timeout ("  # how faulthandler.dump_traceback_later starts its dump
 
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     out = tmp_path_factory.mktemp("parallel")
     res = {}
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     for mode in ("seeds", "data"):
-        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-        p = subprocess.run([sys.executable, WORKER, str(out), mode], capture_output=True, text=True, timeout=900,
-                           env=env)
+        # XLA:CPU sometimes wedges, idle, while materialising a vmapped multi-shard result on a 2-core machine
+        # (seen in 2 of ~8 fresh-clone CI runs, even with single-threaded Eigen); the worker then exits through its
+        # faulthandler timeout, and only that case is retried, once. The comparisons below are unchanged.
+        for attempt in range(2):
+            p = subprocess.run([sys.executable, WORKER, str(out), mode], capture_output=True, text=True,
+                               timeout=900, env=env)
+            if p.returncode == 0 or TIMEOUT_MARK not in p.stderr:
+                break
+            print(f"{mode} worker hung (attempt {attempt + 1}); retrying", file=sys.stderr)
         assert p.returncode == 0, f"{mode} worker failed:\n{p.stdout[-3000:]}\n{p.stderr[-6000:]}"
         with open(out / f"{mode}.json") as f:
             res[mode] = json.load(f)
