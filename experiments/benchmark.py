@@ -37,7 +37,8 @@ class Args:
     """Training preset whose agent / batch settings the `train` figure uses."""
     num_envs: int = 2048
     num_seeds: int = 1
-    """Members vmapped in the training measurement (env steps/s counts all of them)."""
+    """Members vmapped in the training measurement (env steps/s counts all of them); the env and physics figures
+    are measured at num_envs × num_seeds envs, the batch the training chunk steps."""
     steps: int = 100
     """Vector steps per timed env/physics rollout."""
     repeats: int = 3
@@ -155,7 +156,8 @@ def bench_task(a: Args, task: str) -> dict:
     res = {"task": task, "device": jax.devices()[0].device_kind, "date": time.strftime("%Y-%m-%d"),
            "jax": jax.__version__, "nv": int(env.mj_model.nv), "ngeom": int(env.mj_model.ngeom),
            "npair": int(env.mj_model.npair)}
-    res["env"] = bench_env(env, a.num_envs, a.steps, a.repeats)
+    # the training chunk steps num_envs × num_seeds envs in one batch: the env and physics figures use that batch
+    res["env"] = bench_env(env, a.num_envs * a.num_seeds, a.steps, a.repeats)
     e = res["env"]
     if a.env_only:
         print(f"| {res['device']} | {task} | {a.num_envs} | nv {res['nv']}, {res['npair']} pairs | "
@@ -163,8 +165,8 @@ def bench_task(a: Args, task: str) -> dict:
               f"{e['compile_physics_s']:.1f} | {e['compile_env_s']:.1f} |", flush=True)
         return res
     res["train"] = bench_train(cfg, a.train_chunks)
-    res["train_over_env"] = res["train"]["train_env_steps_per_s"] / (a.num_seeds * e["env_steps_per_s"])
-    res["train_over_physics"] = res["train"]["train_env_steps_per_s"] / (a.num_seeds * e["physics_env_steps_per_s"])
+    res["train_over_env"] = res["train"]["train_env_steps_per_s"] / e["env_steps_per_s"]
+    res["train_over_physics"] = res["train"]["train_env_steps_per_s"] / e["physics_env_steps_per_s"]
     t = res["train"]
     print(f"| {res['device']} | {task} | {a.num_envs} | {e['physics_steps_per_s']:.3g} | "
           f"{e['physics_env_steps_per_s']:.3g} | {e['env_steps_per_s']:.3g} | {t['train_env_steps_per_s']:.3g} "

@@ -261,6 +261,14 @@ def restore_checkpoint(run_dir: str, template: Any, keep_replay: bool) -> tuple[
     return step, restored
 
 
+EVAL_GPU_COMPILER_OPTIONS = {"xla_gpu_autotune_level": 0}
+"""XLA options of the evaluation's compile on a GPU: no autotuning of its GEMMs. Measured on an H200
+(2026-12-13, BENCHMARKS.md): compiled behind the running training, the evaluation took 257 s with XLA's default
+autotuning, whose timing runs queue behind the training's kernels, and 60 s without it; the evaluation itself ran
+in about 1.7 s a time either way (`env.step` throughput moved by 2 %). The training chunk keeps autotuning: without
+it the chunk's agent updates ran 3× slower (58k against 181k env steps/s)."""
+
+
 def compile_programs(prog: Program, runner: Any, hps: HParams, eval_in_background: bool,
                      pool: concurrent.futures.Executor) -> tuple[Any, concurrent.futures.Future, dict[str, float]]:
     """Ahead-of-time compile a run's training chunk (here) and its evaluation (in `pool`).
@@ -275,7 +283,8 @@ def compile_programs(prog: Program, runner: Any, hps: HParams, eval_in_backgroun
     they overlap (H100: chunk 81 s + eval 54 s one after the other, 136 s + 97 s side by side), so by default the
     evaluation is prepared beside the chunk's compile (a gain on a CPU, where each compile is single-threaded);
     with `eval_in_background` it starts after the chunk's compile, behind the running training. The evaluation
-    is lowered from the parameters' shapes and shardings, since the chunk donates the runner.
+    is lowered from the parameters' shapes and shardings, since the chunk donates the runner, and on a GPU it is
+    compiled with `EVAL_GPU_COMPILER_OPTIONS`.
     """
     t0 = time.time()
     lowered_chunk = prog.chunk.lower(runner, hps)
@@ -285,9 +294,11 @@ def compile_programs(prog: Program, runner: Any, hps: HParams, eval_in_backgroun
     params_spec = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding),
                                          runner.agent.params)
 
+    options = EVAL_GPU_COMPILER_OPTIONS if jax.default_backend() == "gpu" else None
+
     def compile_eval() -> tuple[Any, float]:
         t = time.time()
-        return prog.evaluate.lower(params_spec, eval_keys0, hps).compile(), time.time() - t
+        return prog.evaluate.lower(params_spec, eval_keys0, hps).compile(compiler_options=options), time.time() - t
 
     warm = None if eval_in_background else pool.submit(compile_eval)
     t0 = time.time()
