@@ -11,6 +11,8 @@ Measures, for the same env and the same number of envs:
     python experiments/benchmark.py --preset quick --num-envs 16      # CPU smoke run
     python experiments/benchmark.py --tasks pick_place pouring opening folding pivoting --num-envs 4096 --env-only
                                                                       # issue 3: physics / env.step per task
+    python experiments/benchmark.py --num-envs 6144 --env-only --env-overrides check_visibility=false
+                                                                      # what the occlusion rays cost
 
 Time-to-success is measured by full training runs (`experiments/demo_conditioned.py`, or `gfrl train
 --stop-at-success` with `experiments/run_table.py`), not here.
@@ -47,6 +49,9 @@ class Args:
     """Timed training chunks (after one compile chunk)."""
     num_demos: int = 256
     """Demos built for the training measurement if none exist yet (the prior only shapes rewards here)."""
+    env_overrides: tuple[str, ...] = ()
+    """`envs.make` overrides as field=value (JSON values), for the env, physics and train figures alike; e.g.
+    `check_visibility=false` or `ik_iterations=1` to see what the occlusion rays or the IK cost."""
     out: str = ""
     """Write the results as JSON here."""
 
@@ -147,15 +152,18 @@ def bench_train(cfg, train_chunks: int) -> dict:
 def bench_task(a: Args, task: str) -> dict:
     import envs
     from gfrl_jax.config import preset
+    from gfrl_jax.run import parse_overrides
 
     base = preset(a.preset)
     cfg = dataclasses.replace(base, task=task, num_envs=a.num_envs, num_seeds=a.num_seeds,
                               demos=dataclasses.replace(base.demos, num_demos=a.num_demos),
-                              replay_capacity=max(preset(a.preset).replay_capacity, a.num_envs * 200))
-    env = envs.make(task, num_keypoints=cfg.num_keypoints, lookahead_k=cfg.lookahead_k)
+                              replay_capacity=max(preset(a.preset).replay_capacity, a.num_envs * 200),
+                              env_overrides=a.env_overrides)
+    env = envs.make(task, num_keypoints=cfg.num_keypoints, lookahead_k=cfg.lookahead_k,
+                    **parse_overrides(a.env_overrides))
     res = {"task": task, "device": jax.devices()[0].device_kind, "date": time.strftime("%Y-%m-%d"),
            "jax": jax.__version__, "nv": int(env.mj_model.nv), "ngeom": int(env.mj_model.ngeom),
-           "npair": int(env.mj_model.npair)}
+           "npair": int(env.mj_model.npair), "env_overrides": list(a.env_overrides)}
     # the training chunk steps num_envs × num_seeds envs in one batch: the env and physics figures use that batch
     res["env"] = bench_env(env, a.num_envs * a.num_seeds, a.steps, a.repeats)
     e = res["env"]

@@ -33,7 +33,9 @@ from gfrl_jax.config import TrainConfig, num_chunks, parse_sweep, steps_per_chun
 from gfrl_jax.train import HParams, make_trainer
 
 
-def _parse_overrides(items: tuple[str, ...]) -> dict[str, Any]:
+def parse_overrides(items: tuple[str, ...]) -> dict[str, Any]:
+    """``("field=value", ...)`` → ``{field: value}``, each value parsed as JSON when it is (``false``, ``3``,
+    ``[1, 2]``), else kept as a string."""
     out = {}
     for item in items:
         k, sep, v = item.partition("=")
@@ -56,7 +58,7 @@ def env_overrides(cfg: TrainConfig) -> dict[str, Any]:
         lookahead_k=cfg.lookahead_k,
         num_keypoints=cfg.num_keypoints,
     )
-    ov.update(_parse_overrides(cfg.env_overrides))
+    ov.update(parse_overrides(cfg.env_overrides))
     return ov
 
 
@@ -76,7 +78,7 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
             heldout_fraction=cfg.demos.heldout_fraction,
             embodiment=cfg.demos.embodiment,
             progress=progress,
-            env_overrides={k: v for k, v in _parse_overrides(cfg.env_overrides).items() if k != "num_keypoints"},
+            env_overrides={k: v for k, v in parse_overrides(cfg.env_overrides).items() if k != "num_keypoints"},
         )
     return path
 

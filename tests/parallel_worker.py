@@ -16,6 +16,7 @@ from __future__ import annotations
 import faulthandler
 import json
 import os
+import signal
 import sys
 import time
 
@@ -94,6 +95,7 @@ def train_two_chunks(cfg: TrainConfig, demo_path: str, emulate_shards: int = 0, 
 
 def main(out_dir: str, mode: str) -> None:
     faulthandler.dump_traceback_later(360, exit=True)  # a hung XLA:CPU run exits with a traceback (~2 min normal)
+    faulthandler.register(signal.SIGUSR1)  # ... and dumps one when the test kills it for idling (test_parallel)
     assert len(jax.devices()) == 4, jax.devices()
     demo_path = os.path.join(out_dir, f"{TASK}.npz")
     if not os.path.exists(demo_path):

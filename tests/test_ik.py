@@ -87,6 +87,31 @@ def test_site_jacobian_matches_mujoco(arm):
     np.testing.assert_allclose(np.asarray(jr), jacr[:, dofs], atol=1e-5)
 
 
+def test_chain_kinematics_matches_mujoco(arm):
+    """The IK's chain forward kinematics against MuJoCo's own mj_kinematics (C, float64) at random angles."""
+    model, kin, home, _ = arm
+    rng = np.random.default_rng(3)
+    fk = jax.jit(lambda q: ik.chain_kinematics(q, kin))
+    for q in home[None] + rng.uniform(-np.pi, np.pi, (4, 6)):
+        data = mujoco.MjData(model)
+        data.qpos[list(kin.qpos_adr)] = q
+        mujoco.mj_kinematics(model, data)
+        pos, rot, axes, anchors = (np.asarray(x) for x in fk(jnp.asarray(q, jnp.float32)))
+        np.testing.assert_allclose(pos, data.site_xpos[kin.site_id], atol=2e-6)
+        np.testing.assert_allclose(rot, data.site_xmat[kin.site_id].reshape(3, 3), atol=2e-6)
+        np.testing.assert_allclose(axes, data.xaxis[list(kin.joint_ids)], atol=2e-6)
+        np.testing.assert_allclose(anchors, data.xanchor[list(kin.joint_ids)], atol=2e-6)
+
+
+def test_arm_kinematics_rejects_a_joint_list_that_is_not_the_chain(arm):
+    model = arm[0]
+    with pytest.raises(ValueError, match="not one of the arm's hinges"):
+        ik.ArmKinematics.from_model(model, "tcp", scene.ARM_JOINTS[:5], scene.ARM_RANGE[:5])
+    with pytest.raises(ValueError, match="do not move site"):
+        ik.ArmKinematics.from_model(model, "tcp", scene.ARM_JOINTS + ("finger_left",), np.vstack(
+            [scene.ARM_RANGE, [[0.0, 0.04]]]))
+
+
 def test_rotation_error_is_rotation_vector_for_small_angles():
     rng = np.random.default_rng(0)
     for _ in range(5):

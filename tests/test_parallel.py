@@ -7,8 +7,11 @@ against the same 4-shard program emulated on one device (shards as a named vmap 
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import tempfile
+import time
 
 import numpy as np
 import pytest
@@ -18,6 +21,41 @@ from gfrl_jax.config import DistributedConfig, TrainConfig
 
 WORKER = os.path.join(os.path.dirname(__file__), "parallel_worker.py")
 TIMEOUT_MARK = "Timeout ("  # how faulthandler.dump_traceback_later starts its dump
+IDLE_S = 60  # a worker whose CPU time stops growing this long has wedged (it computes or compiles throughout)
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of a process from /proc (None where /proc is missing)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _run_worker(args: list[str], env: dict) -> tuple[int, str, str, bool]:
+    """Run a worker; returns (returncode, stdout, stderr, wedged). A worker idle for IDLE_S seconds of CPU is
+    killed as wedged; where /proc is missing, its own faulthandler timeout (TIMEOUT_MARK) tells the same."""
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen([sys.executable, WORKER, *args], stdout=out, stderr=err, text=True, env=env)
+        last_cpu, last_change, wedged = -1.0, time.time(), False
+        deadline = time.time() + 900
+        while proc.poll() is None:
+            time.sleep(2)
+            cpu = _cpu_seconds(proc.pid)
+            if cpu is not None and cpu > last_cpu:
+                last_cpu, last_change = cpu, time.time()
+            if cpu is not None and time.time() - last_change > IDLE_S or time.time() > deadline:
+                wedged = time.time() <= deadline
+                proc.send_signal(signal.SIGUSR1)  # the worker's faulthandler dumps every thread's stack
+                time.sleep(1)
+                proc.kill()
+                proc.wait()
+        out.seek(0)
+        err.seek(0)
+        stderr = err.read()
+        return proc.returncode, out.read(), stderr, wedged or TIMEOUT_MARK in stderr
 
 
 @pytest.fixture(scope="module")
@@ -28,14 +66,17 @@ def results(tmp_path_factory):
     for mode in ("seeds", "data"):
         # XLA:CPU sometimes wedges, idle, while materialising a vmapped multi-shard result on a 2-core machine
         # (seen in 2 of ~8 fresh-clone CI runs, even with single-threaded Eigen); the worker then exits through its
-        # faulthandler timeout, and only that case is retried, once. The comparisons below are unchanged.
+        # faulthandler timeout or is killed once its CPU time stops growing (IDLE_S), and only that case is retried,
+        # once. The comparisons below are unchanged. Moving the emulated program into a process of its own with one
+        # device made the hang certain (at the first chunk's device_get, with or without single-threaded Eigen), so
+        # it stays beside the sharded one.
         for attempt in range(2):
-            p = subprocess.run([sys.executable, WORKER, str(out), mode], capture_output=True, text=True,
-                               timeout=900, env=env)
-            if p.returncode == 0 or TIMEOUT_MARK not in p.stderr:
+            code, stdout, stderr, wedged = _run_worker([str(out), mode], env)
+            if code == 0 or not wedged:
                 break
-            print(f"{mode} worker hung (attempt {attempt + 1}); retrying", file=sys.stderr)
-        assert p.returncode == 0, f"{mode} worker failed:\n{p.stdout[-3000:]}\n{p.stderr[-6000:]}"
+            print(f"{mode} worker wedged (attempt {attempt + 1}); retrying. Its stderr:\n{stderr[-4000:]}",
+                  file=sys.stderr)
+        assert code == 0, f"{mode} worker failed (wedged: {wedged}):\n{stdout[-3000:]}\n{stderr[-6000:]}"
         with open(out / f"{mode}.json") as f:
             res[mode] = json.load(f)
     return res
