@@ -20,9 +20,9 @@ import signal
 import sys
 import time
 
-# Single-threaded Eigen: XLA:CPU's Eigen pool was seen to wedge here (idle, forever) while materialising the result
-# of the vmapped 4-shard program on the 2-core CI machine, a known XLA:CPU hang on vmap graphs that this flag avoids
-# (PyAutoLabs/PyAutoFit#1530: 12 passes / 0 hangs with it, 2 / 14 without).
+# Single-threaded Eigen, kept from before the cause of the wedge (idle, forever, while materialising the vmapped
+# 4-shard program's result) was found: batched QR decompositions of the agent's orthogonal initialisers, now drawn
+# one member at a time on the CPU (gfrl_jax/agent/init.py).
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
                            " --xla_cpu_multi_thread_eigen=false").strip()
 os.environ["JAX_PLATFORMS"] = "cpu"

@@ -243,3 +243,20 @@ def test_learns_contextual_bandit():
     before, after = float(before), float(after)
     assert after < 0.2 * before and after < 0.05, (before, after)
     assert float(losses[-50:].mean()) < 0.5 * float(losses[:50].mean())
+
+
+def test_orthogonal_init_under_vmap_matches_flax():
+    """`agent.init.orthogonal` draws the same matrices as Flax's initialiser, one member at a time under vmap
+    (batched QRs wedge XLA:CPU: gfrl_jax/agent/init.py)."""
+    import flax.linen as nn
+
+    from gfrl_jax.agent.init import orthogonal
+
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    for shape in ((24, 16), (16, 16), (8, 40)):
+        got = jax.jit(jax.vmap(lambda k, s=shape: orthogonal(0.5)(k, s)))(keys)
+        want = jnp.stack([nn.initializers.orthogonal(scale=0.5)(k, shape) for k in keys])
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+        w = np.asarray(got[0])
+        gram = w.T @ w if shape[0] >= shape[1] else w @ w.T  # orthonormal columns (rows) times scale²
+        np.testing.assert_allclose(gram, 0.25 * np.eye(min(shape)), atol=1e-5)

@@ -64,12 +64,11 @@ def results(tmp_path_factory):
     res = {}
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     for mode in ("seeds", "data"):
-        # XLA:CPU sometimes wedges, idle, while materialising a vmapped multi-shard result on a 2-core machine
-        # (seen in 2 of ~8 fresh-clone CI runs, even with single-threaded Eigen); the worker then exits through its
+        # XLA:CPU wedged, idle, on batched QR decompositions: the orthogonal initialisers of the agent, vmapped over
+        # members and shards (gfrl_jax/agent/init.py now draws them one member at a time on the CPU, which made a
+        # once-certain hang of the emulated program pass). Should a worker still wedge, it exits through its
         # faulthandler timeout or is killed once its CPU time stops growing (IDLE_S), and only that case is retried,
-        # once. The comparisons below are unchanged. Moving the emulated program into a process of its own with one
-        # device made the hang certain (at the first chunk's device_get, with or without single-threaded Eigen), so
-        # it stays beside the sharded one.
+        # once. The comparisons below are unchanged.
         for attempt in range(2):
             code, stdout, stderr, wedged = _run_worker([str(out), mode], env)
             if code == 0 or not wedged:

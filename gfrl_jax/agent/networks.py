@@ -7,7 +7,8 @@ encoder and no random-shift augmentation: the observation goes straight into DrQ
 inside the critic one trunk feeds both Q heads, as in DrQv2.
 
 Initialisation follows DrQv2's ``utils.weight_init``: orthogonal weights (gain 1) and zero biases for
-every linear layer; LayerNorm starts at scale 1, bias 0. LayerNorm uses ε = 1e-5 (PyTorch's default,
+every linear layer (`gfrl_jax.agent.init.orthogonal`: Flax's, vmap-safe on XLA:CPU); LayerNorm starts at scale 1,
+bias 0. LayerNorm uses ε = 1e-5 (PyTorch's default,
 which DrQv2 inherits) rather than Flax's 1e-6.
 """
 
@@ -17,6 +18,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from gfrl_jax.agent.init import orthogonal
+
 LAYER_NORM_EPS = 1e-5
 
 
@@ -24,7 +27,7 @@ def _dense(features: int, name: str | None = None) -> nn.Dense:
     """A linear layer with DrQv2's initialisation (orthogonal kernel, zero bias)."""
     return nn.Dense(
         features,
-        kernel_init=nn.initializers.orthogonal(scale=1.0),
+        kernel_init=orthogonal(scale=1.0),
         bias_init=nn.initializers.zeros,
         name=name,
     )

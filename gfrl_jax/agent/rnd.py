@@ -31,6 +31,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from gfrl_jax.agent.init import orthogonal
+
 OBS_CLIP = 5.0
 
 
@@ -66,10 +68,10 @@ class _Net(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        init = nn.initializers.orthogonal(scale=jnp.sqrt(2.0))
+        init = orthogonal(scale=2.0**0.5)
         x = nn.relu(nn.Dense(self.hidden_dim, kernel_init=init)(x))
         x = nn.relu(nn.Dense(self.hidden_dim, kernel_init=init)(x))
-        return nn.Dense(self.out_dim, kernel_init=nn.initializers.orthogonal(scale=1.0))(x)
+        return nn.Dense(self.out_dim, kernel_init=orthogonal(scale=1.0))(x)
 
 
 @flax.struct.dataclass
