@@ -161,7 +161,7 @@ class ArmEnv(FlowTaskEnv):
         if self._floating:
             q_arm = self._hand_targets(d0, target_pos, target_rot)
         else:
-            q_arm = ik.dls_ik(self._mjx_model, d0, d0.ctrl[:6], target_pos, target_rot, self._arm,
+            q_arm = ik.dls_ik(d0.ctrl[:6], target_pos, target_rot, self._arm,
                               cfg.ik_iterations, cfg.ik_damping)
 
         def physics(_, d):

@@ -46,9 +46,9 @@ class ArmKinematics:
     qpos_adr: tuple[int, ...]
     q_low: tuple[float, ...]
     q_high: tuple[float, ...]
-    chain: tuple[ChainBody, ...] = ()
-    site_pos: tuple[float, ...] = (0.0, 0.0, 0.0)
-    site_rot: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    chain: tuple[ChainBody, ...]
+    site_pos: tuple[float, ...]
+    site_rot: tuple[float, ...]
 
     @staticmethod
     def from_model(model: mujoco.MjModel, site: str, joints: tuple[str, ...],
@@ -139,8 +139,6 @@ def chain_kinematics(q: jax.Array, arm: ArmKinematics) -> tuple[jax.Array, jax.A
       ``(site_pos [3], site_rot [3, 3], axes [n, 3], anchors [n, 3])``: world frame, axes and anchors in the
       order of ``arm.joint_ids``.
     """
-    if not arm.chain:
-        raise ValueError("chain_kinematics: the ArmKinematics has no chain (build it with ArmKinematics.from_model)")
     dt = q.dtype
     pos = jnp.zeros(3, dt)
     rot = jnp.eye(3, dtype=dt)
@@ -165,20 +163,20 @@ def rotation_error(rot: jax.Array, target_rot: jax.Array) -> jax.Array:
     return 0.5 * jnp.sum(jnp.cross(rot.T, target_rot.T), axis=0)
 
 
+def hinge_jacobian(axis: jax.Array, anchor: jax.Array, site_pos: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(jacp [3, n], jacr [3, n])`` of a site at ``site_pos [3]`` carried by hinges with world ``axis [n, 3]``
+    and ``anchor [n, 3]``: ``jacp_j = a_j × (p − x_j)``, ``jacr_j = a_j``."""
+    return jnp.cross(axis, site_pos[None] - anchor).T, axis.T
+
+
 def site_jacobian(dx: mjx.Data, arm: ArmKinematics) -> tuple[jax.Array, jax.Array]:
     """``(jacp [3, n], jacr [3, n])`` of the site w.r.t. the arm hinges, from ``dx`` after ``mjx.kinematics`` (the
-    same formula :func:`dls_ik` applies to :func:`chain_kinematics`)."""
+    :func:`hinge_jacobian` that :func:`dls_ik` applies to :func:`chain_kinematics`)."""
     ids = np.asarray(arm.joint_ids)
-    axis = dx.xaxis[ids]  # [n, 3]
-    anchor = dx.xanchor[ids]  # [n, 3]
-    p = dx.site_xpos[arm.site_id]
-    jacp = jnp.cross(axis, p[None] - anchor).T
-    return jacp, axis.T
+    return hinge_jacobian(dx.xaxis[ids], dx.xanchor[ids], dx.site_xpos[arm.site_id])
 
 
 def dls_ik(
-    mx: mjx.Model,
-    dx: mjx.Data,
     q: jax.Array,
     target_pos: jax.Array,
     target_rot: jax.Array,
@@ -191,7 +189,6 @@ def dls_ik(
     """Damped-least-squares IK: arm angles that bring the site to ``(target_pos, target_rot)``.
 
     Args:
-      mx, dx: MJX model and data (kept for the signature: the chain's kinematics comes from ``arm``).
       q: ``[n]`` initial arm angles (warm start, e.g. the previous joint target).
       target_pos: ``[3]`` target site position (world, m).
       target_rot: ``[3, 3]`` target site rotation (columns = site axes in the world).
@@ -211,8 +208,8 @@ def dls_ik(
     def body(_, qc):
         p, rot, axis, anchor = chain_kinematics(qc, arm)
         err = jnp.concatenate([target_pos - p, rot_weight * rotation_error(rot, target_rot)])
-        jacp = jnp.cross(axis, p[None] - anchor).T
-        jac = jnp.concatenate([jacp, rot_weight * axis.T], axis=0)  # [6, n]
+        jacp, jacr = hinge_jacobian(axis, anchor, p)
+        jac = jnp.concatenate([jacp, rot_weight * jacr], axis=0)  # [6, n]
         dq = jac.T @ jnp.linalg.solve(jac @ jac.T + damping**2 * jnp.eye(6, dtype=q.dtype), err)
         dq = jnp.clip(dq[:n], -max_step, max_step)
         return jnp.clip(qc + dq, low, high)

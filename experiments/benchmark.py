@@ -157,7 +157,7 @@ def bench_task(a: Args, task: str) -> dict:
     base = preset(a.preset)
     cfg = dataclasses.replace(base, task=task, num_envs=a.num_envs, num_seeds=a.num_seeds,
                               demos=dataclasses.replace(base.demos, num_demos=a.num_demos),
-                              replay_capacity=max(preset(a.preset).replay_capacity, a.num_envs * 200),
+                              replay_capacity=max(base.replay_capacity, a.num_envs * 200),
                               env_overrides=a.env_overrides)
     env = envs.make(task, num_keypoints=cfg.num_keypoints, lookahead_k=cfg.lookahead_k,
                     **parse_overrides(a.env_overrides))
@@ -168,7 +168,7 @@ def bench_task(a: Args, task: str) -> dict:
     res["env"] = bench_env(env, a.num_envs * a.num_seeds, a.steps, a.repeats)
     e = res["env"]
     if a.env_only:
-        print(f"| {res['device']} | {task} | {a.num_envs} | nv {res['nv']}, {res['npair']} pairs | "
+        print(f"| {res['device']} | {task} | {e['num_envs']} | nv {res['nv']}, {res['npair']} pairs | "
               f"{e['physics_steps_per_s']:.3g} | {e['physics_env_steps_per_s']:.3g} | {e['env_steps_per_s']:.3g} | "
               f"{e['compile_physics_s']:.1f} | {e['compile_env_s']:.1f} |", flush=True)
         return res

@@ -19,12 +19,10 @@ from envs import ik, scene  # noqa: E402
 def arm():
     model = scene.build_model("", ())
     kin = ik.ArmKinematics.from_model(model, "tcp", scene.ARM_JOINTS, scene.ARM_RANGE)
-    mx = mjx.put_model(model)
-    dx = mjx.put_data(model, mujoco.MjData(model))
     home = scene.home_qpos(model)
 
     def solve(q, pos, rot, iterations):
-        return ik.dls_ik(mx, dx, q, pos, rot, kin, iterations=iterations)
+        return ik.dls_ik(q, pos, rot, kin, iterations=iterations)
 
     solve_jit = jax.jit(jax.vmap(solve, in_axes=(0, 0, 0, None)), static_argnums=3)
     return model, kin, home, solve_jit
