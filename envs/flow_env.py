@@ -382,8 +382,9 @@ class FlowTaskEnv(Env):
         ``state.info``: ``step`` (int32), ``init [P]``, ``prior``, ``kp`` (:class:`Keypoints`),
         ``kp_uv0 [N, 2]``, ``kp_vis0 [N]`` (first-frame tracked keypoints, noised if configured),
         ``centroid3d0 [3]``, ``noise`` (the tracking-noise state), ``rng``, ``demo_index`` (int32, −1 without
-        a demo), ``truncation`` (float32), ``success_any`` (float32, latched success so far), and the
-        embodiment's entries (:meth:`_robot_info`).
+        a demo), ``truncation`` (float32), ``success_any`` and ``subgoal_any`` (float32, success / subgoal latched
+        over the steps so far; a task's :meth:`task_metrics` reads the previous step's latch, e.g. PickNPlace's
+        "picked before placed" test), and the embodiment's entries (:meth:`_robot_info`).
 
         ``state.metrics``: ``success``, ``subgoal``, ``d_grip`` (eq. 5's signals of this step), ``success_any``
         (latched), ``episode_success`` (the config's protocol: ``success_any`` or ``success``), ``nan``,
@@ -421,6 +422,7 @@ class FlowTaskEnv(Env):
             "centroid3d0": centroid3d0,
             "demo_index": jnp.asarray(demo_index, jnp.int32),
             "truncation": jnp.zeros((), jnp.float32),
+            "subgoal_any": jnp.zeros((), jnp.float32),
         }
         info.update(self._robot_info(d, info))
         noise_state = gnoise.noise_init(k_noise0, cfg.num_keypoints, cfg.noise)
@@ -434,6 +436,7 @@ class FlowTaskEnv(Env):
         _, metrics = self._reward(d, info, observed, t)
         metrics["nan"] = jnp.zeros((), jnp.float32)
         info["success_any"] = metrics["success"]
+        info["subgoal_any"] = metrics["subgoal"]
         metrics["success_any"] = metrics["episode_success"] = metrics["success"]
         obs = self._obs(d, info, observed, t)
         zero = jnp.zeros((), jnp.float32)
@@ -459,6 +462,7 @@ class FlowTaskEnv(Env):
         metrics = sanitize(metrics)
         metrics["nan"] = bad.astype(jnp.float32)
         info["success_any"] = metrics["success_any"] = jnp.maximum(info["success_any"], metrics["success"])
+        info["subgoal_any"] = jnp.maximum(info["subgoal_any"], metrics["subgoal"])
         metrics["episode_success"] = metrics["success_any"] if cfg.success_any else metrics["success"]
         reward = jnp.where(bad, 0.0, reward)
         at_end = t >= cfg.episode_length

@@ -40,7 +40,8 @@ Metrics (eq. 5; the original has no success test, SPEC.md §4, so all three are 
     ``area_ratio`` = 0.65 of the flat cloth's L² (a diagonal fold halves it: the expert's folds measure
     0.47–0.50). Release is not required: a corner still held at the table counts (the handle cannot
     be set down much lower than it is held, and the flow prior, not the success test, asks for the
-    retreat);
+    retreat), and (``require_pick``) the subgoal below held at some step of the episode up to this one
+    (``state.info["subgoal_any"]``): a handle pushed along the table onto the corner does not count;
   * ``subgoal`` (handle grasped): the handle corner lifted ≥ ``lift_height`` = 0.02 m above its resting
     height while the tcp is within ``grasp_radius`` = 0.04 m of the handle centre;
   * ``d_grip``: distance from the tcp to the handle centre (m).
@@ -116,6 +117,8 @@ class FoldingConfig(ArmTaskConfig):
       area_ratio: convex-hull area of the folded cloth / L² for success (ours; a diagonal fold: 0.5).
       lift_height: lift of the handle corner above rest that counts as grasped (m; ours).
       grasp_radius: tcp – handle-centre distance that counts as grasped (m; ours).
+      require_pick: success also needs the subgoal (handle grasped and lifted) to have held earlier in the
+        episode, so that a handle dragged over the table by a push does not count (ours; as PickNPlace's).
     """
 
     grid: int = 7
@@ -124,6 +127,7 @@ class FoldingConfig(ArmTaskConfig):
     area_ratio: float = 0.65
     lift_height: float = 0.02
     grasp_radius: float = 0.04
+    require_pick: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -301,6 +305,8 @@ class Folding(ArmEnv):
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - self.handle_pos(d))
         lifted = corner[2] - PARTICLE_RADIUS >= cfg.lift_height
         subgoal = lifted & (d_grip < cfg.grasp_radius)
+        if cfg.require_pick:
+            success = success & ((info["subgoal_any"] > 0.5) | subgoal)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip
 
 

@@ -13,7 +13,11 @@ drawn and the first valid one kept (the one farthest apart if none is valid).
 
 Metrics (eq. 5):
   * ``success``: mug centre within 0.10 m of the plate centre (xy) and the mug's lowest corner
-    < 0.03 m above the table (set down, not held in the air);
+    < 0.03 m above the table (set down, not held in the air) (SPEC), and, ours, the mug was picked:
+    the grasp subgoal below held at some step of the episode up to this one (``state.info["subgoal_any"]``;
+    ``require_pick=False`` drops it). Without it the agent learns to slide the mug across the table onto
+    the plate: the H100 runs of 2026-12-14 (RESULTS.md) reached 90–98 % success with the subgoal held in
+    0.01–0.05 % of their steps, so eq. 5's flow term, which needs the subgoal, never acted;
   * ``subgoal`` (grasp): the mug is lifted ≥ 2 cm above its resting height while the tcp is
     within 5 cm of the mug's grasp point (its body centre);
   * ``d_grip``: distance from the tcp to the grasp point (m).
@@ -48,12 +52,15 @@ class PickPlaceConfig(ArmTaskConfig):
       success_height: mug bottom height bound for success (m; SPEC: 0.03).
       lift_height: lift above the resting height that counts as grasped (m; ours: 0.02).
       grasp_radius: tcp–grasp-point distance that counts as grasped (m; ours: 0.05).
+      require_pick: success also needs the grasp subgoal to have held earlier in the episode (ours; the
+        module docstring says why). False: SPEC's placement test alone.
     """
 
     success_radius: float = 0.10
     success_height: float = 0.03
     lift_height: float = 0.02
     grasp_radius: float = 0.05
+    require_pick: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -112,8 +119,10 @@ class PickPlace(ArmEnv):
         pos, rot = self.mug_pose(d)
         bottom = mug.lowest_corner(pos, rot)
         near = jnp.linalg.norm(pos[:2] - self.plate_pos(d)[:2]) < cfg.success_radius
-        success = near & (bottom < cfg.success_height)
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - pos)
         lifted = pos[2] - MUG_HALF[2] >= cfg.lift_height
         subgoal = lifted & (d_grip < cfg.grasp_radius)
+        success = near & (bottom < cfg.success_height)
+        if cfg.require_pick:
+            success = success & ((info["subgoal_any"] > 0.5) | subgoal)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

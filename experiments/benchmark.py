@@ -2,7 +2,14 @@
 
 Measures, for the same env and the same number of envs:
 - `physics`: raw `mjx.step` physics steps/s of the scene (the floor: no IK, keypoints or rewards), and the
-  equivalent env steps/s (physics steps / n_substeps);
+  equivalent env steps/s (physics steps / n_substeps), two ways:
+  * at rest: every env from its reset state with the reset's controls held (the robot and objects stay still);
+  * replayed: the same envs driven by the controls (and mocap targets) that `env.step` applied in the `env`
+    rollout, so the physics follows the env's own trajectories without the env's IK, keypoints or rewards.
+    MJX's constraint solver stops early once it has converged (its iterations are a `while_loop`, run until
+    every env of the batch has converged), so moving arms and contacts cost more solver iterations than a
+    scene at rest: the replay is the floor of the env's physics, and the difference `env` − replay is the
+    env's own work;
 - `env`: `env.step` env steps/s with random actions (physics + IK + keypoint tracking + δ-flow reward);
 - `train`: env steps/s of the compiled training chunk (acting, env step, replay insert, updates), and its compile
   time; the ratio train / env is the issue's "training throughput ≥ 60 % of physics-only" figure.
@@ -74,14 +81,19 @@ def bench_env(env, num_envs: int, steps: int, repeats: int) -> dict:
     keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
     state = jax.jit(jax.vmap(env.reset))(keys)
 
+    def controls(d):
+        """What an agent step's actuation writes into the data: joint targets and mocap targets."""
+        return d.ctrl, d.mocap_pos, d.mocap_quat
+
     @jax.jit
     def env_rollout(state, key):
         def body(s, k):
             a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1, maxval=1)
-            return jax.vmap(env.step)(s, a), None
+            s = jax.vmap(env.step)(s, a)
+            return s, controls(s.pipeline_state)
 
-        s, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
-        return s.obs
+        s, ctrl = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return s.obs, ctrl
 
     mx = env.mjx_model
     n_sub = int(env.config.n_substeps)
@@ -95,17 +107,32 @@ def bench_env(env, num_envs: int, steps: int, repeats: int) -> dict:
         d, _ = jax.lax.scan(body, d, None, length=steps * n_sub)
         return d.qpos
 
-    c_env, t_env, _ = _time(env_rollout, state, jax.random.PRNGKey(1), repeats=repeats)
+    @jax.jit
+    def physics_replay(d, ctrl):
+        def agent_step(x, c):  # one env's agent step: set its controls, n_substeps of physics (as env.step)
+            x = x.replace(ctrl=c[0], mocap_pos=c[1], mocap_quat=c[2])
+            return jax.lax.fori_loop(0, n_sub, lambda _, y: mjx.step(mx, y), x)
+
+        def body(d, c):
+            return jax.vmap(agent_step)(d, c), None
+
+        d, _ = jax.lax.scan(body, d, ctrl)
+        return d.qpos
+
+    c_env, t_env, (_, ctrl) = _time(env_rollout, state, jax.random.PRNGKey(1), repeats=repeats)
     c_phys, t_phys, _ = _time(physics_rollout, data, repeats=repeats)
+    c_rep, t_rep, _ = _time(physics_replay, data, ctrl, repeats=repeats)
     phys_sps = num_envs * steps * n_sub / t_phys
     return {
         "num_envs": num_envs,
         "n_substeps": n_sub,
         "physics_steps_per_s": phys_sps,
         "physics_env_steps_per_s": phys_sps / n_sub,
+        "physics_replay_env_steps_per_s": num_envs * steps / t_rep,
         "env_steps_per_s": num_envs * steps / t_env,
         "compile_env_s": c_env,
         "compile_physics_s": c_phys,
+        "compile_physics_replay_s": c_rep,
     }
 
 
@@ -149,6 +176,30 @@ def bench_train(cfg, train_chunks: int) -> dict:
     }
 
 
+ENV_HEADER = ("| device | task | envs | scene | physics steps/s (rest) | physics env steps/s (rest) | physics env "
+              "steps/s (replayed) | env.step env steps/s | compile physics / replay / env (s) |\n"
+              "|---|---|---|---|---|---|---|---|---|")
+TRAIN_HEADER = ("| device | task | envs | physics steps/s (rest) | physics env steps/s (rest / replayed) | env.step "
+                "env steps/s | train env steps/s | train / physics (rest / replayed) | train / env.step | compile "
+                "env / chunk (s) |\n|---|---|---|---|---|---|---|---|---|---|")
+
+
+def table_row(res: dict) -> str:
+    """A Markdown row of ENV_HEADER (no training figure in ``res``) or TRAIN_HEADER."""
+    e = res["env"]
+    if "train" not in res:
+        return (f"| {res['device']} | {res['task']} | {e['num_envs']} | nv {res['nv']}, {res['npair']} pairs | "
+                f"{e['physics_steps_per_s']:.3g} | {e['physics_env_steps_per_s']:.3g} | "
+                f"{e['physics_replay_env_steps_per_s']:.3g} | {e['env_steps_per_s']:.3g} | "
+                f"{e['compile_physics_s']:.1f} / {e['compile_physics_replay_s']:.1f} / {e['compile_env_s']:.1f} |")
+    t = res["train"]
+    return (f"| {res['device']} | {res['task']} | {e['num_envs']} | {e['physics_steps_per_s']:.3g} | "
+            f"{e['physics_env_steps_per_s']:.3g} / {e['physics_replay_env_steps_per_s']:.3g} | "
+            f"{e['env_steps_per_s']:.3g} | {t['train_env_steps_per_s']:.3g} | {res['train_over_physics']:.2f} / "
+            f"{res['train_over_physics_replay']:.2f} | {res['train_over_env']:.2f} | {e['compile_env_s']:.1f} / "
+            f"{t['compile_chunk_s']:.1f} |")
+
+
 def bench_task(a: Args, task: str) -> dict:
     import envs
     from gfrl_jax.config import preset
@@ -168,18 +219,14 @@ def bench_task(a: Args, task: str) -> dict:
     res["env"] = bench_env(env, a.num_envs * a.num_seeds, a.steps, a.repeats)
     e = res["env"]
     if a.env_only:
-        print(f"| {res['device']} | {task} | {e['num_envs']} | nv {res['nv']}, {res['npair']} pairs | "
-              f"{e['physics_steps_per_s']:.3g} | {e['physics_env_steps_per_s']:.3g} | {e['env_steps_per_s']:.3g} | "
-              f"{e['compile_physics_s']:.1f} | {e['compile_env_s']:.1f} |", flush=True)
+        print(table_row(res), flush=True)
         return res
     res["train"] = bench_train(cfg, a.train_chunks)
-    res["train_over_env"] = res["train"]["train_env_steps_per_s"] / e["env_steps_per_s"]
-    res["train_over_physics"] = res["train"]["train_env_steps_per_s"] / e["physics_env_steps_per_s"]
     t = res["train"]
-    print(f"| {res['device']} | {task} | {a.num_envs} | {e['physics_steps_per_s']:.3g} | "
-          f"{e['physics_env_steps_per_s']:.3g} | {e['env_steps_per_s']:.3g} | {t['train_env_steps_per_s']:.3g} "
-          f"| {res['train_over_physics']:.2f} | {res['train_over_env']:.2f} | {e['compile_env_s']:.1f} | "
-          f"{t['compile_chunk_s']:.1f} |", flush=True)
+    res["train_over_env"] = t["train_env_steps_per_s"] / e["env_steps_per_s"]
+    res["train_over_physics"] = t["train_env_steps_per_s"] / e["physics_env_steps_per_s"]
+    res["train_over_physics_replay"] = t["train_env_steps_per_s"] / e["physics_replay_env_steps_per_s"]
+    print(table_row(res), flush=True)
     return res
 
 
@@ -190,6 +237,7 @@ def main(a: Args) -> list[dict]:
         if t not in envs.TASKS:
             raise ValueError(f"unknown task {t!r}; valid tasks: {', '.join(envs.TASKS)}")
     out = []
+    print(ENV_HEADER if a.env_only else TRAIN_HEADER, flush=True)
     for t in a.tasks:
         out.append(bench_task(a, t))
         if a.out:  # written after every task, so a cut-off run keeps what it measured

@@ -3,7 +3,9 @@
     python experiments/expert_success.py --task pick_place --episodes 1000 [--chunk 125] [--embodiment floating]
 
 Rolls the expert out on device (jitted, vmapped over `--chunk` envs at a time, `lax.scan` over the horizon) and
-prints a Markdown row: task, embodiment, device, episodes, success at the last step, success at any step, NaNs, seconds.
+prints a Markdown row: task, embodiment, device, episodes, success at the last step, success at any step, NaNs,
+the share of agent steps at which eq. 5's subgoal held (grasp or contact; the RL runs log the same share as
+`subgoal` in metrics.csv), seconds.
 """
 
 from __future__ import annotations
@@ -39,28 +41,33 @@ def main(a: Args) -> dict:
     @jax.jit
     def rollout(keys):
         def one(key):
-            state, (success, nan) = episode(env, policy, key, lambda s: (s.metrics["success"], s.metrics["nan"]))
-            return state.metrics["success"], success[1:].max(), nan[1:].max()
+            state, (success, nan, sub) = episode(
+                env, policy, key, lambda s: (s.metrics["success"], s.metrics["nan"], s.metrics["subgoal"]))
+            return state.metrics["success"], success[1:].max(), nan[1:].max(), sub[1:].mean()
 
         return jax.vmap(one)(keys)
 
     t0 = time.time()
-    final, anys, nans = [], [], []
+    final, anys, nans, subs = [], [], [], []
     n_chunks = -(-a.episodes // a.chunk)
     for c in range(n_chunks):
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(a.seed), c), a.chunk)
-        f, s, n = jax.device_get(rollout(keys))
+        f, s, n, g = jax.device_get(rollout(keys))
+        subs.append(g)
         final.append(f)
         anys.append(s)
         nans.append(n)
     final = np.concatenate(final)[: a.episodes]
     anys = np.concatenate(anys)[: a.episodes]
     nans = np.concatenate(nans)[: a.episodes]
+    subs = np.concatenate(subs)[: a.episodes]
     res = {"task": a.task, "embodiment": a.embodiment, "device": jax.devices()[0].device_kind, "episodes": a.episodes,
            "success_final": float(final.mean()), "success_any": float(anys.mean()), "nan_episodes": int(nans.sum()),
+           "subgoal_steps": float(subs.mean()),
            "seconds": round(time.time() - t0, 1), "date": time.strftime("%Y-%m-%d")}
     print(f"| {res['task']} | {a.embodiment} | {res['device']} | {res['episodes']} | "
           f"{100 * res['success_final']:.1f} | {100 * res['success_any']:.1f} | {res['nan_episodes']} | "
+          f"{100 * res['subgoal_steps']:.1f} | "
           f"{res['seconds']} |")
     if a.out:
         with open(a.out, "w") as f:

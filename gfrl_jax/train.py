@@ -238,7 +238,10 @@ def make_trainer(
             "eval/success_last": jnp.mean(state.metrics["success"]),
             "eval/success_any": jnp.mean(any_success),
             "eval/return": jnp.mean(ret),
-            "eval/subgoal": jnp.mean(state.metrics["subgoal"]),
+            "eval/subgoal": jnp.mean(state.metrics["subgoal"]),  # at the last step
+            # share of episodes whose subgoal (grasp / contact) held at some step: a success without it was
+            # reached some other way (a pushed mug), and the flow term of eq. 5 never acted in that episode
+            "eval/subgoal_any": jnp.mean(state.info["subgoal_any"]),
             "eval/d_grip": jnp.mean(state.metrics["d_grip"]),
         })
 

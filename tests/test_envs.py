@@ -9,6 +9,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from mujoco import mjx  # noqa: E402
 
 import envs  # noqa: E402  (sets the CPU XLA flag before JAX computes anything)
 from envs.prior import PriorBank  # noqa: E402
@@ -169,6 +170,24 @@ def test_expert_solves_pick_place(env, expert_run):
     # The grasp subgoal was passed through: the reward rose above the approach-only bound α.
     assert np.all(rewards.max(0) > env.config.alpha)
     assert np.all(np.isfinite(np.asarray(state.obs)))
+    # every success was picked first: the grasp subgoal latched in the episode (require_pick)
+    assert np.all(np.asarray(state.info["subgoal_any"])[success > 0.5] == 1)
+
+
+def test_pick_place_success_needs_a_pick(env, state0):
+    """A mug resting on the plate counts only if the grasp subgoal held earlier in the episode (require_pick);
+    SPEC's placement test alone (require_pick=False) accepts a mug slid there."""
+    d0 = jax.tree_util.tree_map(lambda x: x[0], state0.pipeline_state)
+    init = jnp.array([0.50, 0.28, 0.3, 0.50, 0.28], jnp.float32)  # mug centre on the plate centre
+    d = mjx.kinematics(env.mjx_model, env.place(d0, init))
+    never, picked = {"subgoal_any": jnp.float32(0.0)}, {"subgoal_any": jnp.float32(1.0)}
+    s_never, sub, _ = env.task_metrics(d, never)
+    s_picked, _, _ = env.task_metrics(d, picked)
+    assert float(sub) == 0.0 and float(s_never) == 0.0 and float(s_picked) == 1.0
+    spec_only = envs.make("pick_place", num_keypoints=N, require_pick=False)
+    assert float(spec_only.task_metrics(d, never)[0]) == 1.0
+    far = mjx.kinematics(env.mjx_model, env.place(d0, init.at[0].set(0.70).at[1].set(-0.05)))
+    assert float(env.task_metrics(far, picked)[0]) == 0.0  # picked but not on the plate
 
 
 # ---- the prior bank and reset_to ----------------------------------------------------------------------

@@ -139,8 +139,9 @@ def hand_made_cases(env):
     ]
 
 
-def reference_metrics(env, points: np.ndarray, qpos: np.ndarray):
-    """Host-side reference of `task_metrics`: SciPy hull, NumPy distances, MuJoCo (C) tcp and handle."""
+def reference_metrics(env, points: np.ndarray, qpos: np.ndarray, picked: bool):
+    """Host-side reference of `task_metrics`: SciPy hull, NumPy distances, MuJoCo (C) tcp and handle; `picked`:
+    the subgoal held at an earlier step (require_pick)."""
     cfg = env.config
     m = env.mj_model
     data = mujoco.MjData(m)
@@ -152,6 +153,7 @@ def reference_metrics(env, points: np.ndarray, qpos: np.ndarray):
                and area <= cfg.area_ratio * fd.CLOTH_SIDE ** 2)
     d_grip = np.linalg.norm(data.site_xpos[env.tcp_id] - data.geom_xpos[m.geom("handle").id])
     subgoal = corner[2] - fd.PARTICLE_RADIUS >= cfg.lift_height and d_grip < cfg.grasp_radius
+    success = success and (picked or subgoal)
     return float(success), float(subgoal), d_grip
 
 
@@ -170,13 +172,20 @@ def test_metrics_match_reference(env):
 
     @jax.jit
     @jax.vmap
-    def metrics(q):
-        return env.task_metrics(mjx.kinematics(env.mjx_model, d0.replace(qpos=q)), {})
+    def metrics(q, picked):
+        return env.task_metrics(mjx.kinematics(env.mjx_model, d0.replace(qpos=q)), {"subgoal_any": picked})
 
-    success, subgoal, d_grip = (np.asarray(a) for a in metrics(jnp.asarray(qpos, jnp.float32)))
+    n = len(cases)
+    q2 = jnp.asarray(np.concatenate([qpos, qpos]), jnp.float32)
+    picked = jnp.concatenate([jnp.ones(n), jnp.zeros(n)])  # first the cases after a pick, then never picked
+    success, subgoal, d_grip = (np.asarray(a) for a in metrics(q2, picked))
+    never_picked = success[n:]
+    success, subgoal, d_grip = success[:n], subgoal[:n], d_grip[:n]
     expected_success = {"folded": 1.0, "folded, corner 3 cm short": 1.0}
     for i, (name, points) in enumerate(cases):
-        ref_s, ref_g, ref_d = reference_metrics(env, points, qpos[i])
+        ref_s, ref_g, ref_d = reference_metrics(env, points, qpos[i], picked=True)
         assert success[i] == ref_s == expected_success.get(name, 0.0), name
+        # never picked: a fold counts only while the handle is held up now (it is not, in these cases)
+        assert never_picked[i] == reference_metrics(env, points, qpos[i], picked=False)[0] == 0.0, name
         assert subgoal[i] == ref_g == float(name == "corner held at the tcp"), name
         np.testing.assert_allclose(d_grip[i], ref_d, atol=1e-4, err_msg=name)
