@@ -16,8 +16,9 @@ Metrics (eq. 5):
     < 0.03 m above the table (set down, not held in the air) (SPEC), and, ours, the mug was picked:
     the grasp subgoal below held at some step of the episode up to this one (``state.info["subgoal_any"]``;
     ``require_pick=False`` drops it). Without it the agent learns to slide the mug across the table onto
-    the plate: the H100 runs of 2026-12-14 (RESULTS.md) reached 90–98 % success with the subgoal held in
-    0.01–0.05 % of their steps, so eq. 5's flow term, which needs the subgoal, never acted;
+    the plate: the H100 runs of 2026-12-14 (RESULTS.md) reached 90–98 % success with the subgoal held at
+    0.1 % of their training steps (the scripted expert: 31 %), so eq. 5's flow term, which needs the subgoal,
+    never acted;
   * ``subgoal`` (grasp): the mug is lifted ≥ 2 cm above its resting height while the tcp is
     within 5 cm of the mug's grasp point (its body centre);
   * ``d_grip``: distance from the tcp to the grasp point (m).

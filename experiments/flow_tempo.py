@@ -1,0 +1,110 @@
+"""How much timing error the flow-matching reward (eq. 4) tolerates, for a choice of its scale C.
+
+The reward at step t compares the observed δ-flow with prior frame t (our time alignment, README). An agent that
+performs the demonstrated motion late by d steps is compared with frames the demo reached earlier. This script
+replays the scripted expert on the demos' own inits and priors (a `PriorBank` of a `gfrl build-demos` dataset),
+late by `d` agent steps (zero actions for the first d steps, then the expert's phase clock shifted by d), and
+reports, per delay, where eq. 5's flow term acts (subgoal held, not yet success):
+
+- the expert's success rate (the late expert must still finish within the episode);
+- the share of steps with the flow term active;
+- the mean R_δ over those steps for each C in `--scales` (recomputed from the env's ‖T_R − T_G‖², eq. 4).
+
+    python experiments/flow_tempo.py --task pick_place --episodes 64 --delays 0 3 6 10 15
+    python experiments/flow_tempo.py --task pouring --demos data/pouring_arm.npz
+
+A C under which R_δ falls from ~1 at d = 0 to ~0 within a few steps asks the agent to match the demo's tempo
+closely; a C under which it stays high at every delay rewards any motion alike.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    task: str = "pick_place"
+    demos: str = ""
+    """A `gfrl build-demos` dataset (default: data/<task>_arm.npz, built with 64 demos if missing)."""
+    episodes: int = 64
+    delays: tuple[int, ...] = (0, 3, 6, 10, 15)
+    """Agent steps by which the expert starts late."""
+    scales: tuple[float, ...] = (625.0, 2500.0, 10000.0)
+    """Values of C (px²) to score the same rollouts with."""
+    seed: int = 0
+    out: str = ""
+    """Write the table's numbers as JSON here."""
+
+
+def main(a: Args) -> list[dict]:
+    import envs
+    from gfrl_jax.demos import build_demos, load_bank
+
+    if a.task not in envs.SUITES["im2flow2act"]:
+        valid = ", ".join(envs.SUITES["im2flow2act"])
+        raise ValueError(f"--task must be an arm task with a phase-timed expert: {valid}; got {a.task!r}")
+    if any(d < 0 for d in a.delays) or any(c <= 0 for c in a.scales):
+        raise ValueError("--delays must be >= 0 and --scales > 0")
+    path = a.demos or os.path.join("data", f"{a.task}_arm.npz")
+    if not os.path.exists(path):
+        build_demos(a.task, 64, path, seed=0, batch=64)
+    bank, _ = load_bank(path, "all")
+    env = envs.make(a.task).with_bank(bank)
+    policy = envs.scripted_expert(env)
+    horizon = env.episode_length
+
+    @jax.jit
+    def rollout(keys, delay):
+        def one(key):
+            k_reset, k_act = jax.random.split(key)
+            state = env.reset(k_reset)
+
+            def body(s, k):
+                late = s.replace(info={**s.info, "step": s.info["step"] - delay})
+                act = jnp.where(s.info["step"] >= delay, policy(late, k), 0.0)
+                s = env.step(s, act)
+                m = s.metrics
+                return s, (m["subgoal"] * (1.0 - m["success"]), m["flow_err2"])
+
+            state, (active, err2) = jax.lax.scan(body, state, jax.random.split(k_act, horizon))
+            return state.metrics["episode_success"], active, err2
+
+        return jax.vmap(one)(keys)
+
+    keys = jax.random.split(jax.random.PRNGKey(a.seed), a.episodes)
+    rows = []
+    t0 = time.time()
+    for d in a.delays:
+        success, active, err2 = (np.asarray(x) for x in rollout(keys, jnp.int32(d)))
+        on = active > 0.5
+        row = {"delay": int(d), "success": float(success.mean()), "active_steps": float(on.mean())}
+        for c in a.scales:
+            r = 1.0 - np.clip(err2 / c, 0.0, 1.0)
+            row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
+        rows.append(row)
+    head = "| delay (steps) | expert success % | flow term active, % of steps | " + " | ".join(
+        f"mean R_δ, C = {c:g} px²" for c in a.scales) + " |"
+    print(f"{a.task}, {a.episodes} episodes, {jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
+    print(head)
+    print("|---|---|---|" + "---|" * len(a.scales))
+    for r in rows:
+        print(f"| {r['delay']} | {100 * r['success']:.1f} | {100 * r['active_steps']:.1f} | "
+              + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales) + " |")
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump({"task": a.task, "episodes": a.episodes, "date": time.strftime("%Y-%m-%d"), "rows": rows}, f,
+                      indent=2)
+    return rows
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
