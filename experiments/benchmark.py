@@ -20,6 +20,8 @@ Measures, for the same env and the same number of envs:
                                                                       # issue 3: physics / env.step per task
     python experiments/benchmark.py --num-envs 6144 --env-only --env-overrides check_visibility=false
                                                                       # what the occlusion rays cost
+    python experiments/benchmark.py --num-envs 2048 --num-seeds 3 --compute-dtype bfloat16
+                                                                      # the agent's GEMMs in bfloat16
 
 Time-to-success is measured by full training runs (`experiments/demo_conditioned.py`, or `gfrl train
 --stop-at-success` with `experiments/run_table.py`), not here.
@@ -59,6 +61,8 @@ class Args:
     env_overrides: tuple[str, ...] = ()
     """`envs.make` overrides as field=value (JSON values), for the env, physics and train figures alike; e.g.
     `check_visibility=false` or `ik_iterations=1` to see what the occlusion rays or the IK cost."""
+    compute_dtype: str = ""
+    """The agent networks' precision for the `train` figure ("float32", "bfloat16"); '' : the preset's."""
     out: str = ""
     """Write the results as JSON here."""
 
@@ -210,11 +214,14 @@ def bench_task(a: Args, task: str) -> dict:
                               demos=dataclasses.replace(base.demos, num_demos=a.num_demos),
                               replay_capacity=max(base.replay_capacity, a.num_envs * 200),
                               env_overrides=a.env_overrides)
+    if a.compute_dtype:
+        cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, compute_dtype=a.compute_dtype))
     env = envs.make(task, num_keypoints=cfg.num_keypoints, lookahead_k=cfg.lookahead_k,
                     **parse_overrides(a.env_overrides))
     res = {"task": task, "device": jax.devices()[0].device_kind, "date": time.strftime("%Y-%m-%d"),
            "jax": jax.__version__, "nv": int(env.mj_model.nv), "ngeom": int(env.mj_model.ngeom),
-           "npair": int(env.mj_model.npair), "env_overrides": list(a.env_overrides)}
+           "npair": int(env.mj_model.npair), "env_overrides": list(a.env_overrides),
+           "compute_dtype": cfg.agent.compute_dtype}
     # the training chunk steps num_envs × num_seeds envs in one batch: the env and physics figures use that batch
     res["env"] = bench_env(env, a.num_envs * a.num_seeds, a.steps, a.repeats)
     e = res["env"]

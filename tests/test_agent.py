@@ -88,6 +88,26 @@ def test_config_validation():
         AgentConfig(tau=0.0, std_clip=-1.0)
     with pytest.raises(ValueError, match="obs_size"):
         make_agent(0, A, CFG)
+    with pytest.raises(ValueError, match="compute_dtype must be one of float32, bfloat16"):
+        AgentConfig(compute_dtype="float16")
+
+
+def test_bfloat16_compute_matches_float32_reference(agent):
+    """compute_dtype="bfloat16": the same float32 parameters (same init as float32), outputs float32 and within
+    bfloat16 rounding of the float64 NumPy networks."""
+    import dataclasses
+
+    ag16 = make_agent(O, A, dataclasses.replace(CFG, compute_dtype="bfloat16"))
+    s16, s32 = ag16.init(jax.random.PRNGKey(0)), agent.init(jax.random.PRNGKey(0))
+    for a, b in zip(jax.tree.leaves(s16.params), jax.tree.leaves(s32.params), strict=True):
+        assert a.dtype == jnp.float32
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    obs = jnp.asarray(np.random.default_rng(1).normal(size=(B, O)), jnp.float32)
+    mu = ag16.act(s16.params, obs, jax.random.PRNGKey(0), 0.0, deterministic=True)
+    assert mu.dtype == jnp.float32
+    want = np_actor(jax.device_get(s16.params.actor), np.asarray(obs, np.float64))
+    err = np.abs(np.asarray(mu) - want).max()
+    assert 0 < err < 3e-2, err  # nonzero: the layers really ran in bfloat16
 
 
 def test_shapes_range_and_deterministic_mean(agent, state):
@@ -204,10 +224,12 @@ def test_vmap_init_over_keys_and_lrs(agent, batch):
     np.testing.assert_allclose(default.actor_opt.hyperparams["learning_rate"], CFG.lr)
 
 
-def test_learns_contextual_bandit():
-    """1-step problem, reward −‖a − f(s)‖², discount 0: the greedy action must approach f(s)."""
+@pytest.mark.parametrize("compute_dtype", ["float32", "bfloat16"])
+def test_learns_contextual_bandit(compute_dtype):
+    """1-step problem, reward −‖a − f(s)‖², discount 0: the greedy action must approach f(s), at either
+    precision of the linear layers."""
     obs_size, act_size, batch_size, n_updates = 4, 3, 256, 400
-    cfg = AgentConfig(hidden_dim=64, feature_dim=16, lr=1e-3)
+    cfg = AgentConfig(hidden_dim=64, feature_dim=16, lr=1e-3, compute_dtype=compute_dtype)
     ag = make_agent(obs_size, act_size, cfg)
     w = jax.random.normal(jax.random.PRNGKey(42), (obs_size, act_size))
 

@@ -43,6 +43,7 @@ __all__ = [
     "policy_sample",
 ]
 
+COMPUTE_DTYPES = ("float32", "bfloat16")
 ACTION_EPS = 1e-6  # DrQv2's TruncatedNormal keeps samples inside [−1 + eps, 1 − eps]
 
 
@@ -72,6 +73,9 @@ class AgentConfig:
     """Clip of the target-policy and actor-loss noise σ ε."""
     batch_size: int = 256
     """Transitions per update (DrQv2: 256; with thousands of envs, larger)."""
+    compute_dtype: str = "float32"
+    """Precision of the networks' linear layers: "float32" (DrQv2) or "bfloat16" (ours, for the GPU's tensor cores;
+    parameters, LayerNorm, Q values, losses and Adam stay float32; see `gfrl_jax.agent.networks`)."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -86,6 +90,8 @@ class AgentConfig:
             (self.std_schedule_steps >= 1, f"std_schedule_steps must be >= 1, got {self.std_schedule_steps}"),
             (self.std_clip >= 0, f"std_clip must be >= 0, got {self.std_clip}"),
             (self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}"),
+            (self.compute_dtype in COMPUTE_DTYPES,
+             f"compute_dtype must be one of {', '.join(COMPUTE_DTYPES)}, got {self.compute_dtype!r}"),
         ]
         errors = [msg for ok, msg in checks if not ok]
         if errors:
@@ -174,8 +180,9 @@ def make_agent(obs_size: int, action_size: int, cfg: AgentConfig, axis_name: str
 
     if obs_size < 1 or action_size < 1:
         raise ValueError(f"make_agent needs obs_size >= 1 and action_size >= 1, got {obs_size}, {action_size}")
-    actor = Actor(action_size=action_size, feature_dim=cfg.feature_dim, hidden_dim=cfg.hidden_dim)
-    critic = Critic(feature_dim=cfg.feature_dim, hidden_dim=cfg.hidden_dim)
+    dtype = jnp.dtype(cfg.compute_dtype)
+    actor = Actor(action_size=action_size, feature_dim=cfg.feature_dim, hidden_dim=cfg.hidden_dim, dtype=dtype)
+    critic = Critic(feature_dim=cfg.feature_dim, hidden_dim=cfg.hidden_dim, dtype=dtype)
 
     def optimizer(lr) -> optax.GradientTransformation:
         return optax.inject_hyperparams(optax.adam, hyperparam_dtype=jnp.float32)(learning_rate=lr)

@@ -10,6 +10,10 @@ Initialisation follows DrQv2's ``utils.weight_init``: orthogonal weights (gain 1
 every linear layer (`gfrl_jax.agent.init.orthogonal`: Flax's, vmap-safe on XLA:CPU); LayerNorm starts at scale 1,
 bias 0. LayerNorm uses ε = 1e-5 (PyTorch's default,
 which DrQv2 inherits) rather than Flax's 1e-6.
+
+Precision (``dtype``, our option; ``AgentConfig.compute_dtype``): the linear layers compute in ``dtype`` (float32 by
+default, as DrQv2; bfloat16 halves the cost of the GEMMs on a GPU's tensor cores), while parameters, LayerNorm,
+the tanh outputs, Q values and so every loss and gradient stay float32.
 """
 
 from __future__ import annotations
@@ -23,12 +27,15 @@ from gfrl_jax.agent.init import orthogonal
 LAYER_NORM_EPS = 1e-5
 
 
-def _dense(features: int, name: str | None = None) -> nn.Dense:
-    """A linear layer with DrQv2's initialisation (orthogonal kernel, zero bias)."""
+def _dense(features: int, dtype: jnp.dtype, name: str | None = None) -> nn.Dense:
+    """A linear layer with DrQv2's initialisation (orthogonal kernel, zero bias), float32 parameters, computing
+    in ``dtype``."""
     return nn.Dense(
         features,
         kernel_init=orthogonal(scale=1.0),
         bias_init=nn.initializers.zeros,
+        dtype=dtype,
+        param_dtype=jnp.float32,
         name=name,
     )
 
@@ -36,29 +43,33 @@ def _dense(features: int, name: str | None = None) -> nn.Dense:
 class Trunk(nn.Module):
     """DrQv2's trunk: ``tanh(LayerNorm(W x + b))``.
 
-    Maps ``obs [..., O]`` to ``features [..., feature_dim]`` in (−1, 1).
+    Maps ``obs [..., O]`` to ``features [..., feature_dim]`` in (−1, 1) (float32; the linear layer computes in
+    ``dtype``).
     """
 
     feature_dim: int
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        h = _dense(self.feature_dim, name="linear")(obs)
-        h = nn.LayerNorm(epsilon=LAYER_NORM_EPS, name="norm")(h)
+        h = _dense(self.feature_dim, self.dtype, name="linear")(obs).astype(jnp.float32)
+        h = nn.LayerNorm(epsilon=LAYER_NORM_EPS, dtype=jnp.float32, name="norm")(h)
         return jnp.tanh(h)
 
 
 class MLP(nn.Module):
-    """``Linear → ReLU → Linear → ReLU → Linear``: the two-hidden-layer head of DrQv2's actor and critic."""
+    """``Linear → ReLU → Linear → ReLU → Linear``: the two-hidden-layer head of DrQv2's actor and critic; computes
+    in ``dtype``, returns float32."""
 
     hidden_dim: int
     out_dim: int
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        x = nn.relu(_dense(self.hidden_dim, name="hidden_0")(x))
-        x = nn.relu(_dense(self.hidden_dim, name="hidden_1")(x))
-        return _dense(self.out_dim, name="out")(x)
+        x = nn.relu(_dense(self.hidden_dim, self.dtype, name="hidden_0")(x))
+        x = nn.relu(_dense(self.hidden_dim, self.dtype, name="hidden_1")(x))
+        return _dense(self.out_dim, self.dtype, name="out")(x).astype(jnp.float32)
 
 
 class Actor(nn.Module):
@@ -72,11 +83,12 @@ class Actor(nn.Module):
     action_size: int
     feature_dim: int = 50
     hidden_dim: int = 1024
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        h = Trunk(self.feature_dim, name="trunk")(obs)
-        return jnp.tanh(MLP(self.hidden_dim, self.action_size, name="policy")(h))
+        h = Trunk(self.feature_dim, self.dtype, name="trunk")(obs)
+        return jnp.tanh(MLP(self.hidden_dim, self.action_size, self.dtype, name="policy")(h))
 
 
 class Critic(nn.Module):
@@ -88,11 +100,12 @@ class Critic(nn.Module):
 
     feature_dim: int = 50
     hidden_dim: int = 1024
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
-        h = Trunk(self.feature_dim, name="trunk")(obs)
+        h = Trunk(self.feature_dim, self.dtype, name="trunk")(obs)
         ha = jnp.concatenate([h, action.astype(h.dtype)], axis=-1)
-        q1 = MLP(self.hidden_dim, 1, name="q1")(ha)[..., 0]
-        q2 = MLP(self.hidden_dim, 1, name="q2")(ha)[..., 0]
+        q1 = MLP(self.hidden_dim, 1, self.dtype, name="q1")(ha)[..., 0]
+        q2 = MLP(self.hidden_dim, 1, self.dtype, name="q2")(ha)[..., 0]
         return q1, q2
