@@ -167,8 +167,10 @@ def main(argv: list[str] | None = None) -> int:
             from gfrl_jax.run import train
 
             s = train(cfg)
-            rows = [{**m, "eval/success": f"{x:.3f}"} for m, x in zip(s["members"], s["eval_success"], strict=False)]
-            _print_table(rows, ["member", "seed", "sweep", "value", "eval/success"])
+            sub = s.get("eval_subgoal_any") or [float("nan")] * len(s["eval_success"])
+            rows = [{**m, "eval/success": f"{x:.3f}", "eval/subgoal_any": f"{g:.3f}"}
+                    for m, x, g in zip(s["members"], s["eval_success"], sub, strict=False)]
+            _print_table(rows, ["member", "seed", "sweep", "value", "eval/success", "eval/subgoal_any"])
             print(json.dumps({k: s[k] for k in ("compile_s", "train_env_steps_per_s", "time_to", "wall_s",
                                                  "run_dir")}, default=str))
             mean = sum(s["eval_success"]) / max(len(s["eval_success"]), 1)
@@ -179,7 +181,8 @@ def main(argv: list[str] | None = None) -> int:
 
             out = evaluate_run(a.run_dir, a.episodes, a.seed)
             rows = [{k: (f"{v:.3f}" if isinstance(v, float) else v) for k, v in m.items()} for m in out["members"]]
-            _print_table(rows, ["member", "seed", "value", "eval/success", "eval/success_any", "eval/return"])
+            _print_table(rows, ["member", "seed", "value", "eval/success", "eval/success_any", "eval/subgoal_any",
+                                "eval/return"])
         elif cmd == "train-generator":
             a = tyro.cli(TrainGeneratorArgs, args=rest, prog="gfrl train-generator")
             from gfrl_jax.generator.data import build_dataset

@@ -412,6 +412,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         "members": desc,
         "eval_success": [float(x) for x in np.asarray(eval_res.get("eval/success", []))],
         "eval_success_any": [float(x) for x in np.asarray(eval_res.get("eval/success_any", []))],
+        # share of held-out episodes whose subgoal held at some step (a success without it was not a pick)
+        "eval_subgoal_any": [float(x) for x in np.asarray(eval_res.get("eval/subgoal_any", []))],
         "eval_episodes": cfg.eval_episodes,
         "env_steps_per_member": int((c + 1) * per_chunk) if n_chunks > start_chunk else 0,
         "compile_s": {k: round(v, 2) for k, v in compile_s.items()},

@@ -89,6 +89,8 @@ def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
         assert float(r["train/rnd_bonus"]) > 0 and np.isfinite(float(r["train/rnd_loss"]))
     assert len(first_run["eval_success"]) == 2
     assert all(0.0 <= s <= 1.0 for s in first_run["eval_success"])
+    assert len(first_run["eval_subgoal_any"]) == 2
+    assert all(0.0 <= s <= 1.0 for s in first_run["eval_subgoal_any"])
 
 
 def test_resume_continues_from_checkpoint(first_run, tiny_cfg):
