@@ -6,6 +6,7 @@ instead of the arm's own expert (cross-embodiment, issue 3).
     python experiments/demo_conditioned.py --tasks pick_place --out-dir runs/demo_cond            # GPU: preset h100
     python experiments/demo_conditioned.py --tasks pick_place pouring --embodiment floating        # cross-embodiment
     python experiments/demo_conditioned.py --preset quick --tasks pick_place --out-dir /tmp/dc     # CPU smoke run
+    python experiments/demo_conditioned.py --tasks pouring --together          # GenFlowRL + PSR in one program
 
 Each run stops early once every seed's held-out success reaches `--stop-at` (wall-clock to 90 % / 95 % and env
 steps are recorded by the run itself) or at `--max-wall-s`. Prints one Markdown table row per run for RESULTS.md
@@ -43,6 +44,12 @@ class Args:
     """Body whose expert demonstrated the flows: arm, or floating (cross-embodiment)."""
     num_envs: int = 0
     """0: the preset's."""
+    together: bool = False
+    """Run the baselines as members of one program (a `--sweep beta=...` of num_seeds seeds each) instead of one
+    run each: one compile and one demo build for all, the same card and the same wall-clock for every baseline.
+    Only for baselines that differ in β alone (genflowrl, psr). Each member then gets 1 / len(baselines) of the
+    env steps a run of its own would have had in the same time; `time to` is the whole program's (every member
+    past the target); per-member first times: `experiments/run_table.py RUN_DIR`."""
 
 
 def main(a: Args) -> list[dict]:
@@ -56,6 +63,9 @@ def main(a: Args) -> list[dict]:
     for b in a.baselines:
         if b not in BASELINES:
             raise ValueError(f"unknown baseline {b!r}; valid: {', '.join(BASELINES)}")
+    if a.together and (any(BASELINES[b][1] != 0 for b in a.baselines) or len(set(a.baselines)) < len(a.baselines)):
+        raise ValueError("--together runs distinct baselines that differ only in β (genflowrl, psr); rnd adds its "
+                         f"own network: run it without --together (got {', '.join(a.baselines)})")
     base = preset(a.preset)
     over = {"num_seeds": a.num_seeds, "stop_at_success": a.stop_at, "max_wall_s": a.max_wall_s}
     if a.total_env_steps:
@@ -63,22 +73,42 @@ def main(a: Args) -> list[dict]:
     if a.num_envs:
         over["num_envs"] = a.num_envs
     rows = []
-    print("| task | run | demos by | device | seeds | eval episodes | success % per seed | mean % | env steps / seed "
-          "| wall s | time to |")
+    print("| task | run | demos by | device | seeds | eval episodes | success % per seed | mean % | subgoal held, % "
+          "of episodes | env steps / seed | wall s | time to |")
+
+    def report(task: str, name: str, s: dict, members: list[int]) -> None:
+        beta, rnd_coef = BASELINES[name]
+        if not members:
+            raise RuntimeError(f"no member of the {task} run has {name}'s β = {beta}")
+        pick = {k: [s[k][i] for i in members] for k in ("members", "eval_success", "eval_success_any",
+                                                         "eval_subgoal_any") if len(s.get(k) or []) > max(members)}
+        succ = np.array(pick["eval_success"])
+        sub = np.array(pick.get("eval_subgoal_any", [np.nan] * len(succ)))
+        rows.append({"task": task, "run": name, "beta": beta, "rnd_coef": rnd_coef, "embodiment": a.embodiment,
+                     **s, **pick})
+        print(f"| {task} | {name} | {a.embodiment} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "
+              f"{' / '.join(f'{100 * x:.1f}' for x in succ)} | {100 * succ.mean():.1f} | {100 * sub.mean():.1f} | "
+              f"{s['env_steps_per_member']:.3g} | {s['wall_s']:.0f} | {json.dumps(s['time_to'])} |", flush=True)
+
+    def config(task: str, name: str, **extra):
+        beta, rnd_coef = BASELINES[name]
+        fields = {"task": task, "beta": beta, "run_dir": os.path.join(a.out_dir, f"{task}_{a.embodiment}_{name}"),
+                  "rnd": dataclasses.replace(base.rnd, coef=rnd_coef),
+                  "demos": dataclasses.replace(base.demos, embodiment=a.embodiment), **over, **extra}
+        return dataclasses.replace(base, **fields)
+
     for task in a.tasks:
+        if a.together:  # one program: the baselines are members of a β sweep
+            betas = [BASELINES[b][0] for b in a.baselines]
+            s = train(config(task, a.baselines[0], sweep="beta=" + ",".join(f"{b:g}" for b in betas),
+                             run_dir=os.path.join(a.out_dir, f"{task}_{a.embodiment}_{'+'.join(a.baselines)}")))
+            for name, beta in zip(a.baselines, betas, strict=True):
+                members = [i for i, m in enumerate(s["members"]) if abs(float(m["value"]) - beta) < 1e-6]
+                report(task, name, s, members)
+            continue
         for name in a.baselines:
-            beta, rnd_coef = BASELINES[name]
-            cfg = dataclasses.replace(
-                base, task=task, beta=beta, run_dir=os.path.join(a.out_dir, f"{task}_{a.embodiment}_{name}"),
-                rnd=dataclasses.replace(base.rnd, coef=rnd_coef),
-                demos=dataclasses.replace(base.demos, embodiment=a.embodiment), **over)
-            s = train(cfg)
-            succ = np.array(s["eval_success"])
-            rows.append({"task": task, "run": name, "beta": beta, "rnd_coef": rnd_coef, "embodiment": a.embodiment,
-                         **s})
-            print(f"| {task} | {name} | {a.embodiment} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "
-                  f"{' / '.join(f'{100 * x:.1f}' for x in succ)} | {100 * succ.mean():.1f} | "
-                  f"{s['env_steps_per_member']:.3g} | {s['wall_s']:.0f} | {json.dumps(s['time_to'])} |", flush=True)
+            s = train(config(task, name))
+            report(task, name, s, list(range(len(s["members"]))))
     os.makedirs(a.out_dir, exist_ok=True)
     with open(os.path.join(a.out_dir, "results.json"), "w") as f:
         json.dump(rows, f, indent=2, default=str)
