@@ -392,7 +392,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         if (c + 1) % cfg.checkpoint_every == 0 or last:
             save_checkpoint(run_dir, c + 1, runner, cfg.checkpoint_replay)
         if bar is not None:
-            post = {"succ": f"{np.mean(metrics['train/success']):.2f}", "R": f"{np.mean(metrics['train/reward']):.3f}"}
+            post = {"succ": f"{np.mean(metrics['train/success']):.2f}", "R": f"{np.mean(metrics['train/reward']):.3f}",
+                    "sub": f"{np.mean(metrics.get('subgoal', np.nan)):.3f}"}  # share of steps with eq. 5's subgoal held
             if eval_res:
                 post["eval"] = "/".join(f"{s:.2f}" for s in np.asarray(eval_res["eval/success"]))
             bar.set_postfix(post)
