@@ -120,6 +120,12 @@ def contact_distance(d: mjx.Data, pairs: Any) -> jax.Array:
     return jnp.min(jnp.where(mask, contact.dist, 1.0))
 
 
+def subgoal_reached(info: dict[str, Any], subgoal: jax.Array) -> jax.Array:
+    """bool: the subgoal holds now or held at an earlier step of this episode (``info["subgoal_any"]``, latched by
+    :meth:`FlowTaskEnv.step`): the "picked before placed" part of a success test (PickNPlace, Folding)."""
+    return (info["subgoal_any"] > 0.5) | jnp.asarray(subgoal, bool)
+
+
 def sanitize(tree: Any) -> Any:
     """Zeroes every non-finite entry of the floating leaves of a pytree."""
     def fix(x):

@@ -82,6 +82,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs.arm_env import ArmEnv, ArmTaskConfig
+from envs.flow_env import subgoal_reached
 from envs.prior import PriorBank
 
 VALID_GRIDS = (5, 7, 9)
@@ -306,7 +307,7 @@ class Folding(ArmEnv):
         lifted = corner[2] - PARTICLE_RADIUS >= cfg.lift_height
         subgoal = lifted & (d_grip < cfg.grasp_radius)
         if cfg.require_pick:
-            success = success & ((info["subgoal_any"] > 0.5) | subgoal)
+            success = success & subgoal_reached(info, subgoal)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip
 
 

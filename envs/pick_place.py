@@ -35,6 +35,7 @@ from mujoco import mjx
 
 from envs import mug
 from envs.arm_env import ArmEnv, ArmTaskConfig
+from envs.flow_env import subgoal_reached
 from envs.mug import MUG_HALF, MUG_X, MUG_Y  # noqa: F401  (re-exported: PickNPlace's mug range)
 from envs.prior import PriorBank
 
@@ -125,5 +126,5 @@ class PickPlace(ArmEnv):
         subgoal = lifted & (d_grip < cfg.grasp_radius)
         success = near & (bottom < cfg.success_height)
         if cfg.require_pick:
-            success = success & ((info["subgoal_any"] > 0.5) | subgoal)
+            success = success & subgoal_reached(info, subgoal)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

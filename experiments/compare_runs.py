@@ -14,13 +14,15 @@ prints nan.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 import os
 
 import numpy as np
 import tyro
+from run_table import read_rows  # experiments/run_table.py (this script's folder is on sys.path)
+
+from gfrl_jax.run import plot_curves
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,18 +42,8 @@ class Args:
     title: str = ""
 
 
-def read_rows(run_dir: str) -> list[dict[str, str]]:
-    path = os.path.join(run_dir, "metrics.csv")
-    if not os.path.exists(path):
-        raise SystemExit(f"no metrics.csv in {run_dir!r}: pass `gfrl train` run folders")
-    with open(path) as f:
-        return list(csv.DictReader(f))
-
-
 def curve(rows: list[dict[str, str]], metric: str) -> dict[int, np.ndarray]:
     """``{env_steps: values over members}`` of the chunks where ``metric`` was logged."""
-    if rows and metric not in rows[0]:
-        raise SystemExit(f"metric {metric!r} not in metrics.csv; columns: {', '.join(rows[0])}")
     out: dict[int, list[float]] = {}
     for r in rows:
         v = r.get(metric, "")
@@ -66,38 +58,13 @@ def column_mean(rows: list[dict[str, str]], column: str) -> float:
     return float(np.mean(vals)) if vals else math.nan
 
 
-def plot(curves: dict[str, dict[int, np.ndarray]], metric: str, scale: float, path: str, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for label, c in curves.items():
-        xs = np.array(sorted(c)) / 1e6
-        mean = np.array([c[x].mean() for x in sorted(c)]) * scale
-        std = np.array([c[x].std() for x in sorted(c)]) * scale
-        ax.plot(xs, mean, label=label)
-        ax.fill_between(xs, mean - std, mean + std, alpha=0.25)
-    ax.set_xlabel("env steps per seed (M)")
-    ax.set_ylabel(f"{metric} × {scale:g}" if scale != 1 else metric)
-    if title:
-        ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
 def main(a: Args) -> str:
     if not a.run_dirs:
         raise SystemExit("pass at least one run folder")
     if a.labels and len(a.labels) != len(a.run_dirs):
         raise SystemExit(f"--labels: {len(a.labels)} labels for {len(a.run_dirs)} runs")
     labels = a.labels or tuple(os.path.basename(os.path.normpath(d)) for d in a.run_dirs)
-    rows = {lab: read_rows(d) for lab, d in zip(labels, a.run_dirs, strict=True)}
+    rows = {lab: read_rows(d, a.metric) for lab, d in zip(labels, a.run_dirs, strict=True)}
     curves = {lab: curve(r, a.metric) for lab, r in rows.items()}
     steps = sorted({s for c in curves.values() for s in c})
     lines = ["| env steps / seed | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
@@ -113,7 +80,8 @@ def main(a: Args) -> str:
     out = "\n".join(lines)
     print(out)
     if a.out:
-        plot(curves, a.metric, a.scale, a.out, a.title)
+        plot_curves(curves, a.out, ylabel=f"{a.metric} × {a.scale:g}" if a.scale != 1 else a.metric, xscale=1e-6,
+                    xlabel="env steps per seed (M)", yscale=a.scale, title=a.title)
         print(f"wrote {a.out}")
     return out
 

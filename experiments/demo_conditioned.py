@@ -81,9 +81,8 @@ def main(a: Args) -> list[dict]:
         if not members:
             raise RuntimeError(f"no member of the {task} run has {name}'s β = {beta}")
         pick = {k: [s[k][i] for i in members] for k in ("members", "eval_success", "eval_success_any",
-                                                         "eval_subgoal_any") if len(s.get(k) or []) > max(members)}
-        succ = np.array(pick["eval_success"])
-        sub = np.array(pick.get("eval_subgoal_any", [np.nan] * len(succ)))
+                                                         "eval_subgoal_any")}
+        succ, sub = np.array(pick["eval_success"]), np.array(pick["eval_subgoal_any"])
         rows.append({"task": task, "run": name, "beta": beta, "rnd_coef": rnd_coef, "embodiment": a.embodiment,
                      **s, **pick})
         print(f"| {task} | {name} | {a.embodiment} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "

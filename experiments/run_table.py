@@ -31,15 +31,21 @@ class Args:
     """Report the first wall-clock time each member's (unscaled) metric reached this."""
 
 
-def load(run_dir: str, metric: str) -> tuple[list[str], list[tuple[int, int, float]], dict]:
-    """Return (member labels, [(chunk, env_steps, wall_s)], {(chunk, member): value}) for evaluated chunks."""
+def read_rows(run_dir: str, metric: str = "") -> list[dict[str, str]]:
+    """The rows of a run folder's metrics.csv; exits with a message if it is missing or lacks ``metric``."""
     path = os.path.join(run_dir, "metrics.csv")
     if not os.path.exists(path):
         raise SystemExit(f"no metrics.csv in {run_dir!r}: pass a `gfrl train` run folder")
     with open(path) as f:
         rows = list(csv.DictReader(f))
-    if rows and metric not in rows[0]:
+    if metric and rows and metric not in rows[0]:
         raise SystemExit(f"metric {metric!r} not in metrics.csv; columns: {', '.join(rows[0])}")
+    return rows
+
+
+def load(run_dir: str, metric: str) -> tuple[list[str], list[tuple[int, int, float]], dict]:
+    """Return (member labels, [(chunk, env_steps, wall_s)], {(chunk, member): value}) for evaluated chunks."""
+    rows = read_rows(run_dir, metric)
     labels: dict[int, str] = {}
     values: dict[tuple[int, int], float] = {}
     chunks: dict[int, tuple[int, int, float]] = {}

@@ -197,36 +197,51 @@ class RunLogger:
             self.tb.flush()
 
     def plot(self, metric: str = "eval/success") -> str:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
         rows = [r for r in self.rows if r.get(metric) not in (None, "", "nan")]
         path = os.path.join(self.run_dir, "curve.png")
         if not self.write:
             return path
-        fig, ax = plt.subplots(figsize=(6, 4))
         groups: dict[str, dict[int, list[float]]] = {}
         for r in rows:
             g = groups.setdefault(str(r["sweep_value"]), {})
             g.setdefault(int(float(r["env_steps"])), []).append(float(r[metric]))
-        for label, g in groups.items():
-            xs = np.array(sorted(g))
-            ys = [np.array(g[x]) for x in xs]
-            mean = np.array([y.mean() for y in ys])
-            std = np.array([y.std() for y in ys])
-            ax.plot(xs, mean, label=label if label != "None" else "mean over seeds")
-            ax.fill_between(xs, mean - std, mean + std, alpha=0.25)
-        ax.set_xlabel("env steps per seed")
-        ax.set_ylabel(metric)
-        ax.set_ylim(-0.02, 1.02)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
+        curves = {(label if label != "None" else "mean over seeds"): {x: np.asarray(v) for x, v in g.items()}
+                  for label, g in groups.items()}
+        plot_curves(curves, path, ylabel=metric, ylim=(-0.02, 1.02))
         return path
+
+
+def plot_curves(curves: dict[str, dict[int, np.ndarray]], path: str, ylabel: str, xscale: float = 1.0,
+                xlabel: str = "env steps per seed", yscale: float = 1.0, ylim: tuple[float, float] | None = None,
+                title: str = "") -> str:
+    """One PNG of learning curves: per label, the mean over members of ``{env_steps: values [members]}`` against
+    env steps × ``xscale``, shaded ± one standard deviation (values × ``yscale``). Used by :class:`RunLogger` and
+    ``experiments/compare_runs.py``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, c in curves.items():
+        xs = sorted(c)
+        mean = np.array([c[x].mean() for x in xs]) * yscale
+        std = np.array([c[x].std() for x in xs]) * yscale
+        ax.plot(np.asarray(xs) * xscale, mean, label=label)
+        ax.fill_between(np.asarray(xs) * xscale, mean - std, mean + std, alpha=0.25)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if ylim is not None:
+        ax.set_ylim(*ylim)
+    if title:
+        ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def _ckpt_manager(run_dir: str):
