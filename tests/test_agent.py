@@ -110,6 +110,22 @@ def test_bfloat16_compute_matches_float32_reference(agent):
     assert 0 < err < 3e-2, err  # nonzero: the layers really ran in bfloat16
 
 
+def test_bfloat16_keeps_q_values_float32():
+    """Under bfloat16 compute the critic's output layer runs in float32: Q values near 50 (γ = 0.99 returns of
+    rewards in [0, 1]) are not rounded to bfloat16's grid there (steps of 0.25), so TD errors below 0.25 exist."""
+    from gfrl_jax.agent.networks import Critic
+
+    critic = Critic(feature_dim=16, hidden_dim=32, dtype=jnp.bfloat16)
+    obs = jnp.asarray(np.random.default_rng(2).normal(size=(64, O)), jnp.float32)
+    act = jnp.asarray(np.random.default_rng(3).uniform(-1, 1, size=(64, A)), jnp.float32)
+    params = critic.init(jax.random.PRNGKey(0), obs, act)
+    params["params"]["q1"]["out"]["bias"] = jnp.full((1,), 50.0, jnp.float32)
+    q1, _ = critic.apply(params, obs, act)
+    assert q1.dtype == jnp.float32
+    frac = np.asarray(q1, np.float64) / 0.25
+    assert np.abs(frac - np.round(frac)).max() > 1e-3  # off the bfloat16 grid of [32, 64)
+
+
 def test_shapes_range_and_deterministic_mean(agent, state):
     obs = jax.random.normal(jax.random.PRNGKey(1), (2, 4, O))
     key = jax.random.PRNGKey(2)

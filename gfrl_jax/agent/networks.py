@@ -13,7 +13,7 @@ which DrQv2 inherits) rather than Flax's 1e-6.
 
 Precision (``dtype``, our option; ``AgentConfig.compute_dtype``): the linear layers compute in ``dtype`` (float32 by
 default, as DrQv2; bfloat16 halves the cost of the GEMMs on a GPU's tensor cores), while parameters, LayerNorm,
-the tanh outputs, Q values and so every loss and gradient stay float32.
+each head's output layer (so the actions and Q values) and so every loss and gradient stay float32.
 """
 
 from __future__ import annotations
@@ -58,8 +58,12 @@ class Trunk(nn.Module):
 
 
 class MLP(nn.Module):
-    """``Linear → ReLU → Linear → ReLU → Linear``: the two-hidden-layer head of DrQv2's actor and critic; computes
-    in ``dtype``, returns float32."""
+    """``Linear → ReLU → Linear → ReLU → Linear``: the two-hidden-layer head of DrQv2's actor and critic.
+
+    The hidden layers compute in ``dtype``; the output layer always computes in float32, so a Q value of ~50
+    is not rounded to bfloat16's 8 significant bits (steps of 0.25) before it enters the TD loss. The output
+    layer is a ``hidden_dim × out_dim`` GEMV, a negligible share of the cost.
+    """
 
     hidden_dim: int
     out_dim: int
@@ -69,7 +73,7 @@ class MLP(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         x = nn.relu(_dense(self.hidden_dim, self.dtype, name="hidden_0")(x))
         x = nn.relu(_dense(self.hidden_dim, self.dtype, name="hidden_1")(x))
-        return _dense(self.out_dim, self.dtype, name="out")(x).astype(jnp.float32)
+        return _dense(self.out_dim, jnp.float32, name="out")(x.astype(jnp.float32))
 
 
 class Actor(nn.Module):
