@@ -7,6 +7,7 @@ instead of the arm's own expert (cross-embodiment, issue 3).
     python experiments/demo_conditioned.py --tasks pick_place pouring --embodiment floating        # cross-embodiment
     python experiments/demo_conditioned.py --preset quick --tasks pick_place --out-dir /tmp/dc     # CPU smoke run
     python experiments/demo_conditioned.py --tasks pouring --together          # GenFlowRL + PSR in one program
+    python experiments/demo_conditioned.py --tasks assembly --baselines genflowrl psr rnd --together   # all three
 
 Each run stops early once every seed's held-out success reaches `--stop-at` (wall-clock to 90 % / 95 % and env
 steps are recorded by the run itself) or at `--max-wall-s`. Prints one Markdown table row per run for RESULTS.md
@@ -45,11 +46,12 @@ class Args:
     num_envs: int = 0
     """0: the preset's."""
     together: bool = False
-    """Run the baselines as members of one program (a `--sweep beta=...` of num_seeds seeds each) instead of one
-    run each: one compile and one demo build for all, the same card and the same wall-clock for every baseline.
-    Only for baselines that differ in β alone (genflowrl, psr). Each member then gets 1 / len(baselines) of the
-    env steps a run of its own would have had in the same time; `time to` is the whole program's (every member
-    past the target); per-member first times: `experiments/run_table.py RUN_DIR`."""
+    """Run the baselines as members of one program (a zipped `--sweep beta=...;rnd_coef=...` of num_seeds seeds
+    each) instead of one run each: one compile and one demo build for all, the same card and the same wall-clock
+    for every baseline. With rnd among them every member carries the RND network (unused where rnd_coef = 0).
+    Each member then gets 1 / len(baselines) of the env steps a run of its own would have had in the same time;
+    `time to` is the whole program's (every member past the target); per-member first times:
+    `experiments/run_table.py RUN_DIR`."""
 
 
 def main(a: Args) -> list[dict]:
@@ -63,9 +65,8 @@ def main(a: Args) -> list[dict]:
     for b in a.baselines:
         if b not in BASELINES:
             raise ValueError(f"unknown baseline {b!r}; valid: {', '.join(BASELINES)}")
-    if a.together and (any(BASELINES[b][1] != 0 for b in a.baselines) or len(set(a.baselines)) < len(a.baselines)):
-        raise ValueError("--together runs distinct baselines that differ only in β (genflowrl, psr); rnd adds its "
-                         f"own network: run it without --together (got {', '.join(a.baselines)})")
+    if len(set(a.baselines)) < len(a.baselines):
+        raise ValueError(f"--baselines names a baseline twice: {', '.join(a.baselines)}")
     base = preset(a.preset)
     over = {"num_seeds": a.num_seeds, "stop_at_success": a.stop_at, "max_wall_s": a.max_wall_s}
     if a.total_env_steps:
@@ -79,7 +80,7 @@ def main(a: Args) -> list[dict]:
     def report(task: str, name: str, s: dict, members: list[int]) -> None:
         beta, rnd_coef = BASELINES[name]
         if not members:
-            raise RuntimeError(f"no member of the {task} run has {name}'s β = {beta}")
+            raise RuntimeError(f"no member of the {task} run has {name}'s β = {beta}, rnd_coef = {rnd_coef}")
         pick = {k: [s[k][i] for i in members] for k in ("members", "eval_success", "eval_success_any",
                                                          "eval_subgoal_any")}
         succ, sub = np.array(pick["eval_success"]), np.array(pick["eval_subgoal_any"])
@@ -97,12 +98,15 @@ def main(a: Args) -> list[dict]:
         return dataclasses.replace(base, **fields)
 
     for task in a.tasks:
-        if a.together:  # one program: the baselines are members of a β sweep
-            betas = [BASELINES[b][0] for b in a.baselines]
-            s = train(config(task, a.baselines[0], sweep="beta=" + ",".join(f"{b:g}" for b in betas),
+        if a.together:  # one program: the baselines are members of a zipped (β, rnd_coef) sweep
+            sweep = ";".join(f"{k}=" + ",".join(f"{BASELINES[b][i]:g}" for b in a.baselines)
+                             for i, k in enumerate(("beta", "rnd_coef")))
+            s = train(config(task, "psr", sweep=sweep,
                              run_dir=os.path.join(a.out_dir, f"{task}_{a.embodiment}_{'+'.join(a.baselines)}")))
-            for name, beta in zip(a.baselines, betas, strict=True):
-                members = [i for i, m in enumerate(s["members"]) if abs(float(m["value"]) - beta) < 1e-6]
+            for name in a.baselines:
+                beta, rnd_coef = BASELINES[name]
+                members = [i for i, m in enumerate(s["members"])
+                           if abs(m["beta"] - beta) < 1e-6 and abs(m["rnd_coef"] - rnd_coef) < 1e-6]
                 report(task, name, s, members)
             continue
         for name in a.baselines:

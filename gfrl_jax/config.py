@@ -18,8 +18,9 @@ from typing import Literal
 from gfrl_jax.agent.drqv2 import AgentConfig
 from gfrl_jax.agent.rnd import RNDConfig
 
-SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau")
-"""Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program."""
+SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau", "rnd_coef")
+"""Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program (`rnd_coef` is
+`rnd.coef`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,8 +119,11 @@ class TrainConfig:
     env_overrides: tuple[str, ...] = ()
     """Further `envs.make` overrides as `field=value` strings."""
     sweep: str = ""
-    """`NAME=v1,v2,...`: vmap over a scalar hyperparameter (one of lr, flow_scale, alpha, beta, tau), each value
-    trained with every seed."""
+    """`NAME=v1,v2,...`: vmap over a scalar hyperparameter (one of lr, flow_scale, alpha, beta, tau, rnd_coef),
+    each value trained with every seed. Several names joined by `;` are zipped, not crossed:
+    `"beta=0.75,0,0;rnd_coef=0,0,0.1"` is three settings (GenFlowRL, PSR, RND), so every baseline of the paper
+    trains in one program. A program with any rnd_coef > 0 carries the RND network for every member; members
+    with rnd_coef = 0 get no bonus from it."""
     agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
     """DrQv2 agent hyperparameters (batch_size here overrides agent.batch_size)."""
     demos: DemoConfig = dataclasses.field(default_factory=DemoConfig)
@@ -191,21 +195,37 @@ class TrainConfig:
             )
         parse_sweep(self.sweep)
 
+    @property
+    def rnd_enabled(self) -> bool:
+        """Whether the program carries RND (`rnd.coef > 0`, or a swept `rnd_coef` value > 0)."""
+        return self.rnd.enabled or any(v > 0 for v in parse_sweep(self.sweep).get("rnd_coef", ()))
 
-def parse_sweep(sweep: str) -> tuple[str, tuple[float, ...]]:
-    """`"beta=0,0.75"` → `("beta", (0.0, 0.75))`; `""` → `("", ())`. Raises ValueError naming valid names."""
-    if not sweep:
-        return "", ()
-    name, sep, values = sweep.partition("=")
-    if not sep or name not in SWEEPABLE:
-        raise ValueError(f"--sweep must be NAME=v1,v2,... with NAME one of {', '.join(SWEEPABLE)}; got {sweep!r}")
-    try:
-        vals = tuple(float(v) for v in values.split(",") if v.strip())
-    except ValueError as e:
-        raise ValueError(f"--sweep values must be numbers, got {values!r}") from e
-    if not vals:
-        raise ValueError(f"--sweep {name}= needs at least one value")
-    return name, vals
+
+def parse_sweep(sweep: str) -> dict[str, tuple[float, ...]]:
+    """`"beta=0,0.75"` → `{"beta": (0.0, 0.75)}`; `"beta=0.75,0;rnd_coef=0,0.1"` → both names, zipped (equal
+    lengths); `""` → `{}`. Raises ValueError naming the valid names."""
+    out: dict[str, tuple[float, ...]] = {}
+    for group in filter(None, (g.strip() for g in sweep.split(";"))):
+        name, sep, values = group.partition("=")
+        name = name.strip()
+        if not sep or name not in SWEEPABLE:
+            raise ValueError(f"--sweep must be NAME=v1,v2,... (several zipped with ';') with NAME one of "
+                             f"{', '.join(SWEEPABLE)}; got {sweep!r}")
+        if name in out:
+            raise ValueError(f"--sweep names {name} twice: {sweep!r}")
+        try:
+            vals = tuple(float(v) for v in values.split(",") if v.strip())
+        except ValueError as e:
+            raise ValueError(f"--sweep values must be numbers, got {values!r}") from e
+        if not vals:
+            raise ValueError(f"--sweep {name}= needs at least one value")
+        if name == "rnd_coef" and min(vals) < 0:
+            raise ValueError(f"--sweep rnd_coef values must be >= 0, got {values!r}")
+        out[name] = vals
+    if len({len(v) for v in out.values()}) > 1:
+        raise ValueError("--sweep names zipped with ';' need the same number of values each, got "
+                         + ", ".join(f"{k}: {len(v)}" for k, v in out.items()))
+    return out
 
 
 def replay_steps(cfg: TrainConfig) -> int:

@@ -143,17 +143,22 @@ def program(cfg: TrainConfig, demo_path: str, emulate_shards: int = 0) -> Progra
 
 
 def members(cfg: TrainConfig) -> tuple[list[dict[str, Any]], HParams, jax.Array]:
-    """Members of a run: every seed × every swept value. Returns descriptions, stacked HParams, keys [M]."""
-    name, values = parse_sweep(cfg.sweep)
-    values = values or (None,)
+    """Members of a run: every seed × every swept setting (zipped names count as one setting). Returns
+    descriptions, stacked HParams, keys [M]. A description's `value` is the swept value (one name), or
+    `"beta=0.75;rnd_coef=0"` (zipped names)."""
+    sweep = parse_sweep(cfg.sweep)
+    names = list(sweep)
+    settings = [dict(zip(names, vs, strict=True)) for vs in zip(*sweep.values(), strict=True)] or [{}]
     desc, hps, keys = [], [], []
     base = jax.random.PRNGKey(cfg.seed)
-    for v in values:
+    for extra in settings:
+        value = (next(iter(extra.values())) if len(extra) == 1 else
+                 ";".join(f"{k}={v:g}" for k, v in extra.items()) if extra else None)
         for s in range(cfg.num_seeds):
-            extra = {name: v} if name else {}
             hp = HParams.from_config(cfg, **extra)
-            desc.append({"member": len(desc), "seed": s, "sweep": name, "value": v, **{
-                k: float(getattr(hp, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}})
+            values = {k: float(getattr(cfg, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}
+            values = {**values, "rnd_coef": float(cfg.rnd.coef), **extra}
+            desc.append({"member": len(desc), "seed": s, "sweep": ";".join(names), "value": value, **values})
             hps.append(hp)
             keys.append(jax.random.fold_in(base, s))
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *hps)

@@ -56,10 +56,12 @@ class HParams:
     alpha: jax.Array
     beta: jax.Array
     tau: jax.Array
+    rnd_coef: jax.Array  # weight of the RND bonus (used only where the program carries RND: cfg.rnd_enabled)
 
     @classmethod
     def from_config(cls, cfg: TrainConfig, **values: float) -> HParams:
         base = {k: getattr(cfg, k) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}
+        base["rnd_coef"] = cfg.rnd.coef
         base.update(values)
         return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in base.items()})
 
@@ -73,7 +75,7 @@ class RunnerState:
     key: jax.Array
     env_steps: jax.Array  # int32 scalar, env steps of this member so far (all its envs)
     learn_from: jax.Array  # int32 scalar: act at random and skip updates while env_steps < learn_from
-    rnd: Any = None  # grnd.RNDState when cfg.rnd.coef > 0 (the RND baseline), else None
+    rnd: Any = None  # grnd.RNDState when cfg.rnd_enabled (the RND baseline), else None
 
 
 class Trainer(NamedTuple):
@@ -117,7 +119,7 @@ def make_trainer(
     agent = drqv2.make_agent(env.observation_size, env.action_size, agent_cfg, axis_name=data_axis)
     obs_dtype = jnp.bfloat16 if cfg.replay_dtype == "bfloat16" else jnp.float32
     capacity = replay_steps(cfg)  # vector steps: every shard keeps as many steps of its own envs
-    rnd = grnd.make_rnd(env.observation_size, cfg.rnd, axis_name=data_axis) if cfg.rnd.enabled else None
+    rnd = grnd.make_rnd(env.observation_size, cfg.rnd, axis_name=data_axis) if cfg.rnd_enabled else None
     v_reset = jax.vmap(env.reset)
     v_step = jax.vmap(env.step)
     seed_steps = cfg.num_envs * horizon  # DrQv2's seed frames: the first episode acts uniformly at random
@@ -158,9 +160,10 @@ def make_trainer(
             reward, rnd_state, rnd_metrics = task_r, runner.rnd, {}
             if rnd is not None:  # RND baseline: the novelty of s' under the current predictor, then one step on it
                 bonus = rnd.bonus(runner.rnd, nxt.obs)
-                reward = task_r + jnp.where(nan, 0.0, cfg.rnd.coef * bonus)
+                reward = task_r + jnp.where(nan, 0.0, hp.rnd_coef * bonus)
                 rnd_state, rnd_metrics = rnd.update(runner.rnd, nxt.obs)
                 rnd_metrics["train/rnd_bonus"] = jnp.mean(bonus)
+                rnd_metrics["train/reward_learned"] = jnp.mean(reward)  # eq. 5 + rnd_coef · bonus: what the agent sees
             last = t == horizon - 1
             tr = replay.Transition(
                 obs=env_state.obs,

@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from gfrl_jax import cli
@@ -37,12 +38,38 @@ def test_replay_must_hold_two_episodes():
 
 
 def test_parse_sweep():
-    assert parse_sweep("") == ("", ())
-    assert parse_sweep("beta=0,0.75") == ("beta", (0.0, 0.75))
+    assert parse_sweep("") == {}
+    assert parse_sweep("beta=0,0.75") == {"beta": (0.0, 0.75)}
+    assert parse_sweep("beta=0.75,0,0; rnd_coef=0,0,0.1") == {"beta": (0.75, 0.0, 0.0), "rnd_coef": (0.0, 0.0, 0.1)}
     with pytest.raises(ValueError, match=", ".join(SWEEPABLE)):
         parse_sweep("gamma=0.9")
     with pytest.raises(ValueError, match="numbers"):
         parse_sweep("lr=fast")
+    with pytest.raises(ValueError, match="same number of values.*beta: 2, rnd_coef: 1"):
+        parse_sweep("beta=0,0.75;rnd_coef=0.1")
+    with pytest.raises(ValueError, match="twice"):
+        parse_sweep("beta=0;beta=1")
+    with pytest.raises(ValueError, match="rnd_coef values must be >= 0"):
+        parse_sweep("rnd_coef=-0.1")
+
+
+def test_zipped_sweep_members():
+    """Zipped names are one setting per position, each trained with every seed; RND is carried iff some
+    rnd_coef > 0."""
+    from gfrl_jax.run import members
+
+    cfg = TrainConfig(num_seeds=2, sweep="beta=0.75,0,0;rnd_coef=0,0,0.1")
+    assert cfg.rnd_enabled and not TrainConfig().rnd_enabled
+    assert not TrainConfig(sweep="beta=0.75,0;rnd_coef=0,0").rnd_enabled
+    desc, hps, keys = members(cfg)
+    assert [(d["beta"], d["rnd_coef"], d["seed"]) for d in desc] == [
+        (0.75, 0.0, 0), (0.75, 0.0, 1), (0.0, 0.0, 0), (0.0, 0.0, 1), (0.0, 0.1, 0), (0.0, 0.1, 1)]
+    assert desc[4]["value"] == "beta=0;rnd_coef=0.1" and desc[4]["sweep"] == "beta;rnd_coef"
+    np.testing.assert_allclose(np.asarray(hps.rnd_coef), [0, 0, 0, 0, 0.1, 0.1], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(hps.lr), cfg.lr, rtol=1e-6)
+    assert keys.shape[0] == 6 and (np.asarray(keys[0]) == np.asarray(keys[2])).all()  # seed s: the same key
+    single, _, _ = members(TrainConfig(num_seeds=1, sweep="beta=0,0.75"))
+    assert [d["value"] for d in single] == [0.0, 0.75]  # one name: the value itself, as before
 
 
 def test_derived_values_are_pure_functions():

@@ -1,4 +1,5 @@
-"""End to end on the CPU with tiny shapes: build demos → train 2 vmapped seeds → resume → eval → render.
+"""End to end on the CPU with tiny shapes: build demos → train 2 vmapped seeds × 2 zipped settings (GenFlowRL's β
+with no RND, and the RND baseline) → resume → eval → render.
 
 One module-scoped run shares its compiled functions (and the persistent compilation cache) across tests.
 """
@@ -49,7 +50,9 @@ def tiny_cfg(workdir, demo_path):
         num_keypoints=32,
         env_overrides=(f"episode_length={HORIZON}",),
         agent=AgentConfig(hidden_dim=32, feature_dim=16),
-        rnd=RNDConfig(coef=0.1, hidden_dim=16, out_dim=8),  # the RND baseline's path: train, checkpoint, resume
+        # GenFlowRL and the RND baseline as members of one program; the RND path trains, checkpoints, resumes
+        sweep="beta=0.75,0;rnd_coef=0,0.1",
+        rnd=RNDConfig(hidden_dim=16, out_dim=8),
         demos=DemoConfig(path=demo_path),
         run_dir=str(workdir / "run"),
     )
@@ -78,18 +81,25 @@ def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
         assert os.path.exists(os.path.join(run_dir, name)), name
     with open(os.path.join(run_dir, "metrics.csv")) as f:
         rows = list(csv.DictReader(f))
-    assert {r["member"] for r in rows} == {"0", "1"}
+    assert {r["member"] for r in rows} == {"0", "1", "2", "3"}
     last = [r for r in rows if r["chunk"] == "2"]
-    assert len(last) == 2
+    assert len(last) == 4
     # two vmapped seeds must learn different things (PureJaxRL once fed every seed the same key)
     assert last[0]["train/critic_loss"] != last[1]["train/critic_loss"]
+    assert [m["beta"] for m in first_run["members"]] == [0.75, 0.75, 0.0, 0.0]
+    assert [m["rnd_coef"] for m in first_run["members"]] == [0.0, 0.0, 0.1, 0.1]
     for r in rows:
         assert 0.0 <= float(r["train/reward"]) <= 1.0
         assert np.isfinite(float(r["train/critic_loss"]))
         assert float(r["train/rnd_bonus"]) > 0 and np.isfinite(float(r["train/rnd_loss"]))
-    assert len(first_run["eval_success"]) == 2
+        learned, task_r = float(r["train/reward_learned"]), float(r["train/reward"])
+        if r["member"] in ("0", "1"):  # rnd_coef = 0: the program's RND network adds nothing to their reward
+            assert learned == pytest.approx(task_r, abs=1e-6)
+        else:  # the RND baseline learns from eq. 5 (β = 0) plus 0.1 × the bonus
+            assert learned == pytest.approx(task_r + 0.1 * float(r["train/rnd_bonus"]), rel=1e-4)
+    assert len(first_run["eval_success"]) == 4
     assert all(0.0 <= s <= 1.0 for s in first_run["eval_success"])
-    assert len(first_run["eval_subgoal_any"]) == 2
+    assert len(first_run["eval_subgoal_any"]) == 4
     assert all(0.0 <= s <= 1.0 for s in first_run["eval_subgoal_any"])
 
 
@@ -132,7 +142,7 @@ def test_eval_and_render(first_run, tiny_cfg):
     from gfrl_jax.evaluate import evaluate_run
 
     out = evaluate_run(tiny_cfg.run_dir, episodes=4)
-    assert len(out["members"]) == 2
+    assert len(out["members"]) == 4
     with open(os.path.join(tiny_cfg.run_dir, "eval.json")) as f:
         assert json.load(f)["episodes"] == 4
     try:
