@@ -18,9 +18,10 @@ from typing import Literal
 from gfrl_jax.agent.drqv2 import AgentConfig
 from gfrl_jax.agent.rnd import RNDConfig
 
-SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau", "rnd_coef")
+SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps")
 """Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program (`rnd_coef` is
-`rnd.coef`)."""
+`rnd.coef`; `std_schedule_steps` is `agent.std_schedule_steps`, the env steps per member over which the
+exploration σ decays)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,8 +120,8 @@ class TrainConfig:
     env_overrides: tuple[str, ...] = ()
     """Further `envs.make` overrides as `field=value` strings."""
     sweep: str = ""
-    """`NAME=v1,v2,...`: vmap over a scalar hyperparameter (one of lr, flow_scale, alpha, beta, tau, rnd_coef),
-    each value trained with every seed. Several names joined by `;` are zipped, not crossed:
+    """`NAME=v1,v2,...`: vmap over a scalar hyperparameter (one of lr, flow_scale, alpha, beta, tau, rnd_coef,
+    std_schedule_steps), each value trained with every seed. Several names joined by `;` are zipped, not crossed:
     `"beta=0.75,0,0;rnd_coef=0,0,0.1"` is three settings (GenFlowRL, PSR, RND), so every baseline of the paper
     trains in one program. A program with any rnd_coef > 0 carries the RND network for every member; members
     with rnd_coef = 0 get no bonus from it."""
@@ -221,6 +222,8 @@ def parse_sweep(sweep: str) -> dict[str, tuple[float, ...]]:
             raise ValueError(f"--sweep {name}= needs at least one value")
         if name == "rnd_coef" and min(vals) < 0:
             raise ValueError(f"--sweep rnd_coef values must be >= 0, got {values!r}")
+        if name == "std_schedule_steps" and min(vals) < 1:
+            raise ValueError(f"--sweep std_schedule_steps values must be >= 1, got {values!r}")
         out[name] = vals
     if len({len(v) for v in out.values()}) > 1:
         raise ValueError("--sweep names zipped with ';' need the same number of values each, got "

@@ -157,7 +157,8 @@ def members(cfg: TrainConfig) -> tuple[list[dict[str, Any]], HParams, jax.Array]
         for s in range(cfg.num_seeds):
             hp = HParams.from_config(cfg, **extra)
             values = {k: float(getattr(cfg, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}
-            values = {**values, "rnd_coef": float(cfg.rnd.coef), **extra}
+            values = {**values, "rnd_coef": float(cfg.rnd.coef),
+                      "std_schedule_steps": float(cfg.agent.std_schedule_steps), **extra}
             desc.append({"member": len(desc), "seed": s, "sweep": ";".join(names), "value": value, **values})
             hps.append(hp)
             keys.append(jax.random.fold_in(base, s))

@@ -57,11 +57,13 @@ class HParams:
     beta: jax.Array
     tau: jax.Array
     rnd_coef: jax.Array  # weight of the RND bonus (used only where the program carries RND: cfg.rnd_enabled)
+    std_schedule_steps: jax.Array  # env steps of this member over which the exploration σ decays (DrQv2's linear)
 
     @classmethod
     def from_config(cls, cfg: TrainConfig, **values: float) -> HParams:
         base = {k: getattr(cfg, k) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}
         base["rnd_coef"] = cfg.rnd.coef
+        base["std_schedule_steps"] = cfg.agent.std_schedule_steps
         base.update(values)
         return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in base.items()})
 
@@ -150,7 +152,9 @@ def make_trainer(
         def vector_step(carry, t):
             runner, env_state = carry
             key, k_act, k_rand, k_upd = jax.random.split(runner.key, 4)
-            std = agent.stddev(runner.env_steps)
+            # the agent's σ schedule, with the member's (sweepable) duration
+            std = drqv2.linear_schedule(runner.env_steps, cfg.agent.std_init, cfg.agent.std_final,
+                                        hp.std_schedule_steps)
             action = agent.act(runner.agent.params, env_state.obs, k_act, std, False)
             uniform = jax.random.uniform(k_rand, action.shape, minval=-1.0, maxval=1.0)
             action = jnp.where(learning, action, uniform)

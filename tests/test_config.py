@@ -51,6 +51,8 @@ def test_parse_sweep():
         parse_sweep("beta=0;beta=1")
     with pytest.raises(ValueError, match="rnd_coef values must be >= 0"):
         parse_sweep("rnd_coef=-0.1")
+    with pytest.raises(ValueError, match="std_schedule_steps values must be >= 1"):
+        parse_sweep("std_schedule_steps=0")
 
 
 def test_zipped_sweep_members():
@@ -67,6 +69,7 @@ def test_zipped_sweep_members():
     assert desc[4]["value"] == "beta=0;rnd_coef=0.1" and desc[4]["sweep"] == "beta;rnd_coef"
     np.testing.assert_allclose(np.asarray(hps.rnd_coef), [0, 0, 0, 0, 0.1, 0.1], rtol=1e-6)
     np.testing.assert_allclose(np.asarray(hps.lr), cfg.lr, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(hps.std_schedule_steps), cfg.agent.std_schedule_steps)
     assert keys.shape[0] == 6 and (np.asarray(keys[0]) == np.asarray(keys[2])).all()  # seed s: the same key
     single, _, _ = members(TrainConfig(num_seeds=1, sweep="beta=0,0.75"))
     assert [d["value"] for d in single] == [0.0, 0.75]  # one name: the value itself, as before

@@ -68,7 +68,8 @@ class AgentConfig:
     std_final: float = 0.1
     """Exploration σ after ``std_schedule_steps`` env steps."""
     std_schedule_steps: int = 3_000_000
-    """Env (agent) steps over which σ decays linearly: DrQv2's ``linear(1.0, 0.1, 3e6)``."""
+    """Env (agent) steps over which σ decays linearly: DrQv2's ``linear(1.0, 0.1, 3e6)``. A training run may
+    vary it between members (``--sweep std_schedule_steps=...``, `gfrl_jax.train.HParams`)."""
     std_clip: float = 0.3
     """Clip of the target-policy and actor-loss noise σ ε."""
     batch_size: int = 256
