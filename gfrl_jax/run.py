@@ -155,12 +155,9 @@ def members(cfg: TrainConfig) -> tuple[list[dict[str, Any]], HParams, jax.Array]
         value = (next(iter(extra.values())) if len(extra) == 1 else
                  ";".join(f"{k}={v:g}" for k, v in extra.items()) if extra else None)
         for s in range(cfg.num_seeds):
-            hp = HParams.from_config(cfg, **extra)
-            values = {k: float(getattr(cfg, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}
-            values = {**values, "rnd_coef": float(cfg.rnd.coef),
-                      "std_schedule_steps": float(cfg.agent.std_schedule_steps), **extra}
-            desc.append({"member": len(desc), "seed": s, "sweep": ";".join(names), "value": value, **values})
-            hps.append(hp)
+            desc.append({"member": len(desc), "seed": s, "sweep": ";".join(names), "value": value,
+                         **HParams.values(cfg, **extra)})
+            hps.append(HParams.from_config(cfg, **extra))
             keys.append(jax.random.fold_in(base, s))
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *hps)
     return desc, stacked, jnp.stack(keys)

@@ -59,13 +59,16 @@ class HParams:
     rnd_coef: jax.Array  # weight of the RND bonus (used only where the program carries RND: cfg.rnd_enabled)
     std_schedule_steps: jax.Array  # env steps of this member over which the exploration σ decays (DrQv2's linear)
 
+    @staticmethod
+    def values(cfg: TrainConfig, **swept: float) -> dict[str, float]:
+        """The member's hyperparameters as Python floats: the config's, with ``swept`` ones replaced."""
+        base = {k: float(getattr(cfg, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}
+        base.update(rnd_coef=float(cfg.rnd.coef), std_schedule_steps=float(cfg.agent.std_schedule_steps))
+        return {**base, **{k: float(v) for k, v in swept.items()}}
+
     @classmethod
-    def from_config(cls, cfg: TrainConfig, **values: float) -> HParams:
-        base = {k: getattr(cfg, k) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}
-        base["rnd_coef"] = cfg.rnd.coef
-        base["std_schedule_steps"] = cfg.agent.std_schedule_steps
-        base.update(values)
-        return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in base.items()})
+    def from_config(cls, cfg: TrainConfig, **swept: float) -> HParams:
+        return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in cls.values(cfg, **swept).items()})
 
 
 @flax.struct.dataclass
