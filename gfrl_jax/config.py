@@ -18,7 +18,7 @@ from typing import Literal
 from gfrl_jax.agent.drqv2 import AgentConfig
 from gfrl_jax.agent.rnd import RNDConfig
 
-SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps")
+SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps", "explore_std_max")
 """Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program (`rnd_coef` is
 `rnd.coef`; `std_schedule_steps` is `agent.std_schedule_steps`, the env steps per member over which the
 exploration σ decays)."""
@@ -113,6 +113,10 @@ class TrainConfig:
     """β of eq. 5; β = 0 gives the pure sparse reward baseline (PSR) (sweepable)."""
     tau: float = 10.0
     """τ of eq. 5 (sweepable)."""
+    explore_std_max: float = 0.0
+    """Mixed exploration across a member's envs (ours, after PQL, Li et al. 2023; sweepable): env i of E acts with
+    σ_i = max(σ(t), explore_std_max · i / (E − 1)), so a spread of envs keeps exploring after DrQv2's schedule
+    σ(t) has decayed. 0 (default): every env uses σ(t), DrQv2 exactly."""
     lookahead_k: int = 4
     """k of the policy's look-ahead generated centroids and δ-flows (Sec. 3.3)."""
     num_keypoints: int = 128
@@ -121,10 +125,10 @@ class TrainConfig:
     """Further `envs.make` overrides as `field=value` strings."""
     sweep: str = ""
     """`NAME=v1,v2,...`: vmap over a scalar hyperparameter (one of lr, flow_scale, alpha, beta, tau, rnd_coef,
-    std_schedule_steps), each value trained with every seed. Several names joined by `;` are zipped, not crossed:
-    `"beta=0.75,0,0;rnd_coef=0,0,0.1"` is three settings (GenFlowRL, PSR, RND), so every baseline of the paper
-    trains in one program. A program with any rnd_coef > 0 carries the RND network for every member; members
-    with rnd_coef = 0 get no bonus from it."""
+    std_schedule_steps, explore_std_max), each value trained with every seed. Several names joined by `;` are
+    zipped, not crossed: `"beta=0.75,0,0;rnd_coef=0,0,0.1"` is three settings (GenFlowRL, PSR, RND), so every
+    baseline of the paper trains in one program. A program with any rnd_coef > 0 carries the RND network for
+    every member; members with rnd_coef = 0 get no bonus from it."""
     agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
     """DrQv2 agent hyperparameters (batch_size here overrides agent.batch_size)."""
     demos: DemoConfig = dataclasses.field(default_factory=DemoConfig)
@@ -222,6 +226,8 @@ def parse_sweep(sweep: str) -> dict[str, tuple[float, ...]]:
             raise ValueError(f"--sweep {name}= needs at least one value")
         if name == "rnd_coef" and min(vals) < 0:
             raise ValueError(f"--sweep rnd_coef values must be >= 0, got {values!r}")
+        if name == "explore_std_max" and min(vals) < 0:
+            raise ValueError(f"--sweep explore_std_max values must be >= 0, got {values!r}")
         if name == "std_schedule_steps" and min(vals) < 1:
             raise ValueError(f"--sweep std_schedule_steps values must be >= 1, got {values!r}")
         out[name] = vals

@@ -58,11 +58,12 @@ class HParams:
     tau: jax.Array
     rnd_coef: jax.Array  # weight of the RND bonus (used only where the program carries RND: cfg.rnd_enabled)
     std_schedule_steps: jax.Array  # env steps of this member over which the exploration σ decays (DrQv2's linear)
+    explore_std_max: jax.Array  # mixed exploration: env i of E keeps σ >= explore_std_max · i / (E − 1)
 
     @staticmethod
     def values(cfg: TrainConfig, **swept: float) -> dict[str, float]:
         """The member's hyperparameters as Python floats: the config's, with ``swept`` ones replaced."""
-        base = {k: float(getattr(cfg, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau")}
+        base = {k: float(getattr(cfg, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau", "explore_std_max")}
         base.update(rnd_coef=float(cfg.rnd.coef), std_schedule_steps=float(cfg.agent.std_schedule_steps))
         return {**base, **{k: float(v) for k, v in swept.items()}}
 
@@ -128,6 +129,8 @@ def make_trainer(
     v_reset = jax.vmap(env.reset)
     v_step = jax.vmap(env.step)
     seed_steps = cfg.num_envs * horizon  # DrQv2's seed frames: the first episode acts uniformly at random
+    # i / (E − 1) for this shard's env i (cfg.explore_std_max: the mixed-exploration floor's spread over envs)
+    env_spread = jnp.linspace(0.0, 1.0, num_envs, dtype=jnp.float32)
 
     def shard_mean(tree):
         return tree if data_axis is None else jax.lax.pmean(tree, data_axis)
@@ -155,10 +158,11 @@ def make_trainer(
         def vector_step(carry, t):
             runner, env_state = carry
             key, k_act, k_rand, k_upd = jax.random.split(runner.key, 4)
-            # the agent's σ schedule, with the member's (sweepable) duration
+            # the agent's σ schedule, with the member's (sweepable) duration; per env, the mixed-exploration floor
             std = drqv2.linear_schedule(runner.env_steps, cfg.agent.std_init, cfg.agent.std_final,
                                         hp.std_schedule_steps)
-            action = agent.act(runner.agent.params, env_state.obs, k_act, std, False)
+            act_std = jnp.maximum(std, hp.explore_std_max * env_spread)[:, None]  # [E, 1]
+            action = agent.act(runner.agent.params, env_state.obs, k_act, act_std, False)
             uniform = jax.random.uniform(k_rand, action.shape, minval=-1.0, maxval=1.0)
             action = jnp.where(learning, action, uniform)
             nxt = v_step(env_state, action)
@@ -205,6 +209,7 @@ def make_trainer(
             nan_count = jnp.sum(nan.astype(jnp.float32))
             step_metrics["train/success"] = jnp.mean(nxt.metrics["episode_success"]) * last
             step_metrics["train/std"] = std
+            step_metrics["train/act_std"] = jnp.mean(act_std)  # σ(t) with the mixed-exploration floor, env mean
             step_metrics.update(upd_metrics)
             step_metrics.update(rnd_metrics)
             step_metrics = shard_mean(step_metrics)

@@ -51,6 +51,8 @@ def test_parse_sweep():
         parse_sweep("beta=0;beta=1")
     with pytest.raises(ValueError, match="rnd_coef values must be >= 0"):
         parse_sweep("rnd_coef=-0.1")
+    with pytest.raises(ValueError, match="explore_std_max values must be >= 0"):
+        parse_sweep("explore_std_max=-1")
     with pytest.raises(ValueError, match="std_schedule_steps values must be >= 1"):
         parse_sweep("std_schedule_steps=0")
 

@@ -51,8 +51,9 @@ def tiny_cfg(workdir, demo_path):
         env_overrides=(f"episode_length={HORIZON}",),
         agent=AgentConfig(hidden_dim=32, feature_dim=16),
         # GenFlowRL and the RND baseline as members of one program; the RND path trains, checkpoints, resumes
-        # ... and the RND members' exploration σ decays over 2 episodes (sweepable std_schedule_steps)
-        sweep=f"beta=0.75,0;rnd_coef=0,0.1;std_schedule_steps=3e6,{NUM_ENVS * HORIZON * 2}",
+        # ... and the RND members' exploration σ decays over 2 episodes (sweepable std_schedule_steps), with the
+        # mixed-exploration floor spread over their envs
+        sweep=f"beta=0.75,0;rnd_coef=0,0.1;std_schedule_steps=3e6,{NUM_ENVS * HORIZON * 2};explore_std_max=0,0.6",
         rnd=RNDConfig(hidden_dim=16, out_dim=8),
         demos=DemoConfig(path=demo_path),
         run_dir=str(workdir / "run"),
@@ -98,12 +99,18 @@ def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
             assert learned == pytest.approx(task_r, abs=1e-6)
         else:  # the RND baseline learns from eq. 5 (β = 0) plus 0.1 × the bonus
             assert learned == pytest.approx(task_r + 0.1 * float(r["train/rnd_bonus"]), rel=1e-4)
-    # σ follows each member's own linear(1.0 → 0.1) schedule: the mean over each chunk's vector steps
+    # σ follows each member's own linear(1.0 → 0.1) schedule (the mean over each chunk's vector steps); the acting
+    # σ of env i is max(σ, explore_std_max · i / (E − 1))
     for r in rows:
-        dur = 3e6 if r["member"] in ("0", "1") else NUM_ENVS * HORIZON * 2
+        rnd_member = r["member"] in ("2", "3")
+        dur, floor_max = (NUM_ENVS * HORIZON * 2, 0.6) if rnd_member else (3e6, 0.0)
         steps = ((int(r["chunk"]) - 1) * HORIZON + np.arange(HORIZON)) * NUM_ENVS
-        want = np.mean(1.0 - 0.9 * np.clip(steps / dur, 0.0, 1.0))
-        assert float(r["train/std"]) == pytest.approx(want, rel=1e-5), (r["chunk"], r["member"])
+        sigma = 1.0 - 0.9 * np.clip(steps / dur, 0.0, 1.0)
+        assert float(r["train/std"]) == pytest.approx(sigma.mean(), rel=1e-5), (r["chunk"], r["member"])
+        act = np.maximum(sigma[:, None], floor_max * np.linspace(0, 1, NUM_ENVS)[None])
+        assert float(r["train/act_std"]) == pytest.approx(act.mean(), rel=1e-5), (r["chunk"], r["member"])
+    late = next(r for r in rows if r["member"] == "2" and r["chunk"] == "2")  # σ(t) decays 0.55 → 0.1 here
+    assert float(late["train/act_std"]) > float(late["train/std"]) + 0.05  # the floor acted
     assert len(first_run["eval_success"]) == 4
     assert all(0.0 <= s <= 1.0 for s in first_run["eval_success"])
     assert len(first_run["eval_subgoal_any"]) == 4
