@@ -54,8 +54,16 @@ y ≈ −0.27 for x = 0.5, z = 0.1).
 
 Metrics (eq. 5):
   * ``success``: the handle bar's centre moved ≥ 0.10 m from its rest position (SPEC);
-  * ``subgoal`` (grasped, ours): both finger pads touch the active handle bar (capsule surface distance
-    ≤ ``contact_tolerance``) and the tcp is within ``grasp_radius`` of the bar centre;
+  * ``subgoal`` (ours): ``subgoal="contact"`` (the default): a finger pad touches the active handle bar
+    (capsule surface distance ≤ ``contact_tolerance``); ``subgoal="grasp"``: both pads touch it and the tcp is
+    within ``grasp_radius`` of the bar centre (a hooking pad sits ~5 cm from the tcp, so contact has no tcp
+    radius). Contact is the default because the drawer opens without a grasp: the scripted expert with its
+    gripper held open (hooking the bar between the open fingers) opens 200 / 200 drawers
+    (``experiments/expert_success.py --task opening --open-gripper``, CPU, 2026-12-14). The grasp test never
+    holds on that motion, so under ``"grasp"`` a policy that hooks would never reach the subgoal and eq. 5's
+    flow term would never act, as happened to PickNPlace's sliding before ``require_pick``. Under
+    ``"contact"`` the subgoal holds at 5.4 % of the hooking expert's steps and 78.0 % of the grasping
+    expert's. (Im2Flow2Act's own demonstrator is a sphere, which has no fingers to grasp with.)
   * ``d_grip``: distance from the tcp to the bar centre (m).
 
 The object keypoints lie on the drawer front, the handle bar and its posts (``object_geoms`` lists
@@ -65,7 +73,7 @@ those of all three variants; only the active one is in view); ``object_body`` is
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -134,19 +142,23 @@ class OpeningConfig(ArmTaskConfig):
 
     Attributes:
       success_distance: handle displacement from its rest position for success (m; SPEC: 0.10).
-      grasp_radius: tcp–handle-centre distance that can count as grasped (m; ours: 0.04).
+      grasp_radius: tcp–handle-centre distance that can count as grasped (m; ours: 0.04; ``subgoal="grasp"``).
       contact_tolerance: pad–bar surface distance that counts as touching (m; ours: 0.004).
+      subgoal: eq. 5's subgoal: ``"contact"`` (a pad on the bar; default) or ``"grasp"`` (both pads).
     """
 
     success_distance: float = 0.10
     grasp_radius: float = 0.04
     contact_tolerance: float = 0.004
+    subgoal: Literal["contact", "grasp"] = "contact"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         for name in ("success_distance", "grasp_radius", "contact_tolerance"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if self.subgoal not in ("contact", "grasp"):
+            raise ValueError(f"subgoal must be 'contact' or 'grasp', got {self.subgoal!r}")
         if not self.success_distance < DRAWER_TRAVEL:
             raise ValueError(f"success_distance must be < the drawer travel {DRAWER_TRAVEL}, "
                              f"got {self.success_distance!r}")
@@ -352,6 +364,9 @@ class Opening(ArmEnv):
         handle = self.handle_pos(d, init)
         success = jnp.linalg.norm(handle - handle_rest(init)) >= cfg.success_distance
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - handle)
-        touching = jnp.all(self.pad_handle_distances(d, init) <= cfg.contact_tolerance)
-        subgoal = touching & (d_grip < cfg.grasp_radius)
+        on_bar = self.pad_handle_distances(d, init) <= cfg.contact_tolerance
+        if cfg.subgoal == "grasp":
+            subgoal = jnp.all(on_bar) & (d_grip < cfg.grasp_radius)
+        else:
+            subgoal = jnp.any(on_bar)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

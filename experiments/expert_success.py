@@ -1,6 +1,7 @@
 """Success rate of a task's scripted expert over many random resets (issue 2: >= 95 % of 1000 for PickNPlace).
 
     python experiments/expert_success.py --task pick_place --episodes 1000 [--chunk 125] [--embodiment floating]
+    python experiments/expert_success.py --task opening --episodes 200 --open-gripper   # solvable without a grasp?
 
 Rolls the expert out on device (jitted, vmapped over `--chunk` envs at a time, `lax.scan` over the horizon) and
 prints a Markdown row: task, embodiment, device, episodes, success at the last step, success at any step, NaNs,
@@ -28,6 +29,9 @@ class Args:
     seed: int = 0
     embodiment: str = "arm"
     """Demonstrating body: arm, or floating (the gripper with no arm)."""
+    open_gripper: bool = False
+    """Hold the gripper open (the last action entry = −1: the arm's a[6], MetaWorld's a[3]) and keep the expert's
+    motion: whether the task can be solved without closing the fingers, as a policy that hooks or pushes would."""
     out: str = ""
 
 
@@ -37,6 +41,11 @@ def main(a: Args) -> dict:
 
     env = envs.make(a.task, **envs.embodiment_overrides(a.task, a.embodiment))
     policy = envs.scripted_expert(env)
+    if a.open_gripper:
+        expert = policy
+
+        def policy(state, key):
+            return expert(state, key).at[-1].set(-1.0)
 
     @jax.jit
     def rollout(keys):
@@ -61,11 +70,13 @@ def main(a: Args) -> dict:
     anys = np.concatenate(anys)[: a.episodes]
     nans = np.concatenate(nans)[: a.episodes]
     subs = np.concatenate(subs)[: a.episodes]
-    res = {"task": a.task, "embodiment": a.embodiment, "device": jax.devices()[0].device_kind, "episodes": a.episodes,
+    res = {"task": a.task, "embodiment": a.embodiment, "open_gripper": a.open_gripper,
+           "device": jax.devices()[0].device_kind, "episodes": a.episodes,
            "success_final": float(final.mean()), "success_any": float(anys.mean()), "nan_episodes": int(nans.sum()),
            "subgoal_steps": float(subs.mean()),
            "seconds": round(time.time() - t0, 1), "date": time.strftime("%Y-%m-%d")}
-    print(f"| {res['task']} | {a.embodiment} | {res['device']} | {res['episodes']} | "
+    print(f"| {res['task']}{' (gripper held open)' if a.open_gripper else ''} | {a.embodiment} | {res['device']} | "
+          f"{res['episodes']} | "
           f"{100 * res['success_final']:.1f} | {100 * res['success_any']:.1f} | {res['nan_episodes']} | "
           f"{100 * res['subgoal_steps']:.1f} | "
           f"{res['seconds']} |")

@@ -82,6 +82,8 @@ def test_config_validation():
         envs.make("opening", success_distance=0.5)
     with pytest.raises(ValueError, match="grasp_radius"):
         envs.make("opening", grasp_radius=-1.0)
+    with pytest.raises(ValueError, match="subgoal must be 'contact' or 'grasp'"):
+        envs.make("opening", subgoal="hook")
 
 
 def test_sample_init_ranges(env):
@@ -178,11 +180,15 @@ def test_segment_distance_matches_brute_force():
 
 
 def test_metrics_on_handmade_states(env):
-    """``success`` = handle moved ≥ 0.10 m (NumPy reference from the host kinematics); ``subgoal`` needs both pads on
-    the bar (checked against MuJoCo's own pad–bar contact distances) and the tcp near the bar."""
+    """``success`` = handle moved ≥ 0.10 m (NumPy reference from the host kinematics); ``subgoal`` needs a pad on the
+    bar (``"contact"``, the default) or both and the tcp near the bar (``"grasp"``), the pad distances checked
+    against MuJoCo's own pad–bar contact distances."""
     m = env.mj_model
     cfg = env.config
+    assert cfg.subgoal == "contact"
     metrics = jax.jit(lambda d, init: env.task_metrics(d, {"init": init}))
+    grasp_env = envs.make("opening", subgoal="grasp")
+    grasp_metrics = jax.jit(lambda d, init: grasp_env.task_metrics(d, {"init": init}))
     pads = jax.jit(env.pad_handle_distances)
     init = np.array([0.52, -0.36, 0.10, 0.5 * np.pi, 1.0], np.float32)
     k = 1
@@ -201,7 +207,8 @@ def test_metrics_on_handmade_states(env):
                                                                   data.geom_xpos[m.geom(f"drawer{k}_handle").id]),
                                    atol=1e-5)
     # The tool pointing down (fingers along world y = the pull axis) with the tcp at the bar, by the host IK.
-    cases = {(0.006, 0.0): 1.0, (0.06, 0.0): 0.0, (0.006, 0.06): 0.0}  # (finger slide, tcp lift): subgoal
+    # (finger slide, tcp lift): subgoal. Closed 6 cm above the bar: neither pad reaches it.
+    cases = {(0.006, 0.0): 1.0, (0.06, 0.0): 0.0, (0.006, 0.06): 0.0}
     for (finger, lift), want in cases.items():
         data = mujoco.MjData(m)
         data.qpos[:], data.mocap_pos[:], data.mocap_quat[:] = base.qpos, base.mocap_pos, base.mocap_quat
@@ -220,3 +227,20 @@ def test_metrics_on_handmade_states(env):
             else:
                 assert got[i] > 0.0
         assert float(metrics(dx, jnp.asarray(init))[1]) == want, (finger, lift)
+        assert float(grasp_metrics(dx, jnp.asarray(init))[1]) == want, (finger, lift)  # both pads or neither here
+    # The gripper open at the bar, shifted either way along the finger axis until one pad touches: contact, not a grasp.
+    for shift in (-1.0, 1.0):
+        data = mujoco.MjData(m)
+        data.qpos[:], data.mocap_pos[:], data.mocap_quat[:] = base.qpos, base.mocap_pos, base.mocap_quat
+        data.qpos[env._arm_qadr] = scene.home_qpos(m, (float(rest[0]), float(rest[1]), float(rest[2])), iterations=100)
+        data.qpos[env._finger_qadr] = 0.06
+        mujoco.mj_forward(m, data)
+        gap = float(np.min(np.asarray(pads(mjx.put_data(m, data), jnp.asarray(init)))))
+        tcp = (float(rest[0]), float(rest[1] + shift * (gap + 0.001)), float(rest[2]))
+        data.qpos[env._arm_qadr] = scene.home_qpos(m, tcp, iterations=100)
+        mujoco.mj_forward(m, data)
+        dx = mjx.put_data(m, data)
+        got = np.asarray(pads(dx, jnp.asarray(init)))
+        assert (got <= cfg.contact_tolerance).sum() == 1, (shift, got)  # one pad on the bar, the other ~10 cm off
+        assert float(metrics(dx, jnp.asarray(init))[1]) == 1.0, got
+        assert float(grasp_metrics(dx, jnp.asarray(init))[1]) == 0.0, got
