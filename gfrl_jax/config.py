@@ -206,6 +206,10 @@ class TrainConfig:
         return self.rnd.enabled or any(v > 0 for v in parse_sweep(self.sweep).get("rnd_coef", ()))
 
 
+_SWEEP_MIN = {"rnd_coef": 0.0, "explore_std_max": 0.0, "std_schedule_steps": 1.0}
+"""The smallest valid value of a swept name, where there is one."""
+
+
 def parse_sweep(sweep: str) -> dict[str, tuple[float, ...]]:
     """`"beta=0,0.75"` → `{"beta": (0.0, 0.75)}`; `"beta=0.75,0;rnd_coef=0,0.1"` → both names, zipped (equal
     lengths); `""` → `{}`. Raises ValueError naming the valid names."""
@@ -224,12 +228,8 @@ def parse_sweep(sweep: str) -> dict[str, tuple[float, ...]]:
             raise ValueError(f"--sweep values must be numbers, got {values!r}") from e
         if not vals:
             raise ValueError(f"--sweep {name}= needs at least one value")
-        if name == "rnd_coef" and min(vals) < 0:
-            raise ValueError(f"--sweep rnd_coef values must be >= 0, got {values!r}")
-        if name == "explore_std_max" and min(vals) < 0:
-            raise ValueError(f"--sweep explore_std_max values must be >= 0, got {values!r}")
-        if name == "std_schedule_steps" and min(vals) < 1:
-            raise ValueError(f"--sweep std_schedule_steps values must be >= 1, got {values!r}")
+        if name in _SWEEP_MIN and min(vals) < _SWEEP_MIN[name]:
+            raise ValueError(f"--sweep {name} values must be >= {_SWEEP_MIN[name]:g}, got {values!r}")
         out[name] = vals
     if len({len(v) for v in out.values()}) > 1:
         raise ValueError("--sweep names zipped with ';' need the same number of values each, got "

@@ -159,8 +159,7 @@ def make_trainer(
             runner, env_state = carry
             key, k_act, k_rand, k_upd = jax.random.split(runner.key, 4)
             # the agent's σ schedule, with the member's (sweepable) duration; per env, the mixed-exploration floor
-            std = drqv2.linear_schedule(runner.env_steps, cfg.agent.std_init, cfg.agent.std_final,
-                                        hp.std_schedule_steps)
+            std = agent.stddev(runner.env_steps, hp.std_schedule_steps)
             act_std = jnp.maximum(std, hp.explore_std_max * env_spread)[:, None]  # [E, 1]
             action = agent.act(runner.agent.params, env_state.obs, k_act, act_std, False)
             uniform = jax.random.uniform(k_rand, action.shape, minval=-1.0, maxval=1.0)

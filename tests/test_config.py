@@ -41,20 +41,20 @@ def test_parse_sweep():
     assert parse_sweep("") == {}
     assert parse_sweep("beta=0,0.75") == {"beta": (0.0, 0.75)}
     assert parse_sweep("beta=0.75,0,0; rnd_coef=0,0,0.1") == {"beta": (0.75, 0.0, 0.0), "rnd_coef": (0.0, 0.0, 0.1)}
-    with pytest.raises(ValueError, match=", ".join(SWEEPABLE)):
-        parse_sweep("gamma=0.9")
-    with pytest.raises(ValueError, match="numbers"):
-        parse_sweep("lr=fast")
-    with pytest.raises(ValueError, match="same number of values.*beta: 2, rnd_coef: 1"):
-        parse_sweep("beta=0,0.75;rnd_coef=0.1")
-    with pytest.raises(ValueError, match="twice"):
-        parse_sweep("beta=0;beta=1")
-    with pytest.raises(ValueError, match="rnd_coef values must be >= 0"):
-        parse_sweep("rnd_coef=-0.1")
-    with pytest.raises(ValueError, match="explore_std_max values must be >= 0"):
-        parse_sweep("explore_std_max=-1")
-    with pytest.raises(ValueError, match="std_schedule_steps values must be >= 1"):
-        parse_sweep("std_schedule_steps=0")
+
+
+@pytest.mark.parametrize("sweep, match", [
+    ("gamma=0.9", ", ".join(SWEEPABLE)),
+    ("lr=fast", "numbers"),
+    ("beta=0,0.75;rnd_coef=0.1", "same number of values.*beta: 2, rnd_coef: 1"),
+    ("beta=0;beta=1", "twice"),
+    ("rnd_coef=-0.1", "rnd_coef values must be >= 0"),
+    ("explore_std_max=-1", "explore_std_max values must be >= 0"),
+    ("std_schedule_steps=0", "std_schedule_steps values must be >= 1"),
+])
+def test_parse_sweep_refuses(sweep, match):
+    with pytest.raises(ValueError, match=match):
+        parse_sweep(sweep)
 
 
 def test_zipped_sweep_members():

@@ -125,14 +125,15 @@ class Agent(NamedTuple):
     * ``init(key, lr=cfg.lr) -> AgentState``; ``lr`` a scalar that may be traced.
     * ``act(params, obs [..., O], key, std, deterministic=False) -> action [..., A]`` in [−1, 1];
       ``deterministic`` (static) returns the tanh mean μ(s), otherwise DrQv2's truncated-normal sample.
-    * ``stddev(env_steps) -> std``: the linear σ schedule of the config (float32 scalar).
+    * ``stddev(env_steps, duration=None) -> std``: the linear σ schedule of the config, over ``duration`` env
+      steps when given (float32 scalar).
     * ``update(state, batch, key, std) -> (state, metrics)``: one critic step, one actor step and a soft
       target update; ``metrics`` maps ``"train/..."`` names to float32 scalars.
     """
 
     init: Callable[..., AgentState]
     act: Callable[..., jax.Array]
-    stddev: Callable[[jax.Array], jax.Array]
+    stddev: Callable[..., jax.Array]
     update: Callable[[AgentState, NStepBatch, jax.Array, jax.Array], tuple[AgentState, dict[str, jax.Array]]]
 
 
@@ -222,9 +223,11 @@ def make_agent(obs_size: int, action_size: int, cfg: AgentConfig, axis_name: str
             return mu
         return policy_sample(mu, key, std, clip=None)
 
-    def stddev(env_steps: jax.Array) -> jax.Array:
-        """σ at ``env_steps``: ``linear(std_init, std_final, std_schedule_steps)``."""
-        return linear_schedule(env_steps, cfg.std_init, cfg.std_final, cfg.std_schedule_steps)
+    def stddev(env_steps: jax.Array, duration: jax.Array | None = None) -> jax.Array:
+        """σ at ``env_steps``: ``linear(std_init, std_final, duration)``, ``duration`` (may be traced: a member's
+        swept value) defaulting to the config's ``std_schedule_steps``."""
+        return linear_schedule(env_steps, cfg.std_init, cfg.std_final,
+                               cfg.std_schedule_steps if duration is None else duration)
 
     def update(
         state: AgentState, batch: NStepBatch, key: jax.Array, std: jax.Array
