@@ -7,8 +7,9 @@ weld). After the embodiment's control and physics (:meth:`FlowTaskEnv._actuate`)
 
 1. tracks the object keypoints chosen at reset (projection + occlusion rays,
    :func:`gfrl_jax.keypoints.track`) and adds tracking noise if configured;
-2. computes the observed δ-flow of the two frames ``[uv⁰, uvᵗ]`` (eqs. 1–2) and compares it with prior
-   frame t (eq. 4);
+2. computes the observed δ-flow of the two frames ``[uv⁰, uvᵗ]`` (eqs. 1–2) and compares it with the prior
+   frame of step t (eq. 4): frame t, or with ``time_alignment="subgoal"`` the prior replayed from its motion
+   onset at the agent's first subgoal step (:func:`gfrl_jax.flow.prior_frame`);
 3. computes the hybrid reward (eq. 5) from the task's ``success``, ``subgoal`` and ``d_grip``.
 
 The flow part of every observation (``flow_obs_size = 9 + 5 k`` floats; k = ``lookahead_k``), after the
@@ -19,8 +20,9 @@ offset                size   content (normalisation)
 ====================  =====  ====================================================================
 ``0``                 2      observed keypoint centroid ``P̄ᵗ`` / image_size
 ``2``                 3      observed δ-flow ``T_Rᵗ``: translation / image_size, rotation / rot_obs_scale
-``5``                 2k     prior centroids ``P̄_G^{t+1:t+k}`` / image_size (frame indices clamped)
-``5 + 2k``            3k     prior δ-flows ``T_G^{t+1:t+k}`` (same scaling as ``T_R``), k rows of 3
+``5``                 2k     prior centroids ``P̄_G^{a+1:a+k}`` / image_size (a: the prior frame of step t;
+                             indices clamped)
+``5 + 2k``            3k     prior δ-flows ``T_G^{a+1:a+k}`` (same scaling as ``T_R``), k rows of 3
 ``5 + 5k``            3      3-D centroid of the object's keypoints in the first frame (m, world)
 ``8 + 5k``            1      phase t / episode_length
 ====================  =====  ====================================================================
@@ -80,6 +82,10 @@ class FlowTaskConfig:
       rot_obs_scale: δ-flow rotation divisor in the observation (px²).
       success_any: the episode counts as a success if any step succeeds (MetaWorld's protocol); False: if
         its last step does (the Im2Flow2Act suite's). ``metrics["episode_success"]`` follows it.
+      time_alignment: which prior frame eq. 4 and the look-ahead use at step t (unpublished, ours;
+        :func:`gfrl_jax.flow.prior_frame`): ``"episode"``, frame t; ``"subgoal"``, the prior replayed from its
+        motion onset at the agent's first subgoal step.
+      onset_px: the motion-onset threshold of ``"subgoal"`` alignment, px (:func:`gfrl_jax.flow.motion_onset`).
     """
 
     episode_length: int = 100
@@ -95,12 +101,17 @@ class FlowTaskConfig:
     noise: gnoise.TrackingNoise = gnoise.TrackingNoise()
     rot_obs_scale: float = 1000.0
     success_any: bool = False
+    time_alignment: str = "episode"
+    onset_px: float = 4.0
 
     def __post_init__(self) -> None:
+        if self.time_alignment not in gflow.TIME_ALIGNMENTS:
+            raise ValueError(f"time_alignment must be one of {', '.join(gflow.TIME_ALIGNMENTS)}, "
+                             f"got {self.time_alignment!r}")
         positive_fields(self, ("episode_length", "keypoint_grid", "lookahead_k", "image_size"), "int")
         if self.num_keypoints not in VALID_NUM_KEYPOINTS:
             raise ValueError(f"num_keypoints must be one of {VALID_NUM_KEYPOINTS}, got {self.num_keypoints!r}")
-        positive_fields(self, ("flow_scale", "rot_obs_scale"))
+        positive_fields(self, ("flow_scale", "rot_obs_scale", "onset_px"))
         for name in ("alpha", "beta", "tau"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
@@ -325,7 +336,8 @@ class FlowTaskEnv(Env):
         s = float(cfg.image_size)
         prior: DeltaFlow = info["prior"]
         horizon = prior.rotation.shape[-1]
-        idx = jnp.minimum(t + 1 + jnp.arange(cfg.lookahead_k), horizon - 1)
+        idx = jnp.minimum(self._prior_frame(info, t, info["subgoal_t"]) + 1 + jnp.arange(cfg.lookahead_k),
+                          horizon - 1)
         ahead_c = prior.centroid[idx] / s  # [k, 2]
         ahead_f = jnp.concatenate([prior.translation[idx] / s, prior.rotation[idx, None] / cfg.rot_obs_scale],
                                   axis=-1)  # [k, 3]
@@ -346,15 +358,27 @@ class FlowTaskEnv(Env):
                                self._flow_obs(info, observed, t)])
         return jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
 
+    def _prior_frame(self, info: dict[str, Any], t: jax.Array, subgoal_t: jax.Array) -> jax.Array:
+        """The prior frame of step t under the config's time alignment (:func:`gfrl_jax.flow.prior_frame`)."""
+        horizon = info["prior"].rotation.shape[-1]
+        return gflow.prior_frame(t, subgoal_t, info["prior_anchor"], horizon, self._config.time_alignment)
+
+    @staticmethod
+    def _first_subgoal(info: dict[str, Any], subgoal: jax.Array, t: jax.Array) -> jax.Array:
+        """``info["subgoal_t"]`` after step t: the first step at which the subgoal held, −1 while it has not."""
+        held = jnp.asarray(subgoal) != 0
+        return jnp.where(info["subgoal_t"] >= 0, info["subgoal_t"], jnp.where(held, t, -1)).astype(jnp.int32)
+
     def _reward(self, d: mjx.Data, info: dict[str, Any], observed: DeltaFlow, t: jax.Array
                 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-        """Eq. 4 against prior frame ``min(t, T − 1)``, then eq. 5; returns ``(reward, metrics)``."""
+        """Eq. 4 against the prior frame of step t (the config's time alignment), then eq. 5;
+        returns ``(reward, metrics)``."""
         cfg = self._config
         prior: DeltaFlow = info["prior"]
-        generated = prior.vector()[jnp.minimum(t, prior.rotation.shape[-1] - 1)]
+        success, subgoal, d_grip = self.task_metrics(d, info)
+        generated = prior.vector()[self._prior_frame(info, t, self._first_subgoal(info, subgoal, t))]
         observed_vec = jnp.concatenate([observed.translation, observed.rotation[None]])
         r_delta = gflow.flow_matching_reward(observed_vec, generated, cfg.flow_scale)
-        success, subgoal, d_grip = self.task_metrics(d, info)
         terms = gflow.reward_terms(d_grip, subgoal, success, r_delta, cfg.alpha, cfg.beta, cfg.tau)
         metrics = {
             "success": jnp.asarray(success, jnp.float32),
@@ -375,13 +399,13 @@ class FlowTaskEnv(Env):
             return self.reset_to(k_rest, self.sample_init(k_init), None)
         if self._bank is not None:
             index = jax.random.randint(k_pick, (), 0, self._bank.size, dtype=jnp.int32)
-            init, prior = self._bank.take(index)
-            return self.reset_to(k_rest, init, prior, index)
+            init, prior, prior_subgoal_t = self._bank.take(index)
+            return self.reset_to(k_rest, init, prior, index, prior_subgoal_t)
         prior = zero_prior(self._config.episode_length + 1)
         return self.reset_to(k_rest, self.sample_init(k_init), prior)
 
     def reset_to(self, rng: jax.Array, init: jax.Array, prior: DeltaFlow | None,
-                 demo_index: jax.Array | int = -1) -> State:
+                 demo_index: jax.Array | int = -1, prior_subgoal_t: jax.Array | int = -1) -> State:
         """An episode from an explicit ``init [P]`` and ``prior`` (a :class:`DeltaFlow` of T = L + 1 frames;
         None with a generator attached: the generated prior of this first frame, :meth:`with_generator`).
 
@@ -390,7 +414,10 @@ class FlowTaskEnv(Env):
         ``centroid3d0 [3]``, ``noise`` (the tracking-noise state), ``rng``, ``demo_index`` (int32, −1 without
         a demo), ``truncation`` (float32), ``success_any`` and ``subgoal_any`` (float32, success / subgoal latched
         over the steps so far; a task's :meth:`task_metrics` reads the previous step's latch, e.g. PickNPlace's
-        "picked before placed" test), and the embodiment's entries (:meth:`_robot_info`).
+        "picked before placed" test), ``subgoal_t`` (int32, the first step at which the subgoal held, −1 while
+        it has not), ``prior_anchor`` (int32, the prior frame paired with it under ``"subgoal"`` time alignment:
+        ``prior_subgoal_t`` when given (≥ 0), else the prior's :func:`gfrl_jax.flow.motion_onset`), and
+        the embodiment's entries (:meth:`_robot_info`).
 
         ``state.metrics``: ``success``, ``subgoal``, ``d_grip`` (eq. 5's signals of this step), ``success_any``
         (latched), ``episode_success`` (the config's protocol: ``success_any`` or ``success``), ``nan``,
@@ -429,6 +456,7 @@ class FlowTaskEnv(Env):
             "demo_index": jnp.asarray(demo_index, jnp.int32),
             "truncation": jnp.zeros((), jnp.float32),
             "subgoal_any": jnp.zeros((), jnp.float32),
+            "subgoal_t": jnp.asarray(-1, jnp.int32),
         }
         info.update(self._robot_info(d, info))
         noise_state = gnoise.noise_init(k_noise0, cfg.num_keypoints, cfg.noise)
@@ -438,11 +466,17 @@ class FlowTaskEnv(Env):
         if generate:  # language-conditioned: the prior generated from this first frame
             gen = self._generator(self, d, uv0, jax.random.fold_in(rng, 7))
             info["prior"] = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), gen)
+        # the prior frame paired with the agent's first subgoal step ("subgoal" time alignment): the demo's own
+        # first subgoal frame where the bank records it, else the prior's motion onset
+        onset = gflow.motion_onset(info["prior"].vector(), cfg.onset_px)
+        prior_subgoal_t = jnp.asarray(prior_subgoal_t, jnp.int32)
+        info["prior_anchor"] = jnp.where(prior_subgoal_t >= 0, jnp.minimum(prior_subgoal_t, t_frames - 1), onset)
         observed = self._observed_flow(uv0, vis0, uv0, vis0)
         _, metrics = self._reward(d, info, observed, t)
         metrics["nan"] = jnp.zeros((), jnp.float32)
         info["success_any"] = metrics["success"]
         info["subgoal_any"] = metrics["subgoal"]
+        info["subgoal_t"] = self._first_subgoal(info, metrics["subgoal"], t)
         metrics["success_any"] = metrics["episode_success"] = metrics["success"]
         obs = self._obs(d, info, observed, t)
         zero = jnp.zeros((), jnp.float32)
@@ -469,6 +503,7 @@ class FlowTaskEnv(Env):
         metrics["nan"] = bad.astype(jnp.float32)
         info["success_any"] = metrics["success_any"] = jnp.maximum(info["success_any"], metrics["success"])
         info["subgoal_any"] = jnp.maximum(info["subgoal_any"], metrics["subgoal"])
+        info["subgoal_t"] = self._first_subgoal(info, metrics["subgoal"], t)
         metrics["episode_success"] = metrics["success_any"] if cfg.success_any else metrics["success"]
         reward = jnp.where(bad, 0.0, reward)
         at_end = t >= cfg.episode_length

@@ -23,10 +23,13 @@ class PriorBank:
       init: ``[D, P]`` float32 randomisation vectors (the task's ``init`` layout).
       prior: :class:`DeltaFlow` with leading dim D: centroid ``[D, T, 2]``, translation ``[D, T, 2]``,
         rotation ``[D, T]``.
+      subgoal_t: ``[D]`` int32 first frame at which the demo's subgoal held (−1: not recorded; the env then
+        anchors "subgoal" time alignment at the prior's motion onset), or None (none recorded).
     """
 
     init: jax.Array
     prior: DeltaFlow
+    subgoal_t: jax.Array | None = None
 
     @property
     def size(self) -> int:
@@ -38,9 +41,10 @@ class PriorBank:
         """T, frames per prior (static)."""
         return int(self.prior.rotation.shape[-1])
 
-    def take(self, index: jax.Array) -> tuple[jax.Array, DeltaFlow]:
-        """``(init [P], prior DeltaFlow [T])`` of demo ``index`` (int32 scalar, may be traced)."""
-        return self.init[index], jax.tree_util.tree_map(lambda x: x[index], self.prior)
+    def take(self, index: jax.Array) -> tuple[jax.Array, DeltaFlow, jax.Array]:
+        """``(init [P], prior DeltaFlow [T], subgoal_t [])`` of demo ``index`` (int32 scalar, may be traced)."""
+        subgoal_t = jnp.asarray(-1, jnp.int32) if self.subgoal_t is None else self.subgoal_t[index]
+        return self.init[index], jax.tree_util.tree_map(lambda x: x[index], self.prior), subgoal_t
 
 
 def zero_prior(horizon: int) -> DeltaFlow:

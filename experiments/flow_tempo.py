@@ -12,6 +12,7 @@ reports, per delay, where eq. 5's flow term acts (subgoal held, not yet success)
 
     python experiments/flow_tempo.py --task pick_place --episodes 64 --delays 0 3 6 10 15
     python experiments/flow_tempo.py --task pouring --demos data/pouring_arm.npz
+    python experiments/flow_tempo.py --task pick_place --time-alignment subgoal
 
 A C under which R_δ falls from ~1 at d = 0 to ~0 within a few steps asks the agent to match the demo's tempo
 closely; a C under which it stays high at every delay rewards any motion alike.
@@ -40,6 +41,9 @@ class Args:
     """Agent steps by which the expert starts late."""
     scales: tuple[float, ...] = (625.0, 2500.0, 10000.0)
     """Values of C (px²) to score the same rollouts with."""
+    time_alignment: str = "episode"
+    """Which prior frame eq. 4 uses at step t: `episode` (frame t) or `subgoal` (the prior replayed from the demo's
+    first subgoal frame at the agent's first subgoal step; `gfrl_jax.flow.prior_frame`)."""
     seed: int = 0
     out: str = ""
     """Write the table's numbers as JSON here."""
@@ -58,7 +62,7 @@ def main(a: Args) -> list[dict]:
     if not os.path.exists(path):
         build_demos(a.task, 64, path, seed=0, batch=64)
     bank, _ = load_bank(path, "all")
-    env = envs.make(a.task).with_bank(bank)
+    env = envs.make(a.task, time_alignment=a.time_alignment).with_bank(bank)
     policy = envs.scripted_expert(env)
     horizon = env.episode_length
 
@@ -93,7 +97,8 @@ def main(a: Args) -> list[dict]:
         rows.append(row)
     head = "| delay (steps) | expert success % | flow term active, % of steps | " + " | ".join(
         f"mean R_δ, C = {c:g} px²" for c in a.scales) + " |"
-    print(f"{a.task}, {a.episodes} episodes, {jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
+    print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}, {jax.devices()[0].device_kind}, "
+          f"{time.time() - t0:.0f} s")
     print(head)
     print("|---|---|---|" + "---|" * len(a.scales))
     for r in rows:
@@ -101,8 +106,8 @@ def main(a: Args) -> list[dict]:
               + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales) + " |")
     if a.out:
         with open(a.out, "w") as f:
-            json.dump({"task": a.task, "episodes": a.episodes, "date": time.strftime("%Y-%m-%d"), "rows": rows}, f,
-                      indent=2)
+            json.dump({"task": a.task, "episodes": a.episodes, "time_alignment": a.time_alignment,
+                       "date": time.strftime("%Y-%m-%d"), "rows": rows}, f, indent=2)
     return rows
 
 

@@ -117,6 +117,10 @@ class TrainConfig:
     """Mixed exploration across a member's envs (ours, after PQL, Li et al. 2023; sweepable): env i of E acts with
     σ_i = max(σ(t), explore_std_max · i / (E − 1)), so a spread of envs keeps exploring after DrQv2's schedule
     σ(t) has decayed. 0 (default): every env uses σ(t), DrQv2 exactly."""
+    time_alignment: Literal["episode", "subgoal"] = "episode"
+    """Which prior frame eq. 4 compares step t with (unpublished, ours; `gfrl_jax.flow.prior_frame`): `episode`,
+    frame t of the demo's clock; `subgoal`, the prior replayed from its motion onset at the agent's first subgoal
+    step, so that a grasp made later than the demo's still earns the flow term."""
     lookahead_k: int = 4
     """k of the policy's look-ahead generated centroids and δ-flows (Sec. 3.3)."""
     num_keypoints: int = 128
@@ -189,6 +193,8 @@ class TrainConfig:
             raise ValueError(f"parallel must be one of none, seeds, data; got {self.parallel!r}")
         if self.distributed.enabled and self.parallel == "none":
             raise ValueError("a multi-host run (distributed.coordinator set) needs parallel=seeds or parallel=data")
+        if self.time_alignment not in ("episode", "subgoal"):
+            raise ValueError(f"time_alignment must be 'episode' or 'subgoal', got {self.time_alignment!r}")
         if self.prior not in ("demos", "generator"):
             raise ValueError(f"prior must be 'demos' or 'generator', got {self.prior!r}")
         if self.prior == "generator" and not self.generator_dir:

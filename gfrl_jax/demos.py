@@ -12,6 +12,7 @@ File format (`format_version` 1), all arrays indexed by demo d:
 | `init` | `[D, P]` float32 | the task's randomisation vector of the demo's initial state (`env.reset_to`) |
 | `flow` | `[D, T+1, N, 3]` float16 | keypoints (u, v, visible), 480×480 px; frame 0 = the reset, t = after t steps |
 | `split` | `[D]` int8 | 0 = train, 1 = held out (by initial state: every demo has its own random initial state) |
+| `subgoal_t` | `[D]` int16 | first frame at which the expert's subgoal (eq. 5) held, −1: never (optional) |
 | `meta` | `[]` str (JSON) | task, embodiment, image size, episode length, N, seed, expert success rate, ... |
 
 Post-processing as in the paper's appendix ("Flow Post Processing"): the on-object filter is applied when the
@@ -44,11 +45,11 @@ def default_path(task: str, embodiment: str = "arm") -> str:
 
 
 def _rollout_fn(env, policy):
-    """Jitted batched expert rollout: keys [B] → (init [B,P], flow [B,T+1,N,3], success [B])."""
+    """Jitted batched expert rollout: keys [B] → (init [B,P], flow [B,T+1,N,3], success [B], subgoal_t [B])."""
 
     def one(key):
         state, flow = episode(env, policy, key, env.keypoints)
-        return state.info["init"], flow, state.metrics["episode_success"]
+        return state.info["init"], flow, state.metrics["episode_success"], state.info["subgoal_t"]
 
     return jax.jit(jax.vmap(one))
 
@@ -96,7 +97,7 @@ def build_demos(
     batch = min(batch, num_demos)
     n_batches = -(-num_demos // batch)
     key = jax.random.PRNGKey(seed)
-    inits, flows, successes = [], [], []
+    inits, flows, successes, subgoal_ts = [], [], [], []
     t0 = time.time()
     it = range(n_batches)
     if progress:
@@ -105,8 +106,9 @@ def build_demos(
         it = tqdm(it, desc=f"build-demos {task}", unit="batch")
     for b in it:
         keys = jax.random.split(jax.random.fold_in(key, b), batch)
-        init, flow, success = jax.device_get(rollout(keys))
+        init, flow, success, subgoal_t = jax.device_get(rollout(keys))
         inits.append(init)
+        subgoal_ts.append(subgoal_t.astype(np.int16))
         flows.append(flow.astype(np.float16))
         successes.append(success > 0.5)
         if progress:
@@ -114,10 +116,11 @@ def build_demos(
     init = np.concatenate(inits)[:num_demos]
     flow = np.concatenate(flows)[:num_demos]
     success = np.concatenate(successes)[:num_demos]
+    subgoal_t = np.concatenate(subgoal_ts)[:num_demos]
     keep = np.ones_like(success) if keep_failures else success
     if keep.sum() < 2:
         raise RuntimeError(f"the scripted expert solved only {int(keep.sum())} of {num_demos} resets of {task}")
-    init, flow = init[keep], flow[keep]
+    init, flow, subgoal_t = init[keep], flow[keep], subgoal_t[keep]
     moving = np.asarray(gkp.motion_filter(jnp.asarray(flow[..., :2], jnp.float32), MOTION_THRESHOLD_PX))
     flow[..., 2] = flow[..., 2] * moving[:, None, :]
     d = len(init)
@@ -140,7 +143,7 @@ def build_demos(
         "created": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
-    np.savez(out_path, init=init, flow=flow, split=split, meta=np.array(json.dumps(meta)))
+    np.savez(out_path, init=init, flow=flow, split=split, subgoal_t=subgoal_t, meta=np.array(json.dumps(meta)))
     return out_path
 
 
@@ -153,6 +156,8 @@ def load_demos(path: str) -> tuple[dict[str, np.ndarray], dict]:
         if missing:
             raise ValueError(f"{path} is not a gfrl demo dataset (missing {sorted(missing)})")
         data = {k: z[k] for k in ("init", "flow", "split")}
+        if "subgoal_t" in z.files:
+            data["subgoal_t"] = z["subgoal_t"]
         meta = json.loads(str(z["meta"]))
     if meta.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: format_version {meta.get('format_version')} != {FORMAT_VERSION}")
@@ -175,4 +180,6 @@ def load_bank(path: str, split: str = "train"):
     sel = np.ones(len(data["init"]), bool) if split == "all" else data["split"] == (split == "heldout")
     if not sel.any():
         raise ValueError(f"{path}: the {split!r} split is empty")
-    return PriorBank(init=jnp.asarray(data["init"][sel]), prior=prior_from_flow(data["flow"][sel])), meta
+    subgoal_t = jnp.asarray(data["subgoal_t"][sel], jnp.int32) if "subgoal_t" in data else None
+    return PriorBank(init=jnp.asarray(data["init"][sel]), prior=prior_from_flow(data["flow"][sel]),
+                     subgoal_t=subgoal_t), meta

@@ -120,6 +120,63 @@ def flow_matching_reward(
     return 1.0 - jnp.clip(sq / scale, 0.0, 1.0)
 
 
+TIME_ALIGNMENTS = ("episode", "subgoal")
+"""How eq. 4 pairs agent step t with a prior frame (unpublished; ours, :func:`prior_frame`)."""
+
+
+def motion_onset(prior_vec: jax.Array, threshold: jax.Array | float) -> jax.Array:
+    """First frame at which the prior's object has started to move (ours, for :func:`prior_frame`).
+
+    ``onset = min{t : ‖T_G^t‖ ≥ threshold}``, the norm of eq. 4's vector (translation px, rotation px²), or the
+    last frame ``T − 1`` when the prior never reaches it.
+
+    Args:
+      prior_vec: ``[..., T, 3]`` prior δ-flow vectors (:meth:`DeltaFlow.vector`); frame 0 is 0 by construction.
+      threshold: px (ours: 4 px at 480 × 480); may be traced.
+
+    Returns:
+      ``[...]`` int32 frame index in ``[0, T − 1]``.
+    """
+    prior_vec = jnp.asarray(prior_vec)
+    horizon = prior_vec.shape[-2]
+    moved = jnp.linalg.norm(prior_vec, axis=-1) >= threshold  # [..., T]
+    frames = jnp.arange(horizon, dtype=jnp.int32)
+    return jnp.min(jnp.where(moved, frames, horizon - 1), axis=-1).astype(jnp.int32)
+
+
+def prior_frame(t: jax.Array, subgoal_t: jax.Array, anchor: jax.Array, horizon: int,
+                alignment: str = "episode") -> jax.Array:
+    """Prior frame that eq. 4 compares agent step ``t`` with (the time alignment; unpublished, ours).
+
+    - ``"episode"``: frame ``min(t, T − 1)``, the demo's own clock.
+    - ``"subgoal"``: the prior is replayed from its anchor (the demo's first subgoal frame where the dataset
+      records it, else the prior's :func:`motion_onset`) at the agent's first subgoal step ``t_s``: frame
+      ``min(anchor + t − t_s, T − 1)`` once the subgoal has held (``subgoal_t = t_s ≥ 0``), and
+      ``min(t, anchor)`` before it. A grasp made later (or earlier) than the demo's is then scored against the
+      demo's motion after its own grasp, not against frames the demo reached while the agent was still
+      approaching; holding the object still after the grasp is not rewarded, since the replayed prior moves on.
+
+    Args:
+      t: ``[...]`` int agent step.
+      subgoal_t: ``[...]`` int first step at which the subgoal held, −1 while it has not.
+      anchor: ``[...]`` int prior frame that the agent's first subgoal step is paired with.
+      horizon: T, prior frames (static).
+      alignment: one of :data:`TIME_ALIGNMENTS` (static).
+
+    Returns:
+      ``[...]`` int32 frame index in ``[0, T − 1]``.
+    """
+    t = jnp.asarray(t, jnp.int32)
+    if alignment == "episode":
+        return jnp.minimum(t, horizon - 1)
+    if alignment != "subgoal":
+        raise ValueError(f"alignment must be one of {', '.join(TIME_ALIGNMENTS)}; got {alignment!r}")
+    subgoal_t = jnp.asarray(subgoal_t, jnp.int32)
+    anchor = jnp.asarray(anchor, jnp.int32)
+    frame = jnp.where(subgoal_t >= 0, anchor + t - subgoal_t, jnp.minimum(t, anchor))
+    return jnp.clip(frame, 0, horizon - 1).astype(jnp.int32)
+
+
 def _as_bool(x: jax.Array | bool | float) -> jax.Array:
     """Bool view of a flag given as bool or 0/1 float (any nonzero value is True)."""
     return jnp.asarray(x) != 0

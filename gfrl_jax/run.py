@@ -57,6 +57,7 @@ def env_overrides(cfg: TrainConfig) -> dict[str, Any]:
         tau=cfg.tau,
         lookahead_k=cfg.lookahead_k,
         num_keypoints=cfg.num_keypoints,
+        time_alignment=cfg.time_alignment,
     )
     ov.update(parse_overrides(cfg.env_overrides))
     return ov

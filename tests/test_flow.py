@@ -7,7 +7,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gfrl_jax.flow import DeltaFlow, delta_flow, flow_matching_reward, hybrid_reward, reward_terms
+from gfrl_jax.flow import (
+    DeltaFlow,
+    delta_flow,
+    flow_matching_reward,
+    hybrid_reward,
+    motion_onset,
+    prior_frame,
+    reward_terms,
+)
 
 RTOL = 1e-5
 ATOL = 1e-3  # pixel coordinates of order 100 in float32: products of order 1e4
@@ -250,3 +258,62 @@ def test_rewards_jit_vmap_traced_hyperparameters(reward_inputs):
     # vmap over the batch axis of the inputs themselves.
     per_env = jax.vmap(hybrid_reward)(d, sub, suc, r)
     np.testing.assert_allclose(per_env, hybrid_reward(d, sub, suc, r), rtol=1e-6)
+
+
+# ---- time alignment (ours): motion onset and the prior frame of step t -------------------------------------------
+
+
+def _ref_onset(vec: np.ndarray, threshold: float) -> int:
+    """Slow reference: scan the frames for the first one whose eq.-4 vector reaches the threshold."""
+    for t in range(vec.shape[0]):
+        if np.sqrt(np.sum(vec[t].astype(np.float64) ** 2)) >= threshold:
+            return t
+    return vec.shape[0] - 1
+
+
+def _ref_frame(t: int, subgoal_t: int, onset: int, horizon: int, alignment: str) -> int:
+    if alignment == "episode":
+        return min(t, horizon - 1)
+    if subgoal_t < 0:  # not grasped yet: the demo before its object moved
+        return min(t, onset)
+    return max(0, min(onset + (t - subgoal_t), horizon - 1))
+
+
+def test_motion_onset_matches_reference():
+    rng = np.random.default_rng(3)
+    horizon = 21
+    vecs = np.zeros((6, horizon, 3), np.float32)
+    for b, start in enumerate((0, 3, 9, 20, None, 5)):
+        if start is not None:  # at rest, then a ramp from frame `start` (frame 0 stays 0 as in a real prior)
+            ramp = np.clip(np.arange(horizon) - start + 1, 0, None)[:, None] * rng.uniform(0.5, 3.0, 3)
+            vecs[b] = ramp * (np.arange(horizon) > 0)[:, None]
+    vecs += rng.normal(0.0, 0.3, vecs.shape).astype(np.float32) * (np.arange(horizon) > 0)[None, :, None]
+    for threshold in (1.0, 4.0, 25.0):
+        got = np.asarray(jax.jit(motion_onset)(jnp.asarray(vecs), threshold))
+        want = np.array([_ref_onset(v, threshold) for v in vecs])
+        np.testing.assert_array_equal(got, want)
+    assert got.dtype == np.int32
+    assert int(motion_onset(jnp.zeros((horizon, 3)), 4.0)) == horizon - 1  # never moves: the last frame
+
+
+@pytest.mark.parametrize("alignment", ["episode", "subgoal"])
+def test_prior_frame_matches_reference(alignment):
+    horizon = 101
+    ts, sgs, ons = np.meshgrid(np.arange(0, 105, 3), np.array([-1, 0, 7, 30, 64, 100]), np.array([0, 12, 40, 100]),
+                               indexing="ij")
+    ts, sgs, ons = (x.ravel() for x in (ts, sgs, ons))
+    keep = (sgs < 0) | (sgs <= ts)  # a first subgoal step never lies in the future
+    ts, sgs, ons = ts[keep], sgs[keep], ons[keep]
+    f = jax.jit(jax.vmap(lambda t, s, o: prior_frame(t, s, o, horizon, alignment)))
+    got = np.asarray(f(jnp.asarray(ts), jnp.asarray(sgs), jnp.asarray(ons)))
+    want = np.array([_ref_frame(int(t), int(s), int(o), horizon, alignment)
+                     for t, s, o in zip(ts, sgs, ons, strict=True)])
+    np.testing.assert_array_equal(got, want)
+
+
+def test_prior_frame_subgoal_replays_the_prior_from_the_grasp():
+    # The demo's object starts to move at frame 12; an agent grasping at step 30 is compared with frames 12, 13, …
+    frames = [int(prior_frame(t, s, 12, 101, "subgoal")) for t, s in ((29, -1), (30, 30), (31, 30), (40, 30))]
+    assert frames == [12, 12, 13, 22]
+    with pytest.raises(ValueError, match="episode, subgoal"):
+        prior_frame(3, -1, 0, 101, "demo")
