@@ -44,13 +44,15 @@ def state0(fns):
 
 @pytest.fixture(scope="module")
 def expert_run(env, fns, state0):
-    """Full expert episodes of the B envs (Python loop over the shared jitted step)."""
-    state, rewards = state0, []
+    """Full expert episodes of the B envs (Python loop over the shared jitted step): the last state, the rewards
+    ``[L, B]`` and the subgoal flags ``[L + 1, B]`` (index t: after t steps)."""
+    state, rewards, subgoals = state0, [], [np.asarray(state0.metrics["subgoal"])]
     keys = jax.random.split(jax.random.PRNGKey(1), env.episode_length)
     for t in range(env.episode_length):
         state = fns["step"](state, fns["policy"](state, jax.random.split(keys[t], B)))
         rewards.append(np.asarray(state.reward))
-    return state, np.stack(rewards)
+        subgoals.append(np.asarray(state.metrics["subgoal"]))
+    return state, np.stack(rewards), np.stack(subgoals)
 
 
 # ---- registry -----------------------------------------------------------------------------------------
@@ -161,7 +163,7 @@ def test_nan_marks_done_and_stays_finite(fns, state0):
 
 # ---- the scripted expert ------------------------------------------------------------------------------
 def test_expert_solves_pick_place(env, expert_run):
-    state, rewards = expert_run
+    state, rewards, _ = expert_run
     success = np.asarray(state.metrics["success"])
     assert success.sum() >= 7, success
     assert np.all(np.asarray(state.done) == 1) and np.all(np.asarray(state.info["truncation"]) == 1)
@@ -198,7 +200,8 @@ def test_bank_reset_carries_demo(env, state0):
     prior = gflow.DeltaFlow(centroid=jnp.asarray(rng.normal(size=(d, t, 2)), jnp.float32),
                             translation=jnp.asarray(rng.normal(size=(d, t, 2)), jnp.float32),
                             rotation=jnp.asarray(rng.normal(size=(d, t)), jnp.float32))
-    bank = PriorBank(init=jnp.asarray(state0.info["init"][:d]), prior=prior)
+    bank = PriorBank(init=jnp.asarray(state0.info["init"][:d]), prior=prior,
+                     subgoal_t=jnp.asarray([5, -1, 40], jnp.int32))
     benv = env.with_bank(bank)
     assert env.bank is None and benv.bank is bank
     s = jax.jit(jax.vmap(benv.reset))(jax.random.split(jax.random.PRNGKey(5), 4))
@@ -206,6 +209,10 @@ def test_bank_reset_carries_demo(env, state0):
     assert np.all((idx >= 0) & (idx < d))
     np.testing.assert_allclose(np.asarray(s.info["init"]), np.asarray(bank.init)[idx])
     np.testing.assert_allclose(np.asarray(s.info["prior"].rotation), np.asarray(prior.rotation)[idx])
+    # "subgoal" time alignment's anchor: the demo's recorded first subgoal frame, else its prior's motion onset
+    onset = np.asarray(gflow.motion_onset(prior.vector(), env.config.onset_px))
+    want = np.where(np.array([5, -1, 40])[idx] >= 0, np.array([5, -1, 40])[idx], onset[idx])
+    np.testing.assert_array_equal(np.asarray(s.info["prior_anchor"]), want)
     # The look-ahead prior in the observation is frames 1..k of the demo's prior.
     k = env.config.lookahead_k
     np.testing.assert_allclose(np.asarray(s.obs[:, 27:27 + 2 * k]).reshape(4, k, 2),
@@ -231,7 +238,7 @@ def test_trainer_reward_matches_env_reward(env, expert_run):
     from gfrl_jax.config import TrainConfig
     from gfrl_jax.train import HParams, task_reward
 
-    state, _ = expert_run
+    state, _, _ = expert_run
     c = env.config
     hp = HParams.from_config(TrainConfig(), flow_scale=c.flow_scale, alpha=c.alpha, beta=c.beta, tau=c.tau)
     np.testing.assert_allclose(np.asarray(task_reward(state.metrics, hp)), np.asarray(state.reward), atol=1e-6)
@@ -242,3 +249,40 @@ def test_trainer_reward_matches_env_reward(env, expert_run):
     m = np.asarray(state.metrics["subgoal"]) * (1 - np.asarray(state.metrics["success"]))
     same = np.isclose(np.asarray(task_reward(state.metrics, hp2)), np.asarray(state.reward))
     assert np.all(same[m == 0])
+
+
+def test_expert_records_its_first_subgoal_step(expert_run):
+    state, _, subgoals = expert_run
+    held = subgoals > 0.5
+    want = np.where(held.any(axis=0), held.argmax(axis=0), -1)
+    np.testing.assert_array_equal(np.asarray(state.info["subgoal_t"]), want)
+    assert np.all(want > 0)  # the expert grasps in every episode, after the approach
+
+
+def test_subgoal_time_alignment_pairs_the_grasp_with_the_anchor(env, expert_run):
+    """Eq. 4's prior frame at step t: t with "episode" alignment; anchor + t − t_s after the first subgoal step
+    t_s, min(t, anchor) before it, with "subgoal" alignment (checked against the NumPy rule through the env's own
+    reward, eagerly on one expert end state, without compiling a second env)."""
+    state, _, _ = expert_run
+    senv = envs.make("pick_place", num_keypoints=N, time_alignment="subgoal")
+    one = jax.tree_util.tree_map(lambda x: x[0], state)
+    horizon = env.episode_length + 1
+    ramp = np.arange(horizon, dtype=np.float32)
+    prior = gflow.DeltaFlow(centroid=jnp.zeros((horizon, 2)), translation=jnp.asarray(np.stack([ramp, -ramp], -1)),
+                            rotation=jnp.asarray(3.0 * ramp))
+    observed = gflow.DeltaFlow(centroid=jnp.zeros(2), translation=jnp.asarray([4.0, -2.0]), rotation=jnp.asarray(9.0))
+    t = jnp.int32(80)
+
+    def err2(frame):
+        return float(np.sum((np.array([4.0, -2.0, 9.0]) - np.array([frame, -frame, 3.0 * frame])) ** 2))
+
+    for t_s, anchor in ((75, 10), (40, 10), (-1, 30), (20, 90)):
+        info = {**one.info, "prior": prior, "subgoal_t": jnp.int32(t_s), "prior_anchor": jnp.int32(anchor)}
+        _, m = senv._reward(one.pipeline_state, info, observed, t)
+        first = t_s if t_s >= 0 else (80 if float(m["subgoal"]) > 0.5 else -1)
+        frame = min(anchor + 80 - first, horizon - 1) if first >= 0 else min(80, anchor)
+        np.testing.assert_allclose(float(m["flow_err2"]), err2(frame), rtol=1e-5)
+        _, m_ep = env._reward(one.pipeline_state, info, observed, t)
+        np.testing.assert_allclose(float(m_ep["flow_err2"]), err2(80), rtol=1e-5)
+    with pytest.raises(ValueError, match="time_alignment must be one of episode, subgoal"):
+        envs.make("pick_place", num_keypoints=N, time_alignment="demo")
