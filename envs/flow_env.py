@@ -8,8 +8,9 @@ weld). After the embodiment's control and physics (:meth:`FlowTaskEnv._actuate`)
 1. tracks the object keypoints chosen at reset (projection + occlusion rays,
    :func:`gfrl_jax.keypoints.track`) and adds tracking noise if configured;
 2. computes the observed δ-flow of the two frames ``[uv⁰, uvᵗ]`` (eqs. 1–2) and compares it with the prior
-   frame of step t (eq. 4): frame t, or with ``time_alignment="subgoal"`` the prior replayed from its motion
-   onset at the agent's first subgoal step (:func:`gfrl_jax.flow.prior_frame`);
+   frame of step t (eq. 4): frame t, or with ``time_alignment="subgoal"`` the prior replayed from its anchor
+   (the demo's first subgoal frame, else the prior's motion onset) at the agent's first subgoal step
+   (:func:`gfrl_jax.flow.prior_frame`);
 3. computes the hybrid reward (eq. 5) from the task's ``success``, ``subgoal`` and ``d_grip``.
 
 The flow part of every observation (``flow_obs_size = 9 + 5 k`` floats; k = ``lookahead_k``), after the
@@ -84,7 +85,8 @@ class FlowTaskConfig:
         its last step does (the Im2Flow2Act suite's). ``metrics["episode_success"]`` follows it.
       time_alignment: which prior frame eq. 4 and the look-ahead use at step t (unpublished, ours;
         :func:`gfrl_jax.flow.prior_frame`): ``"episode"``, frame t; ``"subgoal"``, the prior replayed from its
-        motion onset at the agent's first subgoal step.
+        anchor (the demo's first subgoal frame where the bank records it, else the prior's motion onset) at the
+        agent's first subgoal step.
       onset_px: the motion-onset threshold of ``"subgoal"`` alignment, px (:func:`gfrl_jax.flow.motion_onset`).
     """
 
