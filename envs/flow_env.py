@@ -472,7 +472,7 @@ class FlowTaskEnv(Env):
         # first subgoal frame where the bank records it, else the prior's motion onset
         onset = gflow.motion_onset(info["prior"].vector(), cfg.onset_px)
         prior_subgoal_t = jnp.asarray(prior_subgoal_t, jnp.int32)
-        info["prior_anchor"] = jnp.where(prior_subgoal_t >= 0, jnp.minimum(prior_subgoal_t, t_frames - 1), onset)
+        info["prior_anchor"] = jnp.where(prior_subgoal_t >= 0, prior_subgoal_t, onset)
         observed = self._observed_flow(uv0, vis0, uv0, vis0)
         _, metrics = self._reward(d, info, observed, t)
         metrics["nan"] = jnp.zeros((), jnp.float32)

@@ -24,6 +24,7 @@ import dataclasses
 import json
 import os
 import time
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +42,7 @@ class Args:
     """Agent steps by which the expert starts late."""
     scales: tuple[float, ...] = (625.0, 2500.0, 10000.0)
     """Values of C (px²) to score the same rollouts with."""
-    time_alignment: str = "episode"
+    time_alignment: Literal["episode", "subgoal"] = "episode"
     """Which prior frame eq. 4 uses at step t: `episode` (frame t) or `subgoal` (the prior replayed from the demo's
     first subgoal frame at the agent's first subgoal step; `gfrl_jax.flow.prior_frame`)."""
     seed: int = 0

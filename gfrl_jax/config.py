@@ -17,6 +17,7 @@ from typing import Literal
 
 from gfrl_jax.agent.drqv2 import AgentConfig
 from gfrl_jax.agent.rnd import RNDConfig
+from gfrl_jax.flow import TIME_ALIGNMENTS
 
 SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps", "explore_std_max")
 """Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program (`rnd_coef` is
@@ -119,8 +120,9 @@ class TrainConfig:
     σ(t) has decayed. 0 (default): every env uses σ(t), DrQv2 exactly."""
     time_alignment: Literal["episode", "subgoal"] = "episode"
     """Which prior frame eq. 4 compares step t with (unpublished, ours; `gfrl_jax.flow.prior_frame`): `episode`,
-    frame t of the demo's clock; `subgoal`, the prior replayed from its motion onset at the agent's first subgoal
-    step, so that a grasp made later than the demo's still earns the flow term."""
+    frame t of the demo's clock; `subgoal`, the prior replayed from the demo's first subgoal frame (else its motion
+    onset) at the agent's first subgoal step, so that a grasp made later than the demo's still earns the flow
+    term."""
     lookahead_k: int = 4
     """k of the policy's look-ahead generated centroids and δ-flows (Sec. 3.3)."""
     num_keypoints: int = 128
@@ -193,8 +195,8 @@ class TrainConfig:
             raise ValueError(f"parallel must be one of none, seeds, data; got {self.parallel!r}")
         if self.distributed.enabled and self.parallel == "none":
             raise ValueError("a multi-host run (distributed.coordinator set) needs parallel=seeds or parallel=data")
-        if self.time_alignment not in ("episode", "subgoal"):
-            raise ValueError(f"time_alignment must be 'episode' or 'subgoal', got {self.time_alignment!r}")
+        if self.time_alignment not in TIME_ALIGNMENTS:
+            raise ValueError(f"time_alignment must be one of {', '.join(TIME_ALIGNMENTS)}, got {self.time_alignment!r}")
         if self.prior not in ("demos", "generator"):
             raise ValueError(f"prior must be 'demos' or 'generator', got {self.prior!r}")
         if self.prior == "generator" and not self.generator_dir:
