@@ -311,6 +311,9 @@ def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
     assert os.path.exists(png) and trained["examples"] == D and untrained["paraphrase"] == 1
     assert trained["ade_px"] < 0.3 * untrained["ade_px"], (trained["ade_px"], untrained["ade_px"])
     assert trained["pick_place/ade_px"] == trained["ade_px"]
+    # the no-motion reference depends on the data alone, and the overfit model beats it
+    assert trained["static/ade_px"] == untrained["static/ade_px"] > 0
+    assert trained["ade_px"] < trained["static/ade_px"], (trained["ade_px"], trained["static/ade_px"])
 
 
 def _np_delta(points, vis):

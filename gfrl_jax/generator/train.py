@@ -27,6 +27,8 @@ expert's true flow, in px of the 480 × 480 image:
   the mean over frames 1 … T of ``‖δ_tr,gen − δ_tr,true‖`` (px) and ``|δ_rot,gen − δ_rot,true|`` (px²), then
   the mean over examples. ``*_same_mask``: the generated δ-flow taken with the true mask too (the model's error
   alone, without the difference between the two masks).
+* ``static/*``: the same metrics for a reference that predicts no motion (every point stays at its first-frame
+  position), so a figure can be read against the error of not generating at all.
 """
 
 from __future__ import annotations
@@ -516,7 +518,8 @@ def evaluate_generator(
     figure of generated vs true tracks on ``num_scenes`` scenes (different tasks first).
 
     Returns:
-      :func:`aggregate`'s dict (px, px²), plus ``paraphrase`` (0/1) and ``sample_steps``.
+      :func:`aggregate`'s dict (px, px²), the same for the no-motion reference under ``static/`` (module
+      docstring), plus ``paraphrase`` (0/1) and ``sample_steps``.
     """
     _check_data(cfg, data)
     sel = data.select(split)
@@ -531,21 +534,28 @@ def evaluate_generator(
     metrics_fn = jax.jit(flow_metrics)
     batch = max(1, min(batch, sel.size))
     parts: dict[str, list[np.ndarray]] = {}
+    static_parts: dict[str, list[np.ndarray]] = {}
     scenes = _scene_rows(sel.task, num_scenes) if png_path is not None else []
     gens: dict[int, np.ndarray] = {}
     for j, s in enumerate(range(0, sel.size, batch)):
         rows = np.arange(s, s + batch).clip(max=sel.size - 1)
         uv = sampler(params, jnp.asarray(sel.image[rows], jnp.float32), jnp.asarray(sel.kp0[rows]),
                      jnp.asarray(text[rows]), jax.random.fold_in(jax.random.PRNGKey(seed), j))
-        m = jax.device_get(metrics_fn(uv, jnp.asarray(sel.flow[rows], jnp.float32)))
+        true = jnp.asarray(sel.flow[rows], jnp.float32)
+        m = jax.device_get(metrics_fn(uv, true))
+        still = jax.device_get(metrics_fn(jnp.broadcast_to(true[:, :1, :, :2], uv.shape), true))
         n = min(batch, sel.size - s)
         for k, v in m.items():
             parts.setdefault(k, []).append(np.asarray(v)[:n])
+        for k, v in still.items():
+            static_parts.setdefault(k, []).append(np.asarray(v)[:n])
         for i in scenes:
             if s <= i < s + n:
                 gens[i] = np.asarray(jax.device_get(uv[i - s]))
     per_example = {k: np.concatenate(v) for k, v in parts.items()}
     result = aggregate(per_example, sel.task, sel.tasks)
+    static = aggregate({k: np.concatenate(v) for k, v in static_parts.items()}, sel.task, sel.tasks)
+    result.update({f"static/{k}": v for k, v in static.items() if k != "examples"})
     result.update(paraphrase=int(paraphrase), sample_steps=cfg.sample_steps if steps is None else int(steps))
     if png_path is not None:
         ade = np.where(per_example["ade_count"] > 0, per_example["ade_px"], np.nan)
