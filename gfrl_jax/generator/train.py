@@ -531,30 +531,30 @@ def evaluate_generator(
     phrasing = np.arange(sel.size) % count[sel.task]
     text = ids[sel.task, phrasing]
     sampler = jitted_sampler(cfg, steps)
-    metrics_fn = jax.jit(flow_metrics)
+    @jax.jit
+    def metrics_fn(uv: jax.Array, true: jax.Array) -> dict[str, dict[str, jax.Array]]:
+        still = jnp.broadcast_to(true[:, :1, :, :2], uv.shape)  # the no-motion reference
+        return {"": flow_metrics(uv, true), "static/": flow_metrics(still, true)}
+
     batch = max(1, min(batch, sel.size))
-    parts: dict[str, list[np.ndarray]] = {}
-    static_parts: dict[str, list[np.ndarray]] = {}
+    parts: dict[str, dict[str, list[np.ndarray]]] = {"": {}, "static/": {}}
     scenes = _scene_rows(sel.task, num_scenes) if png_path is not None else []
     gens: dict[int, np.ndarray] = {}
     for j, s in enumerate(range(0, sel.size, batch)):
         rows = np.arange(s, s + batch).clip(max=sel.size - 1)
         uv = sampler(params, jnp.asarray(sel.image[rows], jnp.float32), jnp.asarray(sel.kp0[rows]),
                      jnp.asarray(text[rows]), jax.random.fold_in(jax.random.PRNGKey(seed), j))
-        true = jnp.asarray(sel.flow[rows], jnp.float32)
-        m = jax.device_get(metrics_fn(uv, true))
-        still = jax.device_get(metrics_fn(jnp.broadcast_to(true[:, :1, :, :2], uv.shape), true))
+        m = jax.device_get(metrics_fn(uv, jnp.asarray(sel.flow[rows], jnp.float32)))
         n = min(batch, sel.size - s)
-        for k, v in m.items():
-            parts.setdefault(k, []).append(np.asarray(v)[:n])
-        for k, v in still.items():
-            static_parts.setdefault(k, []).append(np.asarray(v)[:n])
+        for prefix, values in m.items():
+            for k, v in values.items():
+                parts[prefix].setdefault(k, []).append(np.asarray(v)[:n])
         for i in scenes:
             if s <= i < s + n:
                 gens[i] = np.asarray(jax.device_get(uv[i - s]))
-    per_example = {k: np.concatenate(v) for k, v in parts.items()}
+    per_example = {k: np.concatenate(v) for k, v in parts[""].items()}
     result = aggregate(per_example, sel.task, sel.tasks)
-    static = aggregate({k: np.concatenate(v) for k, v in static_parts.items()}, sel.task, sel.tasks)
+    static = aggregate({k: np.concatenate(v) for k, v in parts["static/"].items()}, sel.task, sel.tasks)
     result.update({f"static/{k}": v for k, v in static.items() if k != "examples"})
     result.update(paraphrase=int(paraphrase), sample_steps=cfg.sample_steps if steps is None else int(steps))
     if png_path is not None:
