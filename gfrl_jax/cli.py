@@ -103,6 +103,8 @@ class EvalGeneratorArgs:
     png: str = ""
     """Figure of generated vs true tracks; empty: <run_dir>/flows_<split>[_paraphrase].png."""
     seed: int = 0
+    flow_scale: float = 2500.0
+    """C of eq. 4 (px²) for the r_delta metrics: the envs' flow_scale."""
 
 
 def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
@@ -205,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
             params, gcfg = load_generator(a.run_dir)
             data = build_dataset(list(a.demos), gcfg.image_size)
             png = a.png or os.path.join(a.run_dir, f"flows_{a.split}{'_paraphrase' if a.paraphrase else ''}.png")
-            res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed)
+            res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed,
+                                     flow_scale=a.flow_scale)
             with open(os.path.join(a.run_dir, f"eval_{a.split}{'_paraphrase' if a.paraphrase else ''}.json"),
                       "w") as f:
                 json.dump(res, f, indent=2)

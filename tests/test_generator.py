@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import envs
+from envs.flow_env import FlowTaskConfig
 from gfrl_jax import demos as gdemos
 from gfrl_jax.generator import data as gdata
 from gfrl_jax.generator import frame as gframe
@@ -314,6 +315,10 @@ def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
     # the no-motion reference depends on the data alone, and the overfit model beats it
     assert trained["static/ade_px"] == untrained["static/ade_px"] > 0
     assert trained["ade_px"] < trained["static/ade_px"], (trained["ade_px"], trained["static/ade_px"])
+    # a perfect generator: no keypoint error, no error with the true mask, eq. 4 at most 1
+    assert trained["oracle/ade_px"] == trained["oracle/delta_tr_px_same_mask"] == 0.0
+    assert trained["oracle/r_delta"] == untrained["oracle/r_delta"] <= 1.0
+    assert trained["flow_scale"] == FlowTaskConfig().flow_scale  # eq. 4's C: the envs' default
 
 
 def _np_delta(points, vis):
@@ -356,6 +361,20 @@ def test_flow_metrics_match_numpy():
         tr_s, rot_s = _np_delta(gen[i], vis)
         np.testing.assert_allclose(m["delta_tr_px_same_mask"][i], np.linalg.norm(tr_s - tr_t, axis=-1)[1:].mean(),
                                    rtol=1e-4, atol=1e-6)
+    # eq. 4 on an object of ~12 px radius, 1 px of error, C = 30 px²
+    small = true.copy()
+    small[..., :2] = 240 + 0.05 * (true[..., :2] - 240)
+    gen_s = small[..., :2] + rng.normal(0, 1, gen.shape)
+    m30 = jax.device_get(gtrain.flow_metrics(jnp.asarray(gen_s), jnp.asarray(small), 30.0))
+    for i in range(b):
+        tr_t, rot_t = _np_delta(small[i, ..., :2], small[i, ..., 2])
+        tr_g, rot_g = _np_delta(gen_s[i], np.ones((t1, n)))
+        sq_tr = ((tr_t - tr_g) ** 2).sum(-1)[1:]
+        r = 1 - np.clip((sq_tr + (rot_t - rot_g)[1:] ** 2) / 30.0, 0, 1)
+        np.testing.assert_allclose([m30["r_delta"][i], m30["r_delta_no_rot"][i]],
+                                   [r.mean(), (1 - np.clip(sq_tr / 30.0, 0, 1)).mean()], rtol=1e-4, atol=1e-6)
+    assert np.all(m30["r_delta"] <= m30["r_delta_no_rot"]), (m30["r_delta"], m30["r_delta_no_rot"])
+    assert np.all(0.0 < m30["r_delta"][:2]) and np.all(m30["r_delta_no_rot"] < 1.0), m30  # the clip is not saturated
     agg = gtrain.aggregate({k: np.asarray(v) for k, v in m.items()}, np.array([0, 0, 1]), ("a", "b"))
     np.testing.assert_allclose(agg["ade_px"], m["ade_px"][:2].mean(), rtol=1e-6)  # example 2 has none visible
     np.testing.assert_allclose(agg["ade_all_px"], m["ade_all_px"].mean(), rtol=1e-6)

@@ -27,8 +27,16 @@ expert's true flow, in px of the 480 × 480 image:
   the mean over frames 1 … T of ``‖δ_tr,gen − δ_tr,true‖`` (px) and ``|δ_rot,gen − δ_rot,true|`` (px²), then
   the mean over examples. ``*_same_mask``: the generated δ-flow taken with the true mask too (the model's error
   alone, without the difference between the two masks).
+* ``r_delta``: the flow-matching reward of eq. 4 (:func:`gfrl_jax.flow.flow_matching_reward`, scale ``C``) that
+  the expert's own motion would earn with the generated flow as its prior: per example the mean over frames
+  1 … T of ``1 − clip(‖T_true − T_gen‖² / C, 0, 1)`` with the two δ-flows of ``delta_tr_px``; 1 is a perfect
+  prior. ``r_delta_no_rot``: the same with the rotation entry left out of both vectors, so the difference is
+  what the rotation channel (px², eq. 2) costs.
 * ``static/*``: the same metrics for a reference that predicts no motion (every point stays at its first-frame
   position), so a figure can be read against the error of not generating at all.
+* ``oracle/*``: the same metrics for the true (u, v) of every point taken as the generated flow: a perfect
+  generator. Its ADE is 0; its δ-flow errors and ``r_delta`` < 1 are what the difference between the masks alone
+  costs (the generator predicts every point, the envs observe the visible ones), a ceiling for any generator.
 """
 
 from __future__ import annotations
@@ -54,7 +62,9 @@ from gfrl_jax.generator.sampling import encode_targets, jitted_sampler
 
 CSV_FIELDS = ("step", "loss", "grad_norm", "lr", "steps_per_s", "elapsed_s")
 METRIC_KEYS = ("ade_px", "fde_px", "ade_all_px", "fde_all_px", "delta_tr_px", "delta_rot_px2",
-               "delta_tr_px_same_mask", "delta_rot_px2_same_mask")
+               "delta_tr_px_same_mask", "delta_rot_px2_same_mask", "r_delta", "r_delta_no_rot")
+REFERENCES = ("static/", "oracle/")
+"""Prefixes of the reference predictors :func:`evaluate_generator` scores beside the model (module docstring)."""
 EMA_WARMUP = 10.0
 TARGET_CHUNK = 2048
 
@@ -450,10 +460,12 @@ def train_generator(
 # ---- evaluation -------------------------------------------------------------------------------------------------
 
 
-def flow_metrics(gen_uv: jax.Array, true_flow: jax.Array) -> dict[str, jax.Array]:
+def flow_metrics(gen_uv: jax.Array, true_flow: jax.Array, flow_scale: jax.Array | float = 2500.0
+                 ) -> dict[str, jax.Array]:
     """Per-example errors of generated flows (module docstring): ``gen_uv [B, T + 1, N, 2]`` px against
-    ``true_flow [B, T + 1, N, 3]`` (u, v, visible). Returns ``[B]`` arrays for :data:`METRIC_KEYS`, plus the
-    counts ``ade_count`` / ``fde_count`` of visible (frame, point) entries behind ``ade_px`` / ``fde_px``."""
+    ``true_flow [B, T + 1, N, 3]`` (u, v, visible); ``flow_scale``: eq. 4's C (px², the envs' default). Returns
+    ``[B]`` arrays for :data:`METRIC_KEYS`, plus the counts ``ade_count`` / ``fde_count`` of visible (frame,
+    point) entries behind ``ade_px`` / ``fde_px``."""
     gen = jnp.asarray(gen_uv, jnp.float32)
     true = jnp.asarray(true_flow, jnp.float32)
     vis = (true[..., 2] > 0.5).astype(jnp.float32)  # [B, T+1, N]
@@ -473,6 +485,10 @@ def flow_metrics(gen_uv: jax.Array, true_flow: jax.Array) -> dict[str, jax.Array
         g = gflow.delta_flow(gen, mask)
         out[f"delta_tr_px{suffix}"] = jnp.mean(jnp.linalg.norm(g.translation - ref.translation, axis=-1)[:, 1:], 1)
         out[f"delta_rot_px2{suffix}"] = jnp.mean(jnp.abs(g.rotation - ref.rotation)[:, 1:], axis=1)
+        if mask is None:  # the prior as the language-conditioned env builds it (every generated point visible)
+            r = gflow.flow_matching_reward(ref.vector(), g.vector(), flow_scale)
+            r_tr = gflow.flow_matching_reward(ref.translation, g.translation, flow_scale)
+            out["r_delta"], out["r_delta_no_rot"] = jnp.mean(r[:, 1:], axis=1), jnp.mean(r_tr[:, 1:], axis=1)
     return out
 
 
@@ -509,17 +525,19 @@ def evaluate_generator(
     steps: int | None = None,
     max_examples: int | None = None,
     num_scenes: int = 4,
+    flow_scale: float = 2500.0,
 ) -> dict[str, float]:
     """Generates a flow for every example of ``split`` and scores it against the true flow (module docstring).
 
     Example i of task k is conditioned on phrasing ``i mod R_k`` of the task's training instructions, or with
     ``paraphrase`` of its held-out paraphrases (never trained on). Batches of ``batch`` (the last padded) share
     one compiled sampler; the noise of batch j is ``fold_in(PRNGKey(seed), j)``. ``png_path``: also writes a
-    figure of generated vs true tracks on ``num_scenes`` scenes (different tasks first).
+    figure of generated vs true tracks on ``num_scenes`` scenes (different tasks first). ``flow_scale``: eq. 4's
+    C for ``r_delta`` (px²; pass the envs' ``FlowTaskConfig.flow_scale`` when it is not the default).
 
     Returns:
-      :func:`aggregate`'s dict (px, px²), the same for the no-motion reference under ``static/`` (module
-      docstring), plus ``paraphrase`` (0/1) and ``sample_steps``.
+      :func:`aggregate`'s dict (px, px², eq. 4 reward), the same for the references of :data:`REFERENCES` under
+      their prefixes (module docstring), plus ``paraphrase`` (0/1), ``sample_steps`` and ``flow_scale``.
     """
     _check_data(cfg, data)
     sel = data.select(split)
@@ -531,13 +549,17 @@ def evaluate_generator(
     phrasing = np.arange(sel.size) % count[sel.task]
     text = ids[sel.task, phrasing]
     sampler = jitted_sampler(cfg, steps)
+    if not flow_scale > 0:
+        raise ValueError(f"flow_scale (eq. 4's C, px²) must be > 0, got {flow_scale}")
+
     @jax.jit
     def metrics_fn(uv: jax.Array, true: jax.Array) -> dict[str, dict[str, jax.Array]]:
         still = jnp.broadcast_to(true[:, :1, :, :2], uv.shape)  # the no-motion reference
-        return {"": flow_metrics(uv, true), "static/": flow_metrics(still, true)}
+        return {"": flow_metrics(uv, true, flow_scale), "static/": flow_metrics(still, true, flow_scale),
+                "oracle/": flow_metrics(true[..., :2], true, flow_scale)}  # a perfect generator
 
     batch = max(1, min(batch, sel.size))
-    parts: dict[str, dict[str, list[np.ndarray]]] = {"": {}, "static/": {}}
+    parts: dict[str, dict[str, list[np.ndarray]]] = {"": {}, **{p: {} for p in REFERENCES}}
     scenes = _scene_rows(sel.task, num_scenes) if png_path is not None else []
     gens: dict[int, np.ndarray] = {}
     for j, s in enumerate(range(0, sel.size, batch)):
@@ -554,9 +576,11 @@ def evaluate_generator(
                 gens[i] = np.asarray(jax.device_get(uv[i - s]))
     per_example = {k: np.concatenate(v) for k, v in parts[""].items()}
     result = aggregate(per_example, sel.task, sel.tasks)
-    static = aggregate({k: np.concatenate(v) for k, v in parts["static/"].items()}, sel.task, sel.tasks)
-    result.update({f"static/{k}": v for k, v in static.items() if k != "examples"})
-    result.update(paraphrase=int(paraphrase), sample_steps=cfg.sample_steps if steps is None else int(steps))
+    for prefix in REFERENCES:
+        ref = aggregate({k: np.concatenate(v) for k, v in parts[prefix].items()}, sel.task, sel.tasks)
+        result.update({f"{prefix}{k}": v for k, v in ref.items() if k != "examples"})
+    result.update(paraphrase=int(paraphrase), sample_steps=cfg.sample_steps if steps is None else int(steps),
+                  flow_scale=float(flow_scale))
     if png_path is not None:
         ade = np.where(per_example["ade_count"] > 0, per_example["ade_px"], np.nan)
         plot_flows(sel, [gens[i] for i in scenes], scenes, png_path, ade)
