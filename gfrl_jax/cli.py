@@ -105,6 +105,8 @@ class EvalGeneratorArgs:
     seed: int = 0
     flow_scale: float = 2500.0
     """C of eq. 4 (px²) for the r_delta metrics: the envs' flow_scale."""
+    sample_steps: int = 0
+    """Euler steps of the sampler; 0: the trained model's own (its config's sample_steps)."""
 
 
 def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
@@ -208,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             data = build_dataset(list(a.demos), gcfg.image_size)
             png = a.png or os.path.join(a.run_dir, f"flows_{a.split}{'_paraphrase' if a.paraphrase else ''}.png")
             res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed,
-                                     flow_scale=a.flow_scale)
+                                     steps=a.sample_steps or None, flow_scale=a.flow_scale)
             with open(os.path.join(a.run_dir, f"eval_{a.split}{'_paraphrase' if a.paraphrase else ''}.json"),
                       "w") as f:
                 json.dump(res, f, indent=2)

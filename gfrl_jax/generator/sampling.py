@@ -78,6 +78,8 @@ def sample(
       ``[B, T + 1, N, 2]``; frame 0 equals ``kp0``. The generated points all count as visible.
     """
     steps = cfg.sample_steps if steps is None else int(steps)
+    if steps < 1:
+        raise ValueError(f"sampler steps must be >= 1, got {steps}")
     model = FlowGenerator(cfg)
     cond = model.apply(params, image, text_ids, method=FlowGenerator.encode)
     kp0 = jnp.asarray(kp0, jnp.float32)
