@@ -540,6 +540,8 @@ def evaluate_generator(
       their prefixes (module docstring), plus ``paraphrase`` (0/1), ``sample_steps`` and ``flow_scale``.
     """
     _check_data(cfg, data)
+    if not flow_scale > 0:
+        raise ValueError(f"flow_scale (eq. 4's C, px²) must be > 0, got {flow_scale}")
     sel = data.select(split)
     if max_examples is not None:
         sel = sel.subset(np.arange(min(max_examples, sel.size)))
@@ -549,8 +551,6 @@ def evaluate_generator(
     phrasing = np.arange(sel.size) % count[sel.task]
     text = ids[sel.task, phrasing]
     sampler = jitted_sampler(cfg, steps)
-    if not flow_scale > 0:
-        raise ValueError(f"flow_scale (eq. 4's C, px²) must be > 0, got {flow_scale}")
 
     @jax.jit
     def metrics_fn(uv: jax.Array, true: jax.Array) -> dict[str, dict[str, jax.Array]]:
