@@ -317,6 +317,7 @@ def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
     assert trained["ade_px"] < trained["static/ade_px"], (trained["ade_px"], trained["static/ade_px"])
     # a perfect generator: no keypoint error, no error with the true mask, eq. 4 at most 1
     assert trained["oracle/ade_px"] == trained["oracle/delta_tr_px_same_mask"] == 0.0
+    assert trained["oracle/r_delta_same_mask"] == 1.0
     assert trained["oracle/r_delta"] == untrained["oracle/r_delta"] <= 1.0
     assert trained["flow_scale"] == FlowTaskConfig().flow_scale  # eq. 4's C: the envs' default
 
@@ -371,8 +372,11 @@ def test_flow_metrics_match_numpy():
         tr_g, rot_g = _np_delta(gen_s[i], np.ones((t1, n)))
         sq_tr = ((tr_t - tr_g) ** 2).sum(-1)[1:]
         r = 1 - np.clip((sq_tr + (rot_t - rot_g)[1:] ** 2) / 30.0, 0, 1)
-        np.testing.assert_allclose([m30["r_delta"][i], m30["r_delta_no_rot"][i]],
-                                   [r.mean(), (1 - np.clip(sq_tr / 30.0, 0, 1)).mean()], rtol=1e-4, atol=1e-6)
+        tr_m, rot_m = _np_delta(gen_s[i], small[i, ..., 2])  # the generated flow on the true mask
+        r_m = 1 - np.clip((((tr_t - tr_m) ** 2).sum(-1) + (rot_t - rot_m) ** 2)[1:] / 30.0, 0, 1)
+        np.testing.assert_allclose([m30["r_delta"][i], m30["r_delta_no_rot"][i], m30["r_delta_same_mask"][i]],
+                                   [r.mean(), (1 - np.clip(sq_tr / 30.0, 0, 1)).mean(), r_m.mean()],
+                                   rtol=1e-4, atol=1e-6)
     assert np.all(m30["r_delta"] <= m30["r_delta_no_rot"]), (m30["r_delta"], m30["r_delta_no_rot"])
     assert np.all(0.0 < m30["r_delta"][:2]) and np.all(m30["r_delta_no_rot"] < 1.0), m30  # the clip is not saturated
     agg = gtrain.aggregate({k: np.asarray(v) for k, v in m.items()}, np.array([0, 0, 1]), ("a", "b"))

@@ -31,7 +31,8 @@ expert's true flow, in px of the 480 × 480 image:
   the expert's own motion would earn with the generated flow as its prior: per example the mean over frames
   1 … T of ``1 − clip(‖T_true − T_gen‖² / C, 0, 1)`` with the two δ-flows of ``delta_tr_px``; 1 is a perfect
   prior. ``r_delta_no_rot``: the same with the rotation entry left out of both vectors, so the difference is
-  what the rotation channel (px², eq. 2) costs.
+  what the rotation channel (px², eq. 2) costs. ``r_delta_same_mask``: the generated δ-flow taken with the true
+  mask, as an env would score a generated flow on the points it sees at each step.
 * ``static/*``: the same metrics for a reference that predicts no motion (every point stays at its first-frame
   position), so a figure can be read against the error of not generating at all.
 * ``oracle/*``: the same metrics for the true (u, v) of every point taken as the generated flow: a perfect
@@ -62,7 +63,8 @@ from gfrl_jax.generator.sampling import encode_targets, jitted_sampler
 
 CSV_FIELDS = ("step", "loss", "grad_norm", "lr", "steps_per_s", "elapsed_s")
 METRIC_KEYS = ("ade_px", "fde_px", "ade_all_px", "fde_all_px", "delta_tr_px", "delta_rot_px2",
-               "delta_tr_px_same_mask", "delta_rot_px2_same_mask", "r_delta", "r_delta_no_rot")
+               "delta_tr_px_same_mask", "delta_rot_px2_same_mask", "r_delta", "r_delta_no_rot",
+               "r_delta_same_mask")
 REFERENCES = ("static/", "oracle/")
 """Prefixes of the reference predictors :func:`evaluate_generator` scores beside the model (module docstring)."""
 EMA_WARMUP = 10.0
@@ -485,10 +487,11 @@ def flow_metrics(gen_uv: jax.Array, true_flow: jax.Array, flow_scale: jax.Array 
         g = gflow.delta_flow(gen, mask)
         out[f"delta_tr_px{suffix}"] = jnp.mean(jnp.linalg.norm(g.translation - ref.translation, axis=-1)[:, 1:], 1)
         out[f"delta_rot_px2{suffix}"] = jnp.mean(jnp.abs(g.rotation - ref.rotation)[:, 1:], axis=1)
+        r = gflow.flow_matching_reward(ref.vector(), g.vector(), flow_scale)
+        out[f"r_delta{suffix}"] = jnp.mean(r[:, 1:], axis=1)
         if mask is None:  # the prior as the language-conditioned env builds it (every generated point visible)
-            r = gflow.flow_matching_reward(ref.vector(), g.vector(), flow_scale)
             r_tr = gflow.flow_matching_reward(ref.translation, g.translation, flow_scale)
-            out["r_delta"], out["r_delta_no_rot"] = jnp.mean(r[:, 1:], axis=1), jnp.mean(r_tr[:, 1:], axis=1)
+            out["r_delta_no_rot"] = jnp.mean(r_tr[:, 1:], axis=1)
     return out
 
 
