@@ -94,7 +94,7 @@ class FlowTaskConfig:
     num_keypoints: int = 128
     keypoint_grid: int = 32
     lookahead_k: int = 4
-    flow_scale: float = 2500.0
+    flow_scale: float = gflow.DEFAULT_FLOW_SCALE
     alpha: float = 0.25
     beta: float = 0.75
     tau: float = 10.0

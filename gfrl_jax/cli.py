@@ -20,6 +20,7 @@ import sys
 import tyro
 
 from gfrl_jax.config import PRESETS, preset
+from gfrl_jax.flow import DEFAULT_FLOW_SCALE
 from gfrl_jax.generator.model import GeneratorConfig
 
 COMMANDS = ("build-demos", "train", "eval", "render", "train-generator", "eval-generator")
@@ -103,7 +104,7 @@ class EvalGeneratorArgs:
     png: str = ""
     """Figure of generated vs true tracks; empty: <run_dir>/flows_<split>[_paraphrase].png."""
     seed: int = 0
-    flow_scale: float = 2500.0
+    flow_scale: float = DEFAULT_FLOW_SCALE
     """C of eq. 4 (px²) for the r_delta metrics: the envs' flow_scale."""
     sample_steps: int = 0
     """Euler steps of the sampler; 0: the trained model's own (its config's sample_steps)."""

@@ -17,7 +17,7 @@ from typing import Literal
 
 from gfrl_jax.agent.drqv2 import AgentConfig
 from gfrl_jax.agent.rnd import RNDConfig
-from gfrl_jax.flow import TIME_ALIGNMENTS
+from gfrl_jax.flow import DEFAULT_FLOW_SCALE, TIME_ALIGNMENTS
 
 SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps", "explore_std_max")
 """Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program (`rnd_coef` is
@@ -106,7 +106,7 @@ class TrainConfig:
     # Reward and env knobs (passed to `envs.make`); the first five are sweepable.
     lr: float = 1e-4
     """Adam learning rate (sweepable)."""
-    flow_scale: float = 2500.0
+    flow_scale: float = DEFAULT_FLOW_SCALE
     """C of eq. 4, in px² at 480×480 (sweepable)."""
     alpha: float = 0.25
     """α of eq. 5 (sweepable)."""

@@ -120,6 +120,9 @@ def flow_matching_reward(
     return 1.0 - jnp.clip(sq / scale, 0.0, 1.0)
 
 
+DEFAULT_FLOW_SCALE = 2500.0
+"""C of eq. 4 in px² at 480 × 480 (unpublished; ours: a δ-flow 50 px off scores 0), the default everywhere."""
+
 TIME_ALIGNMENTS = ("episode", "subgoal")
 """How eq. 4 pairs agent step t with a prior frame (unpublished; ours, :func:`prior_frame`)."""
 

@@ -65,8 +65,12 @@ CSV_FIELDS = ("step", "loss", "grad_norm", "lr", "steps_per_s", "elapsed_s")
 METRIC_KEYS = ("ade_px", "fde_px", "ade_all_px", "fde_all_px", "delta_tr_px", "delta_rot_px2",
                "delta_tr_px_same_mask", "delta_rot_px2_same_mask", "r_delta", "r_delta_no_rot",
                "r_delta_same_mask")
-REFERENCES = ("static/", "oracle/")
-"""Prefixes of the reference predictors :func:`evaluate_generator` scores beside the model (module docstring)."""
+REFERENCES = {
+    "static/": lambda true: true[:, :1, :, :2],  # no motion: every point stays where it starts
+    "oracle/": lambda true: true[..., :2],  # a perfect generator: the true (u, v) of every point
+}
+"""The reference predictors :func:`evaluate_generator` scores beside the model, by metric prefix (module
+docstring): each maps the true flows ``[B, T + 1, N, 3]`` to its flows, ``[B, T + 1, N, 2]`` or broadcastable."""
 EMA_WARMUP = 10.0
 TARGET_CHUNK = 2048
 
@@ -462,8 +466,8 @@ def train_generator(
 # ---- evaluation -------------------------------------------------------------------------------------------------
 
 
-def flow_metrics(gen_uv: jax.Array, true_flow: jax.Array, flow_scale: jax.Array | float = 2500.0
-                 ) -> dict[str, jax.Array]:
+def flow_metrics(gen_uv: jax.Array, true_flow: jax.Array,
+                 flow_scale: jax.Array | float = gflow.DEFAULT_FLOW_SCALE) -> dict[str, jax.Array]:
     """Per-example errors of generated flows (module docstring): ``gen_uv [B, T + 1, N, 2]`` px against
     ``true_flow [B, T + 1, N, 3]`` (u, v, visible); ``flow_scale``: eq. 4's C (px², the envs' default). Returns
     ``[B]`` arrays for :data:`METRIC_KEYS`, plus the counts ``ade_count`` / ``fde_count`` of visible (frame,
@@ -528,7 +532,7 @@ def evaluate_generator(
     steps: int | None = None,
     max_examples: int | None = None,
     num_scenes: int = 4,
-    flow_scale: float = 2500.0,
+    flow_scale: float = gflow.DEFAULT_FLOW_SCALE,
 ) -> dict[str, float]:
     """Generates a flow for every example of ``split`` and scores it against the true flow (module docstring).
 
@@ -557,12 +561,11 @@ def evaluate_generator(
 
     @jax.jit
     def metrics_fn(uv: jax.Array, true: jax.Array) -> dict[str, dict[str, jax.Array]]:
-        still = jnp.broadcast_to(true[:, :1, :, :2], uv.shape)  # the no-motion reference
-        return {"": flow_metrics(uv, true, flow_scale), "static/": flow_metrics(still, true, flow_scale),
-                "oracle/": flow_metrics(true[..., :2], true, flow_scale)}  # a perfect generator
+        refs = {p: flow_metrics(jnp.broadcast_to(f(true), uv.shape), true, flow_scale) for p, f in REFERENCES.items()}
+        return {"": flow_metrics(uv, true, flow_scale), **refs}
 
     batch = max(1, min(batch, sel.size))
-    parts: dict[str, dict[str, list[np.ndarray]]] = {"": {}, **{p: {} for p in REFERENCES}}
+    parts: dict[str, dict[str, list[np.ndarray]]] = {}
     scenes = _scene_rows(sel.task, num_scenes) if png_path is not None else []
     gens: dict[int, np.ndarray] = {}
     for j, s in enumerate(range(0, sel.size, batch)):
@@ -573,7 +576,7 @@ def evaluate_generator(
         n = min(batch, sel.size - s)
         for prefix, values in m.items():
             for k, v in values.items():
-                parts[prefix].setdefault(k, []).append(np.asarray(v)[:n])
+                parts.setdefault(prefix, {}).setdefault(k, []).append(np.asarray(v)[:n])
         for i in scenes:
             if s <= i < s + n:
                 gens[i] = np.asarray(jax.device_get(uv[i - s]))
