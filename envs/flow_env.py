@@ -10,7 +10,8 @@ weld). After the embodiment's control and physics (:meth:`FlowTaskEnv._actuate`)
 2. computes the observed δ-flow of the two frames ``[uv⁰, uvᵗ]`` (eqs. 1–2) and compares it with the prior
    frame of step t (eq. 4): frame t, or with ``time_alignment="subgoal"`` the prior replayed from its anchor
    (the demo's first subgoal frame, else the prior's motion onset) at the agent's first subgoal step
-   (:func:`gfrl_jax.flow.prior_frame`);
+   (:func:`gfrl_jax.flow.prior_frame`); a generated prior whose points are kept is taken over the same points as
+   the observed δ-flow (:meth:`FlowTaskEnv._prior_at`);
 3. computes the hybrid reward (eq. 5) from the task's ``success``, ``subgoal`` and ``d_grip``.
 
 The flow part of every observation (``flow_obs_size = 9 + 5 k`` floats; k = ``lookahead_k``), after the
@@ -248,8 +249,10 @@ class FlowTaskEnv(Env):
 
     def with_generator(self, generator: Any) -> FlowTaskEnv:
         """A shallow copy of this env in the language-conditioned setting: ``reset`` draws a random init and
-        ``generator(env, d, kp_uv0 [N, 2], key) -> DeltaFlow`` (a
-        :class:`gfrl_jax.generator.prior.PriorGenerator`) makes its prior from the first frame; no bank."""
+        ``generator.points(env, d, kp_uv0 [N, 2], key) -> [T + 1, N, 2]`` (a
+        :class:`gfrl_jax.generator.prior.PriorGenerator`) generates the keypoints' flow from the first frame; its
+        δ-flow is the prior, taken each step over the observed points when ``generator.observed_mask``
+        (:meth:`_prior_at`); no bank."""
         env = object.__new__(type(self))
         env.__dict__.update(self.__dict__)
         env._set_bank(None)
@@ -332,17 +335,34 @@ class FlowTaskEnv(Env):
         f = gflow.delta_flow(jnp.stack([uv0, uv]), jnp.stack([vis0, vis]))
         return jax.tree_util.tree_map(lambda x: x[1], f)
 
-    def _flow_obs(self, info: dict[str, Any], observed: DeltaFlow, t: jax.Array) -> jax.Array:
-        """``[flow_obs_size]`` flow features (module docstring)."""
+    @staticmethod
+    def _prior_at(info: dict[str, Any], frames: jax.Array, vis: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The prior's centroids ``[M, 2]`` and δ-flow vectors ``[M, 3]`` at the frames ``frames [M]`` (int).
+
+        A bank's (or an all-point generated) prior is read as stored. With the generated points kept
+        (``info["prior_uv"] [T + 1, N, 2]``, :class:`gfrl_jax.generator.prior.PriorGenerator`'s
+        ``observed_mask``) each frame's δ-flow (eqs. 1–2) is taken over the points the observed δ-flow of this step
+        uses: visible in the first frame (``info["kp_vis0"]``) and now (``vis [N]``)."""
+        if "prior_uv" not in info:
+            prior: DeltaFlow = info["prior"]
+            return prior.centroid[frames], prior.vector()[frames]
+        uv = info["prior_uv"]
+        m, n = frames.shape[0], uv.shape[1]
+        points = jnp.stack([jnp.broadcast_to(uv[0], (m, n, 2)), uv[frames]], axis=1)  # [M, 2, N, 2]
+        mask = jnp.broadcast_to(jnp.stack([info["kp_vis0"], vis]), (m, 2, n))
+        f = gflow.delta_flow(points, mask)
+        return f.centroid[:, 1], f.vector()[:, 1]
+
+    def _flow_obs(self, info: dict[str, Any], observed: DeltaFlow, vis: jax.Array, t: jax.Array) -> jax.Array:
+        """``[flow_obs_size]`` flow features (module docstring); ``vis [N]``: this step's keypoint visibility."""
         cfg = self._config
         s = float(cfg.image_size)
-        prior: DeltaFlow = info["prior"]
-        horizon = prior.rotation.shape[-1]
+        horizon = info["prior"].rotation.shape[-1]
         idx = jnp.minimum(self._prior_frame(info, t, info["subgoal_t"]) + 1 + jnp.arange(cfg.lookahead_k),
                           horizon - 1)
-        ahead_c = prior.centroid[idx] / s  # [k, 2]
-        ahead_f = jnp.concatenate([prior.translation[idx] / s, prior.rotation[idx, None] / cfg.rot_obs_scale],
-                                  axis=-1)  # [k, 3]
+        centroid, vec = self._prior_at(info, idx, vis)
+        ahead_c = centroid / s  # [k, 2]
+        ahead_f = jnp.concatenate([vec[:, :2] / s, vec[:, 2:] / cfg.rot_obs_scale], axis=-1)  # [k, 3]
         parts = [
             observed.centroid / s,
             observed.translation / s,
@@ -354,10 +374,11 @@ class FlowTaskEnv(Env):
         ]
         return jnp.concatenate([jnp.asarray(p, jnp.float32).reshape(-1) for p in parts])
 
-    def _obs(self, d: mjx.Data, info: dict[str, Any], observed: DeltaFlow, t: jax.Array) -> jax.Array:
+    def _obs(self, d: mjx.Data, info: dict[str, Any], observed: DeltaFlow, vis: jax.Array, t: jax.Array
+             ) -> jax.Array:
         """``[observation_size]``: the robot features, then the flow features; non-finite entries zeroed."""
         obs = jnp.concatenate([jnp.asarray(self._robot_obs(d, info), jnp.float32).reshape(-1),
-                               self._flow_obs(info, observed, t)])
+                               self._flow_obs(info, observed, vis, t)])
         return jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
 
     def _prior_frame(self, info: dict[str, Any], t: jax.Array, subgoal_t: jax.Array) -> jax.Array:
@@ -371,14 +392,14 @@ class FlowTaskEnv(Env):
         held = jnp.asarray(subgoal) != 0
         return jnp.where(info["subgoal_t"] >= 0, info["subgoal_t"], jnp.where(held, t, -1)).astype(jnp.int32)
 
-    def _reward(self, d: mjx.Data, info: dict[str, Any], observed: DeltaFlow, t: jax.Array
+    def _reward(self, d: mjx.Data, info: dict[str, Any], observed: DeltaFlow, vis: jax.Array, t: jax.Array
                 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-        """Eq. 4 against the prior frame of step t (the config's time alignment), then eq. 5;
-        returns ``(reward, metrics)``."""
+        """Eq. 4 against the prior frame of step t (the config's time alignment; :meth:`_prior_at` with this
+        step's visibility ``vis [N]``), then eq. 5; returns ``(reward, metrics)``."""
         cfg = self._config
-        prior: DeltaFlow = info["prior"]
         success, subgoal, d_grip = self.task_metrics(d, info)
-        generated = prior.vector()[self._prior_frame(info, t, self._first_subgoal(info, subgoal, t))]
+        frame = self._prior_frame(info, t, self._first_subgoal(info, subgoal, t))
+        generated = self._prior_at(info, jnp.reshape(frame, (1,)), vis)[1][0]
         observed_vec = jnp.concatenate([observed.translation, observed.rotation[None]])
         r_delta = gflow.flow_matching_reward(observed_vec, generated, cfg.flow_scale)
         terms = gflow.reward_terms(d_grip, subgoal, success, r_delta, cfg.alpha, cfg.beta, cfg.tau)
@@ -418,8 +439,9 @@ class FlowTaskEnv(Env):
         over the steps so far; a task's :meth:`task_metrics` reads the previous step's latch, e.g. PickNPlace's
         "picked before placed" test), ``subgoal_t`` (int32, the first step at which the subgoal held, −1 while
         it has not), ``prior_anchor`` (int32, the prior frame paired with it under ``"subgoal"`` time alignment:
-        ``prior_subgoal_t`` when given (≥ 0), else the prior's :func:`gfrl_jax.flow.motion_onset`), and
-        the embodiment's entries (:meth:`_robot_info`).
+        ``prior_subgoal_t`` when given (≥ 0), else the prior's :func:`gfrl_jax.flow.motion_onset`),
+        ``prior_uv [T, N, 2]`` (only with a generator whose ``observed_mask`` is on: the generated points, scored
+        on each step's observed mask, :meth:`_prior_at`), and the embodiment's entries (:meth:`_robot_info`).
 
         ``state.metrics``: ``success``, ``subgoal``, ``d_grip`` (eq. 5's signals of this step), ``success_any``
         (latched), ``episode_success`` (the config's protocol: ``success_any`` or ``success``), ``nan``,
@@ -466,21 +488,23 @@ class FlowTaskEnv(Env):
         uv0, vis0, noise_state = self._observe(d, info, t, k_noise, noise_state)
         info.update(kp_uv0=uv0, kp_vis0=vis0, noise=noise_state, rng=k_next)
         if generate:  # language-conditioned: the prior generated from this first frame
-            gen = self._generator(self, d, uv0, jax.random.fold_in(rng, 7))
-            info["prior"] = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), gen)
+            uv_gen = jnp.asarray(self._generator.points(self, d, uv0, jax.random.fold_in(rng, 7)), jnp.float32)
+            info["prior"] = gflow.delta_flow(uv_gen)
+            if self._generator.observed_mask:
+                info["prior_uv"] = uv_gen
         # the prior frame paired with the agent's first subgoal step ("subgoal" time alignment): the demo's own
         # first subgoal frame where the bank records it, else the prior's motion onset
         onset = gflow.motion_onset(info["prior"].vector(), cfg.onset_px)
         prior_subgoal_t = jnp.asarray(prior_subgoal_t, jnp.int32)
         info["prior_anchor"] = jnp.where(prior_subgoal_t >= 0, prior_subgoal_t, onset)
         observed = self._observed_flow(uv0, vis0, uv0, vis0)
-        _, metrics = self._reward(d, info, observed, t)
+        _, metrics = self._reward(d, info, observed, vis0, t)
         metrics["nan"] = jnp.zeros((), jnp.float32)
         info["success_any"] = metrics["success"]
         info["subgoal_any"] = metrics["subgoal"]
         info["subgoal_t"] = self._first_subgoal(info, metrics["subgoal"], t)
         metrics["success_any"] = metrics["episode_success"] = metrics["success"]
-        obs = self._obs(d, info, observed, t)
+        obs = self._obs(d, info, observed, vis0, t)
         zero = jnp.zeros((), jnp.float32)
         return State(pipeline_state=d, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
 
@@ -500,7 +524,7 @@ class FlowTaskEnv(Env):
         uv, vis, noise_state = self._observe(d, info, t, k_noise, info["noise"])
         info["noise"] = noise_state
         observed = sanitize(self._observed_flow(info["kp_uv0"], info["kp_vis0"], uv, vis))
-        reward, metrics = self._reward(d, info, observed, t)
+        reward, metrics = self._reward(d, info, observed, vis, t)
         metrics = sanitize(metrics)
         metrics["nan"] = bad.astype(jnp.float32)
         info["success_any"] = metrics["success_any"] = jnp.maximum(info["success_any"], metrics["success"])
@@ -511,5 +535,5 @@ class FlowTaskEnv(Env):
         at_end = t >= cfg.episode_length
         info["truncation"] = (at_end & ~bad).astype(jnp.float32)
         done = (at_end | bad).astype(jnp.float32)
-        obs = self._obs(d, info, observed, t)
+        obs = self._obs(d, info, observed, vis, t)
         return state.replace(pipeline_state=d, obs=obs, reward=reward, done=done, metrics=metrics, info=info)

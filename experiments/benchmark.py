@@ -12,7 +12,11 @@ Measures, for the same env and the same number of envs:
     env's own work;
 - `env`: `env.step` env steps/s with random actions (physics + IK + keypoint tracking + δ-flow reward);
 - `train`: env steps/s of the compiled training chunk (acting, env step, replay insert, updates), and its compile
-  time; the ratio train / env is the issue's "training throughput ≥ 60 % of physics-only" figure.
+  time; the ratio train / env is the issue's "training throughput ≥ 60 % of physics-only" figure;
+- `train (generated prior)`, with `--generator-dir`: the same chunk in the language-conditioned setting
+  (`--prior generator`: every reset samples the flow prior from the first frame), and its ratio to `train`
+  (issue 5: "keeps ≥ 50 % of the demo-conditioned loop's env steps/s"). `--generator-dir untrained` times the
+  default architecture with its initial weights (timing does not depend on the weights).
 
     python experiments/benchmark.py --num-envs 2048 --out bench.json
     python experiments/benchmark.py --preset quick --num-envs 16      # CPU smoke run
@@ -22,6 +26,8 @@ Measures, for the same env and the same number of envs:
                                                                       # what the occlusion rays cost
     python experiments/benchmark.py --num-envs 2048 --num-seeds 3 --compute-dtype bfloat16
                                                                       # the agent's GEMMs in bfloat16
+    python experiments/benchmark.py --num-envs 2048 --generator-dir untrained
+                                                                      # issue 5: generated vs demo priors
 
 Time-to-success is measured by full training runs (`experiments/demo_conditioned.py`, or `gfrl train
 --stop-at-success` with `experiments/run_table.py`), not here.
@@ -31,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import time
 
 import jax
@@ -63,6 +70,9 @@ class Args:
     `check_visibility=false` or `ik_iterations=1` to see what the occlusion rays or the IK cost."""
     compute_dtype: str = ""
     """The agent networks' precision for the `train` figure ("float32", "bfloat16"); '' : the preset's."""
+    generator_dir: str = ""
+    """Also time the training chunk with generated priors from this `gfrl train-generator` run folder ("untrained":
+    the default architecture's initial weights); '': demo priors only."""
     out: str = ""
     """Write the results as JSON here."""
 
@@ -234,6 +244,20 @@ def bench_task(a: Args, task: str) -> dict:
     res["train_over_physics"] = t["train_env_steps_per_s"] / e["physics_env_steps_per_s"]
     res["train_over_physics_replay"] = t["train_env_steps_per_s"] / e["physics_replay_env_steps_per_s"]
     print(table_row(res), flush=True)
+    if a.generator_dir:
+        gen_dir = a.generator_dir
+        if gen_dir == "untrained":
+            import tempfile
+
+            from gfrl_jax.generator.train import save_untrained
+
+            gen_dir = save_untrained(os.path.join(tempfile.mkdtemp(), "gen"))
+        g = bench_train(dataclasses.replace(cfg, prior="generator", generator_dir=gen_dir), a.train_chunks)
+        res["train_generated"] = g
+        res["generated_over_demos"] = g["train_env_steps_per_s"] / t["train_env_steps_per_s"]
+        print(f"| {res['device']} | {task} | {e['num_envs']} | generated prior ({a.generator_dir}) | train env "
+              f"steps/s {g['train_env_steps_per_s']:.3g} | generated / demos {res['generated_over_demos']:.2f} | "
+              f"compile chunk {g['compile_chunk_s']:.1f} s |", flush=True)
     return res
 
 

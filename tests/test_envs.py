@@ -272,17 +272,18 @@ def test_subgoal_time_alignment_pairs_the_grasp_with_the_anchor(env, expert_run)
                             rotation=jnp.asarray(3.0 * ramp))
     observed = gflow.DeltaFlow(centroid=jnp.zeros(2), translation=jnp.asarray([4.0, -2.0]), rotation=jnp.asarray(9.0))
     t = jnp.int32(80)
+    vis = one.info["kp_vis0"]  # this step's visibility: unused by a stored (bank) prior
 
     def err2(frame):
         return float(np.sum((np.array([4.0, -2.0, 9.0]) - np.array([frame, -frame, 3.0 * frame])) ** 2))
 
     for t_s, anchor in ((75, 10), (40, 10), (-1, 30), (20, 90)):
         info = {**one.info, "prior": prior, "subgoal_t": jnp.int32(t_s), "prior_anchor": jnp.int32(anchor)}
-        _, m = senv._reward(one.pipeline_state, info, observed, t)
+        _, m = senv._reward(one.pipeline_state, info, observed, vis, t)
         first = t_s if t_s >= 0 else (80 if float(m["subgoal"]) > 0.5 else -1)
         frame = min(anchor + 80 - first, horizon - 1) if first >= 0 else min(80, anchor)
         np.testing.assert_allclose(float(m["flow_err2"]), err2(frame), rtol=1e-5)
-        _, m_ep = env._reward(one.pipeline_state, info, observed, t)
+        _, m_ep = env._reward(one.pipeline_state, info, observed, vis, t)
         np.testing.assert_allclose(float(m_ep["flow_err2"]), err2(80), rtol=1e-5)
     with pytest.raises(ValueError, match="time_alignment must be one of episode, subgoal"):
         envs.make("pick_place", num_keypoints=N, time_alignment="demo")

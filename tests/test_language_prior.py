@@ -1,8 +1,10 @@
 """The language-conditioned setting (issue 5 item 5): an env with a generator attached draws a random initial
 state at reset and its prior is the generator's flow for that first frame and those keypoints, computed inside the
-jitted reset (checked against calling the generator directly on the same data). An untrained tiny generator:
-this tests the plumbing, not the model."""
+jitted reset (checked against calling the generator directly on the same data), and each step scores the
+generated points on the observed mask (checked against a NumPy δ-flow). An untrained tiny generator: this tests
+the plumbing, not the model."""
 
+import dataclasses
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -10,6 +12,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from test_flow import _ref_delta_flow  # noqa: E402  (the loop-based NumPy δ-flow of eqs. 1–2)
 
 import envs  # noqa: E402
 from gfrl_jax.config import TrainConfig  # noqa: E402
@@ -55,3 +58,36 @@ def test_config_requires_a_generator_dir():
         TrainConfig(prior="generator")
     with pytest.raises(ValueError, match="no instructions"):
         PriorGenerator.for_task({}, TINY, "not_a_task")
+
+
+def test_step_scores_the_generated_points_on_the_observed_mask(setup):
+    env, lenv, gen, keys, state = setup
+    uv_gen = np.asarray(state.info["prior_uv"])
+    assert uv_gen.shape == (B, env.episode_length + 1, env.config.num_keypoints, 2)
+    # hide half the first-frame points so that the observed mask and "every point" give different priors
+    vis0 = np.asarray(state.info["kp_vis0"]).copy()
+    vis0[:, ::2] = False
+    state = state.replace(info={**state.info, "kp_vis0": jax.numpy.asarray(vis0)})
+    action = jax.numpy.zeros((B, env.action_size))
+    nxt = jax.jit(jax.vmap(lenv.step))(state, action)
+    kp = np.asarray(jax.jit(jax.vmap(lenv.keypoints))(nxt))  # noise-free, as the env observes without noise
+    k, s = env.config.lookahead_k, float(env.config.image_size)
+    for b in range(B):
+        mask = np.stack([vis0[b], kp[b, :, 2] > 0.5])
+        _, obs_tr, obs_rot = _ref_delta_flow(np.stack([np.asarray(state.info["kp_uv0"][b]), kp[b, :, :2]]), mask)
+        observed = np.append(obs_tr[1], obs_rot[1])
+        # "episode" time alignment: step 1 is scored against prior frame 1, the look-ahead is frames 2 … k + 1
+        frames = [_ref_delta_flow(uv_gen[b, [0, f]], mask) for f in range(1, k + 2)]
+        want = np.sum((observed - np.append(frames[0][1][1], frames[0][2][1])) ** 2)
+        np.testing.assert_allclose(float(nxt.metrics["flow_err2"][b]), want, rtol=1e-3, atol=1e-2)
+        every = _ref_delta_flow(uv_gen[b, [0, 1]], None)
+        assert abs(want - np.sum((observed - np.append(every[1][1], every[2][1])) ** 2)) > 1e-2  # the mask matters
+        ahead = np.asarray(nxt.obs[b, env.robot_obs_size + 5: env.robot_obs_size + 5 + 2 * k]).reshape(k, 2)
+        np.testing.assert_allclose(ahead, np.stack([f[0][1] for f in frames[1:]]) / s, atol=1e-5)
+
+
+def test_observed_mask_off_keeps_no_points(setup):
+    env = setup[0]
+    gen = setup[2]
+    shape = jax.eval_shape(env.with_generator(dataclasses.replace(gen, observed_mask=False)).reset, setup[3][0])
+    assert "prior_uv" not in shape.info and "prior_uv" in jax.eval_shape(setup[1].reset, setup[3][0]).info

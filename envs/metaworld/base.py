@@ -182,10 +182,10 @@ class MetaWorldEnv(FlowTaskEnv):
             goal = jnp.zeros_like(goal)
         return jnp.concatenate([self._frame(d, info), info["prev_frame"], goal])
 
-    def _obs(self, d: mjx.Data, info: dict[str, Any], observed, t: jax.Array) -> jax.Array:
+    def _obs(self, d: mjx.Data, info: dict[str, Any], observed, vis: jax.Array, t: jax.Array) -> jax.Array:
         if self._config.convention == "metaworld":
             return jnp.nan_to_num(self.metaworld_obs(d, info), nan=0.0, posinf=0.0, neginf=0.0)
-        return super()._obs(d, info, observed, t)
+        return super()._obs(d, info, observed, vis, t)
 
     # ---- properties -------------------------------------------------------------------------------
     @property

@@ -301,6 +301,20 @@ def _run_config(cfg: GeneratorConfig, opt: OptimConfig, seed: int, data: Generat
                      "num_points": data.num_points}}
 
 
+def save_untrained(run_dir: str, cfg: GeneratorConfig | None = None, seed: int = 0) -> str:
+    """Writes a run folder holding an untrained generator (its initial weights; ``cfg`` None: the default
+    architecture) that :func:`load_generator` and ``--prior generator`` read like a trained one: for speed
+    measurements, whose timing does not depend on the weights. Returns ``run_dir``."""
+    cfg = GeneratorConfig() if cfg is None else cfg
+    opt = OptimConfig()
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        json.dump({"generator": dataclasses.asdict(cfg), "optim": dataclasses.asdict(opt), "seed": seed,
+                   "untrained": True}, f, indent=2)
+    save_checkpoint(run_dir, init_state(cfg, opt, jax.random.PRNGKey(seed)))
+    return run_dir
+
+
 def _configs_from_json(saved: dict) -> tuple[GeneratorConfig, OptimConfig]:
     optim = dict(saved["optim"])
     optim["point_counts"] = tuple(optim["point_counts"])
