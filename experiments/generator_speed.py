@@ -17,6 +17,7 @@ reported beside each.
 
     python experiments/generator_speed.py --num-envs 256 1024 4096
     python experiments/generator_speed.py --generator-dir runs/gen --num-envs 4096 --out $OUT/gen_speed.json
+    python experiments/generator_speed.py --num-envs 4096 --sample-average 1 4    # what averaging 4 samples costs
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ class Args:
     generator_dir: str = ""
     """A `gfrl train-generator` run folder; empty: the default architecture, untrained."""
     num_keypoints: int = 128
+    sample_average: tuple[int, ...] = (1,)
+    """K values to time: samples averaged into each flow (`GeneratorConfig.sample_average`; K × the sampler)."""
     repeats: int = 5
     """Calls per function after its compile (the first is dropped from the median)."""
     seed: int = 0
@@ -68,6 +71,8 @@ def main(args: Args) -> list[dict]:
 
     if not args.num_envs or min(args.num_envs) < 1:
         raise SystemExit(f"--num-envs: positive batch sizes, got {args.num_envs}")
+    if not args.sample_average or min(args.sample_average) < 1:
+        raise SystemExit(f"--sample-average: positive sample counts, got {args.sample_average}")
     if args.task not in envs.TASKS:
         raise SystemExit(f"--task: one of {', '.join(envs.TASKS)}; got {args.task!r}")
     if args.generator_dir:
@@ -79,7 +84,6 @@ def main(args: Args) -> list[dict]:
         params = gmodel.init_params(cfg, jax.random.PRNGKey(args.seed))
     env = envs.make(args.task, num_keypoints=args.num_keypoints)
     gen = PriorGenerator.for_task(params, cfg, args.task)
-    lenv = env.with_generator(gen)
     print(f"{jax.devices()[0].device_kind}; {args.task}, N = {args.num_keypoints}, "
           f"{gmodel.param_count(params) / 1e6:.2f} M parameters, {cfg.sample_steps} {cfg.sampler} steps",
           flush=True)
@@ -93,27 +97,34 @@ def main(args: Args) -> list[dict]:
         kp0 = state.info["kp_uv0"]
         text = jnp.broadcast_to(gen.text_ids[0], (b, *gen.text_ids.shape[1:]))
 
-        def sampler(image, kp0, text, key):
-            return sample(params, cfg, image, kp0, text, key)
+        c_reset, s_reset = _time(jax.vmap(env.reset), keys, repeats=args.repeats)
+        print(f"  B = {b}: reset {s_reset:.4f} s (compile {c_reset:.1f} s)", flush=True)
+        for k in args.sample_average:
+            cfg_k = dataclasses.replace(cfg, sample_average=k)
+            lenv = env.with_generator(dataclasses.replace(gen, cfg=cfg_k))
 
-        row = {"num_envs": b}
-        for name, fn, fargs in (
-            ("sampler", sampler, (image, kp0, text, jax.random.PRNGKey(1))),
-            ("reset+generator", jax.vmap(lenv.reset), (keys,)),
-            ("reset", jax.vmap(env.reset), (keys,)),
-        ):
-            c, s = _time(fn, *fargs, repeats=args.repeats)
-            row[f"{name}_s"], row[f"{name}_compile_s"] = round(s, 4), round(c, 1)
-            print(f"  B = {b}: {name} {s:.4f} s (compile {c:.1f} s)", flush=True)
-        row["generator_adds_s"] = round(row["reset+generator_s"] - row["reset_s"], 4)
-        rows.append(row)
+            def sampler(image, kp0, text, key, cfg_k=cfg_k):
+                return sample(params, cfg_k, image, kp0, text, key)
 
-    print("\n| envs | sampler (s) | reset + generator (s) | reset alone (s) | generator adds (s) | compiles (s) |")
-    print("|---|---|---|---|---|---|")
+            row = {"num_envs": b, "sample_average": k, "reset_s": round(s_reset, 4),
+                   "reset_compile_s": round(c_reset, 1)}
+            for name, fn, fargs in (
+                ("sampler", sampler, (image, kp0, text, jax.random.PRNGKey(1))),
+                ("reset+generator", jax.vmap(lenv.reset), (keys,)),
+            ):
+                c, s = _time(fn, *fargs, repeats=args.repeats)
+                row[f"{name}_s"], row[f"{name}_compile_s"] = round(s, 4), round(c, 1)
+                print(f"  B = {b}, K = {k}: {name} {s:.4f} s (compile {c:.1f} s)", flush=True)
+            row["generator_adds_s"] = round(row["reset+generator_s"] - row["reset_s"], 4)
+            rows.append(row)
+
+    print("\n| envs | samples averaged | sampler (s) | reset + generator (s) | reset alone (s) | generator adds (s) | "
+          "compiles (s) |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['num_envs']} | {r['sampler_s']:.3f} | {r['reset+generator_s']:.3f} | {r['reset_s']:.3f} | "
-              f"{r['generator_adds_s']:.3f} | {r['sampler_compile_s']} / {r['reset+generator_compile_s']} / "
-              f"{r['reset_compile_s']} |")
+        print(f"| {r['num_envs']} | {r['sample_average']} | {r['sampler_s']:.3f} | {r['reset+generator_s']:.3f} | "
+              f"{r['reset_s']:.3f} | {r['generator_adds_s']:.3f} | {r['sampler_compile_s']} / "
+              f"{r['reset+generator_compile_s']} / {r['reset_compile_s']} |")
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"device": jax.devices()[0].device_kind, "args": dataclasses.asdict(args), "rows": rows}, f,

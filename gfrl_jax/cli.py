@@ -108,6 +108,11 @@ class EvalGeneratorArgs:
     """C of eq. 4 (px²) for the r_delta metrics: the envs' flow_scale."""
     sample_steps: int = 0
     """Euler steps of the sampler; 0: the trained model's own (its config's sample_steps)."""
+    temperature: float = -1.0
+    """Scale of the sampler's initial noise (0: a deterministic sample from the noise mean); < 0: the trained
+    model's own (its config's sample_temperature)."""
+    sample_average: int = 0
+    """Average this many samples per example into one flow; 0: the trained model's own (sample_average)."""
 
 
 def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
@@ -208,6 +213,10 @@ def main(argv: list[str] | None = None) -> int:
 
             _check_paths(a.demos)
             params, gcfg = load_generator(a.run_dir)
+            if a.temperature >= 0:
+                gcfg = dataclasses.replace(gcfg, sample_temperature=a.temperature)
+            if a.sample_average:
+                gcfg = dataclasses.replace(gcfg, sample_average=a.sample_average)
             data = build_dataset(list(a.demos), gcfg.image_size)
             png = a.png or os.path.join(a.run_dir, f"flows_{a.split}{'_paraphrase' if a.paraphrase else ''}.png")
             res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed,

@@ -147,6 +147,12 @@ class TrainConfig:
     """`gfrl train-generator` run folder (prior = generator)."""
     generator_paraphrase: bool = False
     """With prior = generator: condition on the task's held-out paraphrases instead of its training instructions."""
+    generator_samples: int = 0
+    """With prior = generator: samples averaged into each reset's flow (the generator's `sample_average`; fewer
+    errors at K times the sampler's cost); 0: the trained generator's own setting."""
+    generator_observed_mask: bool = True
+    """With prior = generator: score the generated prior on each step's observed keypoints
+    (`PriorGenerator.observed_mask`); False: on every generated point."""
     rnd: RNDConfig = dataclasses.field(default_factory=RNDConfig)
     """Random network distillation novelty bonus (the RND baseline; off unless rnd.coef > 0)."""
     parallel: Literal["none", "seeds", "data"] = "none"
@@ -201,6 +207,9 @@ class TrainConfig:
             raise ValueError(f"prior must be 'demos' or 'generator', got {self.prior!r}")
         if self.prior == "generator" and not self.generator_dir:
             raise ValueError("prior='generator' needs generator_dir: a `gfrl train-generator` run folder")
+        if not isinstance(self.generator_samples, int) or self.generator_samples < 0:
+            raise ValueError(f"generator_samples must be an int >= 0 (0: the generator's own), "
+                             f"got {self.generator_samples!r}")
         if self.replay_capacity < self.num_envs * 8:
             raise ValueError(
                 f"replay_capacity={self.replay_capacity} must hold at least 8 steps of every env "

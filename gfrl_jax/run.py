@@ -95,7 +95,10 @@ def make_envs(cfg: TrainConfig, demo_path: str):
         from gfrl_jax.generator.train import load_generator
 
         params, gcfg = load_generator(cfg.generator_dir)
-        gen = PriorGenerator.for_task(params, gcfg, cfg.task, cfg.generator_paraphrase)
+        if cfg.generator_samples:
+            gcfg = dataclasses.replace(gcfg, sample_average=cfg.generator_samples)
+        gen = PriorGenerator.for_task(params, gcfg, cfg.task, cfg.generator_paraphrase,
+                                      observed_mask=cfg.generator_observed_mask)
         env = envs.make(cfg.task, **ov).with_generator(gen)
         return env, env
     train_bank, _ = gdemos.load_bank(demo_path, "train")

@@ -249,6 +249,25 @@ def test_sample_deterministic_and_vmappable(tiny_params):
     np.testing.assert_allclose(vm[1], other, atol=1e-3)
 
 
+def test_sample_average_and_temperature(tiny_params):
+    image, kp0, text = _inputs(D, N)
+    key = jax.random.PRNGKey(7)
+    one = gsampling.jitted_sampler(TINY)
+    # K = 2 draws its 2·D noise rows as one batch: the same rows as a K = 1 call on the inputs repeated twice
+    two = gsampling.jitted_sampler(dataclasses.replace(TINY, sample_average=2))(tiny_params, image, kp0, text, key)
+    rep = one(tiny_params, jnp.concatenate([image] * 2), jnp.concatenate([kp0] * 2), jnp.concatenate([text] * 2),
+              key)
+    np.testing.assert_allclose(np.asarray(two), 0.5 * np.asarray(rep[:D] + rep[D:]), atol=1e-3)
+    assert float(jnp.max(jnp.abs(rep[:D] - rep[D:]))) > 1e-3  # the two samples differ: the mean is not trivial
+    # temperature 0: no noise, so the key does not matter
+    cold = gsampling.jitted_sampler(dataclasses.replace(TINY, sample_temperature=0.0))
+    np.testing.assert_array_equal(np.asarray(cold(tiny_params, image, kp0, text, key)),
+                                  np.asarray(cold(tiny_params, image, kp0, text, jax.random.PRNGKey(8))))
+    for bad in ({"sample_average": 0}, {"sample_temperature": -1.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            dataclasses.replace(TINY, **bad)
+
+
 # ---- training and evaluation ------------------------------------------------------------------------------------
 
 

@@ -58,6 +58,17 @@ def test_config_requires_a_generator_dir():
         TrainConfig(prior="generator")
     with pytest.raises(ValueError, match="no instructions"):
         PriorGenerator.for_task({}, TINY, "not_a_task")
+    with pytest.raises(ValueError, match="generator_samples must be an int >= 0"):
+        TrainConfig(prior="generator", generator_dir="runs/gen", generator_samples=-1)
+
+
+def test_untrained_run_folder_loads_like_a_trained_one(tmp_path):
+    from gfrl_jax.generator.train import load_generator, save_untrained
+
+    params, cfg = load_generator(save_untrained(str(tmp_path / "gen"), TINY, seed=3))
+    assert cfg == TINY
+    want = gmodel.init_params(TINY, jax.random.split(jax.random.PRNGKey(3))[0])
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)), params, want)
 
 
 def test_step_scores_the_generated_points_on_the_observed_mask(setup):

@@ -66,6 +66,12 @@ class GeneratorConfig:
         displacements reach a few hundred px, at about the scale of the unit noise).
       sample_steps: integration steps of the sampler.
       sampler: ``"euler"`` (one network call per step) or ``"heun"`` (two, second order).
+      sample_temperature: the sampler's initial noise is ``temperature · N(0, I)``: 1 samples the learned
+        distribution, 0 integrates from the noise mean (deterministic). Measured (RESULTS.md, issue 5): lower
+        temperatures raise the held-out errors (PickNPlace ADE 8.1 px at 1, 9.9 at 0.5, 13.6 at 0).
+      sample_average: K, independent samples averaged into the returned flow (their mean track per point): a
+        point estimate of lower error at K times the sampler's cost (measured: K = 4 cuts PickNPlace's held-out
+        ADE from 8.2 to 7.2 px).
       loss_mask: ``"all"`` supervises every point at every frame (ours, default: the simulator's (u, v) is
         the true projection even where the point is occluded, and generated points count as visible, so every
         point must be predicted) or ``"visible"`` (only where the target flow's visible flag is 1, as with a
@@ -90,12 +96,14 @@ class GeneratorConfig:
     traj_scale_px: float = 100.0
     sample_steps: int = 10
     sampler: str = "euler"
+    sample_temperature: float = 1.0
+    sample_average: int = 1
     loss_mask: str = "all"
     dtype: str = "float32"
 
     def __post_init__(self) -> None:
         for name in ("horizon", "image_size", "patch_size", "image_px", "d_model", "heads", "layers", "pos_freqs",
-                     "max_words", "grams", "sample_steps"):
+                     "max_words", "grams", "sample_steps", "sample_average"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
                 raise ValueError(f"{name} must be a positive int, got {v!r}")
@@ -116,6 +124,8 @@ class GeneratorConfig:
             raise ValueError(f"text_buckets must be an int >= 2, got {self.text_buckets!r}")
         if not float(self.traj_scale_px) > 0:
             raise ValueError(f"traj_scale_px must be > 0, got {self.traj_scale_px!r}")
+        if not float(self.sample_temperature) >= 0:
+            raise ValueError(f"sample_temperature must be >= 0, got {self.sample_temperature!r}")
         for name, valid in (("sampler", SAMPLERS), ("loss_mask", LOSS_MASKS), ("dtype", DTYPES)):
             if getattr(self, name) not in valid:
                 raise ValueError(f"{name} must be one of {valid}, got {getattr(self, name)!r}")

@@ -14,7 +14,7 @@ and at this step (:func:`gfrl_jax.flow.delta_flow`'s mask). A demo's prior is it
 points visible in the demo, so it matches the agent's view of the same motion; a generated flow has no
 visibility, and scoring it on every point while the env observes only the visible ones costs reward even for the
 expert's exact motion. Measured on held-out expert motion with the CPU multi-task generator (RESULTS.md,
-issue 5): R_δ 0.608 → 0.762 on Opening (the hinged door turns points out of view), +0.003 to +0.007 on
+issue 5): R_δ 0.608 → 0.762 on Opening (the gripper hides part of the drawer front), +0.003 to +0.007 on
 PickNPlace and Pouring. ``observed_mask=False`` scores the all-point δ-flow, as a demo bank's fixed prior is
 scored. Everything runs inside the compiled training loop: no host call.
 """

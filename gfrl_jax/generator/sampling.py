@@ -71,7 +71,8 @@ def sample(
       image: ``[B, S, S, 3]`` first frames (:func:`~gfrl_jax.generator.frame.render_frame`).
       kp0: ``[B, N, 2]`` initial keypoints in px (e.g. ``state.info["kp_uv0"]``); any N.
       text_ids: ``int32 [B, W, G]`` task text (:func:`~gfrl_jax.generator.text.tokenize`).
-      key: PRNG key of the initial noise ``x₀ ~ N(0, I)`` of the whole batch.
+      key: PRNG key of the initial noise ``x₀ ~ N(0, cfg.sample_temperature² I)`` of the whole batch (of all
+        ``cfg.sample_average`` samples per example, whose tracks are averaged).
       steps: integration steps (static); None: ``cfg.sample_steps``.
 
     Returns:
@@ -83,12 +84,18 @@ def sample(
     model = FlowGenerator(cfg)
     cond = model.apply(params, image, text_ids, method=FlowGenerator.encode)
     kp0 = jnp.asarray(kp0, jnp.float32)
-    b, n = kp0.shape[:2]
-    x0 = jax.random.normal(key, (b, n, cfg.frames - 1, 2), jnp.float32)
+    k_avg = cfg.sample_average
+    if k_avg > 1:  # K samples per example as one batch of K·B (condition computed once, repeated)
+        cond = jax.tree_util.tree_map(lambda c: jnp.concatenate([c] * k_avg, axis=0), cond)
+        kp_rep = jnp.concatenate([kp0] * k_avg, axis=0)
+    else:
+        kp_rep = kp0
+    b, n = kp_rep.shape[:2]
+    x0 = cfg.sample_temperature * jax.random.normal(key, (b, n, cfg.frames - 1, 2), jnp.float32)
     dt = 1.0 / steps
 
     def vel(x, t):
-        return model.apply(params, x, jnp.full((b,), t, jnp.float32), kp0, cond, method=FlowGenerator.velocity)
+        return model.apply(params, x, jnp.full((b,), t, jnp.float32), kp_rep, cond, method=FlowGenerator.velocity)
 
     def step(x, i):
         t = i.astype(jnp.float32) * dt
@@ -98,6 +105,8 @@ def sample(
         return x + dt * v, None
 
     x1, _ = jax.lax.scan(step, x0, jnp.arange(steps))
+    if k_avg > 1:
+        x1 = jnp.mean(x1.reshape((k_avg, -1) + x1.shape[1:]), axis=0)  # decode_uv is linear: the mean track
     return decode_uv(cfg, x1, kp0)
 
 

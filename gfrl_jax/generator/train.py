@@ -558,7 +558,8 @@ def evaluate_generator(
 
     Returns:
       :func:`aggregate`'s dict (px, px², eq. 4 reward), the same for the references of :data:`REFERENCES` under
-      their prefixes (module docstring), plus ``paraphrase`` (0/1), ``sample_steps`` and ``flow_scale``.
+      their prefixes (module docstring), plus ``paraphrase`` (0/1), ``sample_steps``,
+      ``sample_temperature``, ``sample_average`` and ``flow_scale``.
     """
     _check_data(cfg, data)
     if not flow_scale > 0:
@@ -600,6 +601,7 @@ def evaluate_generator(
         ref = aggregate({k: np.concatenate(v) for k, v in parts[prefix].items()}, sel.task, sel.tasks)
         result.update({f"{prefix}{k}": v for k, v in ref.items() if k != "examples"})
     result.update(paraphrase=int(paraphrase), sample_steps=cfg.sample_steps if steps is None else int(steps),
+                  sample_temperature=float(cfg.sample_temperature), sample_average=cfg.sample_average,
                   flow_scale=float(flow_scale))
     if png_path is not None:
         ade = np.where(per_example["ade_count"] > 0, per_example["ade_px"], np.nan)
