@@ -5,6 +5,16 @@ the arm's 9-body chain costs ~300× more than it should (measured here: 62 ms vs
 `--xla_cpu_use_fusion_emitters=false` turns them off. The flag only affects XLA:CPU; it is added when the
 process runs on the CPU: `JAX_PLATFORMS=cpu`, or no CUDA plugin installed. It has no effect once JAX has
 initialised its backends, so import `gfrl_jax` (or `envs`) before computing anything with JAX.
+
+On the same CPU-only processes the XLA:CPU intra-op thread pool gets at least `CPU_MIN_POOL` (8) threads
+(`NPROC`, which XLA reads for the pool size; one already set is left alone). jaxlib 0.10's LAPACK kernels
+(`CholeskyFactorization`, used by MJX's mass-matrix factorisation and Newton solver) split a large batch into
+chunks on that same pool and block a pool thread until they are done; when as many such calls run at once as the
+pool has threads, every thread waits and the program hangs forever, idle. On the 2-core machine that happened
+with 128 Opening envs (`gfrl build-demos` and `gfrl train`, every time; earlier also with 250+ arm envs): a `gdb`
+stack showed both pool threads in `ParallelBatchMap` under `CholeskyFactorization`. With 8 threads the same
+128-env Opening training runs through (2026-12-17), and env steps/s are unchanged within this machine's noise
+(`experiments/benchmark.py --env-only --num-envs 64`: 1.4–1.6 k with 2 threads, 1.2–1.9 k with 8).
 """
 
 from __future__ import annotations
@@ -17,6 +27,8 @@ CACHE_ENV = "GFRL_JAX_CACHE"
 DEFAULT_CACHE = os.path.join("~", ".cache", "gfrl_jax", "xla")
 
 CPU_FLAG = "--xla_cpu_use_fusion_emitters=false"
+CPU_MIN_POOL = 8
+"""Fewest XLA:CPU intra-op threads a CPU-only process gets (module docstring)."""
 
 
 def _cpu_only() -> bool:
@@ -28,8 +40,12 @@ def _cpu_only() -> bool:
 
 def apply_cpu_flags() -> None:
     flags = os.environ.get("XLA_FLAGS", "")
-    if _cpu_only() and "xla_cpu_use_fusion_emitters" not in flags:
+    if not _cpu_only():
+        return
+    if "xla_cpu_use_fusion_emitters" not in flags:
         os.environ["XLA_FLAGS"] = (flags + " " + CPU_FLAG).strip()
+    if not os.environ.get("NPROC"):
+        os.environ["NPROC"] = str(max(CPU_MIN_POOL, os.cpu_count() or 1))
 
 
 def enable_compile_cache(path: str | None = None) -> str:

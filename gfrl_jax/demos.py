@@ -37,7 +37,6 @@ from gfrl_jax.rollout import episode
 
 FORMAT_VERSION = 1
 MOTION_THRESHOLD_PX = 50.0
-CPU_MAX_BATCH = 64
 
 
 def default_path(task: str, embodiment: str = "arm") -> str:
@@ -90,12 +89,6 @@ def build_demos(
                               **envs.embodiment_overrides(task, embodiment)})
     policy = envs.scripted_expert(env)
     rollout = _rollout_fn(env, policy)
-    if jax.default_backend() == "cpu":
-        # XLA:CPU was seen to hang (idle, no progress, every thread waiting) on one compiled rollout of 250+ arm
-        # envs, and of 128 Opening envs (twice, 2026-12-17, also with --xla_cpu_multi_thread_eigen=false); chunks
-        # of up to CPU_MAX_BATCH = 64 run fine (Opening: 128 demos in 56 s), so the CPU builds in chunks of that
-        # size.
-        batch = min(batch, CPU_MAX_BATCH)
     batch = min(batch, num_demos)
     n_batches = -(-num_demos // batch)
     key = jax.random.PRNGKey(seed)
