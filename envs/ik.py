@@ -176,6 +176,32 @@ def site_jacobian(dx: mjx.Data, arm: ArmKinematics) -> tuple[jax.Array, jax.Arra
     return hinge_jacobian(dx.xaxis[ids], dx.xanchor[ids], dx.site_xpos[arm.site_id])
 
 
+def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``x`` with ``a x = b`` for a small symmetric positive-definite ``a [..., n, n]`` and ``b [..., n]``: Cholesky
+    ``a = L Lᵀ`` and the two triangular solves, unrolled over the static n into elementwise operations.
+
+    It replaces ``jnp.linalg.solve`` (LU, a LAPACK / cuSOLVER custom call) for the DLS system of :func:`dls_ik`
+    (n = 6). Measured by ``experiments/spd_solve_speed.py`` (2-core CPU, 4096 systems, 2026-12-17): 0.18 ms
+    against 2.4 ms, with the same float32 accuracy (largest error 1e-4 of the solution's largest entry). It also takes the IK off jaxlib 0.10's batched LAPACK
+    kernels, whose thread-pool fan-out deadlocks small CPU pools (:mod:`gfrl_jax._xla`). Only the lower triangle
+    of ``a`` is read.
+    """
+    n = a.shape[-1]
+    low: list[list] = [[None] * n for _ in range(n)]
+    for j in range(n):
+        diag = jnp.sqrt(a[..., j, j] - sum(low[j][k] * low[j][k] for k in range(j)))
+        low[j][j] = diag
+        for i in range(j + 1, n):
+            low[i][j] = (a[..., i, j] - sum(low[i][k] * low[j][k] for k in range(j))) / diag
+    y: list = [None] * n
+    for i in range(n):  # L y = b
+        y[i] = (b[..., i] - sum(low[i][k] * y[k] for k in range(i))) / low[i][i]
+    x: list = [None] * n
+    for i in reversed(range(n)):  # Lᵀ x = y
+        x[i] = (y[i] - sum(low[k][i] * x[k] for k in range(i + 1, n))) / low[i][i]
+    return jnp.stack(x, axis=-1)
+
+
 def dls_ik(
     q: jax.Array,
     target_pos: jax.Array,
@@ -210,7 +236,7 @@ def dls_ik(
         err = jnp.concatenate([target_pos - p, rot_weight * rotation_error(rot, target_rot)])
         jacp, jacr = hinge_jacobian(axis, anchor, p)
         jac = jnp.concatenate([jacp, rot_weight * jacr], axis=0)  # [6, n]
-        dq = jac.T @ jnp.linalg.solve(jac @ jac.T + damping**2 * jnp.eye(6, dtype=q.dtype), err)
+        dq = jac.T @ spd_solve(jac @ jac.T + damping**2 * jnp.eye(6, dtype=q.dtype), err)
         dq = jnp.clip(dq[:n], -max_step, max_step)
         return jnp.clip(qc + dq, low, high)
 

@@ -121,6 +121,18 @@ def test_rotation_error_is_rotation_vector_for_small_angles():
                                    atol=2e-5)
 
 
+def test_spd_solve_matches_numpy():
+    from envs.ik import spd_solve
+
+    rng = np.random.default_rng(0)
+    jac = rng.normal(size=(64, 6, 7))
+    a = jac @ np.swapaxes(jac, -1, -2) + 0.05**2 * np.eye(6)  # the DLS system of dls_ik
+    b = rng.normal(size=(64, 6))
+    want = np.linalg.solve(a, b[..., None])[..., 0]
+    got = np.asarray(jax.jit(jax.vmap(spd_solve))(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)))
+    np.testing.assert_allclose(got, want, atol=1e-3 * float(np.abs(want).max()))
+
+
 def test_dls_ik_matches_numpy_reference(arm):
     model, kin, home, solve = arm
     _, pos, rot = _targets(model, kin, home, 3, seed=1)
