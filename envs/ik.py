@@ -182,9 +182,9 @@ def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
 
     It replaces ``jnp.linalg.solve`` (LU, a LAPACK / cuSOLVER custom call) for the DLS system of :func:`dls_ik`
     (n = 6). Measured by ``experiments/spd_solve_speed.py`` (2-core CPU, 4096 systems, 2026-12-17): 0.18 ms
-    against 2.4 ms, with the same float32 accuracy (largest error 1e-4 of the solution's largest entry). It also takes the IK off jaxlib 0.10's batched LAPACK
-    kernels, whose thread-pool fan-out deadlocks small CPU pools (:mod:`gfrl_jax._xla`). Only the lower triangle
-    of ``a`` is read.
+    against 2.4 ms, with the same float32 accuracy (largest error 1e-4 of the solution's largest entry). It also
+    takes the IK off jaxlib 0.10's batched LAPACK kernels, whose thread-pool fan-out deadlocks small CPU pools
+    (:mod:`gfrl_jax._xla`). Only the lower triangle of ``a`` is read.
     """
     n = a.shape[-1]
     low: list[list] = [[None] * n for _ in range(n)]

@@ -53,7 +53,7 @@ def main(args: Args) -> list[dict]:
             rows.append({"batch": b, "solver": name, "ms": 1e3 * _median_s(fn, a, e, repeats=args.repeats),
                          "max_rel_err": err})
     device = jax.devices()[0].device_kind
-    print(f"| device | systems | solver | ms per call | max relative error |\n|---|---|---|---|---|")
+    print("| device | systems | solver | ms per call | max relative error |\n|---|---|---|---|---|")
     for r in rows:
         print(f"| {device} | {r['batch']} | `{r['solver']}` | {r['ms']:.3f} | {r['max_rel_err']:.1e} |")
     if args.out:
