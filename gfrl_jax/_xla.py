@@ -14,7 +14,8 @@ pool has threads, every thread waits and the program hangs forever, idle. On the
 with 128 Opening envs (`gfrl build-demos` and `gfrl train`, every time; earlier also with 250+ arm envs): a `gdb`
 stack showed both pool threads in `ParallelBatchMap` under `CholeskyFactorization`. With 8 threads the same
 128-env Opening training runs through (2026-12-17), and env steps/s are unchanged within this machine's noise
-(`experiments/benchmark.py --env-only --num-envs 64`: 1.4–1.6 k with 2 threads, 1.2–1.9 k with 8).
+(`experiments/benchmark.py --env-only --num-envs 64`: 1.4 k in two runs with 2 threads, 1.2 and 1.9 k with 8;
+BENCHMARKS.md).
 """
 
 from __future__ import annotations

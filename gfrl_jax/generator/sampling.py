@@ -84,12 +84,9 @@ def sample(
     model = FlowGenerator(cfg)
     cond = model.apply(params, image, text_ids, method=FlowGenerator.encode)
     kp0 = jnp.asarray(kp0, jnp.float32)
-    k_avg = cfg.sample_average
-    if k_avg > 1:  # K samples per example as one batch of K·B (condition computed once, repeated)
-        cond = jax.tree_util.tree_map(lambda c: jnp.concatenate([c] * k_avg, axis=0), cond)
-        kp_rep = jnp.concatenate([kp0] * k_avg, axis=0)
-    else:
-        kp_rep = kp0
+    k_avg = cfg.sample_average  # K samples per example as one batch of K·B (condition computed once, repeated)
+    cond = jax.tree_util.tree_map(lambda c: jnp.concatenate([c] * k_avg, axis=0), cond)
+    kp_rep = jnp.concatenate([kp0] * k_avg, axis=0)
     b, n = kp_rep.shape[:2]
     x0 = cfg.sample_temperature * jax.random.normal(key, (b, n, cfg.frames - 1, 2), jnp.float32)
     dt = 1.0 / steps
@@ -105,8 +102,7 @@ def sample(
         return x + dt * v, None
 
     x1, _ = jax.lax.scan(step, x0, jnp.arange(steps))
-    if k_avg > 1:
-        x1 = jnp.mean(x1.reshape((k_avg, -1) + x1.shape[1:]), axis=0)  # decode_uv is linear: the mean track
+    x1 = jnp.mean(x1.reshape((k_avg, -1) + x1.shape[1:]), axis=0)  # decode_uv is linear: the mean track
     return decode_uv(cfg, x1, kp0)
 
 
