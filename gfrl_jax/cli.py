@@ -87,6 +87,8 @@ class TrainGeneratorArgs:
     """Continue the run in run_dir from its last checkpoint."""
     log_every: int = 100
     ckpt_every: int = 1000
+    word_dropout: float = 0.0
+    """Chance of hiding each instruction word from the text encoder in training (paraphrase augmentation)."""
     generator: GeneratorConfig = dataclasses.field(default_factory=GeneratorConfig)
 
 
@@ -201,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
             _check_paths(a.demos)
             data = build_dataset(list(a.demos), a.generator.image_size)
             s = train_generator(a.generator, data, a.run_dir, a.steps, a.batch, a.lr, a.resume, seed=a.seed,
-                                log_every=a.log_every, ckpt_every=a.ckpt_every)
+                                log_every=a.log_every, ckpt_every=a.ckpt_every, word_dropout=a.word_dropout)
             s.pop("state")
             print(json.dumps(s, default=str))
         elif cmd == "eval-generator":

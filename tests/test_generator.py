@@ -80,6 +80,24 @@ def test_text_encoder_masks_padding():
     np.testing.assert_allclose(apply(params, longer)[0][0, :3], tokens[0, :3], atol=1e-6)
 
 
+def test_word_dropout_hides_whole_words_and_keeps_one():
+    ids = jnp.asarray(np.tile(gtext.tokenize_batch(["open the drawer", "fold the cloth in half"], buckets=256),
+                              (500, 1, 1)))  # [1000, W, G]: 3 and 5 words
+    out = np.asarray(jax.jit(gtrain.drop_words, static_argnums=2)(jax.random.PRNGKey(0), ids, 0.4))
+    ids = np.asarray(ids)
+    word_on, out_on = ids[..., 0] > 0, out[..., 0] > 0
+    # a word is either kept whole or zeroed whole; padding stays padding; every example keeps a word
+    same = np.all(out == ids, axis=-1)
+    assert np.all(same | ~out_on) and np.all(out[~out_on] == 0) and not np.any(out_on & ~word_on)
+    assert np.all(out_on.sum(axis=1) >= 1)
+    # about 40 % of the words of the 5-word instruction go (an all-dropped example is restored: 0.4^5 ≈ 1 %)
+    frac = 1.0 - out_on[1::2].sum() / word_on[1::2].sum()
+    assert 0.33 < frac < 0.45, frac
+    assert np.array_equal(np.asarray(gtrain.drop_words(jax.random.PRNGKey(0), jnp.asarray(ids), 0.0)), ids)
+    with pytest.raises(ValueError, match=r"word_dropout must be in \[0, 1\)"):
+        gtrain.OptimConfig(word_dropout=1.0)
+
+
 # ---- first frame ------------------------------------------------------------------------------------------------
 
 

@@ -90,6 +90,9 @@ class OptimConfig:
       ema_decay: decay of the parameters' exponential moving average (evaluated and shipped; 0 = off), with
         the usual warm-up ``min(decay, (1 + s) / (10 + s))``.
       point_counts: keypoint subset sizes drawn per example (capped at the data's N); empty: all points.
+      word_dropout: probability that each word of an example's instruction is hidden from the text encoder
+        (ours; at least one word is always kept). An augmentation for unseen paraphrases: the model cannot
+        lean on one word or one phrasing's exact words. 0 = off.
     """
 
     steps: int = 20000
@@ -101,6 +104,7 @@ class OptimConfig:
     clip: float = 1.0
     ema_decay: float = 0.999
     point_counts: tuple[int, ...] = (32, 64, 128)
+    word_dropout: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch"):
@@ -116,6 +120,8 @@ class OptimConfig:
             raise ValueError(f"warmup and weight_decay must be >= 0, got {self.warmup!r}, {self.weight_decay!r}")
         if any((not isinstance(c, int)) or c <= 0 for c in self.point_counts):
             raise ValueError(f"point_counts must be positive ints, got {self.point_counts!r}")
+        if not 0.0 <= float(self.word_dropout) < 1.0:
+            raise ValueError(f"word_dropout must be in [0, 1), got {self.word_dropout!r}")
 
 
 @flax.struct.dataclass
@@ -217,6 +223,15 @@ def _point_subset(key: jax.Array, b: int, n: int, counts: tuple[int, ...]) -> ja
     return rank < sizes[:, None]
 
 
+def drop_words(key: jax.Array, ids: jax.Array, rate: float) -> jax.Array:
+    """``ids`` ``[B, W, G]`` with each present word zeroed (padding) with probability ``rate``; an example
+    whose every word would go keeps them all."""
+    present = ids[..., 0] > 0
+    kept = present & (jax.random.uniform(key, present.shape) >= rate)
+    kept = jnp.where(jnp.any(kept, axis=-1, keepdims=True), kept, present)
+    return ids * kept[..., None].astype(ids.dtype)
+
+
 def loss_fn(params, cfg: GeneratorConfig, opt: OptimConfig, dd: DeviceData, key: jax.Array) -> jax.Array:
     """The flow-matching loss (module docstring) of one random batch of ``opt.batch`` examples."""
     k_idx, k_phr, k_pts, k_t, k_noise = jax.random.split(key, 5)
@@ -231,8 +246,10 @@ def loss_fn(params, cfg: GeneratorConfig, opt: OptimConfig, dd: DeviceData, key:
     x0 = jax.random.normal(k_noise, x1.shape)
     tt = t[:, None, None, None]
     xt = (1.0 - tt) * x0 + tt * x1
-    v = FlowGenerator(cfg).apply(params, xt, t, dd.kp0[idx], dd.image[idx].astype(jnp.float32),
-                                 dd.text_ids[task, phrasing], keep)
+    text = dd.text_ids[task, phrasing]
+    if opt.word_dropout > 0:  # a static config value; its key is folded in so the other draws stay as they were
+        text = drop_words(jax.random.fold_in(k_phr, 1), text, opt.word_dropout)
+    v = FlowGenerator(cfg).apply(params, xt, t, dd.kp0[idx], dd.image[idx].astype(jnp.float32), text, keep)
     err = jnp.sum(jnp.square(v - (x1 - x0)), axis=-1)  # [B, N, F-1]
     return jnp.sum(w * err) / (2.0 * jnp.maximum(jnp.sum(w), 1.0))
 
