@@ -22,6 +22,7 @@ import tyro
 from gfrl_jax.config import PRESETS, preset
 from gfrl_jax.flow import DEFAULT_FLOW_SCALE
 from gfrl_jax.generator.model import GeneratorConfig
+from gfrl_jax.generator.text import DEFAULT_WORD_DROPOUT
 
 COMMANDS = ("build-demos", "train", "eval", "render", "train-generator", "eval-generator")
 
@@ -87,7 +88,7 @@ class TrainGeneratorArgs:
     """Continue the run in run_dir from its last checkpoint."""
     log_every: int = 100
     ckpt_every: int = 1000
-    word_dropout: float = 0.0
+    word_dropout: float = DEFAULT_WORD_DROPOUT
     """Chance of hiding each instruction word from the text encoder in training (paraphrase augmentation)."""
     generator: GeneratorConfig = dataclasses.field(default_factory=GeneratorConfig)
 

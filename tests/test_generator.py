@@ -340,7 +340,7 @@ def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
     assert cfg == TINY
     np.testing.assert_array_equal(np.asarray(jax.tree_util.tree_leaves(params)[0]),
                                   np.asarray(jax.tree_util.tree_leaves(final)[0]))
-    with pytest.raises(ValueError, match="other settings"):
+    with pytest.raises(ValueError, match=r"other settings \(lr: saved 0.003, given 0.001\)"):
         gtrain.train_generator(TINY, data, run, resume=True, **{**kw, "lr": 1e-3})
 
     png = str(tmp_path / "flows.png")

@@ -34,6 +34,9 @@ from gfrl_jax.generator.layers import SelfBlock
 DEFAULT_BUCKETS = 4096
 DEFAULT_MAX_WORDS = 12
 DEFAULT_GRAMS = 16
+DEFAULT_WORD_DROPOUT = 0.25
+"""Training's default chance of hiding each instruction word (``OptimConfig.word_dropout``; RESULTS.md, issue 5:
+on the CPU multi-task run it cut the held-out paraphrases' extra ADE from 0.8–4.0 px to 0.2–1.3 px)."""
 _FNV_OFFSET = 0x811C9DC5
 _FNV_PRIME = 0x01000193
 _NON_ALNUM = re.compile(r"[^a-z0-9]+")

@@ -5,15 +5,17 @@ Training (:func:`train_generator`): AdamW on the flow-matching loss
     ``L = Σ w (v_θ(x_t, t | kp0, image, text) − (x₁ − x₀))² / (2 Σ w)``,  ``x_t = (1 − t) x₀ + t x₁``,
 
 with ``x₁`` the example's normalised trajectories (:func:`~gfrl_jax.generator.sampling.encode_targets`),
-``x₀ ~ N(0, I)``, ``t ~ U[0, 1]`` and ``w`` the loss weights (the config's ``loss_mask``), i.e. a mean over
-the supervised coordinates. A step draws ``batch`` training examples uniformly on device, a random phrasing of
-each one's task (:data:`~gfrl_jax.generator.text.INSTRUCTIONS`) and (ours) a random subset of 32, 64 or 128 of
-its keypoints (``point_counts``; the others are hidden from self-attention and the loss), so one model serves
-every N of the envs. Steps run as compiled ``lax.scan`` chunks of ``log_every``; between chunks the host logs
-``metrics.csv``, advances the tqdm bar, and every ``ckpt_every`` steps writes an orbax checkpoint of the whole
-:class:`TrainState` (step, parameters, EMA parameters, optimiser state, key) and ``loss_curve.png``. The batch
-of step s is drawn from ``fold_in(key, s)``, so a resumed run continues exactly as the uninterrupted run would
-have (same batches, same parameters); rows of ``metrics.csv`` logged after the checkpoint are dropped.
+``x₀ ~ N(0, I)``, ``t ~ U[0, 1]`` and ``w`` the loss weights (the config's ``loss_mask``), i.e. a mean over the
+supervised coordinates. A step draws ``batch`` training examples uniformly on device, a random phrasing of each
+one's task (:data:`~gfrl_jax.generator.text.INSTRUCTIONS`) with each word hidden with probability
+``word_dropout`` (ours, 0.25: an augmentation for unseen paraphrases, RESULTS.md) and (ours) a random subset of
+32, 64 or 128 of its keypoints (``point_counts``; the others are hidden from self-attention and the loss), so
+one model serves every N of the envs. Steps run as compiled ``lax.scan`` chunks of ``log_every``; between chunks
+the host logs ``metrics.csv``, advances the tqdm bar, and every ``ckpt_every`` steps writes an orbax checkpoint
+of the whole :class:`TrainState` (step, parameters, EMA parameters, optimiser state, key) and
+``loss_curve.png``. The batch of step s is drawn from ``fold_in(key, s)``, so a resumed run continues exactly as
+the uninterrupted run would have (same batches, same parameters); rows of ``metrics.csv`` logged after the
+checkpoint are dropped.
 
 Evaluation (:func:`evaluate_generator`, :func:`flow_metrics`) on one split of the data, generated vs the
 expert's true flow, in px of the 480 × 480 image:
@@ -60,6 +62,7 @@ from gfrl_jax import flow as gflow
 from gfrl_jax.generator.data import GeneratorData
 from gfrl_jax.generator.model import FlowGenerator, GeneratorConfig, init_params, param_count
 from gfrl_jax.generator.sampling import encode_targets, jitted_sampler
+from gfrl_jax.generator.text import DEFAULT_WORD_DROPOUT
 
 CSV_FIELDS = ("step", "loss", "grad_norm", "lr", "steps_per_s", "elapsed_s")
 METRIC_KEYS = ("ade_px", "fde_px", "ade_all_px", "fde_all_px", "delta_tr_px", "delta_rot_px2",
@@ -92,7 +95,7 @@ class OptimConfig:
       point_counts: keypoint subset sizes drawn per example (capped at the data's N); empty: all points.
       word_dropout: probability that each word of an example's instruction is hidden from the text encoder
         (ours; at least one word is always kept). An augmentation for unseen paraphrases: the model cannot
-        lean on one word or one phrasing's exact words. 0 = off.
+        lean on one word or one phrasing's exact words. 0 = off (runs saved before the field existed).
     """
 
     steps: int = 20000
@@ -104,7 +107,7 @@ class OptimConfig:
     clip: float = 1.0
     ema_decay: float = 0.999
     point_counts: tuple[int, ...] = (32, 64, 128)
-    word_dropout: float = 0.0
+    word_dropout: float = DEFAULT_WORD_DROPOUT
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch"):
@@ -335,6 +338,7 @@ def save_untrained(run_dir: str, cfg: GeneratorConfig | None = None, seed: int =
 def _configs_from_json(saved: dict) -> tuple[GeneratorConfig, OptimConfig]:
     optim = dict(saved["optim"])
     optim["point_counts"] = tuple(optim["point_counts"])
+    optim.setdefault("word_dropout", 0.0)  # runs saved before word dropout existed trained without it
     return GeneratorConfig(**saved["generator"]), OptimConfig(**optim)
 
 
@@ -427,8 +431,12 @@ def train_generator(
             saved = json.load(f)
         old_cfg, old_opt = _configs_from_json(saved)
         if (old_cfg, old_opt, saved["seed"]) != (cfg, opt, seed):
-            raise ValueError(f"resume: {run_dir} was trained with other settings: {saved['generator']}, "
-                             f"{saved['optim']}, seed {saved['seed']}")
+            diff = [f"{k}: saved {v!r}, given {getattr(new, k)!r}" for old, new in ((old_cfg, cfg), (old_opt, opt))
+                    for k, v in dataclasses.asdict(old).items() if v != dataclasses.asdict(new)[k]]
+            if saved["seed"] != seed:
+                diff.append(f"seed: saved {saved['seed']}, given {seed}")
+            raise ValueError(f"resume: {run_dir} was trained with other settings ({'; '.join(diff)}); "
+                             "pass the saved values to resume it")
     elif os.path.exists(os.path.join(run_dir, "checkpoints")):
         raise FileExistsError(f"{run_dir} already holds a generator run; pass resume=True or pick another run_dir")
     os.makedirs(run_dir, exist_ok=True)
