@@ -396,6 +396,9 @@ def test_flow_metrics_match_numpy():
         tr_g, rot_g = _np_delta(gen[i], np.ones_like(vis))
         np.testing.assert_allclose(m["delta_tr_px"][i], np.linalg.norm(tr_g - tr_t, axis=-1)[1:].mean(), rtol=1e-4)
         np.testing.assert_allclose(m["delta_rot_px2"][i], np.abs(rot_g - rot_t)[1:].mean(), rtol=1e-4)
+        turned = np.abs(rot_t[1:]) >= gtrain.ROT_SIGN_MIN_PX2
+        agree = (np.sign(rot_g[1:]) == np.sign(rot_t[1:]))[turned].mean() if turned.any() else 0.0
+        np.testing.assert_allclose([m["rot_sign_count"][i], m["rot_sign_agree"][i]], [turned.sum(), agree])
         tr_s, rot_s = _np_delta(gen[i], vis)
         np.testing.assert_allclose(m["delta_tr_px_same_mask"][i], np.linalg.norm(tr_s - tr_t, axis=-1)[1:].mean(),
                                    rtol=1e-4, atol=1e-6)
@@ -420,3 +423,12 @@ def test_flow_metrics_match_numpy():
     np.testing.assert_allclose(agg["ade_px"], m["ade_px"][:2].mean(), rtol=1e-6)  # example 2 has none visible
     np.testing.assert_allclose(agg["ade_all_px"], m["ade_all_px"].mean(), rtol=1e-6)
     assert np.isnan(agg["b/ade_px"]) and agg["examples"] == 3
+    assert m["rot_sign_count"][0] > 0 and m["rot_sign_count"][2] == 0  # 5 px of noise on uniform points turns them
+    np.testing.assert_allclose(agg["rot_sign_agree"], m["rot_sign_agree"][:2].mean(), rtol=1e-6)
+    # the mirrored flow turns every frame the other way; no motion has no sign
+    mirror = true.copy()
+    mirror[..., 0] = 480.0 - true[..., 0]
+    m_mirror = jax.device_get(gtrain.flow_metrics(jnp.asarray(mirror[..., :2]), jnp.asarray(true)))
+    still = jax.device_get(gtrain.flow_metrics(jnp.asarray(np.broadcast_to(true[:, :1, :, :2], gen.shape)),
+                                               jnp.asarray(true)))
+    assert m_mirror["rot_sign_agree"][0] < 0.5 and still["rot_sign_agree"][0] == 0.0, (m_mirror, still)

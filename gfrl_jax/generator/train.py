@@ -35,6 +35,10 @@ expert's true flow, in px of the 480 × 480 image:
   prior. ``r_delta_no_rot``: the same with the rotation entry left out of both vectors, so the difference is
   what the rotation channel (px², eq. 2) costs. ``r_delta_same_mask``: the generated δ-flow taken with the true
   mask, as an env would score a generated flow on the points it sees at each step.
+* ``rot_sign_agree``: per example, over frames 1 … T whose true rotation has ``|δ_rot| ≥ ROT_SIGN_MIN_PX2``, the
+  fraction where the generated rotation (every point, as ``delta_rot_px2``) has the same sign; the mean over examples
+  that have such a frame. A generator that turns the object the wrong way, or predicts a task's mean turn when
+  its direction varies by scene, scores about 0.5; the no-motion reference scores 0.
 * ``static/*``: the same metrics for a reference that predicts no motion (every point stays at its first-frame
   position), so a figure can be read against the error of not generating at all.
 * ``oracle/*``: the same metrics for the true (u, v) of every point taken as the generated flow: a perfect
@@ -67,7 +71,11 @@ from gfrl_jax.generator.text import DEFAULT_WORD_DROPOUT
 CSV_FIELDS = ("step", "loss", "grad_norm", "lr", "steps_per_s", "elapsed_s")
 METRIC_KEYS = ("ade_px", "fde_px", "ade_all_px", "fde_all_px", "delta_tr_px", "delta_rot_px2",
                "delta_tr_px_same_mask", "delta_rot_px2_same_mask", "r_delta", "r_delta_no_rot",
-               "r_delta_same_mask")
+               "r_delta_same_mask", "rot_sign_agree")
+ROT_SIGN_MIN_PX2 = 25.0
+"""Frames whose true δ-flow rotation is at least this large (px², eq. 2) count for ``rot_sign_agree``."""
+COUNTED = {"ade_px": "ade_count", "fde_px": "fde_count", "rot_sign_agree": "rot_sign_count"}
+"""Metrics averaged only over the examples whose count (second name) is positive."""
 REFERENCES = {
     "static/": lambda true: true[:, :1, :, :2],  # no motion: every point stays where it starts
     "oracle/": lambda true: true[..., :2],  # a perfect generator: the true (u, v) of every point
@@ -510,7 +518,7 @@ def flow_metrics(gen_uv: jax.Array, true_flow: jax.Array,
     """Per-example errors of generated flows (module docstring): ``gen_uv [B, T + 1, N, 2]`` px against
     ``true_flow [B, T + 1, N, 3]`` (u, v, visible); ``flow_scale``: eq. 4's C (px², the envs' default). Returns
     ``[B]`` arrays for :data:`METRIC_KEYS`, plus the counts ``ade_count`` / ``fde_count`` of visible (frame,
-    point) entries behind ``ade_px`` / ``fde_px``."""
+    point) entries behind ``ade_px`` / ``fde_px`` and ``rot_sign_count`` of the frames behind ``rot_sign_agree``."""
     gen = jnp.asarray(gen_uv, jnp.float32)
     true = jnp.asarray(true_flow, jnp.float32)
     vis = (true[..., 2] > 0.5).astype(jnp.float32)  # [B, T+1, N]
@@ -535,18 +543,22 @@ def flow_metrics(gen_uv: jax.Array, true_flow: jax.Array,
         if mask is None:  # the prior as the language-conditioned env builds it (every generated point visible)
             r_tr = gflow.flow_matching_reward(ref.translation, g.translation, flow_scale)
             out["r_delta_no_rot"] = jnp.mean(r_tr[:, 1:], axis=1)
+            turned = (jnp.abs(ref.rotation) >= ROT_SIGN_MIN_PX2)[:, 1:].astype(jnp.float32)
+            same = (jnp.sign(g.rotation) == jnp.sign(ref.rotation))[:, 1:].astype(jnp.float32)
+            out["rot_sign_count"] = jnp.sum(turned, axis=1)
+            out["rot_sign_agree"] = jnp.sum(same * turned, axis=1) / jnp.maximum(out["rot_sign_count"], 1.0)
     return out
 
 
 def aggregate(per_example: dict[str, np.ndarray], task: np.ndarray, tasks: tuple[str, ...]) -> dict[str, float]:
-    """Means over examples of :func:`flow_metrics` output (``ade_px`` / ``fde_px`` only over examples with a
-    visible entry), overall and per task (``"<task>/<metric>"``), plus ``examples``."""
+    """Means over examples of :func:`flow_metrics` output (those of :data:`COUNTED` only over examples whose
+    count is positive), overall and per task (``"<task>/<metric>"``), plus ``examples``."""
     def means(rows: np.ndarray) -> dict[str, float]:
         out = {}
         for k in METRIC_KEYS:
             sel = rows
-            if k in ("ade_px", "fde_px"):
-                sel = rows & (per_example[k.replace("_px", "_count")] > 0)
+            if k in COUNTED:
+                sel = rows & (per_example[COUNTED[k]] > 0)
             out[k] = float(np.mean(per_example[k][sel])) if sel.any() else float("nan")
         return out
 
