@@ -215,11 +215,8 @@ def main(argv: list[str] | None = None) -> int:
             from gfrl_jax.generator.train import evaluate_generator, load_generator
 
             _check_paths(a.demos)
-            params, gcfg = load_generator(a.run_dir)
-            if a.temperature >= 0:
-                gcfg = dataclasses.replace(gcfg, sample_temperature=a.temperature)
-            if a.sample_average:
-                gcfg = dataclasses.replace(gcfg, sample_average=a.sample_average)
+            params, gcfg = load_generator(a.run_dir, sample_average=a.sample_average,
+                                          sample_temperature=a.temperature if a.temperature >= 0 else None)
             data = build_dataset(list(a.demos), gcfg.image_size)
             png = a.png or os.path.join(a.run_dir, f"flows_{a.split}{'_paraphrase' if a.paraphrase else ''}.png")
             res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed,

@@ -94,9 +94,7 @@ def make_envs(cfg: TrainConfig, demo_path: str):
         from gfrl_jax.generator.prior import PriorGenerator
         from gfrl_jax.generator.train import load_generator
 
-        params, gcfg = load_generator(cfg.generator_dir)
-        if cfg.generator_samples:
-            gcfg = dataclasses.replace(gcfg, sample_average=cfg.generator_samples)
+        params, gcfg = load_generator(cfg.generator_dir, sample_average=cfg.generator_samples)
         gen = PriorGenerator.for_task(params, gcfg, cfg.task, cfg.generator_paraphrase,
                                       observed_mask=cfg.generator_observed_mask)
         env = envs.make(cfg.task, **ov).with_generator(gen)

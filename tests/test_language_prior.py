@@ -65,8 +65,11 @@ def test_config_requires_a_generator_dir():
 def test_untrained_run_folder_loads_like_a_trained_one(tmp_path):
     from gfrl_jax.generator.train import load_generator, save_untrained
 
-    params, cfg = load_generator(save_untrained(str(tmp_path / "gen"), TINY, seed=3))
+    run = save_untrained(str(tmp_path / "gen"), TINY, seed=3)
+    params, cfg = load_generator(run)
     assert cfg == TINY
+    assert load_generator(run, sample_average=3, sample_temperature=0.5)[1] == dataclasses.replace(
+        TINY, sample_average=3, sample_temperature=0.5)
     want = gmodel.init_params(TINY, jax.random.split(jax.random.PRNGKey(3))[0])
     jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)), params, want)
 

@@ -350,12 +350,20 @@ def _configs_from_json(saved: dict) -> tuple[GeneratorConfig, OptimConfig]:
     return GeneratorConfig(**saved["generator"]), OptimConfig(**optim)
 
 
-def load_generator(run_dir: str, ema: bool = True) -> tuple[Any, GeneratorConfig]:
-    """``(params, cfg)`` of the latest checkpoint of a training run (the EMA parameters unless ``ema=False``)."""
+def load_generator(run_dir: str, ema: bool = True, sample_average: int = 0,
+                   sample_temperature: float | None = None) -> tuple[Any, GeneratorConfig]:
+    """``(params, cfg)`` of the latest checkpoint of a training run (the EMA parameters unless ``ema=False``).
+
+    ``sample_average`` (> 0) and ``sample_temperature`` (not None) replace the saved config's sampler settings
+    (:class:`~gfrl_jax.generator.model.GeneratorConfig`); they do not touch the weights."""
     with open(os.path.join(run_dir, "config.json")) as f:
         saved = json.load(f)
     cfg, opt = _configs_from_json(saved)
     state = restore_checkpoint(run_dir, init_state(cfg, opt, jax.random.PRNGKey(saved["seed"])))
+    if sample_average:
+        cfg = dataclasses.replace(cfg, sample_average=sample_average)
+    if sample_temperature is not None:
+        cfg = dataclasses.replace(cfg, sample_temperature=sample_temperature)
     return (state.ema if ema else state.params), cfg
 
 
