@@ -93,8 +93,9 @@ def main(args: Args) -> list[dict]:
         keys = jax.random.split(jax.random.PRNGKey(args.seed), b)
         # stored inputs for the sampler alone: the first frames and keypoints of b plain resets
         state = jax.jit(jax.vmap(env.reset))(keys)
-        image = jax.jit(jax.vmap(lambda d: env_frame(env, d, cfg.image_size)))(state.pipeline_state)
         kp0 = state.info["kp_uv0"]
+        image = jax.jit(jax.vmap(lambda d, k: env_frame(env, d, cfg.image_size, k if cfg.object_crop else None)))(
+            state.pipeline_state, kp0)
         text = jnp.broadcast_to(gen.text_ids[0], (b, *gen.text_ids.shape[1:]))
 
         c_reset, s_reset = _time(jax.vmap(env.reset), keys, repeats=args.repeats)

@@ -202,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
             from gfrl_jax.generator.train import train_generator
 
             _check_paths(a.demos)
-            data = build_dataset(list(a.demos), a.generator.image_size)
+            data = build_dataset(list(a.demos), a.generator.image_size, object_crop=a.generator.object_crop)
             s = train_generator(a.generator, data, a.run_dir, a.steps, a.batch, a.lr, a.resume, seed=a.seed,
                                 log_every=a.log_every, ckpt_every=a.ckpt_every, word_dropout=a.word_dropout)
             s.pop("state")
@@ -217,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
             _check_paths(a.demos)
             params, gcfg = load_generator(a.run_dir, sample_average=a.sample_average,
                                           sample_temperature=a.temperature if a.temperature >= 0 else None)
-            data = build_dataset(list(a.demos), gcfg.image_size)
+            data = build_dataset(list(a.demos), gcfg.image_size, object_crop=gcfg.object_crop)
             png = a.png or os.path.join(a.run_dir, f"flows_{a.split}{'_paraphrase' if a.paraphrase else ''}.png")
             res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed,
                                      steps=a.sample_steps or None, flow_scale=a.flow_scale)

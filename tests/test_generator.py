@@ -101,43 +101,74 @@ def test_word_dropout_hides_whole_words_and_keeps_one():
 # ---- first frame ------------------------------------------------------------------------------------------------
 
 
+def _host_project(m, d, cam, points):
+    """``[P, 2]`` pixel coordinates (480-px image) of world ``points [P, 3]`` through camera ``cam``, on the host."""
+    rot, origin = d.cam_xmat[cam].reshape(3, 3), d.cam_xpos[cam]
+    local = (np.asarray(points) - origin) @ rot  # camera frame (x right, y up, looking along -z)
+    f = 240.0 / np.tan(np.deg2rad(m.cam_fovy[cam]) / 2)
+    return np.stack([240.0 + f * local[:, 0] / -local[:, 2], 240.0 - f * local[:, 1] / -local[:, 2]], axis=1)
+
+
+def _host_data(env, pose, i):
+    d = mujoco.MjData(env.mj_model)
+    d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = pose["qpos"][i], pose["mocap_pos"][i], pose["mocap_quat"][i]
+    mujoco.mj_forward(env.mj_model, d)
+    return d
+
+
 @pytest.fixture(scope="module")
 def frames():
-    """Two PickNPlace resets and their frames, through the cached reset-and-render program of the dataset."""
-    env, fn = gdata.reset_frames("pick_place", FRAME_SIZE)
+    """Two PickNPlace resets and their frames with the object crop, through the cached reset-and-render program
+    of the dataset; the crop's keypoints are the mug's geom centres (projected on the host), the window
+    around them."""
+    env, fn = gdata.reset_frames("pick_place", FRAME_SIZE, True)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     inits = jax.vmap(env.sample_init)(keys)
-    img, pose = jax.device_get(fn(keys, inits))
-    return env, np.asarray(inits), np.asarray(img), pose
+    _, pose = jax.device_get(fn(keys, inits, jnp.zeros((2, 3, 2))))
+    kp0 = np.stack([_host_project(env.mj_model, _host_data(env, pose, i), env.camera_id,
+                                  _host_data(env, pose, i).geom_xpos[list(env._geom_ids)]) for i in range(2)])
+    kp0 = kp0.astype(np.float16).astype(np.float32)  # as a demo file stores them
+    img, pose = jax.device_get(fn(keys, inits, jnp.asarray(kp0, jnp.float32)))
+    return env, np.asarray(inits), np.asarray(img), pose, kp0
 
 
-def _host_reference(env, pose, i):
+def _host_reference(env, pose, i, window=None):
     """Class (0 background, 1 object, 2 other) and normalised depth per pixel from mujoco.mj_ray on the host,
-    plus the class map of MuJoCo's segmentation renderer."""
+    plus the class map of MuJoCo's segmentation renderer (whole frame only: ``window`` None). ``window``:
+    ``(u_c, v_c, half)`` of the 480-px image, the crop's pixel (r, c) then being the ray through
+    ``u_c + ((c + 0.5) · 2 / S − 1) · half``, likewise v from r."""
     m = env.mj_model
-    d = mujoco.MjData(m)
-    d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = pose["qpos"][i], pose["mocap_pos"][i], pose["mocap_quat"][i]
-    mujoco.mj_forward(m, d)
+    d = _host_data(env, pose, i)
     cam = env.camera_id
     rot, origin = d.cam_xmat[cam].reshape(3, 3), d.cam_xpos[cam]
-    f = 0.5 * FRAME_SIZE / np.tan(np.deg2rad(m.cam_fovy[cam]) / 2)
     background, obj = set(gframe.background_geoms(m)), set(env._geom_ids)
 
     def klass(g):
         return 0 if g < 0 or g in background else (1 if g in obj else 2)
+
+    def ray(r, c):  # camera-frame direction of the ray through pixel (r, c)
+        if window is None:
+            f = 0.5 * FRAME_SIZE / np.tan(np.deg2rad(m.cam_fovy[cam]) / 2)
+            return np.array([(c + 0.5 - FRAME_SIZE / 2) / f, -(r + 0.5 - FRAME_SIZE / 2) / f, -1.0])
+        f = 240.0 / np.tan(np.deg2rad(m.cam_fovy[cam]) / 2)
+        u = window[0] + ((c + 0.5) * 2 / FRAME_SIZE - 1) * window[2]
+        v = window[1] + ((r + 0.5) * 2 / FRAME_SIZE - 1) * window[2]
+        return np.array([(u - 240.0) / f, -(v - 240.0) / f, -1.0])
 
     cls = np.zeros((FRAME_SIZE, FRAME_SIZE), int)
     depth = np.ones((FRAME_SIZE, FRAME_SIZE))
     gid = np.zeros(1, np.int32)
     for r in range(FRAME_SIZE):
         for c in range(FRAME_SIZE):
-            vec = rot @ np.array([(c + 0.5 - FRAME_SIZE / 2) / f, -(r + 0.5 - FRAME_SIZE / 2) / f, -1.0])
+            vec = rot @ ray(r, c)
             vec /= np.linalg.norm(vec)
             dist = mujoco.mj_ray(m, d, origin, vec, None, 1, -1, gid)
             cls[r, c] = klass(int(gid[0]))
             if gid[0] >= 0:
                 z = dist * float(vec @ -rot[:, 2])
                 depth[r, c] = np.clip((z - gframe.DEPTH_NEAR) / (gframe.DEPTH_FAR - gframe.DEPTH_NEAR), 0, 1)
+    if window is not None:
+        return cls, depth, None
     renderer = mujoco.Renderer(m, FRAME_SIZE, FRAME_SIZE)
     try:
         renderer.enable_segmentation_rendering()
@@ -150,9 +181,18 @@ def _host_reference(env, pose, i):
     return cls, depth, seg_cls
 
 
+def test_crop_window_is_the_margined_bounding_box():
+    kp = np.array([[100.0, 200.0], [160.0, 220.0], [130.0, 260.0]])
+    w = np.asarray(gframe.crop_window(jnp.asarray(kp)))
+    np.testing.assert_allclose(w, [130.0, 230.0, 0.5 * gframe.CROP_MARGIN * 60.0], rtol=1e-6)
+    w = np.asarray(gframe.crop_window(jnp.asarray([[300.0, 300.0], [302.0, 301.0]])))
+    np.testing.assert_allclose(w, [301.0, 300.5, gframe.CROP_MIN_HALF_PX], rtol=1e-6)  # the smallest window
+
+
 def test_render_frame_matches_host_mujoco(frames):
-    env, _, img, pose = frames
-    assert img.shape == (2, FRAME_SIZE, FRAME_SIZE, gframe.NUM_CHANNELS) and img.dtype == np.float32
+    env, _, img, pose, kp0 = frames
+    c = gframe.NUM_CHANNELS
+    assert img.shape == (2, FRAME_SIZE, FRAME_SIZE, 2 * c) and img.dtype == np.float32
     for i in range(2):
         cls, depth, seg_cls = _host_reference(env, pose, i)
         ours = np.where(img[i, ..., 1] > 0.5, 1, np.where(img[i, ..., 2] > 0.5, 2, 0))
@@ -160,28 +200,34 @@ def test_render_frame_matches_host_mujoco(frames):
         assert (ours == cls).mean() == 1.0
         np.testing.assert_allclose(img[i, ..., 0], depth, atol=1e-4)
         assert (ours == seg_cls).mean() >= 0.99  # the renderer's pixel grid (rasterisation at pixel centres)
-    assert set(np.unique(img[..., 1:])) <= {0.0, 1.0}
+        # the object crop: the same rays through the window around the keypoints, the mug filling much of it
+        cls_c, depth_c, _ = _host_reference(env, pose, i, np.asarray(gframe.crop_window(jnp.asarray(kp0[i]))))
+        crop = np.where(img[i, ..., c + 1] > 0.5, 1, np.where(img[i, ..., c + 2] > 0.5, 2, 0))
+        assert (crop == cls_c).mean() == 1.0 and (cls_c == 1).mean() > 4 * (cls == 1).mean()
+        np.testing.assert_allclose(img[i, ..., c], depth_c, atol=1e-4)
+    assert set(np.unique(img[..., 1:c])) <= {0.0, 1.0} and set(np.unique(img[..., c + 1:])) <= {0.0, 1.0}
 
 
 def test_build_dataset_renders_and_caches(frames, tmp_path, monkeypatch):
-    env, inits, img, _ = frames
+    env, inits, img, _, kp0 = frames
     flow = np.random.default_rng(0).uniform(0, 480, (2, env.episode_length + 1, N, 3)).astype(np.float16)
     flow[..., 2] = 1
+    flow[:, 0, :, :2] = kp0[:, np.arange(N) % kp0.shape[1]]  # the keypoints (window) of the fixture's crops
     meta = {"format_version": gdemos.FORMAT_VERSION, "task": "pick_place", "embodiment": "floating"}
     path = str(tmp_path / "pick_place_floating.npz")
     np.savez(path, init=inits, flow=flow, split=np.array([0, 1], np.int8), meta=np.array(json.dumps(meta)))
-    data = gdata.build_dataset([path], image_size=FRAME_SIZE, progress=False)
+    data = gdata.build_dataset([path], image_size=FRAME_SIZE, progress=False, object_crop=True)
     assert data.size == 2 and data.tasks == ("pick_place",) and data.horizon == env.episode_length
     np.testing.assert_allclose(data.image, img.astype(np.float16))  # the arm env's frame of the same init
     np.testing.assert_array_equal(data.kp0, flow[:, 0, :, :2].astype(np.float32))
     assert data.embodiment.tolist() == [1, 1] and data.select("heldout").size == 1
-    assert os.path.exists(gdata.cache_path(path, FRAME_SIZE))
+    assert os.path.exists(gdata.cache_path(path, FRAME_SIZE, True)) and gdata.cache_path(path, 32).endswith("32.npz")
 
     def no_render(*a, **k):
         raise AssertionError("the frames cache was not used")
 
     monkeypatch.setattr(gdata, "render_inits", no_render)
-    again = gdata.build_dataset(path, image_size=FRAME_SIZE, progress=False)
+    again = gdata.build_dataset(path, image_size=FRAME_SIZE, progress=False, object_crop=True)
     np.testing.assert_array_equal(again.image, data.image)
 
 
@@ -231,6 +277,27 @@ def test_model_any_num_keypoints_and_equivariance(tiny_params):
             np.testing.assert_allclose(vp, v[:, perm], atol=1e-5)
     shapes = jax.eval_shape(lambda k: gmodel.init_params(TINY, k, num_points=128), jax.random.PRNGKey(0))
     assert jax.tree_util.tree_map(jnp.shape, shapes) == jax.tree_util.tree_map(jnp.shape, tiny_params)
+
+
+def test_object_crop_has_its_own_encoder_and_tokens(tiny_params):
+    cfg = dataclasses.replace(TINY, object_crop=True)
+    params = gmodel.init_params(cfg, jax.random.PRNGKey(0))
+    assert "crop_encoder" in params["params"] and "crop_encoder" not in tiny_params["params"]
+    image, _, text = _inputs(2, N)
+    crop = jax.random.uniform(jax.random.PRNGKey(5), image.shape)
+    model = gmodel.FlowGenerator(cfg)
+    enc = jax.jit(lambda p, im: model.apply(p, im, text, method=gmodel.FlowGenerator.encode))
+    a = enc(params, jnp.concatenate([image, crop], -1))
+    b = enc(params, jnp.concatenate([image, 1.0 - crop], -1))
+    patches = (S // cfg.patch_size) ** 2
+    assert a.tokens.shape == (2, 2 * patches + cfg.max_words, cfg.d_model)
+    np.testing.assert_allclose(a.tokens[:, :patches], b.tokens[:, :patches], atol=1e-6)  # the frame's own
+    assert float(jnp.max(jnp.abs(a.tokens[:, patches:2 * patches] - b.tokens[:, patches:2 * patches]))) > 1e-2
+    assert float(jnp.max(jnp.abs(a.pooled - b.pooled))) > 1e-4
+    with pytest.raises(ValueError, match="image has 3 channels; this generator takes 6"):
+        model.apply(params, image, text, method=gmodel.FlowGenerator.encode)
+    with pytest.raises(ValueError, match="object_crop must be True or False"):
+        gmodel.GeneratorConfig(object_crop=1)
 
 
 def test_encode_decode_round_trip():

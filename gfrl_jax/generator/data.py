@@ -17,8 +17,12 @@ Choices (ours):
 * Text: not stored per example; a training step draws a phrasing of the example's task from
   :data:`~gfrl_jax.generator.text.INSTRUCTIONS` (:meth:`GeneratorData.text_table`).
 
-Cache: the frames of ``<demos>.npz`` are written to ``<demos>.frames<S>.npz`` (``image [D, S, S, 3]`` float16
-and the fingerprint of the demo file: size, mtime and meta), and reused while the fingerprint matches.
+* Object crop (``object_crop``, :func:`~gfrl_jax.generator.frame.crop_window`): its window is taken around the
+  demo's initial keypoints (all N of the file), as the env takes it around its own ``kp_uv0`` at reset.
+
+Cache: the frames of ``<demos>.npz`` are written to ``<demos>.frames<S>.npz`` (``<demos>.frames<S>crop.npz``
+with the object crop; ``image [D, S, S, C]`` float16 and the fingerprint of the demo file: size, mtime and
+meta), and reused while the fingerprint matches.
 """
 
 from __future__ import annotations
@@ -46,7 +50,8 @@ class GeneratorData:
     """Host-side (NumPy) generator dataset of D examples.
 
     Attributes:
-      image: ``[D, S, S, 3]`` float16 first frames (:mod:`~gfrl_jax.generator.frame` channels).
+      image: ``[D, S, S, C]`` float16 first frames (:mod:`~gfrl_jax.generator.frame` channels; C = 3, or 6 with
+        the object crop after the frame).
       kp0: ``[D, N, 2]`` float32 initial keypoints (px, 480 × 480), = ``flow[:, 0, :, :2]``.
       flow: ``[D, T + 1, N, 3]`` float16 target flows (u, v, visible) in px.
       task: ``[D]`` int32 index into ``tasks``.
@@ -108,52 +113,59 @@ class GeneratorData:
 
 
 @functools.lru_cache(maxsize=32)
-def reset_frames(task: str, image_size: int):
-    """``(env, fn)``: the task's arm env and a jitted ``fn(keys [B], inits [B, P]) -> (image [B, S, S, 3],
-    pose)`` that resets each env to ``init`` (``env.reset_to`` with a zero prior) and renders its first frame;
-    ``pose`` = dict of ``qpos [B, nq]``, ``mocap_pos [B, nmocap, 3]``, ``mocap_quat [B, nmocap, 4]`` (enough to
-    rebuild the state on the host). Cached per (task, size): one compile per task."""
+def reset_frames(task: str, image_size: int, object_crop: bool = False):
+    """``(env, fn)``: the task's arm env and a jitted ``fn(keys [B], inits [B, P], kp0 [B, N, 2]) ->
+    (image [B, S, S, C], pose)`` that resets each env to ``init`` (``env.reset_to`` with a zero prior) and
+    renders its first frame (with ``object_crop`` also the crop around ``kp0``, px; otherwise ``kp0`` is
+    unused); ``pose`` = dict of ``qpos [B, nq]``, ``mocap_pos [B, nmocap, 3]``, ``mocap_quat [B, nmocap, 4]``
+    (enough to rebuild the state on the host). Cached per (task, size, crop): one compile per task."""
     import envs  # the env registry lives beside this package
     from envs.prior import zero_prior
 
     env = envs.make(task, num_keypoints=32)  # N only shapes the unused keypoints of the reset
     prior = zero_prior(env.episode_length + 1)
 
-    def one(key, init):
+    def one(key, init, kp0):
         d = env.reset_to(key, init, prior).pipeline_state
-        img = gframe.env_frame(env, d, image_size)
+        img = gframe.env_frame(env, d, image_size, kp0 if object_crop else None)
         return img, {"qpos": d.qpos, "mocap_pos": d.mocap_pos, "mocap_quat": d.mocap_quat}
 
     return env, jax.jit(jax.vmap(one))
 
 
 def render_inits(task: str, inits: np.ndarray, image_size: int = 64, batch: int = RENDER_BATCH,
-                 progress: bool = False) -> np.ndarray:
-    """``float16 [D, S, S, 3]`` first frames of task ``task`` from the initial-state vectors ``inits [D, P]``,
-    in chunks of ``batch`` (the last padded, so one compiled program serves every chunk)."""
-    _, fn = reset_frames(task, image_size)
+                 progress: bool = False, kp0: np.ndarray | None = None) -> np.ndarray:
+    """``float16 [D, S, S, C]`` first frames of task ``task`` from the initial-state vectors ``inits [D, P]``,
+    in chunks of ``batch`` (the last padded, so one compiled program serves every chunk). ``kp0 [D, N, 2]``
+    (px): the initial keypoints; given, each frame is followed by its object crop around them (C = 6)."""
+    crop = kp0 is not None
+    _, fn = reset_frames(task, image_size, crop)
     inits = np.asarray(inits, np.float32)
     d = len(inits)
+    kp0 = np.zeros((d, 1, 2), np.float32) if kp0 is None else np.asarray(kp0, np.float32)
+    if len(kp0) != d:
+        raise ValueError(f"kp0 has {len(kp0)} rows, inits has {d}")
     batch = max(1, min(batch, d))
-    out = np.zeros((d, image_size, image_size, gframe.NUM_CHANNELS), np.float16)
+    out = np.zeros((d, image_size, image_size, gframe.NUM_CHANNELS * (2 if crop else 1)), np.float16)
     starts = range(0, d, batch)
     if progress:
         from tqdm import tqdm
 
         starts = tqdm(starts, desc=f"frames {task}", unit="batch")
     for s in starts:
-        chunk = inits[s:s + batch]
+        chunk, kp = inits[s:s + batch], kp0[s:s + batch]
         pad = np.concatenate([chunk, np.repeat(chunk[-1:], batch - len(chunk), axis=0)])
+        kp = np.concatenate([kp, np.repeat(kp[-1:], batch - len(kp), axis=0)])
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(_RESET_KEY), s), batch)
-        img, _ = fn(keys, jnp.asarray(pad))
+        img, _ = fn(keys, jnp.asarray(pad), jnp.asarray(kp))
         out[s:s + len(chunk)] = np.asarray(jax.device_get(img))[:len(chunk)].astype(np.float16)
     return out
 
 
-def cache_path(demo_path: str, image_size: int) -> str:
-    """``<demos>.frames<S>.npz`` beside the demo file."""
+def cache_path(demo_path: str, image_size: int, object_crop: bool = False) -> str:
+    """``<demos>.frames<S>.npz`` beside the demo file (``<demos>.frames<S>crop.npz`` with the object crop)."""
     root, _ = os.path.splitext(demo_path)
-    return f"{root}.frames{image_size}.npz"
+    return f"{root}.frames{image_size}{'crop' if object_crop else ''}.npz"
 
 
 def _fingerprint(demo_path: str, meta: dict) -> str:
@@ -162,21 +174,21 @@ def _fingerprint(demo_path: str, meta: dict) -> str:
 
 
 def _frames(demo_path: str, task: str, inits: np.ndarray, meta: dict, image_size: int, cache: bool,
-            progress: bool) -> np.ndarray:
-    path = cache_path(demo_path, image_size)
+            progress: bool, kp0: np.ndarray | None = None) -> np.ndarray:
+    path = cache_path(demo_path, image_size, kp0 is not None)
     fp = _fingerprint(demo_path, meta)
     if cache and os.path.exists(path):
         with np.load(path) as z:
             if str(z["fingerprint"]) == fp and z["image"].shape[:2] == (len(inits), image_size):
                 return z["image"]
-    image = render_inits(task, inits, image_size, progress=progress)
+    image = render_inits(task, inits, image_size, progress=progress, kp0=kp0)
     if cache:
         np.savez(path, image=image, fingerprint=np.array(fp))
     return image
 
 
 def build_dataset(demo_paths: list[str] | tuple[str, ...] | str, image_size: int = 64, cache: bool = True,
-                  progress: bool = True) -> GeneratorData:
+                  progress: bool = True, object_crop: bool = False) -> GeneratorData:
     """The generator dataset of one or more demo files (module docstring).
 
     Args:
@@ -184,6 +196,7 @@ def build_dataset(demo_paths: list[str] | tuple[str, ...] | str, image_size: int
       image_size: side of the rendered first frames.
       cache: read / write the frames cache beside each demo file.
       progress: tqdm bars while rendering.
+      object_crop: also render each frame's object crop around the demo's initial keypoints (6 channels).
 
     Returns:
       :class:`GeneratorData` with the tasks in first-seen order.
@@ -205,8 +218,10 @@ def build_dataset(demo_paths: list[str] | tuple[str, ...] | str, image_size: int
         shape = flow.shape[1:]
         if task not in tasks:
             tasks.append(task)
-        parts["image"].append(_frames(path, task, demo["init"], meta, image_size, cache, progress))
-        parts["kp0"].append(flow[:, 0, :, :2].astype(np.float32))
+        kp0 = flow[:, 0, :, :2].astype(np.float32)
+        parts["image"].append(_frames(path, task, demo["init"], meta, image_size, cache, progress,
+                                      kp0 if object_crop else None))
+        parts["kp0"].append(kp0)
         parts["flow"].append(flow.astype(np.float16))
         parts["task"].append(np.full(len(flow), tasks.index(task), np.int32))
         parts["split"].append(np.asarray(demo["split"], np.int8))

@@ -26,6 +26,14 @@ alpha is 0 are invisible to ``mjx.ray`` (and to the renderer). Depth range (ours
 Im2Flow2Act scene: the table is seen from 0.61 m at the bottom row to 2.2 m at the top row): DEPTH_NEAR = 0.3 m,
 DEPTH_FAR = 2.5 m. Checked against the host: ``mujoco.mj_ray`` through the same pixels and the segmentation
 renderer (``mujoco.Renderer``) agree with every pixel's class at 32 × 32 on PickNPlace (tests/test_generator.py).
+
+Object crop (``GeneratorConfig.object_crop``, ours): a second ``size × size`` picture with the same channels,
+ray-cast through a square window of the 480-px image around the initial keypoints (:func:`crop_window`: the
+keypoints' bounding box, its longer side × ``CROP_MARGIN``, at least ``2 · CROP_MIN_HALF_PX`` wide), stacked
+after the full frame's channels (``[size, size, 6]``). At 64 px the full frame gives the mug about 10 × 10
+pixels and its handle one or two, too few to read the mug's yaw, which decides which way Pouring's expert tilts
+it (measured, RESULTS.md issue 5: without the crop the generator always turned the mug one way). The crop shows
+the object at about 1.3 px of the 480-px image per pixel, for ``size²`` more rays per reset.
 """
 
 from __future__ import annotations
@@ -42,6 +50,8 @@ from gfrl_jax.camera import pixel_rays
 DEPTH_NEAR = 0.3
 DEPTH_FAR = 2.5
 NUM_CHANNELS = 3
+CROP_MARGIN = 1.4  # the crop window's side / the keypoints' bounding-box side (the longer one)
+CROP_MIN_HALF_PX = 24.0  # the crop window's smallest half side (px of the 480-px image)
 # Per-geom class of the lookup table built by :func:`_geom_classes`.
 _BACKGROUND, _OBJECT, _OTHER = 0, 1, 2
 
@@ -67,6 +77,16 @@ def pixel_grid(size: int) -> np.ndarray:
     return np.stack([u, v], axis=-1)
 
 
+def crop_window(kp_uv0: jax.Array) -> jax.Array:
+    """``[3]`` float32 ``(u_c, v_c, half)``: the object crop's square window (module docstring) around the
+    keypoints ``kp_uv0 [N, 2]`` (px of the 480-px image): the bounding-box centre and half the longer side
+    × ``CROP_MARGIN``, at least ``CROP_MIN_HALF_PX``."""
+    kp = jnp.asarray(kp_uv0, jnp.float32)
+    lo, hi = jnp.min(kp, axis=0), jnp.max(kp, axis=0)
+    half = jnp.maximum(0.5 * CROP_MARGIN * jnp.max(hi - lo), CROP_MIN_HALF_PX)
+    return jnp.concatenate([0.5 * (lo + hi), half[None]])
+
+
 def render_frame(
     mx: mjx.Model,
     dx: mjx.Data,
@@ -74,6 +94,8 @@ def render_frame(
     object_geoms: tuple[int, ...],
     size: int = 64,
     background: tuple[int, ...] | None = None,
+    window: jax.Array | None = None,
+    image_px: int = 480,
 ) -> jax.Array:
     """Ray-casts the ``size × size`` depth + segmentation image of camera ``camera`` (module docstring).
 
@@ -88,12 +110,20 @@ def render_frame(
       size: image side in pixels (static).
       background: static ids of the background geoms; None: those of the world body, as
         :func:`background_geoms` (``mx`` must then be concrete, not traced, as ``mjx.ray`` needs anyway).
+      window: None for the whole camera image, or ``(u_c, v_c, half) [3]`` (:func:`crop_window`): the square
+        ``[u_c ± half] × [v_c ± half]`` of the ``image_px``-px image, ``size`` pixels a side.
+      image_px: the side of the camera image the window is given in.
 
     Returns:
       ``[size, size, 3]`` float32: normalised depth, object mask, other mask (values in [0, 1]).
     """
     uv = pixel_grid(size).reshape(-1, 2)
-    origin, dirs = pixel_rays(mx, dx, camera, uv, size, size)
+    if window is None:
+        origin, dirs = pixel_rays(mx, dx, camera, uv, size, size)
+    else:
+        w = jnp.asarray(window, jnp.float32)
+        uv = w[:2] + (uv * (2.0 / size) - 1.0) * w[2]  # the window's pixel centres in image_px coordinates
+        origin, dirs = pixel_rays(mx, dx, camera, uv, image_px, image_px)
     dist, gid = gkp._cast(mx, dx, origin, dirs)  # [S², ]
     hit = gid >= 0
     axis = -dx.cam_xmat[camera].reshape(3, 3)[:, 2]  # the viewing direction (camera −z) in world coordinates
@@ -107,7 +137,15 @@ def render_frame(
     return img.reshape(size, size, NUM_CHANNELS).astype(jnp.float32)
 
 
-def env_frame(env, d: mjx.Data, size: int = 64) -> jax.Array:
+def env_frame(env, d: mjx.Data, size: int = 64, crop_kp: jax.Array | None = None) -> jax.Array:
     """:func:`render_frame` of an env's task camera (``env.camera_id``), tracked object (its ``object_geoms``)
-    and world-body background, for its data ``d`` (``state.pipeline_state``); pure, vmap it over envs."""
-    return render_frame(env.mjx_model, d, env.camera_id, env._geom_ids, size, background_geoms(env.mj_model))
+    and world-body background, for its data ``d`` (``state.pipeline_state``); pure, vmap it over envs.
+
+    ``crop_kp``: None gives ``[size, size, 3]``; the initial keypoints ``[N, 2]`` (px of 480) give
+    ``[size, size, 6]``, the full frame's channels then the object crop's around them (:func:`crop_window`)."""
+    background = background_geoms(env.mj_model)
+    full = render_frame(env.mjx_model, d, env.camera_id, env._geom_ids, size, background)
+    if crop_kp is None:
+        return full
+    crop = render_frame(env.mjx_model, d, env.camera_id, env._geom_ids, size, background, crop_window(crop_kp))
+    return jnp.concatenate([full, crop], axis=-1)

@@ -11,9 +11,11 @@ demonstration flows and samples in a fixed number of steps inside the compiled R
   layer, summed.
 * Conditioning: the first frame (:mod:`gfrl_jax.generator.frame`) cut into ``patch_size`` patches by a small
   convolutional stem, with the same sinusoidal encoding of the patch centres and ``image_layers`` transformer
-  blocks; the task text (:class:`~gfrl_jax.generator.text.TextEncoder`). Keypoint tokens read the patch and
-  word tokens by cross-attention; a pooled vector (time embedding + mean image token + mean word token) drives
-  adaptive LayerNorm with zero-initialised gates (DiT's adaLN-Zero) in every block.
+  blocks; with ``object_crop`` also the object crop of the same frame
+  (:func:`~gfrl_jax.generator.frame.crop_window`), encoded the same way by an encoder of its own, its patch
+  tokens beside the frame's; the task text (:class:`~gfrl_jax.generator.text.TextEncoder`). Keypoint tokens
+  read the patch and word tokens by cross-attention; a pooled vector (time embedding + mean image token + mean
+  word token) drives adaptive LayerNorm with zero-initialised gates (DiT's adaLN-Zero) in every block.
 * Objective (ours): rectified flow / flow matching. ``x_t = (1 − t) x₀ + t x₁`` with ``x₀ ~ N(0, I)`` the
   noise and ``x₁`` the data, ``t ~ U[0, 1]``, and the network predicts the velocity ``x₁ − x₀``. Chosen over
   ε-prediction diffusion because its straight paths sample well with few deterministic Euler steps (a fixed
@@ -77,6 +79,9 @@ class GeneratorConfig:
         point must be predicted) or ``"visible"`` (only where the target flow's visible flag is 1, as with a
         video tracker's labels).
       dtype: computation dtype, ``"float32"`` or ``"bfloat16"`` (parameters stay float32).
+      object_crop: also condition on the object crop (:mod:`~gfrl_jax.generator.frame`; images then have
+        6 channels, the frame's then the crop's): the crop shows the object's shape and handle, which the
+        64-px frame does not resolve.
     """
 
     horizon: int = 100
@@ -100,6 +105,7 @@ class GeneratorConfig:
     sample_average: int = 1
     loss_mask: str = "all"
     dtype: str = "float32"
+    object_crop: bool = False
 
     def __post_init__(self) -> None:
         for name in ("horizon", "image_size", "patch_size", "image_px", "d_model", "heads", "layers", "pos_freqs",
@@ -129,6 +135,13 @@ class GeneratorConfig:
         for name, valid in (("sampler", SAMPLERS), ("loss_mask", LOSS_MASKS), ("dtype", DTYPES)):
             if getattr(self, name) not in valid:
                 raise ValueError(f"{name} must be one of {valid}, got {getattr(self, name)!r}")
+        if not isinstance(self.object_crop, bool):
+            raise ValueError(f"object_crop must be True or False, got {self.object_crop!r}")
+
+    @property
+    def image_channels(self) -> int:
+        """Channels of the conditioning image: the frame's 3, and with ``object_crop`` the crop's 3 after them."""
+        return gframe.NUM_CHANNELS * (2 if self.object_crop else 1)
 
     @property
     def compute_dtype(self) -> jnp.dtype:
@@ -154,9 +167,10 @@ class Condition:
     """The encoded conditioning of a batch (computed once per sample, reused at every sampler step).
 
     Attributes:
-      tokens: ``[B, M, d]`` image patch tokens then word tokens (M = patches + max_words).
+      tokens: ``[B, M, d]`` image patch tokens (the frame's, then the crop's with ``object_crop``) then word
+        tokens (M = patches + max_words).
       mask: ``[B, M]`` bool, False for padding words.
-      pooled: ``[B, d]`` mean image token + mean word token, through a Dense layer.
+      pooled: ``[B, d]`` mean image token (+ mean crop token) + mean word token, through a Dense layer.
     """
 
     tokens: jax.Array
@@ -221,11 +235,11 @@ class FlowGenerator(nn.Module):
       ``velocity(x, t, kp0, cond, point_mask=None) -> v``;
       ``__call__(x, t, kp0, image, text_ids, point_mask=None) -> v`` (both; used by ``init`` and training).
 
-    Shapes: ``image [B, S, S, 3]``, ``text_ids int32 [B, W, G]``, ``x [B, N, F − 1, 2]`` (normalised
-    displacements at frames 1 … F − 1), ``t [B]`` in [0, 1], ``kp0 [B, N, 2]`` initial keypoints in px of
-    ``image_px``; ``v`` has the shape of ``x`` (float32). ``point_mask [B, N]`` (bool, optional) hides
-    keypoints from the others' self-attention: training uses it to present random subsets of 32 / 64 / 128 of
-    a demo's points, so one model serves every N.
+    Shapes: ``image [B, S, S, C]`` (C = ``cfg.image_channels``), ``text_ids int32 [B, W, G]``,
+    ``x [B, N, F − 1, 2]`` (normalised displacements at frames 1 … F − 1), ``t [B]`` in [0, 1],
+    ``kp0 [B, N, 2]`` initial keypoints in px of ``image_px``; ``v`` has the shape of ``x`` (float32).
+    ``point_mask [B, N]`` (bool, optional) hides keypoints from the others' self-attention: training uses it to
+    present random subsets of 32 / 64 / 128 of a demo's points, so one model serves every N.
     """
 
     cfg: GeneratorConfig
@@ -233,6 +247,8 @@ class FlowGenerator(nn.Module):
     def setup(self) -> None:
         cfg, dt = self.cfg, self.cfg.compute_dtype
         self.image_encoder = ImageEncoder(cfg)
+        if cfg.object_crop:
+            self.crop_encoder = ImageEncoder(cfg)
         self.text_encoder = gtext.TextEncoder(cfg.text_buckets, cfg.d_model, cfg.heads, cfg.text_layers, dt)
         self.pool = nn.Dense(cfg.d_model, dtype=dt)
         self.time_in = nn.Dense(cfg.d_model, dtype=dt)
@@ -245,11 +261,21 @@ class FlowGenerator(nn.Module):
         self.out = nn.Dense(2 * (cfg.frames - 1), dtype=dt, kernel_init=nn.initializers.zeros)
 
     def encode(self, image: jax.Array, text_ids: jax.Array) -> Condition:
-        img = self.image_encoder(image)  # [B, P, d]
+        cfg = self.cfg
+        if image.shape[-1] != cfg.image_channels:
+            raise ValueError(f"image has {image.shape[-1]} channels; this generator takes {cfg.image_channels} "
+                             f"(object_crop={cfg.object_crop})")
+        c = gframe.NUM_CHANNELS
+        img = self.image_encoder(image[..., :c])  # [B, P, d]
+        image_mean = jnp.mean(img, axis=1)
+        if cfg.object_crop:
+            crop = self.crop_encoder(image[..., c:])  # [B, P, d]
+            image_mean = image_mean + jnp.mean(crop, axis=1)
+            img = jnp.concatenate([img, crop], axis=1)
         words, mask = self.text_encoder(text_ids)  # [B, W, d], [B, W]
         m = mask.astype(words.dtype)[..., None]
         text_mean = jnp.sum(words * m, axis=1) / jnp.maximum(jnp.sum(m, axis=1), 1.0)
-        pooled = self.pool(jnp.mean(img, axis=1) + text_mean)
+        pooled = self.pool(image_mean + text_mean)
         tokens = jnp.concatenate([img, words], axis=1)
         full = jnp.concatenate([jnp.ones(img.shape[:2], bool), mask], axis=1)
         return Condition(tokens=tokens, mask=full, pooled=pooled)
@@ -278,7 +304,7 @@ def _init_fn(cfg: GeneratorConfig, num_points: int):
     model = FlowGenerator(cfg)
     b = 1
     x = jnp.zeros((b, num_points, cfg.frames - 1, 2), jnp.float32)
-    image = jnp.zeros((b, cfg.image_size, cfg.image_size, gframe.NUM_CHANNELS), jnp.float32)
+    image = jnp.zeros((b, cfg.image_size, cfg.image_size, cfg.image_channels), jnp.float32)
     text_ids = jnp.zeros((b, cfg.max_words, cfg.grams), jnp.int32)
 
     def init(key: jax.Array) -> dict:

@@ -2,7 +2,8 @@
 
 At every reset of a language-conditioned env (``env.with_generator(PriorGenerator(...))``) the env draws a random
 initial state (not a demo's), chooses and tracks the object keypoints as usual, renders the first frame of the
-task camera on device (:func:`~gfrl_jax.generator.frame.env_frame`), and the generator samples the keypoints'
+task camera on device (:func:`~gfrl_jax.generator.frame.env_frame`, with the object crop around ``kp_uv0`` if the
+generator takes it), and the generator samples the keypoints'
 trajectories ``[T + 1, N, 2]`` from that frame, the initial keypoints ``kp_uv0`` and the task text
 (:func:`~gfrl_jax.generator.sampling.sample`). Their δ-flow (eqs. 1–2, every generated point) becomes
 ``state.info["prior"]``; it fixes the prior's motion onset (the ``"subgoal"`` time alignment's anchor).
@@ -72,7 +73,7 @@ class PriorGenerator:
             raise ValueError(f"generator horizon {self.cfg.horizon} != env episode_length {env.episode_length}")
         k_text, k_noise = jax.random.split(key)
         r = jax.random.randint(k_text, (), 0, self.text_ids.shape[0])
-        image = env_frame(env, d, self.cfg.image_size)
+        image = env_frame(env, d, self.cfg.image_size, kp_uv0 if self.cfg.object_crop else None)
         uv = sample(self.params, self.cfg, image[None], kp_uv0[None], self.text_ids[r][None], k_noise, self.steps)
         return uv[0]
 

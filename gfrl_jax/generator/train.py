@@ -183,6 +183,9 @@ def _check_data(cfg: GeneratorConfig, data: GeneratorData) -> None:
     if data.image.shape[1:3] != (cfg.image_size, cfg.image_size):
         raise ValueError(f"the data's frames are {data.image.shape[1:3]}, the config's image_size is "
                          f"{cfg.image_size}; rebuild the dataset with image_size={cfg.image_size}")
+    if data.image.shape[-1] != cfg.image_channels:
+        raise ValueError(f"the data's frames have {data.image.shape[-1]} channels, the config takes "
+                         f"{cfg.image_channels}; rebuild the dataset with object_crop={cfg.object_crop}")
 
 
 def device_data(cfg: GeneratorConfig, data: GeneratorData) -> DeviceData:
