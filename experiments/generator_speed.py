@@ -18,6 +18,7 @@ reported beside each.
     python experiments/generator_speed.py --num-envs 256 1024 4096
     python experiments/generator_speed.py --generator-dir runs/gen --num-envs 4096 --out $OUT/gen_speed.json
     python experiments/generator_speed.py --num-envs 4096 --sample-average 1 4    # what averaging 4 samples costs
+    python experiments/generator_speed.py --num-envs 4096 --object-crop           # what the object crop costs
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ class Args:
     """Batch sizes B to time."""
     generator_dir: str = ""
     """A `gfrl train-generator` run folder; empty: the default architecture, untrained."""
+    object_crop: bool = False
+    """Untrained architecture only: with the object crop (`GeneratorConfig.object_crop`: twice the rays)."""
     num_keypoints: int = 128
     sample_average: tuple[int, ...] = (1,)
     """K values to time: samples averaged into each flow (`GeneratorConfig.sample_average`; K × the sampler)."""
@@ -80,7 +83,7 @@ def main(args: Args) -> list[dict]:
 
         params, cfg = load_generator(args.generator_dir)
     else:
-        cfg = gmodel.GeneratorConfig()
+        cfg = gmodel.GeneratorConfig(object_crop=args.object_crop)
         params = gmodel.init_params(cfg, jax.random.PRNGKey(args.seed))
     env = envs.make(args.task, num_keypoints=args.num_keypoints)
     gen = PriorGenerator.for_task(params, cfg, args.task)
