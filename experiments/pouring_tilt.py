@@ -2,10 +2,11 @@
 
 Pouring's expert tilts the mug about the tool's horizontal axis, which the grasp yaw sets (the mug's yaw modulo
 π, `envs/experts/pick_place.mug_grasp_yaw`), so the direction the mug turns in camera 0's image is a function of
-the mug's initial yaw. This script tells whether a trained generator has learned that function: for every held-out
-Pouring demo it takes the mean δ-flow rotation (eq. 2, px²) over the pour (frames `--from-frame` … T) of the
-expert's true flow and of one generated flow, and tabulates, per bin of the mug's yaw modulo π (`init[:, 2]`,
-`envs/pouring.py`), the fraction of demos that turn positive in each and how often the signs agree.
+the mug's initial yaw. This script tells whether a trained generator has learned that function: for every
+held-out (or, with `--split train`, training) Pouring demo it takes the mean δ-flow rotation (eq. 2, px²) over
+the pour (frames `--from-frame` … T) of the expert's true flow and of one generated flow, and tabulates, per bin
+of the mug's yaw modulo π (`init[:, 2]`, `envs/pouring.py`), the fraction of demos that turn positive in each
+and how often the signs agree.
 
     python experiments/pouring_tilt.py --run-dir runs/gen --demos demos/pouring_arm.npz
     python experiments/pouring_tilt.py --run-dir runs/gen --demos demos/pouring_arm.npz --out $OUT/tilt.json
@@ -28,7 +29,9 @@ class Args:
     run_dir: str
     """A `gfrl train-generator` run folder trained on Pouring."""
     demos: str
-    """A Pouring demo file (`gfrl build-demos --task pouring`); its held-out split is scored."""
+    """A Pouring demo file (`gfrl build-demos --task pouring`)."""
+    split: str = "heldout"
+    """The demos scored: "heldout" or "train" (does the model fit what it was trained on?)."""
     bins: int = 12
     """Bins of the mug's yaw modulo π."""
     from_frame: int = 80
@@ -65,9 +68,11 @@ def main(args: Args) -> list[dict]:
     if not 0 < args.from_frame <= cfg.horizon:
         raise SystemExit(f"--from-frame: in 1 … {cfg.horizon}, got {args.from_frame}")
     data = build_dataset([args.demos], cfg.image_size, progress=False, object_crop=cfg.object_crop)
-    rows = np.flatnonzero(data.split == 1)
+    if args.split not in ("heldout", "train"):
+        raise SystemExit(f"--split: heldout or train, got {args.split!r}")
+    rows = np.flatnonzero(data.split == (1 if args.split == "heldout" else 0))
     if rows.size == 0:
-        raise SystemExit(f"{args.demos} has no held-out demos")
+        raise SystemExit(f"{args.demos} has no {args.split} demos")
     ids, count = data.text_table(cfg.max_words, cfg.grams, cfg.text_buckets)
     text = ids[data.task[rows], np.arange(rows.size) % count[data.task[rows]]]
     sampler = jitted_sampler(cfg)
@@ -99,15 +104,15 @@ def main(args: Args) -> list[dict]:
              "true_px2": round(float(np.mean(true_rot)), 1), "generated_px2": round(float(np.mean(gen_rot)), 1)}
     table.append(total)
     cols = list(total)
-    print(f"{args.run_dir}: held-out Pouring, mean δ-flow rotation over frames {args.from_frame}-{cfg.horizon}")
+    print(f"{args.run_dir}: {args.split} Pouring, mean δ-flow rotation over frames {args.from_frame}-{cfg.horizon}")
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for row in table:
         print("| " + " | ".join(str(row[c]) for c in cols) + " |")
     if args.out:
         with open(args.out, "w") as f:
-            json.dump({"run_dir": args.run_dir, "demos": args.demos, "from_frame": args.from_frame, "rows": table},
-                      f, indent=1)
+            json.dump({"run_dir": args.run_dir, "demos": args.demos, "split": args.split,
+                       "from_frame": args.from_frame, "rows": table}, f, indent=1)
     return table
 
 

@@ -294,6 +294,12 @@ def test_object_crop_has_its_own_encoder_and_tokens(tiny_params):
     np.testing.assert_allclose(a.tokens[:, :patches], b.tokens[:, :patches], atol=1e-6)  # the frame's own
     assert float(jnp.max(jnp.abs(a.tokens[:, patches:2 * patches] - b.tokens[:, patches:2 * patches]))) > 1e-2
     assert float(jnp.max(jnp.abs(a.pooled - b.pooled))) > 1e-4
+    # each keypoint's place in its crop: the window's centre at 0.5, the bounding box's corners 0.5 ± 0.5 / margin
+    kp = np.array([[[100.0, 200.0], [160.0, 220.0], [130.0, 260.0]]])
+    rel = np.asarray(gmodel.crop_coordinates(jnp.asarray(kp)))
+    half = 0.5 * gframe.CROP_MARGIN * 60.0
+    np.testing.assert_allclose(rel, 0.5 + 0.5 * (kp - np.array([130.0, 230.0])) / half, rtol=1e-6)
+    assert abs(rel[0, 0, 0] - (0.5 - 0.5 / gframe.CROP_MARGIN)) < 1e-6
     with pytest.raises(ValueError, match="image has 3 channels; this generator takes 6"):
         model.apply(params, image, text, method=gmodel.FlowGenerator.encode)
     with pytest.raises(ValueError, match="object_crop must be True or False"):

@@ -1,0 +1,114 @@
+"""Is Pouring's tilt direction in the generator's conditioning image at all? A small CNN probe (issue 5).
+
+Pouring's expert turns the mug one way or the other in camera 0's image depending on the mug's yaw
+(`experiments/pouring_tilt.py`). Before asking the flow generator to learn that, this script asks whether the
+first-frame picture it is given can tell: it trains a small convolutional classifier (three stride-2 3 × 3
+convolutions, 16 / 32 / 64 channels, a 64-unit hidden layer; Adam 1e-3, `--steps` batches of 64) to predict the
+sign of the true mean δ-flow rotation over the pour (eq. 2, frames `--from-frame` … T) from the picture of the
+demo's train split, and scores it on the held-out split, once per picture:
+
+- `frame`: the 64 × 64 ray-cast frame of the whole scene (what the generator sees by default);
+- `crop`: the object crop around the initial keypoints (`GeneratorConfig.object_crop`,
+  `gfrl_jax.generator.frame.crop_window`);
+- `frame+crop`: both, stacked (the generator's input with `object_crop`).
+
+A held-out accuracy near the majority-class rate means the picture does not carry the direction.
+
+    python experiments/tilt_probe.py --demos demos/pouring_arm.npz
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import tyro
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    demos: str
+    """A Pouring demo file (`gfrl build-demos --task pouring`) with train and held-out demos."""
+    image_size: int = 64
+    steps: int = 1500
+    """Probe training batches (64 examples each)."""
+    from_frame: int = 80
+    """First frame of the pour over which the true rotation's sign is taken."""
+    seed: int = 0
+    out: str = ""
+    """Also write the table as JSON here."""
+
+
+def main(args: Args) -> list[dict]:
+    import flax.linen as nn
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from gfrl_jax import demos as gdemos
+    from gfrl_jax.flow import delta_flow
+    from gfrl_jax.generator import frame as gframe
+    from gfrl_jax.generator.data import build_dataset
+
+    _, meta = gdemos.load_demos(args.demos)
+    if meta["task"] != "pouring":
+        raise SystemExit(f"--demos: a Pouring demo file is needed, {args.demos} is {meta['task']!r}")
+    data = build_dataset([args.demos], args.image_size, progress=False, object_crop=True)
+    if not 0 < args.from_frame <= data.horizon:
+        raise SystemExit(f"--from-frame: in 1 … {data.horizon}, got {args.from_frame}")
+    flow = data.flow.astype(np.float32)
+    rot = np.asarray(delta_flow(jnp.asarray(flow[..., :2]), jnp.asarray(flow[..., 2] > 0.5)).rotation)
+    label = (rot[:, args.from_frame:].mean(axis=1) > 0).astype(np.int32)
+    train, held = data.split == 0, data.split == 1
+    if not train.any() or not held.any():
+        raise SystemExit(f"{args.demos} needs both train and held-out demos")
+
+    class Probe(nn.Module):
+        @nn.compact
+        def __call__(self, x):
+            for c in (16, 32, 64):
+                x = nn.relu(nn.Conv(c, (3, 3), strides=(2, 2))(x))
+            return nn.Dense(2)(nn.relu(nn.Dense(64)(x.reshape(x.shape[0], -1))))
+
+    c = gframe.NUM_CHANNELS
+    rows = []
+    for name, channels in (("frame", slice(0, c)), ("crop", slice(c, 2 * c)), ("frame+crop", slice(0, 2 * c))):
+        x = jnp.asarray(data.image[..., channels], jnp.float32)
+        net, opt = Probe(), optax.adam(1e-3)
+        params = net.init(jax.random.PRNGKey(args.seed), x[:1])
+        state = opt.init(params)
+
+        @jax.jit
+        def step(params, state, xb, yb, net=net, opt=opt):
+            grads = jax.grad(lambda p: optax.softmax_cross_entropy_with_integer_labels(net.apply(p, xb), yb).mean())(
+                params)
+            updates, state = opt.update(grads, state)
+            return optax.apply_updates(params, updates), state
+
+        x_train, y_train = x[train], jnp.asarray(label[train])
+        rng = np.random.default_rng(args.seed)
+        for _ in range(args.steps):
+            idx = rng.integers(0, x_train.shape[0], 64)
+            params, state = step(params, state, x_train[idx], y_train[idx])
+
+        def accuracy(mask, params=params, net=net, x=x):
+            return round(float(np.mean(np.asarray(jnp.argmax(net.apply(params, x[mask]), -1)) == label[mask])), 3)
+
+        rows.append({"picture": name, "train_accuracy": accuracy(train), "heldout_accuracy": accuracy(held),
+                     "heldout_majority": round(float(max(label[held].mean(), 1 - label[held].mean())), 3),
+                     "train_demos": int(train.sum()), "heldout_demos": int(held.sum())})
+    cols = list(rows[0])
+    print(f"{args.demos}: sign of the mean δ-flow rotation over frames {args.from_frame}-{data.horizon}")
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for row in rows:
+        print("| " + " | ".join(str(row[k]) for k in cols) + " |")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump({"demos": args.demos, "steps": args.steps, "rows": rows}, f, indent=1)
+    return rows
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
