@@ -32,8 +32,9 @@ ray-cast through a square window of the 480-px image around the initial keypoint
 keypoints' bounding box, its longer side × ``CROP_MARGIN``, at least ``2 · CROP_MIN_HALF_PX`` wide), stacked
 after the full frame's channels (``[size, size, 6]``). At 64 px the full frame gives the mug about 10 × 10
 pixels and its handle one or two, too few to read the mug's yaw, which decides which way Pouring's expert tilts
-it (measured, RESULTS.md issue 5: without the crop the generator always turned the mug one way). The crop shows
-the object at about 1.3 px of the 480-px image per pixel, for ``size²`` more rays per reset.
+it. Measured (RESULTS.md, issue 5, ``experiments/tilt_probe.py``): a small CNN predicts the tilt direction of
+held-out scenes at 0.93 from the crop and 0.62 from the frame (the majority rate 0.61). The crop samples the
+object at about 1.5–2 px of the 480-px image per pixel, for ``size²`` more rays per reset.
 """
 
 from __future__ import annotations
