@@ -52,6 +52,16 @@ def mean_rotation(uv: np.ndarray, visible: np.ndarray | None, from_frame: int) -
     return np.asarray(rot)[:, from_frame:].mean(axis=1)
 
 
+def print_table(title: str, rows: list[dict]) -> None:
+    """``title``, then ``rows`` as a Markdown table (the first row's keys are the columns)."""
+    cols = list(rows[0])
+    print(title)
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for row in rows:
+        print("| " + " | ".join(str(row[c]) for c in cols) + " |")
+
+
 def main(args: Args) -> list[dict]:
     import jax
     import jax.numpy as jnp
@@ -61,6 +71,8 @@ def main(args: Args) -> list[dict]:
     from gfrl_jax.generator.sampling import jitted_sampler
     from gfrl_jax.generator.train import load_generator
 
+    if args.split not in ("heldout", "train"):
+        raise SystemExit(f"--split: heldout or train, got {args.split!r}")
     demo, meta = gdemos.load_demos(args.demos)
     if meta["task"] != "pouring":
         raise SystemExit(f"--demos: a Pouring demo file is needed, {args.demos} is {meta['task']!r}")
@@ -68,8 +80,6 @@ def main(args: Args) -> list[dict]:
     if not 0 < args.from_frame <= cfg.horizon:
         raise SystemExit(f"--from-frame: in 1 … {cfg.horizon}, got {args.from_frame}")
     data = build_dataset([args.demos], cfg.image_size, progress=False, object_crop=cfg.object_crop)
-    if args.split not in ("heldout", "train"):
-        raise SystemExit(f"--split: heldout or train, got {args.split!r}")
     rows = np.flatnonzero(data.split == (1 if args.split == "heldout" else 0))
     if rows.size == 0:
         raise SystemExit(f"{args.demos} has no {args.split} demos")
@@ -87,28 +97,20 @@ def main(args: Args) -> list[dict]:
     gen_rot = mean_rotation(np.concatenate(gen), None, args.from_frame)
     yaw = np.mod(np.asarray(demo["init"])[rows, 2], np.pi)
     edges = np.linspace(0.0, np.pi, args.bins + 1)
-    table = []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        m = (yaw >= lo) & (yaw < hi)
-        if not m.any():
-            continue
-        table.append({"yaw_deg": f"{np.degrees(lo):.0f}-{np.degrees(hi):.0f}", "demos": int(m.sum()),
-                      "true_positive": round(float(np.mean(true_rot[m] > 0)), 2),
-                      "generated_positive": round(float(np.mean(gen_rot[m] > 0)), 2),
-                      "sign_agree": round(float(np.mean(np.sign(true_rot[m]) == np.sign(gen_rot[m]))), 2),
-                      "true_px2": round(float(np.mean(true_rot[m])), 1),
-                      "generated_px2": round(float(np.mean(gen_rot[m])), 1)})
-    total = {"yaw_deg": "all", "demos": int(rows.size), "true_positive": round(float(np.mean(true_rot > 0)), 2),
-             "generated_positive": round(float(np.mean(gen_rot > 0)), 2),
-             "sign_agree": round(float(np.mean(np.sign(true_rot) == np.sign(gen_rot))), 2),
-             "true_px2": round(float(np.mean(true_rot)), 1), "generated_px2": round(float(np.mean(gen_rot)), 1)}
-    table.append(total)
-    cols = list(total)
-    print(f"{args.run_dir}: {args.split} Pouring, mean δ-flow rotation over frames {args.from_frame}-{cfg.horizon}")
-    print("| " + " | ".join(cols) + " |")
-    print("|" + "---|" * len(cols))
-    for row in table:
-        print("| " + " | ".join(str(row[c]) for c in cols) + " |")
+
+    def summary(label: str, m: np.ndarray) -> dict:
+        return {"yaw_deg": label, "demos": int(m.sum()),
+                "true_positive": round(float(np.mean(true_rot[m] > 0)), 2),
+                "generated_positive": round(float(np.mean(gen_rot[m] > 0)), 2),
+                "sign_agree": round(float(np.mean(np.sign(true_rot[m]) == np.sign(gen_rot[m]))), 2),
+                "true_px2": round(float(np.mean(true_rot[m])), 1),
+                "generated_px2": round(float(np.mean(gen_rot[m])), 1)}
+
+    bins = [(f"{np.degrees(lo):.0f}-{np.degrees(hi):.0f}", (yaw >= lo) & (yaw < hi))
+            for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
+    table = [summary(label, m) for label, m in bins if m.any()] + [summary("all", np.ones(rows.size, bool))]
+    print_table(f"{args.run_dir}: {args.split} Pouring, mean δ-flow rotation over frames "
+                f"{args.from_frame}-{cfg.horizon}", table)
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"run_dir": args.run_dir, "demos": args.demos, "split": args.split,

@@ -24,6 +24,7 @@ import json
 
 import numpy as np
 import tyro
+from pouring_tilt import mean_rotation, print_table  # the sibling script (run from the repo root as above)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +48,6 @@ def main(args: Args) -> list[dict]:
     import optax
 
     from gfrl_jax import demos as gdemos
-    from gfrl_jax.flow import delta_flow
     from gfrl_jax.generator import frame as gframe
     from gfrl_jax.generator.data import build_dataset
 
@@ -58,8 +58,7 @@ def main(args: Args) -> list[dict]:
     if not 0 < args.from_frame <= data.horizon:
         raise SystemExit(f"--from-frame: in 1 … {data.horizon}, got {args.from_frame}")
     flow = data.flow.astype(np.float32)
-    rot = np.asarray(delta_flow(jnp.asarray(flow[..., :2]), jnp.asarray(flow[..., 2] > 0.5)).rotation)
-    label = (rot[:, args.from_frame:].mean(axis=1) > 0).astype(np.int32)
+    label = (mean_rotation(flow[..., :2], flow[..., 2] > 0.5, args.from_frame) > 0).astype(np.int32)
     train, held = data.split == 0, data.split == 1
     if not train.any() or not held.any():
         raise SystemExit(f"{args.demos} needs both train and held-out demos")
@@ -98,12 +97,7 @@ def main(args: Args) -> list[dict]:
         rows.append({"picture": name, "train_accuracy": accuracy(train), "heldout_accuracy": accuracy(held),
                      "heldout_majority": round(float(max(label[held].mean(), 1 - label[held].mean())), 3),
                      "train_demos": int(train.sum()), "heldout_demos": int(held.sum())})
-    cols = list(rows[0])
-    print(f"{args.demos}: sign of the mean δ-flow rotation over frames {args.from_frame}-{data.horizon}")
-    print("| " + " | ".join(cols) + " |")
-    print("|" + "---|" * len(cols))
-    for row in rows:
-        print("| " + " | ".join(str(row[k]) for k in cols) + " |")
+    print_table(f"{args.demos}: sign of the mean δ-flow rotation over frames {args.from_frame}-{data.horizon}", rows)
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"demos": args.demos, "steps": args.steps, "rows": rows}, f, indent=1)

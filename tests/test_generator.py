@@ -125,8 +125,8 @@ def frames():
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     inits = jax.vmap(env.sample_init)(keys)
     _, pose = jax.device_get(fn(keys, inits, jnp.zeros((2, 3, 2))))
-    kp0 = np.stack([_host_project(env.mj_model, _host_data(env, pose, i), env.camera_id,
-                                  _host_data(env, pose, i).geom_xpos[list(env._geom_ids)]) for i in range(2)])
+    hosts = [_host_data(env, pose, i) for i in range(2)]
+    kp0 = np.stack([_host_project(env.mj_model, h, env.camera_id, h.geom_xpos[list(env._geom_ids)]) for h in hosts])
     kp0 = kp0.astype(np.float16).astype(np.float32)  # as a demo file stores them
     img, pose = jax.device_get(fn(keys, inits, jnp.asarray(kp0, jnp.float32)))
     return env, np.asarray(inits), np.asarray(img), pose, kp0
@@ -296,7 +296,7 @@ def test_object_crop_has_its_own_encoder_and_tokens(tiny_params):
     assert float(jnp.max(jnp.abs(a.pooled - b.pooled))) > 1e-4
     # each keypoint's place in its crop: the window's centre at 0.5, the bounding box's corners 0.5 ± 0.5 / margin
     kp = np.array([[[100.0, 200.0], [160.0, 220.0], [130.0, 260.0]]])
-    rel = np.asarray(gmodel.crop_coordinates(jnp.asarray(kp)))
+    rel = np.asarray(jax.vmap(gframe.crop_coordinates)(jnp.asarray(kp)))
     half = 0.5 * gframe.CROP_MARGIN * 60.0
     np.testing.assert_allclose(rel, 0.5 + 0.5 * (kp - np.array([130.0, 230.0])) / half, rtol=1e-6)
     assert abs(rel[0, 0, 0] - (0.5 - 0.5 / gframe.CROP_MARGIN)) < 1e-6

@@ -88,6 +88,16 @@ def crop_window(kp_uv0: jax.Array) -> jax.Array:
     return jnp.concatenate([0.5 * (lo + hi), half[None]])
 
 
+def crop_coordinates(kp_uv0: jax.Array) -> jax.Array:
+    """``[N, 2]``: the keypoints ``kp_uv0 [N, 2]`` (px) in the unit square of the object crop taken around all
+    N of them (:func:`crop_window`), the inverse of the window mapping of :func:`render_frame`: crop pixel
+    ``(j + 0.5, i + 0.5)`` of a ``size``-px crop sits at ``((j + 0.5) / size, (i + 0.5) / size)``. Training's
+    point subsets only mask rows, so over all rows the window stays that of the rendered crop."""
+    kp = jnp.asarray(kp_uv0, jnp.float32)
+    w = crop_window(kp)
+    return 0.5 + 0.5 * (kp - w[:2]) / w[2]
+
+
 def render_frame(
     mx: mjx.Model,
     dx: mjx.Data,
@@ -123,7 +133,7 @@ def render_frame(
         origin, dirs = pixel_rays(mx, dx, camera, uv, size, size)
     else:
         w = jnp.asarray(window, jnp.float32)
-        uv = w[:2] + (uv * (2.0 / size) - 1.0) * w[2]  # the window's pixel centres in image_px coordinates
+        uv = w[:2] + (uv * (2.0 / size) - 1.0) * w[2]  # pixel centres in image_px px (crop_coordinates⁻¹)
         origin, dirs = pixel_rays(mx, dx, camera, uv, image_px, image_px)
     dist, gid = gkp._cast(mx, dx, origin, dirs)  # [S², ]
     hit = gid >= 0

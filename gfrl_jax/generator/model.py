@@ -8,7 +8,8 @@ demonstration flows and samples in a fixed number of steps inside the compiled R
   over keypoints). Token i carries its noisy trajectory ``x_i [F − 1, 2]`` (displacements from its initial point
   at the F − 1 output frames after frame 0, in px / ``traj_scale_px``), the fixed 2-D sinusoidal encoding of its
   initial point ``(u, v) / image_px`` (:func:`~gfrl_jax.generator.layers.sinusoidal_2d`), each through a Dense
-  layer, summed; with ``object_crop`` also the same encoding of its place in the crop (:func:`crop_coordinates`).
+  layer, summed; with ``object_crop`` also the same encoding of its place in the crop
+  (:func:`~gfrl_jax.generator.frame.crop_coordinates`).
 * Conditioning: the first frame (:mod:`gfrl_jax.generator.frame`) cut into ``patch_size`` patches by a small
   convolutional stem, with the same sinusoidal encoding of the patch centres and ``image_layers`` transformer
   blocks; with ``object_crop`` also the object crop of the same frame
@@ -200,15 +201,6 @@ class ImageEncoder(nn.Module):
         return nn.LayerNorm(dtype=dt, name="norm")(x)
 
 
-def crop_coordinates(kp0: jax.Array) -> jax.Array:
-    """``[B, N, 2]``: keypoints ``kp0 [B, N, 2]`` (px) in the unit square of their object crop, whose window
-    (:func:`~gfrl_jax.generator.frame.crop_window`) is taken over all N rows, as the env and the dataset render
-    it (training's point subsets only mask rows, so the window stays that of the rendered crop)."""
-    kp0 = jnp.asarray(kp0, jnp.float32)
-    w = jax.vmap(gframe.crop_window)(kp0)  # [B, 3]
-    return 0.5 + 0.5 * (kp0 - w[:, None, :2]) / w[:, None, 2:]
-
-
 def _modulate(x: jax.Array, shift: jax.Array, scale: jax.Array) -> jax.Array:
     """adaLN: ``x (1 + scale) + shift`` with per-example ``shift, scale [B, d]`` broadcast over tokens."""
     return x * (1.0 + scale[:, None, :]) + shift[:, None, :]
@@ -300,7 +292,7 @@ class FlowGenerator(nn.Module):
         pos = sinusoidal_2d(jnp.asarray(kp0, jnp.float32) / cfg.image_px, cfg.pos_freqs).astype(dt)
         h = self.traj_in(jnp.asarray(x, dt).reshape(b, n, -1)) + self.point_in(pos)  # [B, N, d]
         if cfg.object_crop:  # each point's place in the crop, in the basis of the crop's patch centres
-            h = h + self.crop_point_in(sinusoidal_2d(crop_coordinates(kp0), cfg.pos_freqs).astype(dt))
+            h = h + self.crop_point_in(sinusoidal_2d(jax.vmap(gframe.crop_coordinates)(kp0), cfg.pos_freqs).astype(dt))
         for block in self.blocks:
             h = block(h, c, cond, point_mask)
         shift, scale = jnp.split(self.final_ada(nn.silu(c)), 2, axis=-1)
