@@ -105,7 +105,8 @@ class EvalGeneratorArgs:
     """Condition on the held-out paraphrases of each task's instruction (never trained on)."""
     split: str = "heldout"
     png: str = ""
-    """Figure of generated vs true tracks; empty: <run_dir>/flows_<split>[_paraphrase].png."""
+    """Figure of generated vs true tracks; empty: <run_dir>/flows_<tag>.png, the tag as the JSON's (see
+    :func:`eval_tag`)."""
     seed: int = 0
     flow_scale: float = DEFAULT_FLOW_SCALE
     """C of eq. 4 (px²) for the r_delta metrics: the envs' flow_scale."""
@@ -116,6 +117,20 @@ class EvalGeneratorArgs:
     model's own (its config's sample_temperature)."""
     sample_average: int = 0
     """Average this many samples per example into one flow; 0: the trained model's own (sample_average)."""
+
+
+def eval_tag(a: EvalGeneratorArgs) -> str:
+    """The name of an evaluation's files, ``eval_<tag>.json`` and ``flows_<tag>.png`` in the run folder: the split,
+    then each sampler option that differs from the model's own, so runs with other settings do not overwrite each
+    other (``heldout``, ``heldout_paraphrase_average4``, ``train_temperature0.5_steps20``)."""
+    tag = a.split + ("_paraphrase" if a.paraphrase else "")
+    if a.temperature >= 0:
+        tag += f"_temperature{a.temperature:g}"
+    if a.sample_average:
+        tag += f"_average{a.sample_average}"
+    if a.sample_steps:
+        tag += f"_steps{a.sample_steps}"
+    return tag
 
 
 def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
@@ -218,15 +233,15 @@ def main(argv: list[str] | None = None) -> int:
             params, gcfg = load_generator(a.run_dir, sample_average=a.sample_average,
                                           sample_temperature=a.temperature if a.temperature >= 0 else None)
             data = build_dataset(list(a.demos), gcfg.image_size, object_crop=gcfg.object_crop)
-            png = a.png or os.path.join(a.run_dir, f"flows_{a.split}{'_paraphrase' if a.paraphrase else ''}.png")
+            tag = eval_tag(a)
+            png = a.png or os.path.join(a.run_dir, f"flows_{tag}.png")
             res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed,
                                      steps=a.sample_steps or None, flow_scale=a.flow_scale)
-            with open(os.path.join(a.run_dir, f"eval_{a.split}{'_paraphrase' if a.paraphrase else ''}.json"),
-                      "w") as f:
+            with open(os.path.join(a.run_dir, f"eval_{tag}.json"), "w") as f:
                 json.dump(res, f, indent=2)
             rows = [{"metric": k, "value": f"{v:.3f}" if isinstance(v, float) else v} for k, v in res.items()]
             _print_table(rows, ["metric", "value"])
-            print(f"figure: {png}")
+            print(f"results: {os.path.join(a.run_dir, f'eval_{tag}.json')}; figure: {png}")
         else:
             a = tyro.cli(RenderArgs, args=rest, prog="gfrl render")
             from gfrl_jax.render import render_run

@@ -97,3 +97,15 @@ def test_cli_bad_value_is_reported(capsys):
     assert e.value.code == 2
     out = capsys.readouterr()
     assert "flow_scale" in out.err + out.out
+
+
+def test_eval_generator_files_are_named_by_their_sampler_options():
+    """Evaluations with other sampler settings write other files instead of overwriting the default one."""
+    base = cli.EvalGeneratorArgs(run_dir="r", demos=("d.npz",))
+    assert cli.eval_tag(base) == "heldout"
+    tags = {cli.eval_tag(dataclasses.replace(base, **kw)) for kw in (
+        {}, {"paraphrase": True}, {"sample_average": 4}, {"temperature": 0.0}, {"temperature": 0.5},
+        {"sample_steps": 20}, {"split": "train"}, {"paraphrase": True, "sample_average": 4})}
+    assert len(tags) == 8
+    assert cli.eval_tag(dataclasses.replace(base, split="train", temperature=0.5, sample_average=4)) == (
+        "train_temperature0.5_average4")
