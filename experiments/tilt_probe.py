@@ -14,7 +14,13 @@ demo's train split, and scores it on the held-out split, once per picture:
 
 A held-out accuracy near the majority-class rate means the picture does not carry the direction.
 
-    python experiments/tilt_probe.py --demos demos/pouring_arm.npz
+`--probe generator` replaces the CNN with the generator's own image encoder
+(`gfrl_jax.generator.model.ImageEncoder` at `GeneratorConfig`'s defaults: a 3 × 3 stem, 8 × 8 patches, one
+transformer block; the crop gets an encoder of its own, as in the model) read by one learned query through
+cross-attention, as the generator's keypoint tokens read it. It tells whether the encoder can carry the
+direction at all, apart from the flow objective.
+
+    python experiments/tilt_probe.py --demos demos/pouring_arm.npz [--probe generator]
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ import numpy as np
 import tyro
 from pouring_tilt import mean_rotation, print_table  # the sibling script (run from the repo root as above)
 
+PROBES = ("cnn", "generator")
+
 
 @dataclasses.dataclass(frozen=True)
 class Args:
@@ -36,6 +44,8 @@ class Args:
     """Probe training batches (64 examples each)."""
     from_frame: int = 80
     """First frame of the pour over which the true rotation's sign is taken."""
+    probe: str = "cnn"
+    """The classifier: "cnn" (the small CNN) or "generator" (the generator's image encoder, docstring)."""
     seed: int = 0
     out: str = ""
     """Also write the table as JSON here."""
@@ -50,7 +60,10 @@ def main(args: Args) -> list[dict]:
     from gfrl_jax import demos as gdemos
     from gfrl_jax.generator import frame as gframe
     from gfrl_jax.generator.data import build_dataset
+    from gfrl_jax.generator.model import GeneratorConfig, ImageEncoder
 
+    if args.probe not in PROBES:
+        raise SystemExit(f"--probe: one of {PROBES}, got {args.probe!r}")
     _, meta = gdemos.load_demos(args.demos)
     if meta["task"] != "pouring":
         raise SystemExit(f"--demos: a Pouring demo file is needed, {args.demos} is {meta['task']!r}")
@@ -63,14 +76,22 @@ def main(args: Args) -> list[dict]:
     if not train.any() or not held.any():
         raise SystemExit(f"{args.demos} needs both train and held-out demos")
 
+    c = gframe.NUM_CHANNELS
+    gcfg = GeneratorConfig(image_size=args.image_size)
+
     class Probe(nn.Module):
         @nn.compact
         def __call__(self, x):
-            for c in (16, 32, 64):
-                x = nn.relu(nn.Conv(c, (3, 3), strides=(2, 2))(x))
-            return nn.Dense(2)(nn.relu(nn.Dense(64)(x.reshape(x.shape[0], -1))))
+            if args.probe == "cnn":
+                for ch in (16, 32, 64):
+                    x = nn.relu(nn.Conv(ch, (3, 3), strides=(2, 2))(x))
+                return nn.Dense(2)(nn.relu(nn.Dense(64)(x.reshape(x.shape[0], -1))))
+            tokens = jnp.concatenate([ImageEncoder(gcfg)(x[..., i:i + c]) for i in range(0, x.shape[-1], c)], axis=1)
+            query = self.param("query", nn.initializers.normal(1.0), (1, 1, gcfg.d_model))
+            h = nn.MultiHeadDotProductAttention(gcfg.heads)(jnp.broadcast_to(query, (x.shape[0], 1, gcfg.d_model)),
+                                                            tokens)
+            return nn.Dense(2)(nn.gelu(nn.Dense(gcfg.d_model)(h[:, 0])))
 
-    c = gframe.NUM_CHANNELS
     rows = []
     for name, channels in (("frame", slice(0, c)), ("crop", slice(c, 2 * c)), ("frame+crop", slice(0, 2 * c))):
         x = jnp.asarray(data.image[..., channels], jnp.float32)
@@ -97,10 +118,11 @@ def main(args: Args) -> list[dict]:
         rows.append({"picture": name, "train_accuracy": accuracy(train), "heldout_accuracy": accuracy(held),
                      "heldout_majority": round(float(max(label[held].mean(), 1 - label[held].mean())), 3),
                      "train_demos": int(train.sum()), "heldout_demos": int(held.sum())})
-    print_table(f"{args.demos}: sign of the mean δ-flow rotation over frames {args.from_frame}-{data.horizon}", rows)
+    print_table(f"{args.demos}, {args.probe} probe: sign of the mean δ-flow rotation over frames "
+                f"{args.from_frame}-{data.horizon}", rows)
     if args.out:
         with open(args.out, "w") as f:
-            json.dump({"demos": args.demos, "steps": args.steps, "rows": rows}, f, indent=1)
+            json.dump({"demos": args.demos, "steps": args.steps, "probe": args.probe, "rows": rows}, f, indent=1)
     return rows
 
 

@@ -306,6 +306,39 @@ def test_object_crop_has_its_own_encoder_and_tokens(tiny_params):
         gmodel.GeneratorConfig(object_crop=1)
 
 
+def test_attention_pool_reads_the_condition_tokens(tiny_params):
+    """``pool="attention"`` (the default) adds a learned query's read of the condition tokens to the pooled vector."""
+    cfg = dataclasses.replace(TINY, pool="attention")
+    assert TINY.pool == "attention"  # the default
+    params = tiny_params
+    assert "pool_query" in params["params"]
+    mean_params = gmodel.init_params(dataclasses.replace(TINY, pool="mean"), jax.random.PRNGKey(0))
+    assert "pool_query" not in mean_params["params"] and "pool_attn" not in mean_params["params"]
+    image, _, text = _inputs(2, N)
+    model = gmodel.FlowGenerator(cfg)
+    enc = jax.jit(lambda p: model.apply(p, image, text, method=gmodel.FlowGenerator.encode))
+    cond = enc(params)
+    assert cond.pooled.shape == (2, cfg.d_model) and bool(jnp.all(jnp.isfinite(cond.pooled)))
+    # with the read's output projection zeroed the pooled vector is the mean pool's, through the same Dense
+    p0 = jax.tree_util.tree_map(lambda x: x, params)
+    p0["params"]["pool_attn"]["out"] = jax.tree_util.tree_map(jnp.zeros_like, p0["params"]["pool_attn"]["out"])
+    mean_only = enc(p0).pooled
+    pool = p0["params"]["pool"]
+    tokens, mask = cond.tokens, cond.mask
+    patches = (S // cfg.patch_size) ** 2
+    words = mask[:, patches:, None].astype(jnp.float32)
+    summary = jnp.mean(tokens[:, :patches], 1) + jnp.sum(tokens[:, patches:] * words, 1) / jnp.sum(words, 1)
+    np.testing.assert_allclose(mean_only, summary @ pool["kernel"] + pool["bias"], rtol=1e-4, atol=1e-5)
+    assert float(jnp.max(jnp.abs(cond.pooled - mean_only))) > 1e-3
+    with pytest.raises(ValueError, match=r"pool must be one of \('mean', 'attention'\)"):
+        gmodel.GeneratorConfig(pool="max")
+    # a run saved before the option existed loads as the mean pool it was trained with
+    saved = {"generator": {k: v for k, v in dataclasses.asdict(cfg).items() if k != "pool"},
+             "optim": {**dataclasses.asdict(gtrain.OptimConfig()), "point_counts": [32, 64, 128]}}
+    old_cfg, _ = gtrain._configs_from_json(json.loads(json.dumps(saved)))
+    assert old_cfg == dataclasses.replace(cfg, pool="mean")
+
+
 def test_encode_decode_round_trip():
     cfg = TINY
     rng = np.random.default_rng(1)

@@ -16,7 +16,8 @@ demonstration flows and samples in a fixed number of steps inside the compiled R
   (:func:`~gfrl_jax.generator.frame.crop_window`), encoded the same way by an encoder of its own, its patch
   tokens beside the frame's; the task text (:class:`~gfrl_jax.generator.text.TextEncoder`). Keypoint tokens
   read the patch and word tokens by cross-attention; a pooled vector (time embedding + mean image token + mean
-  word token) drives adaptive LayerNorm with zero-initialised gates (DiT's adaLN-Zero) in every block.
+  word token, with ``pool="attention"`` also a learned query's attention read of all condition tokens) drives
+  adaptive LayerNorm with zero-initialised gates (DiT's adaLN-Zero) in every block.
 * Objective (ours): rectified flow / flow matching. ``x_t = (1 − t) x₀ + t x₁`` with ``x₀ ~ N(0, I)`` the
   noise and ``x₁`` the data, ``t ~ U[0, 1]``, and the network predicts the velocity ``x₁ − x₀``. Chosen over
   ε-prediction diffusion because its straight paths sample well with few deterministic Euler steps (a fixed
@@ -44,6 +45,7 @@ from gfrl_jax.generator.layers import MLP, SelfBlock, key_mask, sinusoidal_2d, t
 
 SAMPLERS = ("euler", "heun")
 LOSS_MASKS = ("all", "visible")
+POOLS = ("mean", "attention")
 DTYPES = ("float32", "bfloat16")
 STEM_CHANNELS = 16  # ours: the frame has 3 channels of simple geometry; 16 keeps the patch layer at 16 p² d weights
 
@@ -83,6 +85,13 @@ class GeneratorConfig:
       object_crop: also condition on the object crop (:mod:`~gfrl_jax.generator.frame`; images then have
         6 channels, the frame's then the crop's): the crop shows the object's shape and handle, which the
         64-px frame does not resolve.
+      pool: how the pooled vector that drives every block's adaLN summarises the condition tokens: ``"mean"``
+        (the mean image, crop and word tokens; runs saved before this option) or ``"attention"`` (ours,
+        default: also one learned query's cross-attention read of all of them, as CLIP's attention pooling; a
+        global property such as which way the crop's mug will turn then reaches every keypoint token at once).
+        Measured (RESULTS.md, issue 5; 3 paired seeds of short Pouring runs with the crop): held-out track error
+        0.4–0.5 px lower in every pair, and the generated tilt follows the expert's more closely (rotation
+        correlation 0.28 against 0.13).
     """
 
     horizon: int = 100
@@ -107,6 +116,7 @@ class GeneratorConfig:
     loss_mask: str = "all"
     dtype: str = "float32"
     object_crop: bool = False
+    pool: str = "attention"
 
     def __post_init__(self) -> None:
         for name in ("horizon", "image_size", "patch_size", "image_px", "d_model", "heads", "layers", "pos_freqs",
@@ -133,7 +143,7 @@ class GeneratorConfig:
             raise ValueError(f"traj_scale_px must be > 0, got {self.traj_scale_px!r}")
         if not float(self.sample_temperature) >= 0:
             raise ValueError(f"sample_temperature must be >= 0, got {self.sample_temperature!r}")
-        for name, valid in (("sampler", SAMPLERS), ("loss_mask", LOSS_MASKS), ("dtype", DTYPES)):
+        for name, valid in (("sampler", SAMPLERS), ("loss_mask", LOSS_MASKS), ("dtype", DTYPES), ("pool", POOLS)):
             if getattr(self, name) not in valid:
                 raise ValueError(f"{name} must be one of {valid}, got {getattr(self, name)!r}")
         if not isinstance(self.object_crop, bool):
@@ -171,7 +181,8 @@ class Condition:
       tokens: ``[B, M, d]`` image patch tokens (the frame's, then the crop's with ``object_crop``) then word
         tokens (M = patches + max_words).
       mask: ``[B, M]`` bool, False for padding words.
-      pooled: ``[B, d]`` mean image token (+ mean crop token) + mean word token, through a Dense layer.
+      pooled: ``[B, d]`` mean image token (+ mean crop token) + mean word token (+ the attention pool's read of
+        all tokens with ``pool="attention"``), through a Dense layer.
     """
 
     tokens: jax.Array
@@ -252,6 +263,9 @@ class FlowGenerator(nn.Module):
             self.crop_encoder = ImageEncoder(cfg)
         self.text_encoder = gtext.TextEncoder(cfg.text_buckets, cfg.d_model, cfg.heads, cfg.text_layers, dt)
         self.pool = nn.Dense(cfg.d_model, dtype=dt)
+        if cfg.pool == "attention":
+            self.pool_query = self.param("pool_query", nn.initializers.normal(1.0), (1, 1, cfg.d_model))
+            self.pool_attn = nn.MultiHeadDotProductAttention(cfg.heads, dtype=dt)
         self.time_in = nn.Dense(cfg.d_model, dtype=dt)
         self.time_out = nn.Dense(cfg.d_model, dtype=dt)
         self.traj_in = nn.Dense(cfg.d_model, dtype=dt)
@@ -278,10 +292,13 @@ class FlowGenerator(nn.Module):
         words, mask = self.text_encoder(text_ids)  # [B, W, d], [B, W]
         m = mask.astype(words.dtype)[..., None]
         text_mean = jnp.sum(words * m, axis=1) / jnp.maximum(jnp.sum(m, axis=1), 1.0)
-        pooled = self.pool(image_mean + text_mean)
         tokens = jnp.concatenate([img, words], axis=1)
         full = jnp.concatenate([jnp.ones(img.shape[:2], bool), mask], axis=1)
-        return Condition(tokens=tokens, mask=full, pooled=pooled)
+        summary = image_mean + text_mean
+        if cfg.pool == "attention":
+            query = jnp.broadcast_to(self.pool_query.astype(tokens.dtype), (tokens.shape[0], 1, cfg.d_model))
+            summary = summary + self.pool_attn(query, tokens, mask=key_mask(full))[:, 0]
+        return Condition(tokens=tokens, mask=full, pooled=self.pool(summary))
 
     def velocity(self, x: jax.Array, t: jax.Array, kp0: jax.Array, cond: Condition,
                  point_mask: jax.Array | None = None) -> jax.Array:

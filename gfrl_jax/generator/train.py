@@ -350,7 +350,9 @@ def _configs_from_json(saved: dict) -> tuple[GeneratorConfig, OptimConfig]:
     optim = dict(saved["optim"])
     optim["point_counts"] = tuple(optim["point_counts"])
     optim.setdefault("word_dropout", 0.0)  # runs saved before word dropout existed trained without it
-    return GeneratorConfig(**saved["generator"]), OptimConfig(**optim)
+    generator = dict(saved["generator"])
+    generator.setdefault("pool", "mean")  # runs saved before the attention pool existed pooled by the mean
+    return GeneratorConfig(**generator), OptimConfig(**optim)
 
 
 def load_generator(run_dir: str, ema: bool = True, sample_average: int = 0,
