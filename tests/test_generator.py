@@ -308,9 +308,8 @@ def test_object_crop_has_its_own_encoder_and_tokens(tiny_params):
 
 def test_attention_pool_reads_the_condition_tokens(tiny_params):
     """``pool="attention"`` (the default) adds a learned query's read of the condition tokens to the pooled vector."""
-    cfg = dataclasses.replace(TINY, pool="attention")
-    assert TINY.pool == "attention"  # the default
-    params = tiny_params
+    cfg, params = TINY, tiny_params
+    assert cfg.pool == "attention"  # the default
     assert "pool_query" in params["params"]
     mean_params = gmodel.init_params(dataclasses.replace(TINY, pool="mean"), jax.random.PRNGKey(0))
     assert "pool_query" not in mean_params["params"] and "pool_attn" not in mean_params["params"]
