@@ -88,6 +88,9 @@ class TrainGeneratorArgs:
     """Continue the run in run_dir from its last checkpoint."""
     log_every: int = 100
     ckpt_every: int = 1000
+    max_wall_s: float = 0.0
+    """Stop (checkpointed) once this many seconds have passed, compilation included; --resume later continues
+    to --steps exactly as an unbroken run. 0: no limit."""
     word_dropout: float = DEFAULT_WORD_DROPOUT
     """Chance of hiding each instruction word from the text encoder in training (paraphrase augmentation)."""
     generator: GeneratorConfig = dataclasses.field(default_factory=GeneratorConfig)
@@ -219,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
             _check_paths(a.demos)
             data = build_dataset(list(a.demos), a.generator.image_size, object_crop=a.generator.object_crop)
             s = train_generator(a.generator, data, a.run_dir, a.steps, a.batch, a.lr, a.resume, seed=a.seed,
-                                log_every=a.log_every, ckpt_every=a.ckpt_every, word_dropout=a.word_dropout)
+                                log_every=a.log_every, ckpt_every=a.ckpt_every, max_wall_s=a.max_wall_s,
+                                word_dropout=a.word_dropout)
             s.pop("state")
             print(json.dumps(s, default=str))
         elif cmd == "eval-generator":

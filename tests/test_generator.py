@@ -441,6 +441,17 @@ def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with open(os.path.join(run, "metrics.csv")) as f:
         assert [int(r["step"]) for r in csv.DictReader(f)] == [50, 100, 150, 200, 250, 300]
+    # a wall-clock limit stops after the first chunk, checkpointed; resuming ends where an unbroken run does
+    walled = str(tmp_path / "walled")
+    cut = gtrain.train_generator(TINY, data, walled, max_wall_s=1e-6, **kw)
+    assert (cut["steps_done"], cut["out_of_time"]) == (50, True)
+    done = gtrain.train_generator(TINY, data, walled, resume=True, **kw)
+    assert (done["resumed_from"], done["steps_done"], done["out_of_time"]) == (50, 300, False)
+    for a, b in zip(jax.tree_util.tree_leaves(final), jax.tree_util.tree_leaves(done["state"].params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="max_wall_s must be >= 0"):
+        gtrain.train_generator(TINY, data, str(tmp_path / "bad"), max_wall_s=-1.0, **kw)
+
     params, cfg = gtrain.load_generator(run, ema=False)
     assert cfg == TINY
     np.testing.assert_array_equal(np.asarray(jax.tree_util.tree_leaves(params)[0]),

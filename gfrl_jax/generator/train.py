@@ -417,6 +417,7 @@ def train_generator(
     seed: int = 0,
     log_every: int = 100,
     ckpt_every: int = 1000,
+    max_wall_s: float = 0.0,
     **optim: Any,
 ) -> dict[str, Any]:
     """Trains (or resumes) a flow generator on the training split of ``data`` (module docstring).
@@ -432,17 +433,23 @@ def train_generator(
       seed: the run's seed (initialisation and every batch).
       log_every: steps per compiled chunk and ``metrics.csv`` row; divides ``steps`` and ``ckpt_every``.
       ckpt_every: steps between checkpoints (the last step is always checkpointed).
+      max_wall_s: if > 0, stop after the first chunk that ends this many seconds after the call began
+        (compilation included), checkpoint there and return; ``resume=True`` later continues to ``steps`` with
+        the same schedule, bit for bit as an unbroken run. 0: no limit.
       optim: further :class:`OptimConfig` fields (``weight_decay``, ``warmup``, ``ema_decay``,
         ``point_counts``, ...).
 
     Returns:
-      The summary (also ``summary.json``): steps, first and last logged loss, parameter count, seconds,
+      The summary (also ``summary.json``): steps (the run's target), ``steps_done`` and ``out_of_time``
+      (stopped by ``max_wall_s`` before ``steps``), first and last logged loss, parameter count, seconds,
       steps/s after the first chunk, the first chunk's seconds (compile included), the run directory; and,
       not in the JSON, ``"state"``: the final :class:`TrainState`.
     """
     opt = OptimConfig(steps=steps, batch=batch, lr=lr, **optim)
     if log_every <= 0 or steps % log_every or ckpt_every <= 0 or ckpt_every % log_every:
         raise ValueError(f"log_every must divide steps ({steps}) and ckpt_every ({ckpt_every}); got {log_every}")
+    if not max_wall_s >= 0.0:
+        raise ValueError(f"max_wall_s must be >= 0 (0: no limit); got {max_wall_s!r}")
     cfg_path = os.path.join(run_dir, "config.json")
     run_cfg = _run_config(cfg, opt, seed, data)
     if resume:
@@ -482,8 +489,8 @@ def train_generator(
 
         bar = tqdm(total=steps, initial=start, desc="generator", unit="step")
     first_chunk_s, t_run, steps_run = None, None, 0
-    step = start
-    while step < steps:
+    step, out_of_time = start, False
+    while step < steps and not out_of_time:
         t0 = time.time()
         state, m = chunk(state, dd)
         m = jax.device_get(m)
@@ -501,13 +508,16 @@ def train_generator(
         if bar is not None:
             bar.update(log_every)
             bar.set_postfix(loss=f"{float(m['loss']):.4f}")
-        if step % ckpt_every == 0 or step >= steps:
+        out_of_time = max_wall_s > 0 and step < steps and time.time() - t_start >= max_wall_s
+        if step % ckpt_every == 0 or step >= steps or out_of_time:
             save_checkpoint(run_dir, state)
             plot_loss(rows, os.path.join(run_dir, "loss_curve.png"))
     if bar is not None:
         bar.close()
     summary = {
         "steps": steps,
+        "steps_done": step,
+        "out_of_time": out_of_time,
         "resumed_from": start if resume else None,
         "loss_first": float(rows[0]["loss"]) if rows else None,
         "loss_last": float(rows[-1]["loss"]) if rows else None,
