@@ -17,12 +17,14 @@ run is scored on its own weights), samples one flow for up to 128 of those train
     python experiments/pouring_tilt_ab.py --demos data/pouring_arm.npz --pools mean attention --seeds 0 1 2
     python experiments/pouring_tilt_ab.py --demos data/pouring_arm.npz --pools attention --seeds 1 --no-object-crop
 
-Runs go to `<--run-root>/<pool>_crop<0|1>_seed<s>` (an existing run there is reused, not retrained).
+Runs go to `<--run-root>/<pool>_crop<0|1>[_summary<w>]_seed<s>` (an existing run there is reused, not
+retrained); `--summary-weights 0 1` adds the motion summary head (`GeneratorConfig.summary_weight`) beside.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
 import time
@@ -39,6 +41,8 @@ class Args:
     pools: tuple[str, ...] = ("mean", "attention")
     """`GeneratorConfig.pool` values to compare."""
     seeds: tuple[int, ...] = (0, 1)
+    summary_weights: tuple[float, ...] = (0.0,)
+    """`GeneratorConfig.summary_weight` values to compare (0: no motion summary head)."""
     object_crop: bool = True
     """Condition on the object crop (`GeneratorConfig.object_crop`)."""
     train_demos: int = 383
@@ -78,32 +82,33 @@ def main(args: Args) -> list[dict]:
     ids, _ = data.text_table(GeneratorConfig.max_words, GeneratorConfig.grams, GeneratorConfig.text_buckets)
 
     rows = []
-    for pool in args.pools:
-        for seed in args.seeds:
-            run_dir = os.path.join(args.run_root, f"{pool}_crop{int(args.object_crop)}_seed{seed}")
-            t0 = time.time()
-            if not os.path.exists(os.path.join(run_dir, "summary.json")):
-                train_generator(GeneratorConfig(object_crop=args.object_crop, pool=pool), data, run_dir, args.steps,
-                                16, 3e-4, False, progress=False, seed=seed, log_every=50, ckpt_every=args.steps,
-                                word_dropout=0.0, warmup=100, ema_decay=0.0)
-            with open(os.path.join(run_dir, "summary.json")) as f:
-                loss = json.load(f)["loss_last"]
-            params, cfg = load_generator(run_dir)
-            sampler = jitted_sampler(cfg)
-            for split_name, r in (("train", train[:128]), ("heldout", held)):
-                uv = np.asarray(sampler(params, jnp.asarray(data.image[r], jnp.float32), jnp.asarray(data.kp0[r]),
-                                        jnp.asarray(ids[data.task[r], 0]), jax.random.PRNGKey(1)))
-                flow = data.flow[r].astype(np.float32)
-                true = mean_rotation(flow[..., :2], flow[..., 2] > 0.5, args.from_frame)
-                gen = mean_rotation(uv, None, args.from_frame)
-                rows.append({"pool": pool, "crop": args.object_crop, "seed": seed, "split": split_name,
-                             "final_loss": round(float(loss), 4),
-                             "rot_corr": round(float(np.corrcoef(true, gen)[0, 1]), 2),
-                             "sign_agree": round(float(np.mean(np.sign(true) == np.sign(gen))), 2),
-                             "gen_positive": round(float(np.mean(gen > 0)), 2),
-                             "true_positive": round(float(np.mean(true > 0)), 2),
-                             "track_err_px": round(float(np.mean(np.linalg.norm(uv - flow[..., :2], axis=-1))), 2)})
-            print(f"{run_dir}: {time.time() - t0:.0f} s", flush=True)
+    for pool, weight, seed in itertools.product(args.pools, args.summary_weights, args.seeds):
+        name = f"{pool}_crop{int(args.object_crop)}" + (f"_summary{weight:g}" if weight else "") + f"_seed{seed}"
+        run_dir = os.path.join(args.run_root, name)
+        t0 = time.time()
+        if not os.path.exists(os.path.join(run_dir, "summary.json")):
+            cfg = GeneratorConfig(object_crop=args.object_crop, pool=pool, summary_weight=weight)
+            train_generator(cfg, data, run_dir, args.steps, 16, 3e-4, False, progress=False, seed=seed,
+                            log_every=50, ckpt_every=args.steps, word_dropout=0.0, warmup=100, ema_decay=0.0)
+        with open(os.path.join(run_dir, "summary.json")) as f:
+            loss = json.load(f)["loss_last"]
+        params, cfg = load_generator(run_dir)
+        sampler = jitted_sampler(cfg)
+        for split_name, r in (("train", train[:128]), ("heldout", held)):
+            uv = np.asarray(sampler(params, jnp.asarray(data.image[r], jnp.float32), jnp.asarray(data.kp0[r]),
+                                    jnp.asarray(ids[data.task[r], 0]), jax.random.PRNGKey(1)))
+            flow = data.flow[r].astype(np.float32)
+            true = mean_rotation(flow[..., :2], flow[..., 2] > 0.5, args.from_frame)
+            gen = mean_rotation(uv, None, args.from_frame)
+            rows.append({"pool": pool, "crop": args.object_crop, "summary_weight": weight, "seed": seed,
+                         "split": split_name,
+                         "final_loss": round(float(loss), 4),
+                         "rot_corr": round(float(np.corrcoef(true, gen)[0, 1]), 2),
+                         "sign_agree": round(float(np.mean(np.sign(true) == np.sign(gen))), 2),
+                         "gen_positive": round(float(np.mean(gen > 0)), 2),
+                         "true_positive": round(float(np.mean(true > 0)), 2),
+                         "track_err_px": round(float(np.mean(np.linalg.norm(uv - flow[..., :2], axis=-1))), 2)})
+        print(f"{run_dir}: {time.time() - t0:.0f} s", flush=True)
     print_table(f"{args.demos}: Pouring-only generators, {args.steps} steps at batch 16", rows)
     if args.out:
         with open(args.out, "w") as f:

@@ -338,6 +338,89 @@ def test_attention_pool_reads_the_condition_tokens(tiny_params):
     assert old_cfg == dataclasses.replace(cfg, pool="mean")
 
 
+def _np_rigid_summary(x, kp0, weight, scale):
+    """rigid_summary point by point in NumPy: weighted centroid, mean displacement, least-squares small angle."""
+    b, n, f, _ = x.shape
+    out, valid = np.zeros((b, f, 3)), np.zeros((b, f))
+    for i in range(b):
+        for j in range(f):
+            w = weight[i, :, j].astype(np.float64)
+            if w.sum() == 0:
+                continue
+            r = kp0[i] / scale
+            c = (w[:, None] * r).sum(0) / w.sum()
+            tau = (w[:, None] * x[i, :, j]).sum(0) / w.sum()
+            num = den = 0.0
+            for k in range(n):
+                rr, d = r[k] - c, x[i, k, j] - tau
+                num += w[k] * (rr[0] * d[1] - rr[1] * d[0])
+                den += w[k] * (rr @ rr)
+            if den <= 1e-12:
+                continue
+            out[i, j] = [tau[0], tau[1], num / den * np.sqrt(den / w.sum())]
+            valid[i, j] = 1
+    return out, valid
+
+
+def test_rigid_summary_matches_numpy_and_recovers_a_rigid_turn():
+    rng = np.random.default_rng(3)
+    b, n, f, scale = 3, 7, 4, 100.0
+    kp0 = rng.uniform(50, 430, (b, n, 2)).astype(np.float32)
+    x = rng.normal(size=(b, n, f, 2)).astype(np.float32)
+    w = (rng.uniform(size=(b, n, f)) > 0.3).astype(np.float32)
+    w[0, :, 1] = 0  # a frame with no point: summary 0, not valid
+    w[1, :, 2] = 0
+    w[1, 2, 2] = 1  # one point: no radius, not valid
+    got, valid = jax.jit(gtrain.rigid_summary, static_argnums=3)(jnp.asarray(x), jnp.asarray(kp0), jnp.asarray(w),
+                                                                 scale)
+    ref, ref_valid = _np_rigid_summary(x, kp0, w, scale)
+    np.testing.assert_array_equal(np.asarray(valid), ref_valid)
+    assert ref_valid[0, 1] == ref_valid[1, 2] == 0 and ref_valid.sum() > 6
+    np.testing.assert_allclose(np.asarray(got), ref, rtol=1e-4, atol=1e-5)
+    # a rigid in-plane turn by a about the points' centroid plus a shift s: τ = s and θ = sin a exactly
+    a, shift = np.array([0.3, -0.6, 1.2, 0.0]), np.array([0.5, -1.0])
+    r = kp0[0] / scale
+    c = r.mean(0)
+    rot = np.stack([np.stack([np.cos(a), -np.sin(a)], -1), np.stack([np.sin(a), np.cos(a)], -1)], -2)  # [f, 2, 2]
+    turned = np.einsum("fij,nj->nfi", rot, r - c) + c + shift
+    got, valid = gtrain.rigid_summary(jnp.asarray(turned - r[:, None])[None], jnp.asarray(kp0[:1]),
+                                      jnp.ones((1, n, f)), scale)
+    rho = np.sqrt(np.mean(np.sum((r - c) ** 2, -1)))
+    np.testing.assert_allclose(np.asarray(got[0, :, :2]), np.broadcast_to(shift, (f, 2)), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(got[0, :, 2]), np.sin(a) * rho, atol=1e-5)
+
+
+def test_summary_head_is_training_only(tiny_params):
+    cfg = dataclasses.replace(TINY, summary_weight=0.5)
+    params = gmodel.init_params(cfg, jax.random.PRNGKey(0))
+    assert "summary_out" in params["params"] and "summary_out" not in tiny_params["params"]
+    for name, value in tiny_params["params"].items():  # the head adds parameters and changes none of the others
+        for a, b in zip(jax.tree_util.tree_leaves(value), jax.tree_util.tree_leaves(params["params"][name]),
+                        strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    image, kp0, text = _inputs(2, N)
+    x = jax.random.normal(jax.random.PRNGKey(2), (2, N, F - 1, 2))
+    model = gmodel.FlowGenerator(cfg)
+    v, summary = model.apply(params, x, jnp.array([0.2, 0.7]), kp0, image, text, with_summary=True)
+    assert summary.shape == (2, F - 1, 3) and v.shape == x.shape
+    np.testing.assert_allclose(model.apply(params, x, jnp.array([0.2, 0.7]), kp0, image, text), v, atol=1e-6)
+    with pytest.raises(ValueError, match="summary_weight > 0"):
+        gmodel.FlowGenerator(TINY).apply(tiny_params, x, jnp.array([0.2, 0.7]), kp0, image, text, with_summary=True)
+    with pytest.raises(ValueError, match="summary_weight must be >= 0"):
+        gmodel.GeneratorConfig(summary_weight=-1.0)
+    # the loss adds the summary head's error times the weight
+    data = _synthetic_data()
+    opt = gtrain.OptimConfig(steps=10, batch=4, warmup=0)
+    dd = gtrain.device_data(cfg, data)
+    key = jax.random.PRNGKey(4)
+    loss = jax.jit(gtrain.loss_fn, static_argnums=(1, 2))
+    with_head = float(loss(params, cfg, opt, dd, key))
+    without = float(loss(tiny_params, TINY, opt, dd, key))
+    assert with_head > without > 0
+    heavier = float(loss(params, dataclasses.replace(cfg, summary_weight=1.0), opt, dd, key))
+    np.testing.assert_allclose(heavier - without, 2 * (with_head - without), rtol=1e-4)
+
+
 def test_encode_decode_round_trip():
     cfg = TINY
     rng = np.random.default_rng(1)

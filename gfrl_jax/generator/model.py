@@ -47,6 +47,7 @@ SAMPLERS = ("euler", "heun")
 LOSS_MASKS = ("all", "visible")
 POOLS = ("mean", "attention")
 DTYPES = ("float32", "bfloat16")
+SUMMARY_DIMS = 3  # the rigid motion summary per output frame: translation (2) and rotation (1)
 STEM_CHANNELS = 16  # ours: the frame has 3 channels of simple geometry; 16 keeps the patch layer at 16 p² d weights
 
 
@@ -92,6 +93,12 @@ class GeneratorConfig:
         Measured (RESULTS.md, issue 5; 3 paired seeds of short Pouring runs with the crop): held-out track error
         0.4–0.5 px lower in every pair, and the generated tilt follows the expert's more closely (rotation
         correlation 0.28 against 0.13).
+      summary_weight: weight of an auxiliary training loss (ours; 0 = off, no extra parameters): a small head
+        on the pooled condition predicts the demo's rigid motion summary at the F − 1 output frames (centroid
+        translation and least-squares in-plane rotation, :func:`~gfrl_jax.generator.train.rigid_summary`, the
+        quantities eqs. 1–2 reward) from the frame, crop and text alone. It gives the condition encoder a direct
+        gradient towards what the whole flow does (which way Pouring's mug turns), which the per-point flow loss
+        supplies only weakly. Sampling does not use the head.
     """
 
     horizon: int = 100
@@ -117,6 +124,7 @@ class GeneratorConfig:
     dtype: str = "float32"
     object_crop: bool = False
     pool: str = "attention"
+    summary_weight: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("horizon", "image_size", "patch_size", "image_px", "d_model", "heads", "layers", "pos_freqs",
@@ -148,6 +156,8 @@ class GeneratorConfig:
                 raise ValueError(f"{name} must be one of {valid}, got {getattr(self, name)!r}")
         if not isinstance(self.object_crop, bool):
             raise ValueError(f"object_crop must be True or False, got {self.object_crop!r}")
+        if not float(self.summary_weight) >= 0:
+            raise ValueError(f"summary_weight must be >= 0 (0: no summary head), got {self.summary_weight!r}")
 
     @property
     def image_channels(self) -> int:
@@ -273,6 +283,9 @@ class FlowGenerator(nn.Module):
         if cfg.object_crop:
             self.crop_point_in = nn.Dense(cfg.d_model, dtype=dt)
         self.blocks = [FlowBlock(cfg) for _ in range(cfg.layers)]
+        if cfg.summary_weight > 0:
+            self.summary_hidden = nn.Dense(cfg.d_model, dtype=dt)
+            self.summary_out = nn.Dense(SUMMARY_DIMS * (cfg.frames - 1), dtype=dt)
         self.final_ada = nn.Dense(2 * cfg.d_model, dtype=dt, kernel_init=nn.initializers.zeros)
         self.final_ln = nn.LayerNorm(use_scale=False, use_bias=False, dtype=dt)
         self.out = nn.Dense(2 * (cfg.frames - 1), dtype=dt, kernel_init=nn.initializers.zeros)
@@ -300,6 +313,14 @@ class FlowGenerator(nn.Module):
             summary = summary + self.pool_attn(query, tokens, mask=key_mask(full))[:, 0]
         return Condition(tokens=tokens, mask=full, pooled=self.pool(summary))
 
+    def motion_summary(self, cond: Condition) -> jax.Array:
+        """``[B, F − 1, 3]``: the predicted rigid motion summary (``summary_weight`` > 0 only; see
+        :func:`~gfrl_jax.generator.train.rigid_summary`) from the pooled condition."""
+        if self.cfg.summary_weight <= 0:
+            raise ValueError("motion_summary needs a generator with summary_weight > 0")
+        h = nn.gelu(self.summary_hidden(cond.pooled))
+        return self.summary_out(h).reshape(-1, self.cfg.frames - 1, SUMMARY_DIMS).astype(jnp.float32)
+
     def velocity(self, x: jax.Array, t: jax.Array, kp0: jax.Array, cond: Condition,
                  point_mask: jax.Array | None = None) -> jax.Array:
         cfg, dt = self.cfg, self.cfg.compute_dtype
@@ -317,8 +338,15 @@ class FlowGenerator(nn.Module):
         return self.out(h).reshape(x.shape).astype(jnp.float32)
 
     def __call__(self, x: jax.Array, t: jax.Array, kp0: jax.Array, image: jax.Array, text_ids: jax.Array,
-                 point_mask: jax.Array | None = None) -> jax.Array:
-        return self.velocity(x, t, kp0, self.encode(image, text_ids), point_mask)
+                 point_mask: jax.Array | None = None, with_summary: bool = False):
+        """``v``; with ``with_summary`` ``(v, motion_summary)`` from one encoding (training's auxiliary loss)."""
+        cond = self.encode(image, text_ids)
+        v = self.velocity(x, t, kp0, cond, point_mask)
+        if with_summary:
+            return v, self.motion_summary(cond)
+        if self.cfg.summary_weight > 0 and self.is_initializing():  # create the head's parameters
+            self.motion_summary(cond)
+        return v
 
 
 @functools.lru_cache(maxsize=8)

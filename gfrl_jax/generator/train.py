@@ -246,8 +246,47 @@ def drop_words(key: jax.Array, ids: jax.Array, rate: float) -> jax.Array:
     return ids * kept[..., None].astype(ids.dtype)
 
 
+def rigid_summary(x: jax.Array, kp0: jax.Array, weight: jax.Array,
+                  traj_scale_px: float) -> tuple[jax.Array, jax.Array]:
+    """The rigid motion summary of normalised trajectories per output frame (the auxiliary target of
+    ``GeneratorConfig.summary_weight``; ours, the quantities of eqs. 1–2 in the model's units).
+
+    With ``r_i = kp0_i / traj_scale_px`` and, per frame, weights ``w_i``, centroid ``c = Σ w r / Σ w``,
+    ``ρ² = Σ w |r − c|² / Σ w``: the translation ``τ = Σ w x / Σ w`` (eq. 1) and the least-squares small-angle
+    rotation of the displacements about the centroid, ``θ = Σ w (r − c) × (x − τ) / Σ w |r − c|²`` (2-D cross
+    product ``a_u b_v − a_v b_u``; the sign of eq. 2's rotation), given as ``θ ρ``: the displacement it gives a
+    point at the rms radius, in the units of ``x``. A rigid in-plane turn by angle ``a`` with shift ``s`` gives
+    ``τ = s`` and ``θ = sin a`` exactly.
+
+    Args:
+      x: ``[B, N, F − 1, 2]`` displacements from each point's initial position (``traj_scale_px`` px units).
+      kp0: ``[B, N, 2]`` initial points (px).
+      weight: ``[B, N, F − 1]`` point weights (0: not counted).
+
+    Returns:
+      ``summary [B, F − 1, 3]`` (``τ_u, τ_v, θ ρ``) and ``valid [B, F − 1]`` (1 where some point counts and
+      they are not all at one place; the summary is 0 elsewhere).
+    """
+    r = kp0[:, :, None, :] / traj_scale_px  # [B, N, 1, 2]
+    w = weight[..., None]  # [B, N, F-1, 1]
+    sw = jnp.sum(w, axis=1)  # [B, F-1, 1]
+    safe = jnp.maximum(sw, 1e-12)
+    c = jnp.sum(w * r, axis=1, keepdims=True) / safe[:, None]  # [B, 1, F-1, 2]
+    tau = jnp.sum(w * x, axis=1) / safe  # [B, F-1, 2]
+    rr, d = r - c, x - tau[:, None]
+    cross = rr[..., 0] * d[..., 1] - rr[..., 1] * d[..., 0]  # [B, N, F-1]
+    r2 = jnp.sum(weight * jnp.sum(rr * rr, axis=-1), axis=1)  # [B, F-1]
+    valid = (sw[..., 0] > 0) & (r2 > 1e-12)
+    theta = jnp.sum(weight * cross, axis=1) / jnp.where(valid, r2, 1.0)
+    rho = jnp.sqrt(r2 / safe[..., 0])
+    summary = jnp.concatenate([tau, (theta * rho)[..., None]], axis=-1)
+    return jnp.where(valid[..., None], summary, 0.0), valid.astype(x.dtype)
+
+
 def loss_fn(params, cfg: GeneratorConfig, opt: OptimConfig, dd: DeviceData, key: jax.Array) -> jax.Array:
-    """The flow-matching loss (module docstring) of one random batch of ``opt.batch`` examples."""
+    """The flow-matching loss (module docstring) of one random batch of ``opt.batch`` examples; with
+    ``cfg.summary_weight`` > 0 plus that weight times the summary head's squared error against
+    :func:`rigid_summary` of the example's flow (all its points), halved and averaged like the flow loss."""
     k_idx, k_phr, k_pts, k_t, k_noise = jax.random.split(key, 5)
     b = opt.batch
     idx = jax.random.randint(k_idx, (b,), 0, dd.task.shape[0])
@@ -263,9 +302,18 @@ def loss_fn(params, cfg: GeneratorConfig, opt: OptimConfig, dd: DeviceData, key:
     text = dd.text_ids[task, phrasing]
     if opt.word_dropout > 0:  # a static config value; its key is folded in so the other draws stay as they were
         text = drop_words(jax.random.fold_in(k_phr, 1), text, opt.word_dropout)
-    v = FlowGenerator(cfg).apply(params, xt, t, dd.kp0[idx], dd.image[idx].astype(jnp.float32), text, keep)
+    kp0, image = dd.kp0[idx], dd.image[idx].astype(jnp.float32)
+    if cfg.summary_weight > 0:
+        v, pred = FlowGenerator(cfg).apply(params, xt, t, kp0, image, text, keep, with_summary=True)
+    else:
+        v = FlowGenerator(cfg).apply(params, xt, t, kp0, image, text, keep)
     err = jnp.sum(jnp.square(v - (x1 - x0)), axis=-1)  # [B, N, F-1]
-    return jnp.sum(w * err) / (2.0 * jnp.maximum(jnp.sum(w), 1.0))
+    loss = jnp.sum(w * err) / (2.0 * jnp.maximum(jnp.sum(w), 1.0))
+    if cfg.summary_weight > 0:
+        target, valid = rigid_summary(x1, kp0, dd.weight[idx], cfg.traj_scale_px)
+        s_err = jnp.sum(jnp.square(pred - target), axis=-1)  # [B, F-1]
+        loss = loss + cfg.summary_weight * jnp.sum(valid * s_err) / (2.0 * jnp.maximum(jnp.sum(valid), 1.0))
+    return loss
 
 
 @functools.lru_cache(maxsize=8)
