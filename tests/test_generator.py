@@ -357,7 +357,7 @@ def _np_rigid_summary(x, kp0, weight, scale):
                 den += w[k] * (rr @ rr)
             if den <= 1e-12:
                 continue
-            out[i, j] = [tau[0], tau[1], num / den * np.sqrt(den / w.sum())]
+            out[i, j] = [tau[0], tau[1], num / den]
             valid[i, j] = 1
     return out, valid
 
@@ -385,9 +385,8 @@ def test_rigid_summary_matches_numpy_and_recovers_a_rigid_turn():
     turned = np.einsum("fij,nj->nfi", rot, r - c) + c + shift
     got, valid = gtrain.rigid_summary(jnp.asarray(turned - r[:, None])[None], jnp.asarray(kp0[:1]),
                                       jnp.ones((1, n, f)), scale)
-    rho = np.sqrt(np.mean(np.sum((r - c) ** 2, -1)))
     np.testing.assert_allclose(np.asarray(got[0, :, :2]), np.broadcast_to(shift, (f, 2)), atol=1e-5)
-    np.testing.assert_allclose(np.asarray(got[0, :, 2]), np.sin(a) * rho, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(got[0, :, 2]), np.sin(a), atol=1e-5)
 
 
 def test_summary_head_is_training_only(tiny_params):

@@ -251,12 +251,13 @@ def rigid_summary(x: jax.Array, kp0: jax.Array, weight: jax.Array,
     """The rigid motion summary of normalised trajectories per output frame (the auxiliary target of
     ``GeneratorConfig.summary_weight``; ours, the quantities of eqs. 1–2 in the model's units).
 
-    With ``r_i = kp0_i / traj_scale_px`` and, per frame, weights ``w_i``, centroid ``c = Σ w r / Σ w``,
-    ``ρ² = Σ w |r − c|² / Σ w``: the translation ``τ = Σ w x / Σ w`` (eq. 1) and the least-squares small-angle
-    rotation of the displacements about the centroid, ``θ = Σ w (r − c) × (x − τ) / Σ w |r − c|²`` (2-D cross
-    product ``a_u b_v − a_v b_u``; the sign of eq. 2's rotation), given as ``θ ρ``: the displacement it gives a
-    point at the rms radius, in the units of ``x``. A rigid in-plane turn by angle ``a`` with shift ``s`` gives
-    ``τ = s`` and ``θ = sin a`` exactly.
+    With ``r_i = kp0_i / traj_scale_px`` and, per frame, weights ``w_i`` and centroid ``c = Σ w r / Σ w``: the
+    translation ``τ = Σ w x / Σ w`` (eq. 1) and the least-squares small-angle rotation of the displacements
+    about the centroid, ``θ = Σ w (r − c) × (x − τ) / Σ w |r − c|²`` (2-D cross product ``a_u b_v − a_v b_u``;
+    eq. 2's rotation has the opposite sign). A rigid in-plane turn by angle ``a`` (from the u axis towards the
+    v axis) with shift ``s`` gives ``τ = s`` and ``θ = sin a`` exactly. ``θ`` is kept scale-free rather than as a
+    displacement (``θ ρ``): on the Pouring demos ``τ`` reaches 2.2 (220 px) while ``θ ρ`` stays below 0.2, and
+    the head would then learn the carry alone (``θ`` is about 0.55 rms at the pour).
 
     Args:
       x: ``[B, N, F − 1, 2]`` displacements from each point's initial position (``traj_scale_px`` px units).
@@ -264,7 +265,7 @@ def rigid_summary(x: jax.Array, kp0: jax.Array, weight: jax.Array,
       weight: ``[B, N, F − 1]`` point weights (0: not counted).
 
     Returns:
-      ``summary [B, F − 1, 3]`` (``τ_u, τ_v, θ ρ``) and ``valid [B, F − 1]`` (1 where some point counts and
+      ``summary [B, F − 1, 3]`` (``τ_u, τ_v, θ``) and ``valid [B, F − 1]`` (1 where some point counts and
       they are not all at one place; the summary is 0 elsewhere).
     """
     r = kp0[:, :, None, :] / traj_scale_px  # [B, N, 1, 2]
@@ -278,8 +279,7 @@ def rigid_summary(x: jax.Array, kp0: jax.Array, weight: jax.Array,
     r2 = jnp.sum(weight * jnp.sum(rr * rr, axis=-1), axis=1)  # [B, F-1]
     valid = (sw[..., 0] > 0) & (r2 > 1e-12)
     theta = jnp.sum(weight * cross, axis=1) / jnp.where(valid, r2, 1.0)
-    rho = jnp.sqrt(r2 / safe[..., 0])
-    summary = jnp.concatenate([tau, (theta * rho)[..., None]], axis=-1)
+    summary = jnp.concatenate([tau, theta[..., None]], axis=-1)
     return jnp.where(valid[..., None], summary, 0.0), valid.astype(x.dtype)
 
 
