@@ -332,10 +332,10 @@ def test_attention_pool_reads_the_condition_tokens(tiny_params):
     with pytest.raises(ValueError, match=r"pool must be one of \('mean', 'attention'\)"):
         gmodel.GeneratorConfig(pool="max")
     # a run saved before the option existed loads as the mean pool it was trained with
-    saved = {"generator": {k: v for k, v in dataclasses.asdict(cfg).items() if k != "pool"},
+    saved = {"generator": {k: v for k, v in dataclasses.asdict(cfg).items() if k not in ("pool", "summary_weight")},
              "optim": {**dataclasses.asdict(gtrain.OptimConfig()), "point_counts": [32, 64, 128]}}
     old_cfg, _ = gtrain._configs_from_json(json.loads(json.dumps(saved)))
-    assert old_cfg == dataclasses.replace(cfg, pool="mean")
+    assert old_cfg == dataclasses.replace(cfg, pool="mean", summary_weight=0.0)
 
 
 def _np_rigid_summary(x, kp0, weight, scale):

@@ -400,6 +400,7 @@ def _configs_from_json(saved: dict) -> tuple[GeneratorConfig, OptimConfig]:
     optim.setdefault("word_dropout", 0.0)  # runs saved before word dropout existed trained without it
     generator = dict(saved["generator"])
     generator.setdefault("pool", "mean")  # runs saved before the attention pool existed pooled by the mean
+    generator.setdefault("summary_weight", 0.0)  # and before the summary head, trained without one
     return GeneratorConfig(**generator), OptimConfig(**optim)
 
 
