@@ -14,11 +14,15 @@ run is scored on its own weights), samples one flow for up to 128 of those train
 - `sign_agree`, `gen_positive`, `true_positive`: how often the signs agree, and how often each turns positive;
 - `track_err_px`: the mean keypoint error at 480 × 480 over all T + 1 frames.
 
-    python experiments/pouring_tilt_ab.py --demos data/pouring_arm.npz --pools mean attention --seeds 0 1 2
-    python experiments/pouring_tilt_ab.py --demos data/pouring_arm.npz --pools attention --seeds 1 --no-object-crop
+`final_loss` is the training loss, which includes the summary head's term when it has one.
+
+    python experiments/pouring_tilt_ab.py --demos data/pouring_arm.npz --pools attention --summary-weights 0 1 \
+        --seeds 0 1 2
+    python experiments/pouring_tilt_ab.py --demos data/pouring_arm.npz --pools mean attention --summary-weights 0
 
 Runs go to `<--run-root>/<pool>_crop<0|1>[_summary<w>]_seed<s>` (an existing run there is reused, not
-retrained); `--summary-weights 0 1` adds the motion summary head (`GeneratorConfig.summary_weight`) beside.
+retrained). `--summary-weights` defaults to the generator's default (1: the motion summary head); 0 trains
+without the head, as every run before it did.
 """
 
 from __future__ import annotations
@@ -33,6 +37,8 @@ import numpy as np
 import tyro
 from pouring_tilt import mean_rotation, print_table  # the sibling script (run from the repo root as above)
 
+from gfrl_jax.generator.model import GeneratorConfig
+
 
 @dataclasses.dataclass(frozen=True)
 class Args:
@@ -41,8 +47,8 @@ class Args:
     pools: tuple[str, ...] = ("mean", "attention")
     """`GeneratorConfig.pool` values to compare."""
     seeds: tuple[int, ...] = (0, 1)
-    summary_weights: tuple[float, ...] = (0.0,)
-    """`GeneratorConfig.summary_weight` values to compare (0: no motion summary head)."""
+    summary_weights: tuple[float, ...] = (GeneratorConfig.summary_weight,)
+    """`GeneratorConfig.summary_weight` values to compare (0: no motion summary head, as before it existed)."""
     object_crop: bool = True
     """Condition on the object crop (`GeneratorConfig.object_crop`)."""
     train_demos: int = 383
@@ -61,7 +67,7 @@ def main(args: Args) -> list[dict]:
 
     from gfrl_jax import demos as gdemos
     from gfrl_jax.generator.data import build_dataset
-    from gfrl_jax.generator.model import POOLS, GeneratorConfig
+    from gfrl_jax.generator.model import POOLS
     from gfrl_jax.generator.sampling import jitted_sampler
     from gfrl_jax.generator.train import load_generator, train_generator
 

@@ -390,21 +390,27 @@ def test_rigid_summary_matches_numpy_and_recovers_a_rigid_turn():
 
 
 def test_summary_head_is_training_only(tiny_params):
-    cfg = dataclasses.replace(TINY, summary_weight=0.5)
-    params = gmodel.init_params(cfg, jax.random.PRNGKey(0))
-    assert "summary_out" in params["params"] and "summary_out" not in tiny_params["params"]
-    for name, value in tiny_params["params"].items():  # the head adds parameters and changes none of the others
+    """The motion summary head (``summary_weight`` > 0, the default) adds a training loss and nothing else."""
+    cfg, params = TINY, tiny_params
+    assert cfg.summary_weight == 1.0  # the default
+    bare_cfg = dataclasses.replace(TINY, summary_weight=0.0)
+    bare = gmodel.init_params(bare_cfg, jax.random.PRNGKey(0))
+    assert "summary_out" in params["params"] and "summary_out" not in bare["params"]
+    for name, value in bare["params"].items():  # the head adds parameters and changes none of the others
         for a, b in zip(jax.tree_util.tree_leaves(value), jax.tree_util.tree_leaves(params["params"][name]),
                         strict=True):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     image, kp0, text = _inputs(2, N)
     x = jax.random.normal(jax.random.PRNGKey(2), (2, N, F - 1, 2))
+    t = jnp.array([0.2, 0.7])
     model = gmodel.FlowGenerator(cfg)
-    v, summary = model.apply(params, x, jnp.array([0.2, 0.7]), kp0, image, text, with_summary=True)
+    v, summary = model.apply(params, x, t, kp0, image, text, with_summary=True)
     assert summary.shape == (2, F - 1, 3) and v.shape == x.shape
-    np.testing.assert_allclose(model.apply(params, x, jnp.array([0.2, 0.7]), kp0, image, text), v, atol=1e-6)
+    np.testing.assert_allclose(model.apply(params, x, t, kp0, image, text), v, atol=1e-6)
+    # the velocity (so every sample) is the head-less model's with the same other parameters
+    np.testing.assert_allclose(gmodel.FlowGenerator(bare_cfg).apply(bare, x, t, kp0, image, text), v, atol=1e-6)
     with pytest.raises(ValueError, match="summary_weight > 0"):
-        gmodel.FlowGenerator(TINY).apply(tiny_params, x, jnp.array([0.2, 0.7]), kp0, image, text, with_summary=True)
+        gmodel.FlowGenerator(bare_cfg).apply(bare, x, t, kp0, image, text, with_summary=True)
     with pytest.raises(ValueError, match="summary_weight must be >= 0"):
         gmodel.GeneratorConfig(summary_weight=-1.0)
     # the loss adds the summary head's error times the weight
@@ -414,9 +420,9 @@ def test_summary_head_is_training_only(tiny_params):
     key = jax.random.PRNGKey(4)
     loss = jax.jit(gtrain.loss_fn, static_argnums=(1, 2))
     with_head = float(loss(params, cfg, opt, dd, key))
-    without = float(loss(tiny_params, TINY, opt, dd, key))
+    without = float(loss(bare, bare_cfg, opt, dd, key))
     assert with_head > without > 0
-    heavier = float(loss(params, dataclasses.replace(cfg, summary_weight=1.0), opt, dd, key))
+    heavier = float(loss(params, dataclasses.replace(cfg, summary_weight=2.0), opt, dd, key))
     np.testing.assert_allclose(heavier - without, 2 * (with_head - without), rtol=1e-4)
 
 
