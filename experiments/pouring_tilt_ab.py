@@ -33,11 +33,17 @@ import json
 import os
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import tyro
 from pouring_tilt import mean_rotation, print_table  # the sibling script (run from the repo root as above)
 
-from gfrl_jax.generator.model import GeneratorConfig
+from gfrl_jax import demos as gdemos
+from gfrl_jax.generator.data import build_dataset
+from gfrl_jax.generator.model import POOLS, GeneratorConfig
+from gfrl_jax.generator.sampling import jitted_sampler
+from gfrl_jax.generator.train import load_generator, train_generator
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,15 +68,6 @@ class Args:
 
 
 def main(args: Args) -> list[dict]:
-    import jax
-    import jax.numpy as jnp
-
-    from gfrl_jax import demos as gdemos
-    from gfrl_jax.generator.data import build_dataset
-    from gfrl_jax.generator.model import POOLS
-    from gfrl_jax.generator.sampling import jitted_sampler
-    from gfrl_jax.generator.train import load_generator, train_generator
-
     bad = [p for p in args.pools if p not in POOLS]
     if bad:
         raise SystemExit(f"--pools: each one of {POOLS}, got {bad}")

@@ -346,11 +346,7 @@ class FlowGenerator(nn.Module):
         """``v``; with ``with_summary`` ``(v, motion_summary)`` from one encoding (training's auxiliary loss)."""
         cond = self.encode(image, text_ids)
         v = self.velocity(x, t, kp0, cond, point_mask)
-        if with_summary:
-            return v, self.motion_summary(cond)
-        if self.cfg.summary_weight > 0 and self.is_initializing():  # create the head's parameters
-            self.motion_summary(cond)
-        return v
+        return (v, self.motion_summary(cond)) if with_summary else v
 
 
 @functools.lru_cache(maxsize=8)
@@ -363,7 +359,8 @@ def _init_fn(cfg: GeneratorConfig, num_points: int):
 
     def init(key: jax.Array) -> dict:
         rbg = jax.random.wrap_key_data(jnp.tile(jax.random.key_data(key), 2), impl="rbg")
-        return model.init(rbg, x, jnp.zeros((b,)), jnp.zeros((b, num_points, 2)), image, text_ids)
+        return model.init(rbg, x, jnp.zeros((b,)), jnp.zeros((b, num_points, 2)), image, text_ids,
+                          with_summary=cfg.summary_weight > 0)  # the summary head's parameters too
 
     return jax.jit(init)
 

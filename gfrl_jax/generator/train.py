@@ -270,17 +270,17 @@ def rigid_summary(x: jax.Array, kp0: jax.Array, weight: jax.Array,
       ``summary [B, F − 1, 3]`` (``τ_u, τ_v, θ``) and ``valid [B, F − 1]`` (1 where some point counts and
       they are not all at one place; the summary is 0 elsewhere).
     """
-    r = kp0[:, :, None, :] / traj_scale_px  # [B, N, 1, 2]
-    w = weight[..., None]  # [B, N, F-1, 1]
-    sw = jnp.sum(w, axis=1)  # [B, F-1, 1]
-    safe = jnp.maximum(sw, 1e-12)
-    c = jnp.sum(w * r, axis=1, keepdims=True) / safe[:, None]  # [B, 1, F-1, 2]
-    tau = jnp.sum(w * x, axis=1) / safe  # [B, F-1, 2]
-    rr, d = r - c, x - tau[:, None]
-    cross = rr[..., 0] * d[..., 1] - rr[..., 1] * d[..., 0]  # [B, N, F-1]
-    r2 = jnp.sum(weight * jnp.sum(rr * rr, axis=-1), axis=1)  # [B, F-1]
-    valid = (sw[..., 0] > 0) & (r2 > 1e-12)
-    theta = jnp.sum(weight * cross, axis=1) / jnp.where(valid, r2, 1.0)
+    # eqs. 1–2 on the positions in the model's units, frame 0 the initial points (weight 1, so w^t = weight^t)
+    r = kp0 / traj_scale_px  # [B, N, 2]
+    points = jnp.concatenate([r[:, None], r[:, None] + jnp.moveaxis(x, 2, 1)], axis=1)  # [B, F, N, 2]
+    w = jnp.moveaxis(weight, 2, 1)  # [B, F-1, N]
+    df = gflow.delta_flow(points, jnp.concatenate([jnp.ones_like(w[:, :1]), w], axis=1))
+    tau, rot = df.translation[:, 1:], df.rotation[:, 1:]  # eq. 2's rotation: −Σ w (r − c) × (x − τ) / Σ w
+    c = (df.centroid - df.translation)[:, 1:]  # the reference centroid per frame [B, F-1, 2]
+    sw = jnp.sum(w, axis=-1)
+    spread = jnp.sum(w * jnp.sum(jnp.square(r[:, None] - c[:, :, None]), axis=-1), axis=-1)  # Σ w |r − c|²
+    valid = (sw > 0) & (spread > 1e-12)
+    theta = -rot * sw / jnp.where(valid, spread, 1.0)
     summary = jnp.concatenate([tau, theta[..., None]], axis=-1)
     return jnp.where(valid[..., None], summary, 0.0), valid.astype(x.dtype)
 
