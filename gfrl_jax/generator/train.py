@@ -294,9 +294,9 @@ def loss_fn(params, cfg: GeneratorConfig, opt: OptimConfig, dd: DeviceData, key:
     idx = jax.random.randint(k_idx, (b,), 0, dd.task.shape[0])
     task = dd.task[idx]
     phrasing = jax.random.randint(k_phr, (b,), 0, dd.text_count[task])
-    x1, w = dd.target[idx], dd.weight[idx]
+    x1, w_all = dd.target[idx], dd.weight[idx]
     keep = _point_subset(k_pts, b, x1.shape[1], opt.point_counts)
-    w = w * keep[..., None]
+    w = w_all * keep[..., None]
     t = jax.random.uniform(k_t, (b,))
     x0 = jax.random.normal(k_noise, x1.shape)
     tt = t[:, None, None, None]
@@ -305,14 +305,13 @@ def loss_fn(params, cfg: GeneratorConfig, opt: OptimConfig, dd: DeviceData, key:
     if opt.word_dropout > 0:  # a static config value; its key is folded in so the other draws stay as they were
         text = drop_words(jax.random.fold_in(k_phr, 1), text, opt.word_dropout)
     kp0, image = dd.kp0[idx], dd.image[idx].astype(jnp.float32)
-    if cfg.summary_weight > 0:
-        v, pred = FlowGenerator(cfg).apply(params, xt, t, kp0, image, text, keep, with_summary=True)
-    else:
-        v = FlowGenerator(cfg).apply(params, xt, t, kp0, image, text, keep)
+    head = cfg.summary_weight > 0  # static: the config is hashed into the jit
+    out = FlowGenerator(cfg).apply(params, xt, t, kp0, image, text, keep, with_summary=head)
+    v, pred = out if head else (out, None)
     err = jnp.sum(jnp.square(v - (x1 - x0)), axis=-1)  # [B, N, F-1]
     loss = jnp.sum(w * err) / (2.0 * jnp.maximum(jnp.sum(w), 1.0))
-    if cfg.summary_weight > 0:
-        target, valid = rigid_summary(x1, kp0, dd.weight[idx], cfg.traj_scale_px)
+    if head:
+        target, valid = rigid_summary(x1, kp0, w_all, cfg.traj_scale_px)
         s_err = jnp.sum(jnp.square(pred - target), axis=-1)  # [B, F-1]
         loss = loss + cfg.summary_weight * jnp.sum(valid * s_err) / (2.0 * jnp.maximum(jnp.sum(valid), 1.0))
     return loss
