@@ -63,12 +63,9 @@ def print_table(title: str, rows: list[dict]) -> None:
 
 
 def main(args: Args) -> list[dict]:
-    import jax
-    import jax.numpy as jnp
-
     from gfrl_jax import demos as gdemos
     from gfrl_jax.generator.data import build_dataset
-    from gfrl_jax.generator.sampling import jitted_sampler
+    from gfrl_jax.generator.sampling import sample_batches
     from gfrl_jax.generator.train import load_generator
 
     if args.split not in ("heldout", "train"):
@@ -85,13 +82,8 @@ def main(args: Args) -> list[dict]:
         raise SystemExit(f"{args.demos} has no {args.split} demos")
     ids, count = data.text_table(cfg.max_words, cfg.grams, cfg.text_buckets)
     text = ids[data.task[rows], np.arange(rows.size) % count[data.task[rows]]]
-    sampler = jitted_sampler(cfg)
-    gen = []
-    for j, s in enumerate(range(0, rows.size, args.batch)):
-        r = np.arange(s, s + args.batch).clip(max=rows.size - 1)  # the last batch padded: one compile
-        uv = sampler(params, jnp.asarray(data.image[rows[r]], jnp.float32), jnp.asarray(data.kp0[rows[r]]),
-                     jnp.asarray(text[r]), jax.random.fold_in(jax.random.PRNGKey(args.seed), j))
-        gen.append(np.asarray(uv)[:min(args.batch, rows.size - s)])
+    gen = [np.asarray(uv)[:n] for _, n, uv in sample_batches(params, cfg, data.image[rows], data.kp0[rows], text,
+                                                            args.batch, args.seed)]
     flow = data.flow[rows].astype(np.float32)
     true_rot = mean_rotation(flow[..., :2], flow[..., 2] > 0.5, args.from_frame)
     gen_rot = mean_rotation(np.concatenate(gen), None, args.from_frame)

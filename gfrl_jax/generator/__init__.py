@@ -22,7 +22,7 @@ Use from the RL loop (per env at reset; ``gen`` = a trained run's parameters and
 from gfrl_jax.generator.data import GeneratorData, build_dataset
 from gfrl_jax.generator.frame import env_frame, render_frame
 from gfrl_jax.generator.model import FlowGenerator, GeneratorConfig, init_params, param_count
-from gfrl_jax.generator.sampling import as_flow, jitted_sampler, sample
+from gfrl_jax.generator.sampling import as_flow, jitted_sampler, sample, sample_batches
 from gfrl_jax.generator.text import HELDOUT_PARAPHRASES, INSTRUCTIONS, tokenize
 from gfrl_jax.generator.train import evaluate_generator, flow_metrics, load_generator, train_generator
 
@@ -43,6 +43,7 @@ __all__ = [
     "param_count",
     "render_frame",
     "sample",
+    "sample_batches",
     "tokenize",
     "train_generator",
 ]

@@ -14,9 +14,11 @@ its key. The condition (image and text encoders) is computed once, outside the s
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterator
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from gfrl_jax.generator.model import FlowGenerator, GeneratorConfig, frame_times, interp_matrix
 
@@ -113,10 +115,42 @@ def jitted_sampler(cfg: GeneratorConfig, steps: int | None = None):
     return jax.jit(lambda params, image, kp0, text_ids, key: sample(params, cfg, image, kp0, text_ids, key, steps))
 
 
+def sample_batches(
+    params,
+    cfg: GeneratorConfig,
+    image: np.ndarray,
+    kp0: np.ndarray,
+    text_ids: np.ndarray,
+    batch: int,
+    seed: int = 0,
+    steps: int | None = None,
+) -> Iterator[tuple[int, int, jax.Array]]:
+    """Samples flows for a host-side set of ``M`` examples in batches that share one compiled program.
+
+    ``image [M, H, W, C]``, ``kp0 [M, N, 2]``, ``text_ids [M, L]``: the conditions (NumPy; each batch is copied to
+    the device as it is sampled, so ``M`` can exceed device memory). The last batch is padded with copies of the
+    last example (one input shape, one compile); the noise of batch j is ``fold_in(PRNGKey(seed), j)``.
+
+    Yields:
+      ``(start, n, uv)``: ``uv [batch, T + 1, N, 2]`` on the device, of which the first ``n`` rows are examples
+      ``start … start + n − 1``.
+    """
+    size = len(image)
+    if size == 0:
+        raise ValueError("sample_batches needs at least one example")
+    batch = max(1, min(int(batch), size))
+    sampler = jitted_sampler(cfg, steps)
+    for j, start in enumerate(range(0, size, batch)):
+        rows = np.arange(start, start + batch).clip(max=size - 1)
+        uv = sampler(params, jnp.asarray(image[rows], jnp.float32), jnp.asarray(kp0[rows]),
+                     jnp.asarray(text_ids[rows]), jax.random.fold_in(jax.random.PRNGKey(seed), j))
+        yield start, min(batch, size - start), uv
+
+
 def as_flow(uv: jax.Array) -> jax.Array:
     """``[..., T + 1, N, 3]``: generated ``uv [..., T + 1, N, 2]`` with the visible flag 1 (the flow format)."""
     uv = jnp.asarray(uv)
     return jnp.concatenate([uv, jnp.ones_like(uv[..., :1])], axis=-1)
 
 
-__all__ = ["as_flow", "decode_uv", "encode_targets", "jitted_sampler", "sample"]
+__all__ = ["as_flow", "decode_uv", "encode_targets", "jitted_sampler", "sample", "sample_batches"]

@@ -67,7 +67,7 @@ import optax
 from gfrl_jax import flow as gflow
 from gfrl_jax.generator.data import GeneratorData
 from gfrl_jax.generator.model import FlowGenerator, GeneratorConfig, init_params, param_count
-from gfrl_jax.generator.sampling import encode_targets, jitted_sampler
+from gfrl_jax.generator.sampling import encode_targets, sample_batches
 from gfrl_jax.generator.text import DEFAULT_WORD_DROPOUT
 
 CSV_FIELDS = ("step", "loss", "grad_norm", "lr", "steps_per_s", "elapsed_s")
@@ -682,7 +682,6 @@ def evaluate_generator(
     ids, count = data.text_table(cfg.max_words, cfg.grams, cfg.text_buckets, paraphrase=paraphrase)
     phrasing = np.arange(sel.size) % count[sel.task]
     text = ids[sel.task, phrasing]
-    sampler = jitted_sampler(cfg, steps)
 
     @jax.jit
     def metrics_fn(uv: jax.Array, true: jax.Array) -> dict[str, dict[str, jax.Array]]:
@@ -693,12 +692,9 @@ def evaluate_generator(
     parts: dict[str, dict[str, list[np.ndarray]]] = {}
     scenes = _scene_rows(sel.task, num_scenes) if png_path is not None else []
     gens: dict[int, np.ndarray] = {}
-    for j, s in enumerate(range(0, sel.size, batch)):
+    for s, n, uv in sample_batches(params, cfg, sel.image, sel.kp0, text, batch, seed, steps):
         rows = np.arange(s, s + batch).clip(max=sel.size - 1)
-        uv = sampler(params, jnp.asarray(sel.image[rows], jnp.float32), jnp.asarray(sel.kp0[rows]),
-                     jnp.asarray(text[rows]), jax.random.fold_in(jax.random.PRNGKey(seed), j))
         m = jax.device_get(metrics_fn(uv, jnp.asarray(sel.flow[rows], jnp.float32)))
-        n = min(batch, sel.size - s)
         for prefix, values in m.items():
             for k, v in values.items():
                 parts.setdefault(prefix, {}).setdefault(k, []).append(np.asarray(v)[:n])
