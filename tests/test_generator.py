@@ -464,8 +464,8 @@ def test_sample_batches_pads_and_folds_the_key(tiny_params):
     image, kp0, text = (np.asarray(a)[:5] for a in _inputs(D, N))
     fn = gsampling.jitted_sampler(TINY)
     got = list(gsampling.sample_batches(tiny_params, TINY, image, kp0, text, batch=3, seed=4))
-    assert [(s, n) for s, n, _ in got] == [(0, 3), (3, 2)]
-    for j, (rows, (_, _, uv)) in enumerate(zip(([0, 1, 2], [3, 4, 4]), got, strict=True)):
+    assert [(r.tolist(), n) for r, n, _ in got] == [([0, 1, 2], 3), ([3, 4, 4], 2)]
+    for j, (rows, _, uv) in enumerate(got):
         want = fn(tiny_params, image[rows], kp0[rows], text[rows], jax.random.fold_in(jax.random.PRNGKey(4), j))
         np.testing.assert_array_equal(np.asarray(uv), np.asarray(want))
     with pytest.raises(ValueError, match="at least one"):

@@ -132,8 +132,8 @@ def sample_batches(
     last example (one input shape, one compile); the noise of batch j is ``fold_in(PRNGKey(seed), j)``.
 
     Yields:
-      ``(start, n, uv)``: ``uv [batch, T + 1, N, 2]`` on the device, of which the first ``n`` rows are examples
-      ``start … start + n − 1``.
+      ``(rows, n, uv)``: ``rows [batch]``, the (padded) example indices of the batch; ``uv [batch, T + 1, N, 2]``
+      on the device, the flows of those examples, of which the first ``n`` are distinct.
     """
     size = len(image)
     if size == 0:
@@ -144,7 +144,7 @@ def sample_batches(
         rows = np.arange(start, start + batch).clip(max=size - 1)
         uv = sampler(params, jnp.asarray(image[rows], jnp.float32), jnp.asarray(kp0[rows]),
                      jnp.asarray(text_ids[rows]), jax.random.fold_in(jax.random.PRNGKey(seed), j))
-        yield start, min(batch, size - start), uv
+        yield rows, min(batch, size - start), uv
 
 
 def as_flow(uv: jax.Array) -> jax.Array:

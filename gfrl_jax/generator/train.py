@@ -688,12 +688,11 @@ def evaluate_generator(
         refs = {p: flow_metrics(jnp.broadcast_to(f(true), uv.shape), true, flow_scale) for p, f in REFERENCES.items()}
         return {"": flow_metrics(uv, true, flow_scale), **refs}
 
-    batch = max(1, min(batch, sel.size))
     parts: dict[str, dict[str, list[np.ndarray]]] = {}
     scenes = _scene_rows(sel.task, num_scenes) if png_path is not None else []
     gens: dict[int, np.ndarray] = {}
-    for s, n, uv in sample_batches(params, cfg, sel.image, sel.kp0, text, batch, seed, steps):
-        rows = np.arange(s, s + batch).clip(max=sel.size - 1)
+    for rows, n, uv in sample_batches(params, cfg, sel.image, sel.kp0, text, batch, seed, steps):
+        s = int(rows[0])
         m = jax.device_get(metrics_fn(uv, jnp.asarray(sel.flow[rows], jnp.float32)))
         for prefix, values in m.items():
             for k, v in values.items():
