@@ -18,7 +18,7 @@ reported beside each.
     python experiments/generator_speed.py --num-envs 256 1024 4096
     python experiments/generator_speed.py --generator-dir runs/gen --num-envs 4096 --out $OUT/gen_speed.json
     python experiments/generator_speed.py --num-envs 4096 --sample-average 1 4    # what averaging 4 samples costs
-    python experiments/generator_speed.py --num-envs 4096 --object-crop           # what the object crop costs
+    python experiments/generator_speed.py --num-envs 4096 --no-object-crop        # without the object crop
 """
 
 from __future__ import annotations
@@ -40,8 +40,9 @@ class Args:
     """Batch sizes B to time."""
     generator_dir: str = ""
     """A `gfrl train-generator` run folder; empty: the default architecture, untrained."""
-    object_crop: bool = False
-    """Untrained architecture only: with the object crop (`GeneratorConfig.object_crop`: twice the rays)."""
+    object_crop: bool = True
+    """Untrained architecture only: with the object crop (`GeneratorConfig.object_crop`, the default: twice the
+    rays); `--no-object-crop` times the frame alone."""
     num_keypoints: int = 128
     sample_average: tuple[int, ...] = (1,)
     """K values to time: samples averaged into each flow (`GeneratorConfig.sample_average`; K × the sampler)."""

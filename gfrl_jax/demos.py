@@ -72,6 +72,10 @@ def build_demos(
 
     `env_overrides` go to `envs.make` (e.g. a shorter `episode_length`; N is always 128); `keep_failures` keeps
     unsuccessful rollouts too (for smoke tests with horizons too short to succeed).
+
+    Reproducibility: batch b's initial states come from ``split(fold_in(PRNGKey(seed), b), batch)`` and the
+    held-out split from ``numpy.random.default_rng(seed)``, so the same `seed`, `num_demos` and `batch` give the
+    same file; another `batch` draws other initial states (the commands in RESULTS.md name theirs).
     """
     import envs  # the env registry lives beside this package
     from envs.scene import EMBODIMENTS

@@ -27,7 +27,8 @@ from gfrl_jax.generator import train as gtrain
 FRAME_SIZE = 32
 T, F, N, D, S = 8, 5, 8, 8, 16
 TINY = gmodel.GeneratorConfig(horizon=T, frames=F, image_size=S, patch_size=8, d_model=32, heads=2, layers=1,
-                              image_layers=0, text_layers=0, text_buckets=256, sample_steps=8)
+                              image_layers=0, text_layers=0, text_buckets=256, sample_steps=8,
+                              object_crop=False)  # the frame alone; the crop's tests replace it
 
 
 # ---- text -------------------------------------------------------------------------------------------------------

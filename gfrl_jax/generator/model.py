@@ -85,7 +85,10 @@ class GeneratorConfig:
       dtype: computation dtype, ``"float32"`` or ``"bfloat16"`` (parameters stay float32).
       object_crop: also condition on the object crop (:mod:`~gfrl_jax.generator.frame`; images then have
         6 channels, the frame's then the crop's): the crop shows the object's shape and handle, which the
-        64-px frame does not resolve.
+        64-px frame does not resolve. On by default (ours; ``False``: the runs saved before the option, and
+        ``--generator.no-object-crop``): on the CPU three-task dataset (RESULTS.md, issue 5, 1 seed) it lowered
+        held-out ADE by 0.9–1.4 px on PickNPlace, Pouring and Opening and raised R_δ on each; it costs one more
+        ``image_size²`` ray cast per env at reset.
       pool: how the pooled vector that drives every block's adaLN summarises the condition tokens: ``"mean"``
         (the mean image, crop and word tokens; runs saved before this option) or ``"attention"`` (ours,
         default: also one learned query's cross-attention read of all of them, as CLIP's attention pooling; a
@@ -126,7 +129,7 @@ class GeneratorConfig:
     sample_average: int = 1
     loss_mask: str = "all"
     dtype: str = "float32"
-    object_crop: bool = False
+    object_crop: bool = True
     pool: str = "attention"
     summary_weight: float = 1.0
 
