@@ -21,8 +21,8 @@ run is scored on its own weights), samples one flow for up to 128 of those train
     python experiments/pouring_tilt_ab.py --demos data/pouring_arm.npz --pools mean attention --summary-weights 0
 
 Runs go to `<--run-root>/<pool>_crop<0|1>[_summary<w>]_seed<s>` (an existing run there is reused, not
-retrained). `--summary-weights` defaults to the generator's default (1: the motion summary head); 0 trains
-without the head, as every run before it did.
+retrained). `--summary-weights` defaults to the generator's default (0: no motion summary head, as every run
+before the head did; 1 trains with it, the default from 2026-12-18 to 2026-12-20).
 """
 
 from __future__ import annotations

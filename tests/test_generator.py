@@ -28,7 +28,8 @@ FRAME_SIZE = 32
 T, F, N, D, S = 8, 5, 8, 8, 16
 TINY = gmodel.GeneratorConfig(horizon=T, frames=F, image_size=S, patch_size=8, d_model=32, heads=2, layers=1,
                               image_layers=0, text_layers=0, text_buckets=256, sample_steps=8,
-                              object_crop=False)  # the frame alone; the crop's tests replace it
+                              object_crop=False,  # the frame alone; the crop's tests replace it
+                              summary_weight=1.0)  # with the motion summary head (off by default), so it is tested
 
 
 # ---- text -------------------------------------------------------------------------------------------------------
@@ -391,9 +392,9 @@ def test_rigid_summary_matches_numpy_and_recovers_a_rigid_turn():
 
 
 def test_summary_head_is_training_only(tiny_params):
-    """The motion summary head (``summary_weight`` > 0, the default) adds a training loss and nothing else."""
+    """The motion summary head (``summary_weight`` > 0; off by default) adds a training loss and nothing else."""
     cfg, params = TINY, tiny_params
-    assert cfg.summary_weight == 1.0  # the default
+    assert gmodel.GeneratorConfig().summary_weight == 0.0 and cfg.summary_weight == 1.0  # the default has none
     bare_cfg = dataclasses.replace(TINY, summary_weight=0.0)
     bare = gmodel.init_params(bare_cfg, jax.random.PRNGKey(0))
     assert "summary_out" in params["params"] and "summary_out" not in bare["params"]

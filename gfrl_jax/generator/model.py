@@ -96,8 +96,8 @@ class GeneratorConfig:
         Measured (RESULTS.md, issue 5; 3 paired seeds of short Pouring runs with the crop): held-out track error
         0.4–0.5 px lower in every pair, and the generated tilt follows the expert's more closely (rotation
         correlation 0.28 against 0.13).
-      summary_weight: weight of an auxiliary training loss (ours, default 1; 0 = off, no extra parameters, the
-        runs saved before this option): a small head on the pooled condition predicts the demo's rigid motion
+      summary_weight: weight of an auxiliary training loss (ours; 0 = off, the default, no extra parameters, as
+        the runs saved before this option): a small head on the pooled condition predicts the demo's rigid motion
         summary at the F − 1 output frames (centroid translation and least-squares in-plane rotation angle,
         :func:`~gfrl_jax.generator.train.rigid_summary`, the quantities eqs. 1–2 reward) from the frame, crop
         and text alone. It gives the condition encoder a direct gradient towards what the whole flow does (which
@@ -105,7 +105,10 @@ class GeneratorConfig:
         head (2 Dense layers, 24 k parameters at the defaults). Measured (RESULTS.md, issue 5; 3 paired seeds of
         short Pouring runs with the crop): held-out track error 2.1 px lower on average (14.53 → 12.46 px), lower
         in every pair, and the generated tilt follows the expert's (rotation correlation 0.26 → 0.68) and
-        starts to take the expert's sign (generated positive 0.99 → 0.81 of scenes, the expert's 0.64).
+        starts to take the expert's sign (generated positive 0.99 → 0.81 of scenes, the expert's 0.64). Off by
+        default since 2026-12-20: on the three-task dataset with the crop (RESULTS.md, issue 5; 2 seeds without,
+        1 with) the head kept Pouring's track error 0.4 px lower but not its tilt sign (0.69 either way), and
+        cost Opening 0.3–0.5 px and R_δ 0.05, and PickNPlace's paraphrases 3.1 px of ADE.
     """
 
     horizon: int = 100
@@ -131,7 +134,7 @@ class GeneratorConfig:
     dtype: str = "float32"
     object_crop: bool = True
     pool: str = "attention"
-    summary_weight: float = 1.0
+    summary_weight: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("horizon", "image_size", "patch_size", "image_px", "d_model", "heads", "layers", "pos_freqs",

@@ -6,7 +6,7 @@ Training (:func:`train_generator`): AdamW on the flow-matching loss
 
 with ``x₁`` the example's normalised trajectories (:func:`~gfrl_jax.generator.sampling.encode_targets`),
 ``x₀ ~ N(0, I)``, ``t ~ U[0, 1]`` and ``w`` the loss weights (the config's ``loss_mask``), i.e. a mean over the
-supervised coordinates; plus, with ``summary_weight`` > 0 (the default, ours), that weight times the motion
+supervised coordinates; plus, with ``summary_weight`` > 0 (ours, off by default), that weight times the motion
 summary head's squared error against :func:`rigid_summary` of ``x₁`` (translation and rotation angle per output
 frame, eqs. 1–2). A step draws ``batch`` training examples uniformly on device, a random phrasing of each
 one's task (:data:`~gfrl_jax.generator.text.INSTRUCTIONS`) with each word hidden with probability
