@@ -102,7 +102,7 @@ class GeneratorConfig:
         :func:`~gfrl_jax.generator.train.rigid_summary`, the quantities eqs. 1–2 reward) from the frame, crop
         and text alone. It gives the condition encoder a direct gradient towards what the whole flow does (which
         way Pouring's mug turns), which the per-point flow loss supplies only weakly. Sampling does not use the
-        head (2 Dense layers, 24 k parameters at the defaults). Measured (RESULTS.md, issue 5; 3 paired seeds of
+        head (2 Dense layers, 24 k parameters at the default widths). Measured (RESULTS.md, issue 5; 3 paired seeds of
         short Pouring runs with the crop): held-out track error 2.1 px lower on average (14.53 → 12.46 px), lower
         in every pair, and the generated tilt follows the expert's (rotation correlation 0.26 → 0.68) and
         starts to take the expert's sign (generated positive 0.99 → 0.81 of scenes, the expert's 0.64). Off by
