@@ -106,9 +106,10 @@ class GeneratorConfig:
         short Pouring runs with the crop): held-out track error 2.1 px lower on average (14.53 → 12.46 px), lower
         in every pair, and the generated tilt follows the expert's (rotation correlation 0.26 → 0.68) and
         starts to take the expert's sign (generated positive 0.99 → 0.81 of scenes, the expert's 0.64). Off by
-        default since 2026-12-20: on the three-task dataset with the crop (RESULTS.md, issue 5; 2 seeds without,
-        1 with) the head kept Pouring's track error 0.4 px lower but not its tilt sign (0.69 either way), and
-        cost Opening 0.3–0.5 px and R_δ 0.05, and PickNPlace's paraphrases 3.1 px of ADE.
+        default since 2026-12-20: on the three-task dataset with the crop (RESULTS.md, issue 5; 2 seeds each)
+        the head kept Pouring's track error 0.4–0.8 px lower but not its tilt sign (0.69–0.70 either way) nor
+        its R_δ, and cost Opening 0.3–0.7 px of ADE and 0.04–0.05 of R_δ, and PickNPlace's paraphrases
+        0.8–3.2 px of ADE.
     """
 
     horizon: int = 100
