@@ -93,6 +93,9 @@ class TrainGeneratorArgs:
     to --steps exactly as an unbroken run. 0: no limit."""
     word_dropout: float = DEFAULT_WORD_DROPOUT
     """Chance of hiding each instruction word from the text encoder in training (paraphrase augmentation)."""
+    task_balance: float = 0.0
+    """How a batch spreads over the demos' tasks: a task is drawn with probability ∝ n^(1 − task_balance) (n: its
+    examples), then one of its examples. 0: examples uniformly; 1: tasks uniformly."""
     generator: GeneratorConfig = dataclasses.field(default_factory=GeneratorConfig)
 
 
@@ -223,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
             data = build_dataset(list(a.demos), a.generator.image_size, object_crop=a.generator.object_crop)
             s = train_generator(a.generator, data, a.run_dir, a.steps, a.batch, a.lr, a.resume, seed=a.seed,
                                 log_every=a.log_every, ckpt_every=a.ckpt_every, max_wall_s=a.max_wall_s,
-                                word_dropout=a.word_dropout)
+                                word_dropout=a.word_dropout, task_balance=a.task_balance)
             s.pop("state")
             print(json.dumps(s, default=str))
         elif cmd == "eval-generator":

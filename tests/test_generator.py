@@ -513,6 +513,34 @@ def _synthetic_data() -> gdata.GeneratorData:
                                split=np.zeros(D, np.int8), embodiment=np.zeros(D, np.int8), tasks=("pick_place",))
 
 
+def test_task_balanced_draw_matches_its_probabilities(tiny_params):
+    # 7 training rows: 5 of pick_place, none of pouring, 2 of opening; row 7 (pick_place) is held out
+    data = dataclasses.replace(_synthetic_data(), task=np.array([0, 2, 0, 0, 2, 0, 0, 0], np.int32),
+                               split=np.array([0, 0, 0, 0, 0, 0, 0, 1], np.int8),
+                               tasks=("pick_place", "pouring", "opening"))
+    dd = gtrain.device_data(TINY, data)
+    assert dd.task_size.tolist() == [5, 0, 2] and dd.task_start.tolist() == [0, 5, 5]
+    draw = jax.jit(gtrain.draw_examples, static_argnums=(2, 3))
+    key, b = jax.random.PRNGKey(3), 40000
+    # 0: the uniform draw over rows, exactly as before the option existed
+    assert np.array_equal(np.asarray(draw(key, dd, 16, 0.0)), np.asarray(jax.random.randint(key, (16,), 0, 7)))
+    task = np.asarray(dd.task)
+    for balance in (0.0, 0.5, 1.0):
+        rows = np.asarray(draw(key, dd, b, balance))
+        assert rows.min() >= 0 and rows.max() < 7
+        n = np.array([5.0, 0.0, 2.0])  # NumPy reference: task ∝ n^(1 − balance), never a task without rows
+        p_task = np.where(n > 0, n, 1.0) ** (1.0 - balance) * (n > 0)
+        p_task /= p_task.sum()
+        # a row's probability: its task's, shared equally by the task's rows
+        expect = p_task[task] / np.array([5.0, 1.0, 2.0])[task]
+        np.testing.assert_allclose(np.bincount(rows, minlength=7) / b, expect, atol=0.01)
+    # a loss step runs on the balanced draw
+    opt = gtrain.OptimConfig(steps=10, batch=4, warmup=0, task_balance=1.0)
+    assert np.isfinite(float(jax.jit(gtrain.loss_fn, static_argnums=(1, 2))(tiny_params, TINY, opt, dd, key)))
+    with pytest.raises(ValueError, match=r"task_balance must be in \[0, 1\]"):
+        gtrain.OptimConfig(task_balance=1.5)
+
+
 def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
     data = _synthetic_data()
     run = str(tmp_path / "run")

@@ -8,8 +8,10 @@ with ``x₁`` the example's normalised trajectories (:func:`~gfrl_jax.generator.
 ``x₀ ~ N(0, I)``, ``t ~ U[0, 1]`` and ``w`` the loss weights (the config's ``loss_mask``), i.e. a mean over the
 supervised coordinates; plus, with ``summary_weight`` > 0 (ours, off by default), that weight times the motion
 summary head's squared error against :func:`rigid_summary` of ``x₁`` (translation and rotation angle per output
-frame, eqs. 1–2). A step draws ``batch`` training examples uniformly on device, a random phrasing of each
-one's task (:data:`~gfrl_jax.generator.text.INSTRUCTIONS`) with each word hidden with probability
+frame, eqs. 1–2). A step draws ``batch`` training examples on device (uniformly; or, with ``task_balance`` > 0
+(ours), first a task, weighted towards tasks with fewer examples, then one of its examples:
+:func:`draw_examples`), a random phrasing of each one's task (:data:`~gfrl_jax.generator.text.INSTRUCTIONS`)
+with each word hidden with probability
 ``word_dropout`` (ours, 0.25: an augmentation for unseen paraphrases, RESULTS.md) and (ours) a random subset of
 32, 64 or 128 of its keypoints (``point_counts``; the others are hidden from self-attention and the loss), so
 one model serves every N of the envs. Steps run as compiled ``lax.scan`` chunks of ``log_every``; between chunks
@@ -106,6 +108,10 @@ class OptimConfig:
       word_dropout: probability that each word of an example's instruction is hidden from the text encoder
         (ours; at least one word is always kept). An augmentation for unseen paraphrases: the model cannot
         lean on one word or one phrasing's exact words. 0 = off (runs saved before the field existed).
+      task_balance: how a step's examples are spread over the data's tasks (ours): a task is drawn with
+        probability ∝ ``n_k^(1 − task_balance)`` (``n_k``: its training examples), then one of its examples
+        uniformly. 0: every example equally likely (the default, and runs saved before the field existed);
+        1: every task equally likely, so a task with few examples is drawn as often as one with many.
     """
 
     steps: int = 20000
@@ -118,6 +124,7 @@ class OptimConfig:
     ema_decay: float = 0.999
     point_counts: tuple[int, ...] = (32, 64, 128)
     word_dropout: float = DEFAULT_WORD_DROPOUT
+    task_balance: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch"):
@@ -135,6 +142,9 @@ class OptimConfig:
             raise ValueError(f"point_counts must be positive ints, got {self.point_counts!r}")
         if not 0.0 <= float(self.word_dropout) < 1.0:
             raise ValueError(f"word_dropout must be in [0, 1), got {self.word_dropout!r}")
+        if not 0.0 <= float(self.task_balance) <= 1.0:
+            raise ValueError(f"task_balance must be in [0, 1] (0: examples uniformly, 1: tasks uniformly), got "
+                             f"{self.task_balance!r}")
 
 
 @flax.struct.dataclass
@@ -168,6 +178,10 @@ class DeviceData:
       task: ``[D]`` int32 task index.
       text_ids: ``[K, R, W, G]`` token ids of each task's training phrasings.
       text_count: ``[K]`` phrasings per task.
+      task_rows: ``[D]`` int32 row indices sorted by task (stable), so task k's rows are
+        ``task_rows[task_start[k] : task_start[k] + task_size[k]]``.
+      task_start: ``[K]`` int32 first position of each task in ``task_rows``.
+      task_size: ``[K]`` int32 training examples per task.
     """
 
     image: jax.Array
@@ -177,6 +191,9 @@ class DeviceData:
     task: jax.Array
     text_ids: jax.Array
     text_count: jax.Array
+    task_rows: jax.Array
+    task_start: jax.Array
+    task_size: jax.Array
 
 
 def _check_data(cfg: GeneratorConfig, data: GeneratorData) -> None:
@@ -203,9 +220,14 @@ def device_data(cfg: GeneratorConfig, data: GeneratorData) -> DeviceData:
         weights.append(w)
     target, weight = jnp.concatenate(targets), jnp.concatenate(weights)
     ids, count = data.text_table(cfg.max_words, cfg.grams, cfg.text_buckets)
+    task = np.asarray(train.task, np.int32)
+    size = np.bincount(task, minlength=len(data.tasks)).astype(np.int32)
+    start = (np.cumsum(size) - size).astype(np.int32)
     return DeviceData(image=jnp.asarray(train.image, jnp.float16), kp0=jnp.asarray(train.kp0, jnp.float32),
-                      target=target, weight=weight, task=jnp.asarray(train.task, jnp.int32),
-                      text_ids=jnp.asarray(ids), text_count=jnp.asarray(count))
+                      target=target, weight=weight, task=jnp.asarray(task),
+                      text_ids=jnp.asarray(ids), text_count=jnp.asarray(count),
+                      task_rows=jnp.asarray(np.argsort(task, kind="stable").astype(np.int32)),
+                      task_start=jnp.asarray(start), task_size=jnp.asarray(size))
 
 
 def schedule(opt: OptimConfig) -> optax.Schedule:
@@ -237,6 +259,21 @@ def _point_subset(key: jax.Array, b: int, n: int, counts: tuple[int, ...]) -> ja
     sizes = jnp.minimum(jnp.asarray(counts, jnp.int32), n)[jax.random.randint(k_c, (b,), 0, len(counts))]
     rank = jnp.argsort(jnp.argsort(jax.random.uniform(k_p, (b, n)), axis=1), axis=1)
     return rank < sizes[:, None]
+
+
+def draw_examples(key: jax.Array, dd: DeviceData, b: int, task_balance: float) -> jax.Array:
+    """``[B]`` int32 training rows of one batch (:class:`OptimConfig` ``task_balance``): uniformly over the rows
+    when it is 0 (a static value, so such runs keep their draws), else a task with probability
+    ``∝ n_k^(1 − task_balance)`` (tasks without examples never), then a uniform row of that task."""
+    if task_balance == 0:
+        return jax.random.randint(key, (b,), 0, dd.task.shape[0])
+    k_task, k_row = jax.random.split(key)
+    n = dd.task_size.astype(jnp.float32)
+    logits = jnp.where(n > 0, (1.0 - task_balance) * jnp.log(jnp.maximum(n, 1.0)), -jnp.inf)
+    task = jax.random.categorical(k_task, logits, shape=(b,))
+    pos = jnp.floor(jax.random.uniform(k_row, (b,)) * dd.task_size[task]).astype(jnp.int32)
+    pos = jnp.minimum(pos, dd.task_size[task] - 1)  # u·n rounds to n only at u → 1 in float32
+    return dd.task_rows[dd.task_start[task] + pos]
 
 
 def drop_words(key: jax.Array, ids: jax.Array, rate: float) -> jax.Array:
@@ -291,7 +328,7 @@ def loss_fn(params, cfg: GeneratorConfig, opt: OptimConfig, dd: DeviceData, key:
     :func:`rigid_summary` of the example's flow (all its points), halved and averaged like the flow loss."""
     k_idx, k_phr, k_pts, k_t, k_noise = jax.random.split(key, 5)
     b = opt.batch
-    idx = jax.random.randint(k_idx, (b,), 0, dd.task.shape[0])
+    idx = draw_examples(k_idx, dd, b, opt.task_balance)
     task = dd.task[idx]
     phrasing = jax.random.randint(k_phr, (b,), 0, dd.text_count[task])
     x1, w_all = dd.target[idx], dd.weight[idx]
@@ -399,6 +436,7 @@ def _configs_from_json(saved: dict) -> tuple[GeneratorConfig, OptimConfig]:
     optim = dict(saved["optim"])
     optim["point_counts"] = tuple(optim["point_counts"])
     optim.setdefault("word_dropout", 0.0)  # runs saved before word dropout existed trained without it
+    optim.setdefault("task_balance", 0.0)  # and before the task-balanced draw, drew examples uniformly
     generator = dict(saved["generator"])
     generator.setdefault("pool", "mean")  # runs saved before the attention pool existed pooled by the mean
     generator.setdefault("summary_weight", 0.0)  # and before the summary head, trained without one
