@@ -11,8 +11,8 @@ summary head's squared error against :func:`rigid_summary` of ``x₁`` (translat
 frame, eqs. 1–2). A step draws ``batch`` training examples on device (uniformly; or, with ``task_balance`` > 0
 (ours), first a task, weighted towards tasks with fewer examples, then one of its examples:
 :func:`draw_examples`), a random phrasing of each one's task (:data:`~gfrl_jax.generator.text.INSTRUCTIONS`)
-with each word hidden with probability
-``word_dropout`` (ours, 0.25: an augmentation for unseen paraphrases, RESULTS.md) and (ours) a random subset of
+with each word hidden with probability ``word_dropout`` (ours, 0.25: an augmentation for unseen paraphrases,
+RESULTS.md) and (ours) a random subset of
 32, 64 or 128 of its keypoints (``point_counts``; the others are hidden from self-attention and the loss), so
 one model serves every N of the envs. Steps run as compiled ``lax.scan`` chunks of ``log_every``; between chunks
 the host logs ``metrics.csv``, advances the tqdm bar, and every ``ckpt_every`` steps writes an orbax checkpoint
