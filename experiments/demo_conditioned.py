@@ -9,6 +9,9 @@ instead of the arm's own expert (cross-embodiment, issue 3).
     python experiments/demo_conditioned.py --tasks pouring --together          # GenFlowRL + PSR in one program
     python experiments/demo_conditioned.py --tasks assembly --baselines genflowrl psr rnd --together   # all three
 
+With `--prior generator --generator-dir DIR` the same runs take their priors from the flow generator instead
+(Table 2's second row); `experiments/language_conditioned.py` drives that and sets the two rows side by side.
+
 Each run stops early once every seed's held-out success reaches `--stop-at` (wall-clock to 90 % / 95 % and env
 steps are recorded by the run itself) or at `--max-wall-s`. Prints one Markdown table row per run for RESULTS.md
 and writes results.json.
@@ -52,6 +55,16 @@ class Args:
     Each member then gets 1 / len(baselines) of the env steps a run of its own would have had in the same time;
     `time to` is the whole program's (every member past the target); per-member first times:
     `experiments/run_table.py RUN_DIR`."""
+    time_alignment: str = ""
+    """Which prior frame eq. 4 compares step t with: episode or subgoal (`gfrl train --time-alignment`); "": the
+    preset's."""
+    prior: str = "demos"
+    """Where the flow prior comes from: demos (this row), or generator (Table 2's second row; use
+    `experiments/language_conditioned.py`, which sets the next two fields and compares the rows)."""
+    generator_dir: str = ""
+    """`gfrl train-generator` run folder (prior = generator)."""
+    generator_paraphrase: bool = False
+    """With prior = generator: condition on each task's held-out paraphrases instead of its training instructions."""
 
 
 def main(a: Args) -> list[dict]:
@@ -67,14 +80,21 @@ def main(a: Args) -> list[dict]:
             raise ValueError(f"unknown baseline {b!r}; valid: {', '.join(BASELINES)}")
     if len(set(a.baselines)) < len(a.baselines):
         raise ValueError(f"--baselines names a baseline twice: {', '.join(a.baselines)}")
+    if a.prior not in ("demos", "generator"):
+        raise ValueError(f"--prior must be demos or generator, got {a.prior!r}")
     base = preset(a.preset)
-    over = {"num_seeds": a.num_seeds, "stop_at_success": a.stop_at, "max_wall_s": a.max_wall_s}
+    tag = {"demos": a.embodiment, "generator": "paraphrase" if a.generator_paraphrase else "generator"}[a.prior]
+    over = {"num_seeds": a.num_seeds, "stop_at_success": a.stop_at, "max_wall_s": a.max_wall_s, "prior": a.prior,
+            "generator_dir": a.generator_dir, "generator_paraphrase": a.generator_paraphrase}
+    if a.time_alignment:
+        over["time_alignment"] = a.time_alignment
     if a.total_env_steps:
         over["total_env_steps"] = a.total_env_steps
     if a.num_envs:
         over["num_envs"] = a.num_envs
+    source = prior_label(a)
     rows = []
-    print("| task | run | demos by | device | seeds | eval episodes | success % per seed | mean % | subgoal held, % "
+    print("| task | run | prior | device | seeds | eval episodes | success % per seed | mean % | subgoal held, % "
           "of episodes | env steps / seed | wall s | time to |")
 
     def report(task: str, name: str, s: dict, members: list[int]) -> None:
@@ -85,14 +105,14 @@ def main(a: Args) -> list[dict]:
                                                          "eval_subgoal_any")}
         succ, sub = np.array(pick["eval_success"]), np.array(pick["eval_subgoal_any"])
         rows.append({"task": task, "run": name, "beta": beta, "rnd_coef": rnd_coef, "embodiment": a.embodiment,
-                     **s, **pick})
-        print(f"| {task} | {name} | {a.embodiment} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "
+                     "prior": source, **s, **pick})
+        print(f"| {task} | {name} | {source} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "
               f"{' / '.join(f'{100 * x:.1f}' for x in succ)} | {100 * succ.mean():.1f} | {100 * sub.mean():.1f} | "
               f"{s['env_steps_per_member']:.3g} | {s['wall_s']:.0f} | {json.dumps(s['time_to'])} |", flush=True)
 
     def config(task: str, name: str, **extra):
         beta, rnd_coef = BASELINES[name]
-        fields = {"task": task, "beta": beta, "run_dir": os.path.join(a.out_dir, f"{task}_{a.embodiment}_{name}"),
+        fields = {"task": task, "beta": beta, "run_dir": os.path.join(a.out_dir, f"{task}_{tag}_{name}"),
                   "rnd": dataclasses.replace(base.rnd, coef=rnd_coef),
                   "demos": dataclasses.replace(base.demos, embodiment=a.embodiment), **over, **extra}
         return dataclasses.replace(base, **fields)
@@ -102,7 +122,7 @@ def main(a: Args) -> list[dict]:
             sweep = ";".join(f"{k}=" + ",".join(f"{BASELINES[b][i]:g}" for b in a.baselines)
                              for i, k in enumerate(("beta", "rnd_coef")))
             s = train(config(task, "psr", sweep=sweep,
-                             run_dir=os.path.join(a.out_dir, f"{task}_{a.embodiment}_{'+'.join(a.baselines)}")))
+                             run_dir=os.path.join(a.out_dir, f"{task}_{tag}_{'+'.join(a.baselines)}")))
             for name in a.baselines:
                 beta, rnd_coef = BASELINES[name]
                 members = [i for i, m in enumerate(s["members"])
@@ -116,6 +136,14 @@ def main(a: Args) -> list[dict]:
     with open(os.path.join(a.out_dir, "results.json"), "w") as f:
         json.dump(rows, f, indent=2, default=str)
     return rows
+
+
+def prior_label(a: Args) -> str:
+    """What conditioned the runs' flow priors, for tables: the demonstrating body, or the generator (with the
+    held-out paraphrases or the trained instructions)."""
+    if a.prior == "generator":
+        return "generator, paraphrases" if a.generator_paraphrase else "generator"
+    return f"demos ({a.embodiment})"
 
 
 if __name__ == "__main__":

@@ -1,0 +1,166 @@
+"""The language-conditioned experiment (Table 2, second row; issue 5): GenFlowRL whose flow priors the trained
+generator samples at every reset from a random initial state's first frame, its keypoints and the task text, 3
+seeds vmapped in one program per task, evaluated on generated priors only; optionally again with the held-out
+paraphrases of each instruction; then, beside the paper's rows, the gap to our demo-conditioned result (issue 5's
+"within 5 points" on PickNPlace, Pouring and Opening).
+
+    gfrl train-generator --demos data/pick_place_arm.npz data/pouring_arm.npz data/opening_arm.npz \\
+        --run-dir runs/generator                                                                  # the generator
+    python experiments/demo_conditioned.py --tasks pick_place pouring opening --baselines genflowrl \\
+        --out-dir runs/demo_cond                                                                  # the first row
+    python experiments/language_conditioned.py --generator-dir runs/generator --paraphrase \\
+        --demo-results runs/demo_cond/results.json --out-dir runs/lang_cond                       # this row
+    python -c "from gfrl_jax.generator.train import save_untrained; save_untrained('/tmp/g')"   # CPU smoke run:
+    python experiments/language_conditioned.py --generator-dir /tmp/g --preset quick --num-seeds 1 \\
+        --tasks pick_place --out-dir /tmp/lc                                    # an untrained generator, 1 seed
+
+Without `--tasks` it runs every task of the Im2Flow2Act suite the generator was trained on (its `config.json`).
+The runs themselves are `experiments/demo_conditioned.py`'s with `prior = generator`, so the preset, the budget
+(`--max-wall-s`, `--stop-at`) and the alignment mean the same in both rows. Prints the runs' rows, then the
+comparison table, and writes results.json (the runs) and comparison.json (the table) to `--out-dir`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+import tyro
+
+# Table 2 of the paper, GenFlowRL's rows (success %; SPEC.md §6). Folding and Pivoting have no "within 5 points"
+# target in issue 5; they are reported beside the paper all the same.
+SUITE = ("pick_place", "pouring", "opening", "folding", "pivoting")
+PAPER_DEMO = {"pick_place": 100.0, "pouring": 100.0, "opening": 100.0, "folding": 95.0, "pivoting": 90.0}
+PAPER_LANGUAGE = {"pick_place": 95.0, "pouring": 95.0, "opening": 95.0, "folding": 80.0, "pivoting": 85.0}
+WITHIN_TASKS = ("pick_place", "pouring", "opening")
+WITHIN_POINTS = 5.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    generator_dir: str
+    """`gfrl train-generator` run folder whose latest checkpoint samples the priors."""
+    tasks: tuple[str, ...] = ()
+    """Tasks to run; (): every Im2Flow2Act-suite task in the generator's training data."""
+    paraphrase: bool = False
+    """Also run each task with its held-out paraphrases (`gfrl_jax.generator.text.HELDOUT_PARAPHRASES`)."""
+    demo_results: str = ""
+    """results.json of `experiments/demo_conditioned.py` (same preset) to compare with; "": no comparison
+    column."""
+    preset: str = "h100"
+    out_dir: str = "runs/language_conditioned"
+    num_seeds: int = 3
+    total_env_steps: int = 0
+    """0: the preset's."""
+    stop_at: float = 0.95
+    max_wall_s: float = 600.0
+    """Wall-clock budget per run, compilation included; 0: none."""
+    num_envs: int = 0
+    """0: the preset's."""
+    time_alignment: str = ""
+    """episode or subgoal; "": the preset's (use the demo-conditioned row's)."""
+
+
+def generator_tasks(generator_dir: str) -> tuple[str, ...] | None:
+    """The tasks a generator was trained on (its run's `config.json`), or None when the run does not say (an
+    untrained generator from `gfrl_jax.generator.train.save_untrained`)."""
+    path = os.path.join(generator_dir, "config.json")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{generator_dir!r} is not a `gfrl train-generator` run folder: no config.json")
+    with open(path) as f:
+        saved = json.load(f)
+    tasks = saved.get("data", {}).get("tasks")
+    return tuple(tasks) if tasks else None
+
+
+def pick_tasks(requested: tuple[str, ...], trained: tuple[str, ...] | None) -> tuple[str, ...]:
+    """The tasks to run: ``requested`` (each must be in the suite and, when known, in the generator's data), or
+    the suite's tasks the generator was trained on."""
+    for t in requested:
+        if t not in SUITE:
+            raise ValueError(f"task {t!r} is not in the Im2Flow2Act suite of Table 2; valid: {', '.join(SUITE)}")
+        if trained is not None and t not in trained:
+            raise ValueError(f"the generator was not trained on {t!r}; its tasks: {', '.join(trained)}")
+    if requested:
+        return requested
+    if trained is None:
+        raise ValueError("this generator run does not record its tasks (untrained?): name them with --tasks")
+    tasks = tuple(t for t in SUITE if t in trained)
+    if not tasks:
+        raise ValueError(f"the generator was trained on none of the suite's tasks ({', '.join(trained)}); "
+                         f"valid: {', '.join(SUITE)}")
+    return tasks
+
+
+def mean_success(rows: list[dict], task: str, prior: str) -> float | None:
+    """Mean held-out success (%) over the seeds of ``task``'s GenFlowRL run in ``rows`` (results.json rows of
+    `demo_conditioned.py`) whose prior is ``prior`` (`demo_conditioned.prior_label`: "demos (arm)", "generator",
+    "generator, paraphrases"); None if there is none."""
+    for r in rows:
+        label = r.get("prior", f"demos ({r.get('embodiment', 'arm')})")  # rows written before the prior column
+        if r["task"] == task and r["run"] == "genflowrl" and label == prior:
+            return 100.0 * float(np.mean(r["eval_success"]))
+    return None
+
+
+def compare(lang_rows: list[dict], demo_rows: list[dict], tasks: tuple[str, ...]) -> list[dict]:
+    """One row per task: the paper's two rows, ours demo-conditioned (the arm's demos) and with generated priors
+    (trained instructions, paraphrases), the gap generated − demo in points, and issue 5's line read as "at most 5
+    points below the demo-conditioned result" (None where the task has no such target or a run is missing)."""
+    out = []
+    for t in tasks:
+        gen = mean_success(lang_rows, t, "generator")
+        para = mean_success(lang_rows, t, "generator, paraphrases")
+        demo = mean_success(demo_rows, t, "demos (arm)")
+        gap = None if gen is None or demo is None else gen - demo
+        within = None if gap is None or t not in WITHIN_TASKS else bool(gap >= -WITHIN_POINTS)
+        out.append({"task": t, "paper_demo": PAPER_DEMO[t], "paper_language": PAPER_LANGUAGE[t], "generated": gen,
+                    "paraphrased": para, "demo": demo, "gap": gap, "within_5": within})
+    return out
+
+
+def table(rows: list[dict]) -> str:
+    """The comparison as a Markdown table (success %, mean over seeds)."""
+    def f(x, fmt="{:.1f}"):
+        return "–" if x is None else fmt.format(x)
+
+    lines = ["| task | paper, demo-cond. | paper, language-cond. | ours, demo-cond. | ours, generated | "
+             "ours, paraphrased | generated − demo (points) | within 5 |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        within = {None: "–", True: "yes", False: "no"}[r["within_5"]]
+        lines.append(f"| {r['task']} | {f(r['paper_demo'], '{:.0f}')} | {f(r['paper_language'], '{:.0f}')} | "
+                     f"{f(r['demo'])} | {f(r['generated'])} | {f(r['paraphrased'])} | {f(r['gap'], '{:+.1f}')} | "
+                     f"{within} |")
+    return "\n".join(lines)
+
+
+def main(a: Args) -> list[dict]:
+    import demo_conditioned as dc
+
+    tasks = pick_tasks(a.tasks, generator_tasks(a.generator_dir))
+    demo_rows = []
+    if a.demo_results:
+        with open(a.demo_results) as f:
+            demo_rows = json.load(f)
+    common = dict(tasks=tasks, preset=a.preset, num_seeds=a.num_seeds, total_env_steps=a.total_env_steps,
+                  stop_at=a.stop_at, max_wall_s=a.max_wall_s, baselines=("genflowrl",), num_envs=a.num_envs,
+                  time_alignment=a.time_alignment, prior="generator", generator_dir=a.generator_dir)
+    lang_rows = dc.main(dc.Args(out_dir=os.path.join(a.out_dir, "generated"), **common))
+    if a.paraphrase:
+        lang_rows += dc.main(dc.Args(out_dir=os.path.join(a.out_dir, "paraphrased"), generator_paraphrase=True,
+                                     **common))
+    os.makedirs(a.out_dir, exist_ok=True)
+    with open(os.path.join(a.out_dir, "results.json"), "w") as f:
+        json.dump(lang_rows, f, indent=2, default=str)
+    rows = compare(lang_rows, demo_rows, tasks)
+    with open(os.path.join(a.out_dir, "comparison.json"), "w") as f:
+        json.dump(rows, f, indent=2)
+    print()
+    print(table(rows), flush=True)
+    return rows
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

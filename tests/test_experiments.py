@@ -1,0 +1,71 @@
+"""The Table 2 bookkeeping of `experiments/language_conditioned.py`: which tasks it runs for a generator, and the
+comparison of its rows with the demo-conditioned ones (pure Python; the runs themselves are `gfrl_jax.run.train`,
+tested in test_pipeline.py)."""
+
+import importlib.util
+import json
+import os
+import sys
+
+import pytest
+
+_EXP = os.path.join(os.path.dirname(__file__), os.pardir, "experiments")
+
+
+def _load(name):
+    sys.path.insert(0, os.path.abspath(_EXP))  # the script imports its sibling demo_conditioned.py
+    try:
+        spec = importlib.util.spec_from_file_location(name, os.path.join(_EXP, f"{name}.py"))
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod  # dataclasses look their module up there
+        spec.loader.exec_module(mod)
+        return mod
+    finally:
+        sys.path.pop(0)
+
+
+lc = _load("language_conditioned")
+
+
+def _row(task, prior, success, run="genflowrl"):
+    return {"task": task, "run": run, "prior": prior, "eval_success": success}
+
+
+def test_pick_tasks_follows_the_generator_and_names_valid_choices(tmp_path):
+    with open(tmp_path / "config.json", "w") as f:
+        json.dump({"data": {"tasks": ["opening", "pick_place", "door_close"]}}, f)
+    trained = lc.generator_tasks(str(tmp_path))
+    assert trained == ("opening", "pick_place", "door_close")
+    assert lc.pick_tasks((), trained) == ("pick_place", "opening")  # suite order, MetaWorld task left out
+    assert lc.pick_tasks(("opening",), trained) == ("opening",)
+    with pytest.raises(ValueError, match="its tasks: opening, pick_place, door_close"):
+        lc.pick_tasks(("pouring",), trained)
+    with pytest.raises(ValueError, match="valid: pick_place, pouring, opening, folding, pivoting"):
+        lc.pick_tasks(("door_close",), trained)
+    with pytest.raises(ValueError, match="--tasks"):
+        lc.pick_tasks((), None)
+    with pytest.raises(FileNotFoundError, match="no config.json"):
+        lc.generator_tasks(str(tmp_path / "missing"))
+
+
+def test_compare_gaps_and_the_five_point_line():
+    lang = [_row("pick_place", "generator", [0.90, 0.96, 0.93]),
+            _row("pick_place", "generator, paraphrases", [0.80, 0.70, 0.90]),
+            _row("pouring", "generator", [0.50, 0.60, 0.70]),
+            _row("folding", "generator", [0.40, 0.40, 0.40])]
+    demo = [{"task": "pick_place", "run": "genflowrl", "embodiment": "arm", "eval_success": [1.0, 0.97, 0.95]},
+            _row("pick_place", "demos (arm)", [0.0, 0.0, 0.0], run="psr"),  # the baseline, not compared
+            _row("pouring", "demos (floating)", [1.0, 1.0, 1.0]),  # another body's demos, not compared
+            _row("pouring", "demos (arm)", [0.9, 0.9, 0.9]),
+            _row("folding", "demos (arm)", [0.9, 0.9, 0.9])]
+    rows = {r["task"]: r for r in lc.compare(lang, demo, ("pick_place", "pouring", "opening", "folding"))}
+    pp = rows["pick_place"]
+    assert pp["generated"] == pytest.approx(93.0) and pp["paraphrased"] == pytest.approx(80.0)
+    assert pp["demo"] == pytest.approx(97.333333) and pp["gap"] == pytest.approx(-4.333333)
+    assert pp["within_5"] is True and (pp["paper_demo"], pp["paper_language"]) == (100.0, 95.0)
+    assert rows["pouring"]["gap"] == pytest.approx(-30.0) and rows["pouring"]["within_5"] is False
+    assert rows["opening"]["generated"] is None and rows["opening"]["within_5"] is None  # not run
+    assert rows["folding"]["gap"] == pytest.approx(-50.0) and rows["folding"]["within_5"] is None  # no target
+    text = lc.table(list(rows.values()))
+    assert "| pick_place | 100 | 95 | 97.3 | 93.0 | 80.0 | -4.3 | yes |" in text
+    assert "| opening | 100 | 95 | – | – | – | – | – |" in text
