@@ -1,5 +1,5 @@
-"""The `gfrl` command: build-demos, train, eval, render, train-generator, eval-generator (a thin tyro layer over the
-config tree).
+"""The `gfrl` command: build-demos, train, eval, render, train-generator, eval-generator, export-generator (a thin
+tyro layer over the config tree).
 
     gfrl build-demos --task pick_place --num-demos 2048
     gfrl train --task pick_place --preset quick            # any TrainConfig field: --num-envs, --beta, ...
@@ -9,6 +9,7 @@ config tree).
     gfrl render --run-dir runs/x --out rollout.mp4
     gfrl train-generator --demos data/pick_place_arm.npz data/pouring_floating.npz --run-dir runs/gen
     gfrl eval-generator --run-dir runs/gen --demos data/pick_place_arm.npz [--paraphrase]
+    gfrl export-generator --run-dir runs/gen --out gen_weights     # the EMA weights alone, to carry elsewhere
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from gfrl_jax.flow import DEFAULT_FLOW_SCALE
 from gfrl_jax.generator.model import GeneratorConfig
 from gfrl_jax.generator.text import DEFAULT_WORD_DROPOUT
 
-COMMANDS = ("build-demos", "train", "eval", "render", "train-generator", "eval-generator")
+COMMANDS = ("build-demos", "train", "eval", "render", "train-generator", "eval-generator", "export-generator")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,11 +101,22 @@ class TrainGeneratorArgs:
 
 
 @dataclasses.dataclass(frozen=True)
+class ExportGeneratorArgs:
+    """Write a trained generator's EMA weights alone (`gfrl_jax.generator.export`): a folder that `--generator-dir`
+    and `gfrl eval-generator` read as the run itself, about an eighth of its checkpoints' size."""
+
+    run_dir: str
+    """Run folder written by `gfrl train-generator`."""
+    out: str
+    """Folder to write (config.json, weights.npz, and the run's summary and evaluations)."""
+
+
+@dataclasses.dataclass(frozen=True)
 class EvalGeneratorArgs:
     """Score a trained generator on held-out initial states: ADE / FDE (px at 480 × 480) and δ-flow errors."""
 
     run_dir: str
-    """Run folder written by `gfrl train-generator`."""
+    """Run folder written by `gfrl train-generator` (or its `gfrl export-generator` folder)."""
     demos: tuple[str, ...]
     """Demo datasets to evaluate on (their held-out split)."""
     paraphrase: bool = False
@@ -249,6 +261,14 @@ def main(argv: list[str] | None = None) -> int:
             rows = [{"metric": k, "value": f"{v:.3f}" if isinstance(v, float) else v} for k, v in res.items()]
             _print_table(rows, ["metric", "value"])
             print(f"results: {os.path.join(a.run_dir, f'eval_{tag}.json')}; figure: {png}")
+        elif cmd == "export-generator":
+            a = tyro.cli(ExportGeneratorArgs, args=rest, prog="gfrl export-generator")
+            import os
+
+            from gfrl_jax.generator.export import export_generator
+
+            path = export_generator(a.run_dir, a.out)
+            print(f"wrote {path} ({os.path.getsize(path) / 2**20:.1f} MiB); use it as --generator-dir {a.out}")
         else:
             a = tyro.cli(RenderArgs, args=rest, prog="gfrl render")
             from gfrl_jax.render import render_run

@@ -144,7 +144,7 @@ class TrainConfig:
     the trained flow generator's, sampled from a random initial state's first frame and the task text
     (language-conditioned, its second row)."""
     generator_dir: str = ""
-    """`gfrl train-generator` run folder (prior = generator)."""
+    """`gfrl train-generator` run folder, or its `gfrl export-generator` folder (prior = generator)."""
     generator_paraphrase: bool = False
     """With prior = generator: condition on the task's held-out paraphrases instead of its training instructions."""
     generator_samples: int = 0

@@ -74,6 +74,33 @@ def test_untrained_run_folder_loads_like_a_trained_one(tmp_path):
     jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)), params, want)
 
 
+def test_exported_weights_load_like_the_run(tmp_path):
+    from gfrl_jax.generator.export import WEIGHTS, export_generator
+    from gfrl_jax.generator.train import load_generator, save_untrained
+
+    run = save_untrained(str(tmp_path / "gen"), TINY, seed=5)
+    with open(os.path.join(run, "summary.json"), "w") as f:
+        f.write("{}")
+    path = export_generator(run, str(tmp_path / "exp"))
+    assert sorted(os.listdir(tmp_path / "exp")) == ["config.json", "summary.json", WEIGHTS]
+    want, want_cfg = load_generator(run)
+    got, got_cfg = load_generator(str(tmp_path / "exp"), sample_average=2)
+    assert got_cfg == dataclasses.replace(want_cfg, sample_average=2)
+    assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(want)
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)), got, want)
+    with pytest.raises(ValueError, match="EMA weights only"):
+        load_generator(str(tmp_path / "exp"), ema=False)
+    with pytest.raises(ValueError, match="already an export"):
+        export_generator(str(tmp_path / "exp"), str(tmp_path / "exp2"))
+    with pytest.raises(FileNotFoundError, match="no config.json"):
+        load_generator(str(tmp_path / "nothing"))
+    with np.load(path) as z:  # a weights file that lost a leaf is named, not half-loaded
+        arrays = {k: z[k] for k in z.files[1:]}
+    np.savez(path, **arrays)
+    with pytest.raises(ValueError, match="missing"):
+        load_generator(str(tmp_path / "exp"))
+
+
 def test_step_scores_the_generated_points_on_the_observed_mask(setup):
     env, lenv, gen, keys, state = setup
     uv_gen = np.asarray(state.info["prior_uv"])

@@ -9,7 +9,8 @@ Modules, one concern each:
 * :mod:`.layers`, :mod:`.model`: ``GeneratorConfig`` and the ``FlowGenerator`` network;
 * :mod:`.sampling`: targets and the fixed-step sampler ``sample`` (pure, jittable, vmappable);
 * :mod:`.data`: ``build_dataset`` from ``gfrl build-demos`` files;
-* :mod:`.train`: ``train_generator``, ``evaluate_generator``, ``load_generator``.
+* :mod:`.train`: ``train_generator``, ``evaluate_generator``, ``load_generator``;
+* :mod:`.export`: ``export_generator``, the sampling weights alone (to carry a trained model elsewhere).
 
 Use from the RL loop (per env at reset; ``gen`` = a trained run's parameters and config)::
 

@@ -397,6 +397,14 @@ def save_checkpoint(run_dir: str, state: TrainState) -> int:
     return step
 
 
+def latest_step(run_dir: str) -> int | None:
+    """The step of ``run_dir``'s latest checkpoint (None: none yet)."""
+    mgr = _ckpt_manager(run_dir)
+    step = mgr.latest_step()
+    mgr.close()
+    return step
+
+
 def restore_checkpoint(run_dir: str, template: TrainState) -> TrainState:
     """The latest checkpoint of ``run_dir`` in the structure of ``template``."""
     import orbax.checkpoint as ocp
@@ -446,18 +454,29 @@ def _configs_from_json(saved: dict) -> tuple[GeneratorConfig, OptimConfig]:
 
 def load_generator(run_dir: str, ema: bool = True, sample_average: int = 0,
                    sample_temperature: float | None = None) -> tuple[Any, GeneratorConfig]:
-    """``(params, cfg)`` of the latest checkpoint of a training run (the EMA parameters unless ``ema=False``).
+    """``(params, cfg)`` of the latest checkpoint of a training run (the EMA parameters unless ``ema=False``), or
+    of a folder written by :func:`~gfrl_jax.generator.export.export_generator` (EMA weights only).
 
     ``sample_average`` (> 0) and ``sample_temperature`` (not None) replace the saved config's sampler settings
     (:class:`~gfrl_jax.generator.model.GeneratorConfig`); they do not touch the weights."""
-    with open(os.path.join(run_dir, "config.json")) as f:
+    from gfrl_jax.generator import export
+
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{run_dir!r} is not a generator folder (from `gfrl train-generator` or "
+                                f"`gfrl export-generator`): no config.json")
+    with open(path) as f:
         saved = json.load(f)
     cfg, opt = _configs_from_json(saved)
-    state = restore_checkpoint(run_dir, init_state(cfg, opt, jax.random.PRNGKey(saved["seed"])))
     if sample_average:
         cfg = dataclasses.replace(cfg, sample_average=sample_average)
     if sample_temperature is not None:
         cfg = dataclasses.replace(cfg, sample_temperature=sample_temperature)
+    if export.is_exported(run_dir):
+        if not ema:
+            raise ValueError(f"{run_dir!r} is an export: it holds the EMA weights only (ema=True)")
+        return export.read_weights(run_dir, init_params(cfg, jax.random.PRNGKey(0))), cfg
+    state = restore_checkpoint(run_dir, init_state(cfg, opt, jax.random.PRNGKey(saved["seed"])))
     return (state.ema if ema else state.params), cfg
 
 
