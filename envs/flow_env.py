@@ -403,6 +403,10 @@ class FlowTaskEnv(Env):
         observed_vec = jnp.concatenate([observed.translation, observed.rotation[None]])
         r_delta = gflow.flow_matching_reward(observed_vec, generated, cfg.flow_scale)
         terms = gflow.reward_terms(d_grip, subgoal, success, r_delta, cfg.alpha, cfg.beta, cfg.tau)
+        # where along the prior the object is while eq. 5's flow term acts (the time-alignment diagnostic; against
+        # the all-point prior, also where a generated prior is scored on the observed points)
+        carry = ((jnp.asarray(subgoal) != 0) & (jnp.asarray(success) == 0)).astype(jnp.float32)
+        err_aligned, err_best, offset = gflow.frame_match(observed_vec, info["prior"].vector(), frame)
         metrics = {
             "success": jnp.asarray(success, jnp.float32),
             "subgoal": jnp.asarray(subgoal, jnp.float32),
@@ -410,6 +414,12 @@ class FlowTaskEnv(Env):
             "reward/delta": jnp.asarray(r_delta, jnp.float32),
             # ‖T_R − T_G‖² of eq. 4 before scaling: lets a trainer recompute R_δ for a traced (swept) C
             "flow_err2": jnp.sum((observed_vec - generated) ** 2).astype(jnp.float32),
+            # × carry, so that a mean over steps divided by the mean of flow/carry is the mean over carry steps
+            # (the trainer logs that ratio): eq. 4's error at the aligned frame, at the best frame, and the offset
+            "flow/carry": carry,
+            "flow/carry_err_aligned": jnp.asarray(err_aligned * carry, jnp.float32),
+            "flow/carry_err_best": jnp.asarray(err_best * carry, jnp.float32),
+            "flow/carry_offset": jnp.asarray(offset * carry, jnp.float32),
             **{k: jnp.asarray(v, jnp.float32) for k, v in terms.items()},
         }
         return metrics["reward/total"], metrics

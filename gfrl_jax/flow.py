@@ -180,6 +180,33 @@ def prior_frame(t: jax.Array, subgoal_t: jax.Array, anchor: jax.Array, horizon: 
     return jnp.clip(frame, 0, horizon - 1).astype(jnp.int32)
 
 
+def frame_match(observed: jax.Array, prior: jax.Array, frame: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Where along the prior an observed δ-flow lies: a diagnostic of the time alignment (ours, not the paper's).
+
+    Eq. 4 scores the observed vector against one prior frame, the aligned one (:func:`prior_frame`). If the
+    agent moves the object along the demo's path but faster or slower, some other frame matches it better; if it
+    takes another path, none does. This tells the two apart.
+
+    Args:
+      observed: ``[..., 3]`` observed δ-flow vector ``T_R^t`` (:meth:`DeltaFlow.vector`).
+      prior: ``[..., F, 3]`` the prior's δ-flow vectors, every frame.
+      frame: ``[...]`` int aligned frame in ``[0, F − 1]``.
+
+    Returns:
+      ``(err_aligned, err_best, offset)``, each ``[...]``: ``‖T_R − T_G(frame)‖`` and ``min_j ‖T_R − T_G(j)‖``
+      (square roots of eq. 4's numerator, so px at 480 × 480 for the translation channels), and
+      ``j* − frame`` as float frames (> 0: the observed motion is ahead of the aligned frame; on a tie, the
+      first best frame).
+    """
+    observed = jnp.asarray(observed)
+    prior = jnp.asarray(prior)
+    err2 = jnp.sum(jnp.square(prior - observed[..., None, :]), axis=-1)  # [..., F]
+    frame = jnp.asarray(frame, jnp.int32)
+    aligned = jnp.take_along_axis(err2, frame[..., None], axis=-1)[..., 0]
+    best = jnp.argmin(err2, axis=-1).astype(jnp.int32)
+    return (jnp.sqrt(aligned), jnp.sqrt(jnp.min(err2, axis=-1)), (best - frame).astype(jnp.float32))
+
+
 def _as_bool(x: jax.Array | bool | float) -> jax.Array:
     """Bool view of a flag given as bool or 0/1 float (any nonzero value is True)."""
     return jnp.asarray(x) != 0

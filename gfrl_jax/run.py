@@ -4,7 +4,7 @@ Between chunks the host only logs, evaluates and checkpoints (STYLE.md §4, §11
 values of one swept hyperparameter) are one vmapped program. A run folder holds:
 
 - `config.json` — the full `TrainConfig` (and the members' seeds / hyperparameters),
-- `metrics.csv` — one row per chunk and member (`train/*`, `reward/*`, `eval/*`, `timing/*`),
+- `metrics.csv` — one row per chunk and member (`train/*`, `reward/*`, `flow/carry*`, `eval/*`, `timing/*`),
 - `tb/` — the same scalars for TensorBoard,
 - `checkpoints/` — orbax checkpoints of every member's agent (and replay, unless disabled),
 - `curve.png` — eval success against env steps, mean ± std over seeds per swept value,

@@ -99,6 +99,19 @@ def task_reward(metrics: dict[str, jax.Array], hp: HParams) -> jax.Array:
     )
 
 
+def carry_means(metrics: Metrics) -> Metrics:
+    """The env's ``flow/carry_*`` metrics (each × the carry indicator ``flow/carry``: subgoal held, no success yet,
+    where eq. 5's flow term acts) as means over the carry steps alone: the chunk's mean of each divided by the
+    mean of ``flow/carry`` (NaN in a chunk without any carry step). ``flow/carry`` stays the share of steps."""
+    out = dict(metrics)
+    if "flow/carry" in out:
+        share = out["flow/carry"]
+        for k in out:
+            if k.startswith("flow/carry_"):
+                out[k] = jnp.where(share > 0, out[k] / jnp.where(share > 0, share, 1.0), jnp.nan)
+    return out
+
+
 def _tree_where(mask: jax.Array, a: Any, b: Any) -> Any:
     """Per-env select between two batched pytrees (`mask [E]`)."""
 
@@ -202,7 +215,8 @@ def make_trainer(
                 )
                 upd_metrics = jax.tree_util.tree_map(jnp.mean, upd_metrics)
             step_metrics = {
-                k: jnp.mean(v) for k, v in nxt.metrics.items() if k.startswith("reward/") or k == "subgoal"
+                k: jnp.mean(v) for k, v in nxt.metrics.items()
+                if k.startswith(("reward/", "flow/")) or k == "subgoal"
             }
             step_metrics["train/reward"] = jnp.mean(task_r)  # the task's reward (eq. 5), without any RND bonus
             nan_count = jnp.sum(nan.astype(jnp.float32))
@@ -229,7 +243,7 @@ def make_trainer(
         runner, metrics = jax.lax.scan(lambda r, _: run_episode(r, hp), runner, None, length=cfg.episodes_per_chunk)
         out = {k: jnp.mean(v) for k, v in metrics.items()}
         out["train/nan"] = jnp.sum(metrics["train/nan"])
-        return runner, out
+        return runner, carry_means(out)
 
     def evaluate(params: drqv2.AgentParams, key: jax.Array, hp: HParams) -> Metrics:
         k_reset, k_act = jax.random.split(shard_key(key))

@@ -43,16 +43,23 @@ def state0(fns):
 
 
 @pytest.fixture(scope="module")
-def expert_run(env, fns, state0):
+def expert_steps(env, fns, state0):
     """Full expert episodes of the B envs (Python loop over the shared jitted step): the last state, the rewards
-    ``[L, B]`` and the subgoal flags ``[L + 1, B]`` (index t: after t steps)."""
-    state, rewards, subgoals = state0, [], [np.asarray(state0.metrics["subgoal"])]
+    ``[L, B]`` and every metric ``[L + 1, B]`` (index t: after t steps)."""
+    state, rewards, metrics = state0, [], [jax.device_get(state0.metrics)]
     keys = jax.random.split(jax.random.PRNGKey(1), env.episode_length)
     for t in range(env.episode_length):
         state = fns["step"](state, fns["policy"](state, jax.random.split(keys[t], B)))
         rewards.append(np.asarray(state.reward))
-        subgoals.append(np.asarray(state.metrics["subgoal"]))
-    return state, np.stack(rewards), np.stack(subgoals)
+        metrics.append(jax.device_get(state.metrics))
+    return state, np.stack(rewards), {k: np.stack([np.asarray(m[k]) for m in metrics]) for k in metrics[0]}
+
+
+@pytest.fixture(scope="module")
+def expert_run(expert_steps):
+    """The last state, the rewards ``[L, B]`` and the subgoal flags ``[L + 1, B]`` of :func:`expert_steps`."""
+    state, rewards, metrics = expert_steps
+    return state, rewards, metrics["subgoal"]
 
 
 # ---- registry -----------------------------------------------------------------------------------------
@@ -287,3 +294,17 @@ def test_subgoal_time_alignment_pairs_the_grasp_with_the_anchor(env, expert_run)
         np.testing.assert_allclose(float(m_ep["flow_err2"]), err2(80), rtol=1e-5)
     with pytest.raises(ValueError, match="time_alignment must be one of episode, subgoal"):
         envs.make("pick_place", num_keypoints=N, time_alignment="demo")
+
+
+def test_carry_diagnostic_follows_the_flow_term(env, expert_steps):
+    """``flow/carry`` marks the steps where eq. 5's flow term acts (subgoal held, no success yet). On them the
+    error at the aligned frame is √flow_err2 (a stored prior is read as stored), the best frame's is no larger,
+    and with this env's zero prior (all frames alike) the first frame is the best: offset −min(t, T − 1)."""
+    _, _, m = expert_steps
+    carry = ((m["subgoal"] > 0.5) & (m["success"] < 0.5)).astype(np.float32)
+    np.testing.assert_array_equal(m["flow/carry"], carry)
+    assert 0.1 < carry.mean() < 0.9  # the expert carries the mug for part of each episode
+    np.testing.assert_allclose(m["flow/carry_err_aligned"], np.sqrt(m["flow_err2"]) * carry, rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(m["flow/carry_err_best"], m["flow/carry_err_aligned"], rtol=1e-5, atol=1e-4)
+    t = np.arange(env.episode_length + 1)[:, None]
+    np.testing.assert_array_equal(m["flow/carry_offset"], -np.minimum(t, env.episode_length) * carry)

@@ -11,6 +11,7 @@ from gfrl_jax.flow import (
     DeltaFlow,
     delta_flow,
     flow_matching_reward,
+    frame_match,
     hybrid_reward,
     motion_onset,
     prior_frame,
@@ -311,9 +312,43 @@ def test_prior_frame_matches_reference(alignment):
     np.testing.assert_array_equal(got, want)
 
 
+def test_frame_match_matches_reference():
+    rng = np.random.default_rng(4)
+    prior = np.cumsum(rng.normal(0.0, 3.0, (5, 41, 3)), axis=1).astype(np.float32)  # [B, F, 3] random walks
+    observed = prior[np.arange(5), [3, 10, 40, 0, 22]] + rng.normal(0.0, 0.5, (5, 3)).astype(np.float32)
+    frame = np.array([3, 2, 35, 40, 22])
+    got = [np.asarray(x) for x in jax.jit(frame_match)(observed, prior, frame)]
+    for b in range(5):
+        err = [float(np.sqrt(sum((float(observed[b, c]) - float(prior[b, j, c])) ** 2 for c in range(3))))
+               for j in range(prior.shape[1])]
+        best = min(range(len(err)), key=lambda j: (err[j], j))
+        np.testing.assert_allclose(got[0][b], err[frame[b]], rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(got[1][b], err[best], rtol=1e-5, atol=1e-5)
+        assert got[2][b] == best - frame[b]
+    # a motion run twice as fast as the prior sits ahead of the aligned frame by the frames it has gained
+    ramp = np.stack([np.arange(101.0), np.zeros(101), np.zeros(101)], -1)
+    err_a, err_b, off = frame_match(ramp[60], ramp, 30)
+    assert float(off) == 30.0 and float(err_b) == 0.0 and float(err_a) == 30.0
+
+
 def test_prior_frame_subgoal_replays_the_prior_from_the_grasp():
     # The demo's object starts to move at frame 12; an agent grasping at step 30 is compared with frames 12, 13, …
     frames = [int(prior_frame(t, s, 12, 101, "subgoal")) for t, s in ((29, -1), (30, 30), (31, 30), (40, 30))]
     assert frames == [12, 12, 13, 22]
     with pytest.raises(ValueError, match="episode, subgoal"):
         prior_frame(3, -1, 0, 101, "demo")
+
+
+def test_carry_means_average_over_carry_steps_only():
+    from gfrl_jax.train import carry_means
+
+    # four steps of one env, carrying at steps 1 and 2 with offsets 6 and 2: the env logs offset × carry
+    carry = jnp.array([0.0, 1.0, 1.0, 0.0])
+    m = {"flow/carry": jnp.mean(carry), "flow/carry_offset": jnp.mean(jnp.array([0.0, 6.0, 2.0, 0.0])),
+         "reward/flow": jnp.float32(0.5)}
+    out = carry_means(m)
+    assert float(out["flow/carry_offset"]) == 4.0 and float(out["flow/carry"]) == 0.5
+    assert float(out["reward/flow"]) == 0.5  # other metrics untouched
+    none = carry_means({"flow/carry": jnp.float32(0.0), "flow/carry_err_best": jnp.float32(0.0)})
+    assert np.isnan(float(none["flow/carry_err_best"]))  # no carry step in the chunk: no mean
+    assert carry_means({"train/std": 1.0}) == {"train/std": 1.0}
