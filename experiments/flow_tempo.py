@@ -3,16 +3,22 @@
 The reward at step t compares the observed δ-flow with prior frame t (our time alignment, README). An agent that
 performs the demonstrated motion late by d steps is compared with frames the demo reached earlier. This script
 replays the scripted expert on the demos' own inits and priors (a `PriorBank` of a `gfrl build-demos` dataset),
-late by `d` agent steps (zero actions for the first d steps, then the expert's phase clock shifted by d), and
-reports, per delay, where eq. 5's flow term acts (subgoal held, not yet success):
+late by `d` agent steps (zero actions for the first d steps, then the expert's phase clock shifted by d) and
+optionally faster (`--speeds`: its phase clock runs s times as fast once it starts), and reports, per (delay,
+speed), where eq. 5's flow term acts (subgoal held, not yet success):
 
 - the expert's success rate (the late expert must still finish within the episode);
 - the share of steps with the flow term active;
-- the mean R_δ over those steps for each C in `--scales` (recomputed from the env's ‖T_R − T_G‖², eq. 4).
+- the mean R_δ over those steps for each C in `--scales` (recomputed from the env's ‖T_R − T_G‖², eq. 4);
+- the env's time-alignment diagnostic over the same steps (`flow/carry_*`, `gfrl_jax.flow.frame_match`): eq. 4's
+  error at the aligned prior frame and at the best one, and how many frames ahead the best one lies. A late
+  expert should read behind (< 0) and a fast one ahead (> 0), each with a small best-frame error: the reading
+  that tells a training run's off-tempo carries from off-path ones.
 
     python experiments/flow_tempo.py --task pick_place --episodes 64 --delays 0 3 6 10 15
     python experiments/flow_tempo.py --task pouring --demos data/pouring_arm.npz
     python experiments/flow_tempo.py --task pick_place --time-alignment subgoal
+    python experiments/flow_tempo.py --task pick_place --delays 0 10 --speeds 1 1.5 2
 
 A C under which R_δ falls from ~1 at d = 0 to ~0 within a few steps asks the agent to match the demo's tempo
 closely; a C under which it stays high at every delay rewards any motion alike.
@@ -40,6 +46,9 @@ class Args:
     episodes: int = 64
     delays: tuple[int, ...] = (0, 3, 6, 10, 15)
     """Agent steps by which the expert starts late."""
+    speeds: tuple[float, ...] = (1.0,)
+    """How fast the expert's phase clock runs once it starts (1: the demo's tempo; 2: every phase in half the
+    steps, as far as the arm keeps up)."""
     scales: tuple[float, ...] = (625.0, 2500.0, 10000.0)
     """Values of C (px²) to score the same rollouts with."""
     time_alignment: Literal["episode", "subgoal"] = "episode"
@@ -59,6 +68,8 @@ def main(a: Args) -> list[dict]:
         raise ValueError(f"--task must be an arm task with a phase-timed expert: {valid}; got {a.task!r}")
     if any(d < 0 for d in a.delays) or any(c <= 0 for c in a.scales):
         raise ValueError("--delays must be >= 0 and --scales > 0")
+    if any(v <= 0 for v in a.speeds):
+        raise ValueError(f"--speeds must be > 0, got {a.speeds}")
     path = a.demos or os.path.join("data", f"{a.task}_arm.npz")
     if not os.path.exists(path):
         build_demos(a.task, 64, path, seed=0, batch=64)
@@ -68,20 +79,22 @@ def main(a: Args) -> list[dict]:
     horizon = env.episode_length
 
     @jax.jit
-    def rollout(keys, delay):
+    def rollout(keys, delay, speed):
         def one(key):
             k_reset, k_act = jax.random.split(key)
             state = env.reset(k_reset)
 
             def body(s, k):
-                late = s.replace(info={**s.info, "step": s.info["step"] - delay})
+                clock = jnp.floor((s.info["step"] - delay) * speed).astype(jnp.int32)
+                late = s.replace(info={**s.info, "step": clock})
                 act = jnp.where(s.info["step"] >= delay, policy(late, k), 0.0)
                 s = env.step(s, act)
                 m = s.metrics
-                return s, (m["subgoal"] * (1.0 - m["success"]), m["flow_err2"])
+                diag = jnp.stack([m["flow/carry_err_aligned"], m["flow/carry_err_best"], m["flow/carry_offset"]])
+                return s, (m["subgoal"] * (1.0 - m["success"]), m["flow_err2"], diag)
 
-            state, (active, err2) = jax.lax.scan(body, state, jax.random.split(k_act, horizon))
-            return state.metrics["episode_success"], active, err2
+            state, (active, err2, diag) = jax.lax.scan(body, state, jax.random.split(k_act, horizon))
+            return state.metrics["episode_success"], active, err2, diag
 
         return jax.vmap(one)(keys)
 
@@ -89,22 +102,28 @@ def main(a: Args) -> list[dict]:
     rows = []
     t0 = time.time()
     for d in a.delays:
-        success, active, err2 = (np.asarray(x) for x in rollout(keys, jnp.int32(d)))
-        on = active > 0.5
-        row = {"delay": int(d), "success": float(success.mean()), "active_steps": float(on.mean())}
-        for c in a.scales:
-            r = 1.0 - np.clip(err2 / c, 0.0, 1.0)
-            row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
-        rows.append(row)
-    head = "| delay (steps) | expert success % | flow term active, % of steps | " + " | ".join(
-        f"mean R_δ, C = {c:g} px²" for c in a.scales) + " |"
+        for v in a.speeds:
+            success, active, err2, diag = (np.asarray(x) for x in rollout(keys, jnp.int32(d), jnp.float32(v)))
+            on = active > 0.5
+            row = {"delay": int(d), "speed": float(v), "success": float(success.mean()),
+                   "active_steps": float(on.mean())}
+            for c in a.scales:
+                r = 1.0 - np.clip(err2 / c, 0.0, 1.0)
+                row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
+            for i, name in enumerate(("err_aligned", "err_best", "offset")):  # each logged × carry: read on it
+                row[name] = float(diag[..., i][on].mean()) if on.any() else float("nan")
+            rows.append(row)
+    head = "| delay (steps) | speed | expert success % | flow term active, % of steps | " + " | ".join(
+        f"mean R_δ, C = {c:g} px²" for c in a.scales)
+    head += " | error at aligned frame | at best frame | best frame ahead by |"
     print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}, {jax.devices()[0].device_kind}, "
           f"{time.time() - t0:.0f} s")
     print(head)
-    print("|---|---|---|" + "---|" * len(a.scales))
+    print("|---|---|---|---|" + "---|" * (len(a.scales) + 3))
     for r in rows:
-        print(f"| {r['delay']} | {100 * r['success']:.1f} | {100 * r['active_steps']:.1f} | "
-              + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales) + " |")
+        print(f"| {r['delay']} | {r['speed']:g} | {100 * r['success']:.1f} | {100 * r['active_steps']:.1f} | "
+              + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales)
+              + f" | {r['err_aligned']:.1f} | {r['err_best']:.1f} | {r['offset']:+.1f} |")
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"task": a.task, "episodes": a.episodes, "time_alignment": a.time_alignment,
