@@ -87,8 +87,11 @@ class FlowTaskConfig:
       time_alignment: which prior frame eq. 4 and the look-ahead use at step t (unpublished, ours;
         :func:`gfrl_jax.flow.prior_frame`): ``"episode"``, frame t; ``"subgoal"``, the prior replayed from its
         anchor (the demo's first subgoal frame where the bank records it, else the prior's motion onset) at the
-        agent's first subgoal step.
+        agent's first subgoal step; ``"progress"``, from the same anchor, a pointer that advances 1 to
+        ``progress_window`` frames a step to the frame the observed δ-flow fits best
+        (:func:`gfrl_jax.flow.progress_candidates`).
       onset_px: the motion-onset threshold of ``"subgoal"`` alignment, px (:func:`gfrl_jax.flow.motion_onset`).
+      progress_window: the most prior frames ``"progress"`` alignment advances in one agent step.
     """
 
     episode_length: int = 100
@@ -106,12 +109,14 @@ class FlowTaskConfig:
     success_any: bool = False
     time_alignment: str = "episode"
     onset_px: float = 4.0
+    progress_window: int = 4
 
     def __post_init__(self) -> None:
         if self.time_alignment not in gflow.TIME_ALIGNMENTS:
             raise ValueError(f"time_alignment must be one of {', '.join(gflow.TIME_ALIGNMENTS)}, "
                              f"got {self.time_alignment!r}")
-        positive_fields(self, ("episode_length", "keypoint_grid", "lookahead_k", "image_size"), "int")
+        positive_fields(self, ("episode_length", "keypoint_grid", "lookahead_k", "image_size", "progress_window"),
+                        "int")
         if self.num_keypoints not in VALID_NUM_KEYPOINTS:
             raise ValueError(f"num_keypoints must be one of {VALID_NUM_KEYPOINTS}, got {self.num_keypoints!r}")
         positive_fields(self, ("flow_scale", "rot_obs_scale", "onset_px"))
@@ -382,7 +387,10 @@ class FlowTaskEnv(Env):
         return jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
 
     def _prior_frame(self, info: dict[str, Any], t: jax.Array, subgoal_t: jax.Array) -> jax.Array:
-        """The prior frame of step t under the config's time alignment (:func:`gfrl_jax.flow.prior_frame`)."""
+        """The prior frame of step t under the config's time alignment (:func:`gfrl_jax.flow.prior_frame`;
+        ``"progress"``: the frame its pointer chose at step t, ``info["prior_t"]``)."""
+        if self._config.time_alignment == "progress":
+            return info["prior_t"]
         horizon = info["prior"].rotation.shape[-1]
         return gflow.prior_frame(t, subgoal_t, info["prior_anchor"], horizon, self._config.time_alignment)
 
@@ -398,9 +406,18 @@ class FlowTaskEnv(Env):
         step's visibility ``vis [N]``), then eq. 5; returns ``(reward, metrics)``."""
         cfg = self._config
         success, subgoal, d_grip = self.task_metrics(d, info)
-        frame = self._prior_frame(info, t, self._first_subgoal(info, subgoal, t))
-        generated = self._prior_at(info, jnp.reshape(frame, (1,)), vis)[1][0]
+        subgoal_t = self._first_subgoal(info, subgoal, t)
         observed_vec = jnp.concatenate([observed.translation, observed.rotation[None]])
+        if cfg.time_alignment == "progress":  # the best-fitting of the pointer's next frames
+            horizon = info["prior"].rotation.shape[-1]
+            cands = gflow.progress_candidates(t, subgoal_t, info["prior_anchor"], info["prior_t"], horizon,
+                                              cfg.progress_window)
+            vecs = self._prior_at(info, cands, vis)[1]  # [W, 3]
+            pick = jnp.argmin(jnp.sum((vecs - observed_vec) ** 2, axis=-1))
+            frame, generated = cands[pick], vecs[pick]
+        else:
+            frame = self._prior_frame(info, t, subgoal_t)
+            generated = self._prior_at(info, jnp.reshape(frame, (1,)), vis)[1][0]
         r_delta = gflow.flow_matching_reward(observed_vec, generated, cfg.flow_scale)
         terms = gflow.reward_terms(d_grip, subgoal, success, r_delta, cfg.alpha, cfg.beta, cfg.tau)
         # where along the prior the object is while eq. 5's flow term acts (the time-alignment diagnostic; against
@@ -417,6 +434,7 @@ class FlowTaskEnv(Env):
             # × carry, so that a mean over steps divided by the mean of flow/carry is the mean over carry steps
             # (the trainer logs that ratio): eq. 4's error at the aligned frame, at the best frame, and the offset
             "flow/carry": carry,
+            "flow/frame": jnp.asarray(frame, jnp.float32),  # the prior frame eq. 4 used (the step's info["prior_t"])
             "flow/carry_err_aligned": jnp.asarray(err_aligned * carry, jnp.float32),
             "flow/carry_err_best": jnp.asarray(err_best * carry, jnp.float32),
             "flow/carry_offset": jnp.asarray(offset * carry, jnp.float32),
@@ -450,12 +468,14 @@ class FlowTaskEnv(Env):
         "picked before placed" test), ``subgoal_t`` (int32, the first step at which the subgoal held, −1 while
         it has not), ``prior_anchor`` (int32, the prior frame paired with it under ``"subgoal"`` time alignment:
         ``prior_subgoal_t`` when given (≥ 0), else the prior's :func:`gfrl_jax.flow.motion_onset`),
+        ``prior_t`` (int32, the prior frame eq. 4 used at this step; the pointer of ``"progress"`` alignment),
         ``prior_uv [T, N, 2]`` (only with a generator whose ``observed_mask`` is on: the generated points, scored
         on each step's observed mask, :meth:`_prior_at`), and the embodiment's entries (:meth:`_robot_info`).
 
         ``state.metrics``: ``success``, ``subgoal``, ``d_grip`` (eq. 5's signals of this step), ``success_any``
         (latched), ``episode_success`` (the config's protocol: ``success_any`` or ``success``), ``nan``,
-        ``flow_err2``, ``reward/*`` (the terms of eq. 5).
+        ``flow_err2``, ``reward/*`` (the terms of eq. 5), ``flow/frame`` (the prior frame used) and ``flow/carry*``
+        (the time-alignment diagnostic: :meth:`_reward`, :func:`gfrl_jax.flow.frame_match`).
         """
         cfg = self._config
         t_frames = cfg.episode_length + 1
@@ -491,6 +511,7 @@ class FlowTaskEnv(Env):
             "truncation": jnp.zeros((), jnp.float32),
             "subgoal_any": jnp.zeros((), jnp.float32),
             "subgoal_t": jnp.asarray(-1, jnp.int32),
+            "prior_t": jnp.zeros((), jnp.int32),
         }
         info.update(self._robot_info(d, info))
         noise_state = gnoise.noise_init(k_noise0, cfg.num_keypoints, cfg.noise)
@@ -509,6 +530,7 @@ class FlowTaskEnv(Env):
         info["prior_anchor"] = jnp.where(prior_subgoal_t >= 0, prior_subgoal_t, onset)
         observed = self._observed_flow(uv0, vis0, uv0, vis0)
         _, metrics = self._reward(d, info, observed, vis0, t)
+        info["prior_t"] = metrics["flow/frame"].astype(jnp.int32)
         metrics["nan"] = jnp.zeros((), jnp.float32)
         info["success_any"] = metrics["success"]
         info["subgoal_any"] = metrics["subgoal"]
@@ -536,6 +558,7 @@ class FlowTaskEnv(Env):
         observed = sanitize(self._observed_flow(info["kp_uv0"], info["kp_vis0"], uv, vis))
         reward, metrics = self._reward(d, info, observed, vis, t)
         metrics = sanitize(metrics)
+        info["prior_t"] = metrics["flow/frame"].astype(jnp.int32)
         metrics["nan"] = bad.astype(jnp.float32)
         info["success_any"] = metrics["success_any"] = jnp.maximum(info["success_any"], metrics["success"])
         info["subgoal_any"] = jnp.maximum(info["subgoal_any"], metrics["subgoal"])

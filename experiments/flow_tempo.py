@@ -51,9 +51,12 @@ class Args:
     steps, as far as the arm keeps up)."""
     scales: tuple[float, ...] = (625.0, 2500.0, 10000.0)
     """Values of C (px²) to score the same rollouts with."""
-    time_alignment: Literal["episode", "subgoal"] = "episode"
-    """Which prior frame eq. 4 uses at step t: `episode` (frame t) or `subgoal` (the prior replayed from the demo's
-    first subgoal frame at the agent's first subgoal step; `gfrl_jax.flow.prior_frame`)."""
+    time_alignment: Literal["episode", "subgoal", "progress"] = "episode"
+    """Which prior frame eq. 4 uses at step t: `episode` (frame t), `subgoal` (the prior replayed from the demo's
+    first subgoal frame at the agent's first subgoal step; `gfrl_jax.flow.prior_frame`) or `progress` (from there,
+    a pointer advancing 1 to `--progress-window` frames a step to the best fit; `progress_candidates`)."""
+    progress_window: int = 4
+    """W of the `progress` alignment."""
     seed: int = 0
     out: str = ""
     """Write the table's numbers as JSON here."""
@@ -74,7 +77,7 @@ def main(a: Args) -> list[dict]:
     if not os.path.exists(path):
         build_demos(a.task, 64, path, seed=0, batch=64)
     bank, _ = load_bank(path, "all")
-    env = envs.make(a.task, time_alignment=a.time_alignment).with_bank(bank)
+    env = envs.make(a.task, time_alignment=a.time_alignment, progress_window=a.progress_window).with_bank(bank)
     policy = envs.scripted_expert(env)
     horizon = env.episode_length
 
@@ -116,8 +119,9 @@ def main(a: Args) -> list[dict]:
     head = "| delay (steps) | speed | expert success % | flow term active, % of steps | " + " | ".join(
         f"mean R_δ, C = {c:g} px²" for c in a.scales)
     head += " | error at aligned frame | at best frame | best frame ahead by |"
-    print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}, {jax.devices()[0].device_kind}, "
-          f"{time.time() - t0:.0f} s")
+    window = f" (window {a.progress_window})" if a.time_alignment == "progress" else ""
+    print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, "
+          f"{jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
     print(head)
     print("|---|---|---|---|" + "---|" * (len(a.scales) + 3))
     for r in rows:
@@ -127,6 +131,7 @@ def main(a: Args) -> list[dict]:
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"task": a.task, "episodes": a.episodes, "time_alignment": a.time_alignment,
+                       "progress_window": a.progress_window,
                        "date": time.strftime("%Y-%m-%d"), "rows": rows}, f, indent=2)
     return rows
 

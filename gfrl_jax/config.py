@@ -118,11 +118,13 @@ class TrainConfig:
     """Mixed exploration across a member's envs (ours, after PQL, Li et al. 2023; sweepable): env i of E acts with
     σ_i = max(σ(t), explore_std_max · i / (E − 1)), so a spread of envs keeps exploring after DrQv2's schedule
     σ(t) has decayed. 0 (default): every env uses σ(t), DrQv2 exactly."""
-    time_alignment: Literal["episode", "subgoal"] = "episode"
+    time_alignment: Literal["episode", "subgoal", "progress"] = "episode"
     """Which prior frame eq. 4 compares step t with (unpublished, ours; `gfrl_jax.flow.prior_frame`): `episode`,
     frame t of the demo's clock; `subgoal`, the prior replayed from the demo's first subgoal frame (else its motion
     onset) at the agent's first subgoal step, so that a grasp made later than the demo's still earns the flow
-    term."""
+    term; `progress`, from the same frame a pointer that advances 1 to `progress_window` (an env field, 4; set
+    it with `--env-overrides progress_window=W`) frames a step to the frame the observed δ-flow fits best, so a
+    carry faster than the demo's is paid too (`gfrl_jax.flow.progress_candidates`)."""
     lookahead_k: int = 4
     """k of the policy's look-ahead generated centroids and δ-flows (Sec. 3.3)."""
     num_keypoints: int = 128

@@ -123,7 +123,7 @@ def flow_matching_reward(
 DEFAULT_FLOW_SCALE = 2500.0
 """C of eq. 4 in px² at 480 × 480 (unpublished; ours: a δ-flow 50 px off scores 0), the default everywhere."""
 
-TIME_ALIGNMENTS = ("episode", "subgoal")
+TIME_ALIGNMENTS = ("episode", "subgoal", "progress")
 """How eq. 4 pairs agent step t with a prior frame (unpublished; ours, :func:`prior_frame`)."""
 
 
@@ -172,12 +172,51 @@ def prior_frame(t: jax.Array, subgoal_t: jax.Array, anchor: jax.Array, horizon: 
     t = jnp.asarray(t, jnp.int32)
     if alignment == "episode":
         return jnp.minimum(t, horizon - 1)
+    if alignment == "progress":
+        raise ValueError("the progress alignment's frame depends on the observed flow: use progress_candidates")
     if alignment != "subgoal":
         raise ValueError(f"alignment must be one of {', '.join(TIME_ALIGNMENTS)}; got {alignment!r}")
     subgoal_t = jnp.asarray(subgoal_t, jnp.int32)
     anchor = jnp.asarray(anchor, jnp.int32)
     frame = jnp.where(subgoal_t >= 0, anchor + t - subgoal_t, jnp.minimum(t, anchor))
     return jnp.clip(frame, 0, horizon - 1).astype(jnp.int32)
+
+
+def progress_candidates(t: jax.Array, subgoal_t: jax.Array, anchor: jax.Array, pointer: jax.Array, horizon: int,
+                        window: int) -> jax.Array:
+    """Prior frames the ``"progress"`` time alignment may pair agent step ``t`` with (unpublished, ours).
+
+    The ``"subgoal"`` alignment replays the prior at the demo's tempo from the agent's first subgoal step, so a
+    carry faster than the demo's is compared with frames it has already left behind: `experiments/flow_tempo.py`
+    finds the expert run 2× fast keeps 0.28 of its R_δ. ``"progress"`` keeps a pointer into the prior that never
+    goes back and never falls behind that replayed clock ``c_t = anchor + t − t_s``, and may run up to ``window``
+    frames ahead of where it is, to whichever frame the observed δ-flow fits best (eq. 4's error; the env picks
+    it). Motion along the demo's path faster than the demo is then paid, while holding the object still is not:
+    the clock pushes the pointer on, as under ``"subgoal"``, once it has caught up with the motion made.
+
+    - before the first subgoal step (``subgoal_t < 0``): ``min(t, anchor)``, as ``"subgoal"`` (every candidate);
+    - from it on: ``lo … lo + window``, ``lo = max(pointer, c_t)``, the pointer being the frame chosen at t − 1.
+
+    Args:
+      t: ``[...]`` int agent step.
+      subgoal_t: ``[...]`` int first step at which the subgoal held (this step's included), −1 while it has not.
+      anchor: ``[...]`` int prior frame of the demo's first subgoal (:func:`prior_frame`'s).
+      pointer: ``[...]`` int frame chosen at the previous step.
+      horizon: T, prior frames (static).
+      window: W ≥ 1, the most frames the pointer may run ahead of ``lo`` in one step (static).
+
+    Returns:
+      ``[..., W + 1]`` int32 candidate frames in ``[0, T − 1]``, in increasing order (a tie in eq. 4's error goes
+      to the first, the smallest advance).
+    """
+    if int(window) < 1:
+        raise ValueError(f"window must be >= 1, got {window!r}")
+    t, subgoal_t, anchor, pointer = (jnp.asarray(x, jnp.int32) for x in (t, subgoal_t, anchor, pointer))
+    steps = jnp.arange(window + 1, dtype=jnp.int32)
+    before = jnp.minimum(t, anchor)[..., None] + 0 * steps
+    lo = jnp.maximum(pointer, anchor + t - subgoal_t)
+    frames = jnp.where((subgoal_t < 0)[..., None], before, lo[..., None] + steps)
+    return jnp.clip(frames, 0, horizon - 1).astype(jnp.int32)
 
 
 def frame_match(observed: jax.Array, prior: jax.Array, frame: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -292,8 +292,22 @@ def test_subgoal_time_alignment_pairs_the_grasp_with_the_anchor(env, expert_run)
         np.testing.assert_allclose(float(m["flow_err2"]), err2(frame), rtol=1e-5)
         _, m_ep = env._reward(one.pipeline_state, info, observed, vis, t)
         np.testing.assert_allclose(float(m_ep["flow_err2"]), err2(80), rtol=1e-5)
-    with pytest.raises(ValueError, match="time_alignment must be one of episode, subgoal"):
+    # "progress": the best of lo … lo + W, lo = max(pointer, anchor + t − t_s) (before the first subgoal: as
+    # "subgoal"); the observed vector fits frame 3 best
+    penv = envs.make("pick_place", num_keypoints=N, time_alignment="progress", progress_window=4)
+    for t_s, anchor, pointer, want in ((40, 10, 0, 50), (40, 10, 60, 60), (79, 0, 0, 3), (77, 0, 1, 3),
+                                       (-1, 30, 5, 30)):
+        info = {**one.info, "prior": prior, "subgoal_t": jnp.int32(t_s), "prior_anchor": jnp.int32(anchor),
+                "prior_t": jnp.int32(pointer)}
+        _, m = penv._reward(one.pipeline_state, info, observed, vis, t)
+        if t_s < 0 and float(m["subgoal"]) > 0.5:  # the end state holds the subgoal: t is its first step
+            want = min(range(max(pointer, anchor), max(pointer, anchor) + 5), key=err2)
+        assert int(m["flow/frame"]) == want
+        np.testing.assert_allclose(float(m["flow_err2"]), err2(want), rtol=1e-5)
+    with pytest.raises(ValueError, match="time_alignment must be one of episode, subgoal, progress"):
         envs.make("pick_place", num_keypoints=N, time_alignment="demo")
+    with pytest.raises(ValueError, match="progress_window"):
+        envs.make("pick_place", num_keypoints=N, time_alignment="progress", progress_window=0)
 
 
 def test_carry_diagnostic_follows_the_flow_term(env, expert_steps):

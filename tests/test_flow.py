@@ -15,6 +15,7 @@ from gfrl_jax.flow import (
     hybrid_reward,
     motion_onset,
     prior_frame,
+    progress_candidates,
     reward_terms,
 )
 
@@ -329,6 +330,89 @@ def test_frame_match_matches_reference():
     ramp = np.stack([np.arange(101.0), np.zeros(101), np.zeros(101)], -1)
     err_a, err_b, off = frame_match(ramp[60], ramp, 30)
     assert float(off) == 30.0 and float(err_b) == 0.0 and float(err_a) == 30.0
+
+
+def _ref_progress(observed: np.ndarray, prior: np.ndarray, subgoal: np.ndarray, anchor: int, window: int) -> list:
+    """The "progress" alignment run step by step in plain Python: frames chosen at t = 0 … L − 1."""
+    horizon, pointer, first, chosen = prior.shape[0], 0, -1, []
+    for t in range(observed.shape[0]):
+        if first < 0 and subgoal[t]:
+            first = t
+        if first < 0:
+            cands = [min(t, anchor)] * (window + 1)
+        else:
+            lo = max(pointer, anchor + t - first)
+            cands = [min(lo + i, horizon - 1) for i in range(window + 1)]
+        errs = [sum((float(observed[t, c]) - float(prior[j, c])) ** 2 for c in range(3)) for j in cands]
+        pointer = cands[min(range(window + 1), key=lambda i: (errs[i], i))]
+        chosen.append(pointer)
+    return chosen
+
+
+@pytest.mark.parametrize("window", [1, 3])
+def test_progress_alignment_matches_reference(window):
+    rng = np.random.default_rng(7)
+    horizon, length, anchor = 41, 40, 6
+    prior = np.cumsum(np.abs(rng.normal(0.0, 2.0, (horizon, 3))), axis=0).astype(np.float32)
+    prior[: anchor + 1] = 0.0  # the demo's object rests until its grasp frame
+    # the agent grasps at step 12 and then follows the demo's path at an uneven pace, ending at its last frame
+    path = np.clip(np.concatenate([np.zeros(12), anchor + np.cumsum(rng.integers(0, 4, length - 12))]), 0, 40)
+    observed = prior[path.astype(int)] + rng.normal(0.0, 0.3, (length, 3)).astype(np.float32)
+    subgoal = np.arange(length) >= 12
+
+    def run(obs_t, sub_t):
+        def step(carry, x):
+            pointer, first = carry
+            t, o, s = x
+            first = jnp.where((first < 0) & s, t, first)
+            cands = progress_candidates(t, first, anchor, pointer, horizon, window)
+            err = jnp.sum((jnp.asarray(prior)[cands] - o) ** 2, axis=-1)
+            frame = cands[jnp.argmin(err)]
+            return (frame, first), frame
+
+        _, frames = jax.lax.scan(step, (jnp.int32(0), jnp.int32(-1)), (jnp.arange(length), obs_t, sub_t))
+        return frames
+
+    got = np.asarray(jax.jit(run)(jnp.asarray(observed), jnp.asarray(subgoal)))
+    want = _ref_progress(observed, prior, subgoal, anchor, window)
+    np.testing.assert_array_equal(got, want)
+    clock = np.minimum(anchor + np.arange(length) - 12, horizon - 1)
+    assert np.all(got[12:] >= clock[12:])  # never behind the demo's clock from the grasp
+    assert np.all(np.diff(got[12:]) >= 0)  # never back
+    assert np.all(got[13:] <= np.maximum(got[12:-1], clock[13:]) + window)  # at most W ahead a step
+    with pytest.raises(ValueError, match="window must be >= 1"):
+        progress_candidates(0, -1, 0, 0, horizon, 0)
+    with pytest.raises(ValueError, match="progress_candidates"):
+        prior_frame(0, -1, 0, horizon, "progress")
+
+
+def test_progress_alignment_pays_a_fast_carry_and_not_holding_still():
+    horizon, anchor = 101, 30
+    ramp = np.zeros((horizon, 3), np.float32)
+    ramp[anchor:, 0] = np.arange(horizon - anchor)  # the demo moves the object 1 px a frame after its grasp
+    prior = jnp.asarray(ramp)
+
+    def frames(xs, window):
+        pointer, out = 0, []
+        for t, x in enumerate(xs):
+            first = anchor if t >= anchor else -1  # grasped at the demo's own grasp step
+            cands = progress_candidates(t, first, anchor, pointer, horizon, window)
+            err = jnp.sum((prior[cands] - jnp.asarray([x, 0.0, 0.0])) ** 2, axis=-1)
+            pointer = int(cands[jnp.argmin(err)])
+            out.append((pointer, float(err.min())))
+        return out
+
+    fast = [0.0] * anchor + [2.0 * i for i in range(30)]  # twice the demo's speed
+    got = frames(fast, window=3)
+    assert all(e == 0.0 for _, e in got[anchor:])  # every carry step matched exactly: R_δ = 1
+    on_time = [0.0] * anchor + [float(i) for i in range(30)]  # the demo's own tempo: the pointer keeps the clock
+    assert [p for p, _ in frames(on_time, window=3)[anchor:]] == list(range(anchor, anchor + 30))
+    still = [0.0] * anchor + [5.0] * 30  # grasps, moves the object 5 px at once, then holds it still
+    got = frames(still, window=3)
+    assert [p for p, _ in got[anchor:anchor + 3]] == [33, 35, 35]  # catches up with the jump (≤ 3 frames a step)
+    assert [p for p, _ in got[anchor + 5:]] == list(range(anchor + 5, anchor + 30))  # then the clock pushes it
+    errs = [e for _, e in got[anchor + 5:]]
+    assert errs == [float(v) ** 2 for v in range(0, 25)]  # so holding still costs more and more
 
 
 def test_prior_frame_subgoal_replays_the_prior_from_the_grasp():
