@@ -87,11 +87,11 @@ class FlowTaskConfig:
       time_alignment: which prior frame eq. 4 and the look-ahead use at step t (unpublished, ours;
         :func:`gfrl_jax.flow.prior_frame`): ``"episode"``, frame t; ``"subgoal"``, the prior replayed from its
         anchor (the demo's first subgoal frame where the bank records it, else the prior's motion onset) at the
-        agent's first subgoal step; ``"progress"``, from the same anchor, a pointer that advances 1 to
-        ``progress_window`` frames a step to the frame the observed δ-flow fits best
-        (:func:`gfrl_jax.flow.progress_candidates`).
+        agent's first subgoal step; ``"progress"``, from the same step a pointer into the prior that never goes
+        back, never falls behind that replayed clock, and may run up to ``progress_window`` frames a step ahead,
+        to the frame the observed δ-flow fits best (:func:`gfrl_jax.flow.progress_candidates`).
       onset_px: the motion-onset threshold of ``"subgoal"`` alignment, px (:func:`gfrl_jax.flow.motion_onset`).
-      progress_window: the most prior frames ``"progress"`` alignment advances in one agent step.
+      progress_window: the most prior frames ``"progress"`` alignment's pointer may run ahead in one agent step.
     """
 
     episode_length: int = 100
@@ -412,7 +412,7 @@ class FlowTaskEnv(Env):
             horizon = info["prior"].rotation.shape[-1]
             cands = gflow.progress_candidates(t, subgoal_t, info["prior_anchor"], info["prior_t"], horizon,
                                               cfg.progress_window)
-            vecs = self._prior_at(info, cands, vis)[1]  # [W, 3]
+            vecs = self._prior_at(info, cands, vis)[1]  # [W + 1, 3]
             pick = jnp.argmin(jnp.sum((vecs - observed_vec) ** 2, axis=-1))
             frame, generated = cands[pick], vecs[pick]
         else:
