@@ -54,7 +54,8 @@ class Args:
     time_alignment: Literal["episode", "subgoal", "progress"] = "episode"
     """Which prior frame eq. 4 uses at step t: `episode` (frame t), `subgoal` (the prior replayed from the demo's
     first subgoal frame at the agent's first subgoal step; `gfrl_jax.flow.prior_frame`) or `progress` (from there,
-    a pointer advancing 1 to `--progress-window` frames a step to the best fit; `progress_candidates`)."""
+    a pointer never behind that clock, running up to `--progress-window` frames a step ahead to the best fit;
+    `gfrl_jax.flow.progress_candidates`)."""
     progress_window: int = 4
     """W of the `progress` alignment."""
     seed: int = 0

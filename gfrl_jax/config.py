@@ -122,9 +122,10 @@ class TrainConfig:
     """Which prior frame eq. 4 compares step t with (unpublished, ours; `gfrl_jax.flow.prior_frame`): `episode`,
     frame t of the demo's clock; `subgoal`, the prior replayed from the demo's first subgoal frame (else its motion
     onset) at the agent's first subgoal step, so that a grasp made later than the demo's still earns the flow
-    term; `progress`, from the same frame a pointer that advances 1 to `progress_window` (an env field, 4; set
-    it with `--env-overrides progress_window=W`) frames a step to the frame the observed δ-flow fits best, so a
-    carry faster than the demo's is paid too (`gfrl_jax.flow.progress_candidates`)."""
+    term; `progress`, from the same step a pointer into the prior that never goes back, never falls behind that
+    replayed clock and may run up to `progress_window` frames a step ahead (an env field, 4; set it with
+    `--env-overrides progress_window=W`) to the frame the observed δ-flow fits best, so a carry faster than the
+    demo's is paid too (`gfrl_jax.flow.progress_candidates`)."""
     lookahead_k: int = 4
     """k of the policy's look-ahead generated centroids and δ-flows (Sec. 3.3)."""
     num_keypoints: int = 128
