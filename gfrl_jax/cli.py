@@ -103,7 +103,7 @@ class TrainGeneratorArgs:
 @dataclasses.dataclass(frozen=True)
 class ExportGeneratorArgs:
     """Write a trained generator's EMA weights alone (`gfrl_jax.generator.export`): a folder that `--generator-dir`
-    and `gfrl eval-generator` read as the run itself, about an eighth of its checkpoints' size."""
+    and `gfrl eval-generator` read as the run itself, without the checkpoints' optimiser state and raw parameters."""
 
     run_dir: str
     """Run folder written by `gfrl train-generator`."""

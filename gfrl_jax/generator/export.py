@@ -48,13 +48,9 @@ def export_generator(run_dir: str, out_dir: str) -> str:
         raise ValueError(f"{run_dir!r} is already an export (it holds {WEIGHTS})")
     if os.path.abspath(out_dir) == os.path.abspath(run_dir):
         raise ValueError("export to a folder other than the run's own")
-    if not os.path.exists(os.path.join(run_dir, "config.json")):
-        raise FileNotFoundError(f"{run_dir!r} is not a `gfrl train-generator` run folder: no config.json")
-    if latest_step(run_dir) is None:
-        raise FileNotFoundError(f"no generator checkpoint in {run_dir}/checkpoints to export")
+    params, _ = load_generator(run_dir)  # stops first where run_dir has no config.json or no checkpoint
     with open(os.path.join(run_dir, "config.json")) as f:
         saved = json.load(f)
-    params, _ = load_generator(run_dir)
     os.makedirs(out_dir, exist_ok=True)
     saved["exported"] = {"from": os.path.abspath(run_dir), "step": latest_step(run_dir), "weights": "ema"}
     with open(os.path.join(out_dir, "config.json"), "w") as f:
