@@ -189,7 +189,8 @@ class RunLogger:
             self.rows.append(row)
             if self.tb is not None:
                 for k, v in row.items():
-                    if "/" in k:
+                    # NaN (a `flow/carry_*` mean in a chunk without carries) stays in the CSV, not TensorBoard
+                    if "/" in k and np.isfinite(v):
                         self.tb.add_scalar(f"member{m}/{k}", v, env_steps)
         if not self.write:
             return

@@ -109,3 +109,21 @@ def test_eval_generator_files_are_named_by_their_sampler_options():
     assert len(tags) == 8
     assert cli.eval_tag(dataclasses.replace(base, split="train", temperature=0.5, sample_average=4)) == (
         "train_temperature0.5_average4")
+
+
+def test_run_logger_keeps_nan_in_the_csv_and_out_of_tensorboard(tmp_path, caplog):
+    """A chunk without carries logs NaN `flow/carry_*` means: the CSV keeps them, TensorBoard is not given them
+    (tensorboardX would warn on every write)."""
+    import csv
+    import logging
+
+    from gfrl_jax.run import RunLogger
+
+    log = RunLogger(str(tmp_path), [{"seed": 0, "value": None}, {"seed": 1, "value": None}])
+    with caplog.at_level(logging.WARNING):
+        log.log(0, 100, 1.0, {"flow/carry_offset": np.array([np.nan, 2.0]), "eval/success": np.array([0.5, 1.0])})
+    assert not [r for r in caplog.records if "NaN" in r.getMessage()]
+    with open(tmp_path / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert np.isnan(float(rows[0]["flow/carry_offset"])) and float(rows[1]["flow/carry_offset"]) == 2.0
+    assert [float(r["eval/success"]) for r in rows] == [0.5, 1.0]
