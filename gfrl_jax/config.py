@@ -19,7 +19,8 @@ from gfrl_jax.agent.drqv2 import AgentConfig
 from gfrl_jax.agent.rnd import RNDConfig
 from gfrl_jax.flow import DEFAULT_FLOW_SCALE, TIME_ALIGNMENTS
 
-SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps", "explore_std_max")
+SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps", "explore_std_max",
+             "explore_noise_corr")
 """Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program (`rnd_coef` is
 `rnd.coef`; `std_schedule_steps` is `agent.std_schedule_steps`, the env steps per member over which the
 exploration σ decays)."""
@@ -118,6 +119,10 @@ class TrainConfig:
     """Mixed exploration across a member's envs (ours, after PQL, Li et al. 2023; sweepable): env i of E acts with
     σ_i = max(σ(t), explore_std_max · i / (E − 1)), so a spread of envs keeps exploring after DrQv2's schedule
     σ(t) has decayed. 0 (default): every env uses σ(t), DrQv2 exactly."""
+    explore_noise_corr: float = 0.0
+    """ρ ∈ [0, 1) of temporally correlated exploration noise (ours; sweepable): each env's unit noise ε follows
+    ε_t = ρ ε_{t−1} + √(1 − ρ²) z_t (AR(1), `drqv2.correlated_noise`), action = clamp(μ(s) + σ_i ε_t), so a
+    push in one direction lasts ~(1 + ρ) / (1 − ρ) steps. 0 (default): i.i.d. noise, DrQv2 exactly."""
     time_alignment: Literal["episode", "subgoal", "progress"] = "episode"
     """Which prior frame eq. 4 compares step t with (unpublished, ours; `gfrl_jax.flow.prior_frame`): `episode`,
     frame t of the demo's clock; `subgoal`, the prior replayed from the demo's first subgoal frame (else its motion
@@ -134,10 +139,10 @@ class TrainConfig:
     """Further `envs.make` overrides as `field=value` strings."""
     sweep: str = ""
     """`NAME=v1,v2,...`: vmap over a scalar hyperparameter (one of lr, flow_scale, alpha, beta, tau, rnd_coef,
-    std_schedule_steps, explore_std_max), each value trained with every seed. Several names joined by `;` are
-    zipped, not crossed: `"beta=0.75,0,0;rnd_coef=0,0,0.1"` is three settings (GenFlowRL, PSR, RND), so every
-    baseline of the paper trains in one program. A program with any rnd_coef > 0 carries the RND network for
-    every member; members with rnd_coef = 0 get no bonus from it."""
+    std_schedule_steps, explore_std_max, explore_noise_corr), each value trained with every seed. Several names
+    joined by `;` are zipped, not crossed: `"beta=0.75,0,0;rnd_coef=0,0,0.1"` is three settings (GenFlowRL, PSR,
+    RND), so every baseline of the paper trains in one program. A program with any rnd_coef > 0 carries the RND
+    network for every member; members with rnd_coef = 0 get no bonus from it."""
     agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
     """DrQv2 agent hyperparameters (batch_size here overrides agent.batch_size)."""
     demos: DemoConfig = dataclasses.field(default_factory=DemoConfig)
@@ -191,12 +196,15 @@ class TrainConfig:
             "stop_at_success": 0.0 <= self.stop_at_success <= 1.0,
             "max_wall_s": self.max_wall_s >= 0.0,
             "num_devices": self.num_devices >= 0,
+            "explore_std_max": self.explore_std_max >= 0.0,
+            "explore_noise_corr": 0.0 <= self.explore_noise_corr < 1.0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(
                 f"invalid TrainConfig values: {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)} "
-                "(counts must be >= 1, lr/flow_scale/tau > 0, alpha/beta >= 0, stop_at_success in [0, 1])"
+                "(counts must be >= 1, lr/flow_scale/tau > 0, alpha/beta/explore_std_max >= 0, stop_at_success "
+                "in [0, 1], explore_noise_corr in [0, 1))"
             )
         if self.num_keypoints not in (32, 64, 128):
             raise ValueError(f"num_keypoints must be one of 32, 64, 128, got {self.num_keypoints}")
@@ -226,8 +234,10 @@ class TrainConfig:
         return self.rnd.enabled or any(v > 0 for v in parse_sweep(self.sweep).get("rnd_coef", ()))
 
 
-_SWEEP_MIN = {"rnd_coef": 0.0, "explore_std_max": 0.0, "std_schedule_steps": 1.0}
+_SWEEP_MIN = {"rnd_coef": 0.0, "explore_std_max": 0.0, "std_schedule_steps": 1.0, "explore_noise_corr": 0.0}
 """The smallest valid value of a swept name, where there is one."""
+_SWEEP_BELOW = {"explore_noise_corr": 1.0}
+"""A bound every swept value of the name must stay below."""
 
 
 def parse_sweep(sweep: str) -> dict[str, tuple[float, ...]]:
@@ -250,6 +260,8 @@ def parse_sweep(sweep: str) -> dict[str, tuple[float, ...]]:
             raise ValueError(f"--sweep {name}= needs at least one value")
         if name in _SWEEP_MIN and min(vals) < _SWEEP_MIN[name]:
             raise ValueError(f"--sweep {name} values must be >= {_SWEEP_MIN[name]:g}, got {values!r}")
+        if name in _SWEEP_BELOW and max(vals) >= _SWEEP_BELOW[name]:
+            raise ValueError(f"--sweep {name} values must be < {_SWEEP_BELOW[name]:g}, got {values!r}")
         out[name] = vals
     if len({len(v) for v in out.values()}) > 1:
         raise ValueError("--sweep names zipped with ';' need the same number of values each, got "

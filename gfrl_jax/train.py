@@ -59,11 +59,13 @@ class HParams:
     rnd_coef: jax.Array  # weight of the RND bonus (used only where the program carries RND: cfg.rnd_enabled)
     std_schedule_steps: jax.Array  # env steps of this member over which the exploration σ decays (DrQv2's linear)
     explore_std_max: jax.Array  # mixed exploration: env i of E keeps σ >= explore_std_max · i / (E − 1)
+    explore_noise_corr: jax.Array  # ρ of the AR(1) exploration noise (drqv2.correlated_noise); 0: i.i.d., DrQv2
 
     @staticmethod
     def values(cfg: TrainConfig, **swept: float) -> dict[str, float]:
         """The member's hyperparameters as Python floats: the config's, with ``swept`` ones replaced."""
-        base = {k: float(getattr(cfg, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau", "explore_std_max")}
+        base = {k: float(getattr(cfg, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau", "explore_std_max",
+                                                          "explore_noise_corr")}
         base.update(rnd_coef=float(cfg.rnd.coef), std_schedule_steps=float(cfg.agent.std_schedule_steps))
         return {**base, **{k: float(v) for k, v in swept.items()}}
 
@@ -169,12 +171,16 @@ def make_trainer(
         learning = runner.env_steps >= runner.learn_from  # traced: the same program serves the seed episode
 
         def vector_step(carry, t):
-            runner, env_state = carry
+            runner, env_state, prev_noise = carry
             key, k_act, k_rand, k_upd = jax.random.split(runner.key, 4)
             # the agent's σ schedule, with the member's (sweepable) duration; per env, the mixed-exploration floor
             std = agent.stddev(runner.env_steps, hp.std_schedule_steps)
             act_std = jnp.maximum(std, hp.explore_std_max * env_spread)[:, None]  # [E, 1]
-            action = agent.act(runner.agent.params, env_state.obs, k_act, act_std, False)
+            # ε_t [E, A], N(0, 1) per env and action dim, AR(1) in time with ρ = explore_noise_corr (0: i.i.d.,
+            # the same draws as agent.act's)
+            noise = drqv2.correlated_noise(prev_noise, k_act, hp.explore_noise_corr)
+            mu = agent.act(runner.agent.params, env_state.obs, k_act, jnp.zeros(()), True)
+            action = drqv2.explore_action(mu, noise, act_std)
             uniform = jax.random.uniform(k_rand, action.shape, minval=-1.0, maxval=1.0)
             action = jnp.where(learning, action, uniform)
             nxt = v_step(env_state, action)
@@ -223,6 +229,8 @@ def make_trainer(
             step_metrics["train/success"] = jnp.mean(nxt.metrics["episode_success"]) * last
             step_metrics["train/std"] = std
             step_metrics["train/act_std"] = jnp.mean(act_std)  # σ(t) with the mixed-exploration floor, env mean
+            # E[ε_t ε_{t−1}] over envs and action dims: ≈ ρ (explore_noise_corr); the first step's pairs ε_0 ε_1
+            step_metrics["train/noise_corr"] = jnp.mean(noise * prev_noise)
             step_metrics.update(upd_metrics)
             step_metrics.update(rnd_metrics)
             step_metrics = shard_mean(step_metrics)
@@ -230,10 +238,12 @@ def make_trainer(
             runner = runner.replace(
                 agent=agent_state, replay=buf, key=key, env_steps=runner.env_steps + cfg.num_envs, rnd=rnd_state
             )
-            return (runner, nxt), step_metrics
+            return (runner, nxt, noise), step_metrics
 
         runner = runner.replace(key=key)
-        (runner, _), metrics = jax.lax.scan(vector_step, (runner, start), jnp.arange(horizon))
+        # ε_0 ~ N(0, I) [E, A], the AR(1) noise's stationary law (its own key: the other streams are unchanged)
+        noise0 = jax.random.normal(jax.random.fold_in(k_reset, 1), (num_envs, env.action_size), jnp.float32)
+        (runner, _, _), metrics = jax.lax.scan(vector_step, (runner, start, noise0), jnp.arange(horizon))
         summary = {k: jnp.mean(v) for k, v in metrics.items()}
         summary["train/success"] = jnp.sum(metrics["train/success"])  # only the last step was non-zero
         summary["train/nan"] = jnp.sum(metrics["train/nan"])

@@ -7,7 +7,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gfrl_jax.agent.drqv2 import AgentConfig, AgentState, NStepBatch, linear_schedule, make_agent
+from gfrl_jax.agent.drqv2 import (
+    AgentConfig,
+    AgentState,
+    NStepBatch,
+    correlated_noise,
+    explore_action,
+    linear_schedule,
+    make_agent,
+)
 
 O, A, B = 5, 3, 16
 CFG = AgentConfig(hidden_dim=16, feature_dim=8, lr=1e-2, std_clip=0.3)
@@ -140,6 +148,36 @@ def test_shapes_range_and_deterministic_mean(agent, state):
     eps = jax.random.normal(key, mean.shape)
     expect = np.clip(np.asarray(mean) + 0.1 * np.asarray(eps), -1 + 1e-6, 1 - 1e-6)
     np.testing.assert_allclose(agent.act(state.params, obs, key, 0.1), expect, atol=1e-6)
+
+
+def test_correlated_noise_matches_numpy_ar1_and_rho_zero_is_drqv2(agent, state):
+    obs = jax.random.normal(jax.random.PRNGKey(1), (4, O))
+    key = jax.random.PRNGKey(3)
+    mu = agent.act(state.params, obs, key, 0.0, deterministic=True)
+    # ρ = 0: the same action as DrQv2's act from the same key, bit for bit
+    eps0 = correlated_noise(jnp.full(mu.shape, 5.0), key, 0.0)
+    np.testing.assert_array_equal(explore_action(mu, eps0, 0.3), agent.act(state.params, obs, key, 0.3))
+    # one step against the NumPy AR(1) recursion with the same z
+    prev = np.asarray(jax.random.normal(jax.random.PRNGKey(4), (4, A)))
+    z = np.asarray(jax.random.normal(key, (4, A)))
+    np.testing.assert_allclose(correlated_noise(jnp.asarray(prev), key, 0.8), 0.8 * prev + 0.6 * z, atol=1e-6)
+
+    # the process's law: N(0, 1) at every step from an N(0, 1) start, lag-s autocorrelation ρ^s
+    def run(rho, n_steps=64, n=4096):
+        def step(e, k):
+            e = correlated_noise(e, k, rho)
+            return e, e
+
+        e0 = jax.random.normal(jax.random.PRNGKey(5), (n,))
+        _, path = jax.lax.scan(step, e0, jax.random.split(jax.random.PRNGKey(6), n_steps))
+        return np.asarray(path, np.float64)  # [T, n]
+
+    path = run(0.9)
+    assert np.allclose(path.var(axis=1), 1.0, atol=0.1)
+    for lag in (1, 5):
+        corr = np.mean(path[lag:] * path[:-lag])
+        assert corr == pytest.approx(0.9 ** lag, abs=0.03), lag
+    assert abs(np.mean(run(0.0)[1:] * run(0.0)[:-1])) < 0.03
 
 
 def test_initialisation_is_orthogonal_with_zero_bias(agent):

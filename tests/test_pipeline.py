@@ -52,8 +52,9 @@ def tiny_cfg(workdir, demo_path):
         agent=AgentConfig(hidden_dim=32, feature_dim=16),
         # GenFlowRL and the RND baseline as members of one program; the RND path trains, checkpoints, resumes
         # ... and the RND members' exploration σ decays over 2 episodes (sweepable std_schedule_steps), with the
-        # mixed-exploration floor spread over their envs
-        sweep=f"beta=0.75,0;rnd_coef=0,0.1;std_schedule_steps=3e6,{NUM_ENVS * HORIZON * 2};explore_std_max=0,0.6",
+        # mixed-exploration floor spread over their envs and exploration noise correlated in time
+        sweep=(f"beta=0.75,0;rnd_coef=0,0.1;std_schedule_steps=3e6,{NUM_ENVS * HORIZON * 2};explore_std_max=0,0.6;"
+               "explore_noise_corr=0,0.9"),
         rnd=RNDConfig(hidden_dim=16, out_dim=8),
         demos=DemoConfig(path=demo_path),
         run_dir=str(workdir / "run"),
@@ -109,6 +110,11 @@ def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
         assert float(r["train/std"]) == pytest.approx(sigma.mean(), rel=1e-5), (r["chunk"], r["member"])
         act = np.maximum(sigma[:, None], floor_max * np.linspace(0, 1, NUM_ENVS)[None])
         assert float(r["train/act_std"]) == pytest.approx(act.mean(), rel=1e-5), (r["chunk"], r["member"])
+    # the acting noise: i.i.d. (DrQv2) for ρ = 0, lag-1 autocorrelation ≈ 0.9 for the members with ρ = 0.9
+    assert [m["explore_noise_corr"] for m in first_run["members"]] == [0.0, 0.0, 0.9, 0.9]
+    for r in rows:
+        corr = float(r["train/noise_corr"])
+        assert (corr > 0.6) if r["member"] in ("2", "3") else (abs(corr) < 0.3), (r["member"], corr)
     late = next(r for r in rows if r["member"] == "2" and r["chunk"] == "2")  # σ(t) decays 0.55 → 0.1 here
     assert float(late["train/act_std"]) > float(late["train/std"]) + 0.05  # the floor acted
     assert len(first_run["eval_success"]) == 4

@@ -164,6 +164,26 @@ def policy_sample(mu: jax.Array, key: jax.Array, std: jax.Array, clip: float | j
     return _straight_through_clamp(mu + noise)
 
 
+def explore_action(mu: jax.Array, noise: jax.Array, std: jax.Array) -> jax.Array:
+    """The exploring action ``clamp(mu + std · noise)`` for a given unit-variance ``noise`` (``[..., A]``, like
+    ``mu``): ``policy_sample(mu, key, std)`` is ``explore_action(mu, jax.random.normal(key, mu.shape), std)``."""
+    return _straight_through_clamp(mu + jnp.asarray(std, mu.dtype) * noise.astype(mu.dtype))
+
+
+def correlated_noise(prev: jax.Array, key: jax.Array, rho: jax.Array) -> jax.Array:
+    """One step of exploration noise that is correlated in time (ours; DrQv2 draws it i.i.d., ``rho = 0``).
+
+    The AR(1) (discretised Ornstein–Uhlenbeck) process ``ε_t = ρ ε_{t−1} + √(1 − ρ²) z_t``, ``z_t ~ N(0, I)``
+    drawn as ``jax.random.normal(key, prev.shape)``: every ``ε_t`` is N(0, 1) when ``ε_0`` is, and
+    corr(ε_t, ε_{t+s}) = ρ^s, so an excursion lasts about (1 + ρ) / (1 − ρ) steps (19 at ρ = 0.9) instead of one,
+    long enough to close the gripper and lift in one go. ``rho = 0`` gives ``z_t`` exactly (DrQv2's draws).
+    Colored exploration noise for off-policy RL: Eberhard et al., "Pink Noise Is All You Need", ICLR 2023.
+    """
+    rho = jnp.asarray(rho, prev.dtype)
+    z = jax.random.normal(key, prev.shape, prev.dtype)
+    return rho * prev + jnp.sqrt(1.0 - rho * rho) * z
+
+
 def _global_norm(tree) -> jax.Array:
     return optax.global_norm(tree).astype(jnp.float32)
 
