@@ -260,16 +260,17 @@ def make_trainer(
         state = jax.vmap(eval_env.reset)(jax.random.split(k_reset, eval_episodes))
 
         def body(carry, k):
-            state, ret, any_success = carry
+            state, ret, any_success, closing = carry
             action = agent.act(params, state.obs, k, jnp.zeros(()), True)
             state = jax.vmap(eval_env.step)(state, action)
             ret = ret + task_reward(state.metrics, hp)
             any_success = jnp.maximum(any_success, state.metrics["success"])
-            return (state, ret, any_success), None
+            closing = closing + (action[:, -1] > 0).astype(jnp.float32)  # the gripper command (last dim) closes
+            return (state, ret, any_success, closing), None
 
         zeros = jnp.zeros((eval_episodes,), jnp.float32)
-        (state, ret, any_success), _ = jax.lax.scan(
-            body, (state, zeros, zeros), jax.random.split(k_act, eval_env.episode_length)
+        (state, ret, any_success, closing), _ = jax.lax.scan(
+            body, (state, zeros, zeros, zeros), jax.random.split(k_act, eval_env.episode_length)
         )
         return shard_mean({
             "eval/success": jnp.mean(state.metrics["episode_success"]),  # the task's protocol (config.success_any)
@@ -281,6 +282,9 @@ def make_trainer(
             # reached some other way (a pushed mug), and the flow term of eq. 5 never acted in that episode
             "eval/subgoal_any": jnp.mean(state.info["subgoal_any"]),
             "eval/d_grip": jnp.mean(state.metrics["d_grip"]),
+            # share of steps whose gripper command (the action's last dim on every task: −1 open … +1 closed)
+            # closes: a seed that hovers at the object with this near 0 never tries the grasp
+            "eval/grip_closing": jnp.mean(closing) / eval_env.episode_length,
         })
 
     return Trainer(init=init, chunk=chunk, evaluate=evaluate, agent=agent)

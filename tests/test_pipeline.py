@@ -9,6 +9,8 @@ import dataclasses
 import json
 import os
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -153,6 +155,31 @@ def test_background_eval_trains_the_same(first_run, tiny_cfg, workdir):
     assert "eval" in s["compile_s"]
 
 
+def test_eval_grip_closing_counts_closing_commands(first_run, tiny_cfg):
+    """`eval/grip_closing` is the share of evaluation steps whose gripper command (the action's last dim) is > 0:
+    1 for a policy that always closes, 0 for one that never does, whatever the env does."""
+    from gfrl_jax.evaluate import restore_run
+
+    _, prog, runner, hps, desc, _ = restore_run(tiny_cfg.run_dir, eval_episodes=4)
+    keys = jax.random.split(jax.random.PRNGKey(0), len(desc))
+
+    def forced(grip):  # μ(s) = tanh(bias): no motion, the gripper command ±tanh(3) at every step
+        def fix(path, x):
+            names = [getattr(p, "key", None) for p in path]
+            if names[-2:] == ["out", "kernel"] and "policy" in names:
+                return jnp.zeros_like(x)
+            if names[-2:] == ["out", "bias"] and "policy" in names:
+                return jnp.zeros_like(x).at[..., -1].set(grip)
+            return x
+
+        actor = jax.tree_util.tree_map_with_path(fix, runner.agent.params.actor)
+        return runner.agent.params.replace(actor=actor)
+
+    for grip, expect in ((3.0, 1.0), (-3.0, 0.0)):
+        res = prog.layout.to_host(prog.evaluate(forced(grip), keys, hps))
+        np.testing.assert_array_equal(np.asarray(res["eval/grip_closing"]), expect)
+
+
 def test_refuses_to_overwrite_a_run(first_run, tiny_cfg):
     with pytest.raises(FileExistsError, match="--resume"):
         train(tiny_cfg, progress=False)
@@ -165,6 +192,7 @@ def test_eval_and_render(first_run, tiny_cfg):
     assert len(out["members"]) == 4
     with open(os.path.join(tiny_cfg.run_dir, "eval.json")) as f:
         assert json.load(f)["episodes"] == 4
+    assert all(0.0 <= m["eval/grip_closing"] <= 1.0 for m in out["members"])
     try:
         import mujoco
 
