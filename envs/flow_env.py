@@ -438,6 +438,11 @@ class FlowTaskEnv(Env):
             "flow/carry_err_aligned": jnp.asarray(err_aligned * carry, jnp.float32),
             "flow/carry_err_best": jnp.asarray(err_best * carry, jnp.float32),
             "flow/carry_offset": jnp.asarray(offset * carry, jnp.float32),
+            # eq. 4's error against the frame it scored, split by channel: the centroid translation ‖Δδ_tr‖ (px)
+            # and the rotation |Δδ_rot| (px², eq. 2's unnormalised cross product), and R_δ itself
+            "flow/carry_err_tr": jnp.asarray(jnp.linalg.norm(observed_vec[:2] - generated[:2]) * carry, jnp.float32),
+            "flow/carry_err_rot": jnp.asarray(jnp.abs(observed_vec[2] - generated[2]) * carry, jnp.float32),
+            "flow/carry_r_delta": jnp.asarray(r_delta * carry, jnp.float32),
             **{k: jnp.asarray(v, jnp.float32) for k, v in terms.items()},
         }
         return metrics["reward/total"], metrics

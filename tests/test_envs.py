@@ -322,3 +322,9 @@ def test_carry_diagnostic_follows_the_flow_term(env, expert_steps):
     np.testing.assert_allclose(m["flow/carry_err_best"], m["flow/carry_err_aligned"], rtol=1e-5, atol=1e-4)
     t = np.arange(env.episode_length + 1)[:, None]
     np.testing.assert_array_equal(m["flow/carry_offset"], -np.minimum(t, env.episode_length) * carry)
+    # the channel split of eq. 4's error: translation (px) and rotation (px²) make up flow_err2 between them
+    np.testing.assert_allclose(m["flow/carry_err_tr"] ** 2 + m["flow/carry_err_rot"] ** 2, m["flow_err2"] * carry,
+                               rtol=1e-4, atol=1e-2)
+    assert float(np.max(m["flow/carry_err_tr"])) > 0 and float(np.max(m["flow/carry_err_rot"])) > 0
+    r_delta = 1.0 - np.clip(m["flow_err2"] / env.config.flow_scale, 0.0, 1.0)  # eq. 4, NumPy
+    np.testing.assert_allclose(m["flow/carry_r_delta"], r_delta * carry, rtol=1e-5, atol=1e-6)
