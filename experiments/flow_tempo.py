@@ -19,6 +19,8 @@ speed), where eq. 5's flow term acts (subgoal held, not yet success):
     python experiments/flow_tempo.py --task pouring --demos data/pouring_arm.npz
     python experiments/flow_tempo.py --task pick_place --time-alignment subgoal
     python experiments/flow_tempo.py --task pick_place --delays 0 10 --speeds 1 1.5 2
+    python experiments/flow_tempo.py --task pick_place --delays 0 --carry-heights 0.16 0.1 0.07 \
+        --time-alignment subgoal      # a carry lower than the demo's: off its path, what eq. 4 pays for it
 
 A C under which R_δ falls from ~1 at d = 0 to ~0 within a few steps asks the agent to match the demo's tempo
 closely; a C under which it stays high at every delay rewards any motion alike.
@@ -49,6 +51,9 @@ class Args:
     speeds: tuple[float, ...] = (1.0,)
     """How fast the expert's phase clock runs once it starts (1: the demo's tempo; 2: every phase in half the
     steps, as far as the arm keeps up)."""
+    carry_heights: tuple[float, ...] = ()
+    """PickNPlace only: tcp heights (m) of the expert's lift and carry (`envs.experts.pick_place.expert`'s
+    `carry_z`); the demos' priors were made at 0.16 m, so a lower carry is off the demo's path. Empty: 0.16."""
     scales: tuple[float, ...] = (625.0, 2500.0, 10000.0)
     """Values of C (px²) to score the same rollouts with."""
     time_alignment: Literal["episode", "subgoal", "progress"] = "episode"
@@ -74,16 +79,25 @@ def main(a: Args) -> list[dict]:
         raise ValueError("--delays must be >= 0 and --scales > 0")
     if any(v <= 0 for v in a.speeds):
         raise ValueError(f"--speeds must be > 0, got {a.speeds}")
+    if a.carry_heights and a.task != "pick_place":
+        raise ValueError(f"--carry-heights is for --task pick_place only, got --task {a.task}")
+    if any(not 0.05 <= h <= 0.3 for h in a.carry_heights):
+        raise ValueError(f"--carry-heights must be in [0.05, 0.3] m (the mug's centre rests at 0.045), "
+                         f"got {a.carry_heights}")
     path = a.demos or os.path.join("data", f"{a.task}_arm.npz")
     if not os.path.exists(path):
         build_demos(a.task, 64, path, seed=0, batch=64)
     bank, _ = load_bank(path, "all")
     env = envs.make(a.task, time_alignment=a.time_alignment, progress_window=a.progress_window).with_bank(bank)
-    policy = envs.scripted_expert(env)
     horizon = env.episode_length
+    from envs.experts import pick_place as pp_expert
+
+    heights = a.carry_heights or (pp_expert.HOVER_Z,)
 
     @jax.jit
-    def rollout(keys, delay, speed):
+    def rollout(keys, delay, speed, height):
+        policy = (pp_expert.expert(env, carry_z=height) if a.task == "pick_place" else envs.scripted_expert(env))
+
         def one(key):
             k_reset, k_act = jax.random.split(key)
             state = env.reset(k_reset)
@@ -94,7 +108,8 @@ def main(a: Args) -> list[dict]:
                 act = jnp.where(s.info["step"] >= delay, policy(late, k), 0.0)
                 s = env.step(s, act)
                 m = s.metrics
-                diag = jnp.stack([m["flow/carry_err_aligned"], m["flow/carry_err_best"], m["flow/carry_offset"]])
+                diag = jnp.stack([m["flow/carry_err_aligned"], m["flow/carry_err_best"], m["flow/carry_offset"],
+                                  m["flow/carry_err_tr"], m["flow/carry_err_rot"]])
                 return s, (m["subgoal"] * (1.0 - m["success"]), m["flow_err2"], diag)
 
             state, (active, err2, diag) = jax.lax.scan(body, state, jax.random.split(k_act, horizon))
@@ -105,30 +120,35 @@ def main(a: Args) -> list[dict]:
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.episodes)
     rows = []
     t0 = time.time()
-    for d in a.delays:
-        for v in a.speeds:
-            success, active, err2, diag = (np.asarray(x) for x in rollout(keys, jnp.int32(d), jnp.float32(v)))
-            on = active > 0.5
-            row = {"delay": int(d), "speed": float(v), "success": float(success.mean()),
-                   "active_steps": float(on.mean())}
-            for c in a.scales:
-                r = 1.0 - np.clip(err2 / c, 0.0, 1.0)
-                row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
-            for i, name in enumerate(("err_aligned", "err_best", "offset")):  # each logged × carry: read on it
-                row[name] = float(diag[..., i][on].mean()) if on.any() else float("nan")
-            rows.append(row)
-    head = "| delay (steps) | speed | expert success % | flow term active, % of steps | " + " | ".join(
-        f"mean R_δ, C = {c:g} px²" for c in a.scales)
-    head += " | error at aligned frame | at best frame | best frame ahead by |"
+    for h in heights:
+        for d in a.delays:
+            for v in a.speeds:
+                success, active, err2, diag = (
+                    np.asarray(x) for x in rollout(keys, jnp.int32(d), jnp.float32(v), jnp.float32(h)))
+                on = active > 0.5
+                row = {"carry_height": float(h), "delay": int(d), "speed": float(v),
+                       "success": float(success.mean()), "active_steps": float(on.mean())}
+                for c in a.scales:
+                    r = 1.0 - np.clip(err2 / c, 0.0, 1.0)
+                    row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
+                # each logged × carry: read on the carry steps
+                for i, name in enumerate(("err_aligned", "err_best", "offset", "err_tr", "err_rot")):
+                    row[name] = float(diag[..., i][on].mean()) if on.any() else float("nan")
+                rows.append(row)
+    head = "| carry height (m) | delay (steps) | speed | expert success % | flow term active, % of steps | " + (
+        " | ".join(f"mean R_δ, C = {c:g} px²" for c in a.scales))
+    head += (" | error at aligned frame | at best frame | best frame ahead by | aligned error: translation (px)"
+             " | rotation (px²) |")
     window = f" (window {a.progress_window})" if a.time_alignment == "progress" else ""
     print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, "
           f"{jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
     print(head)
-    print("|---|---|---|---|" + "---|" * (len(a.scales) + 3))
+    print("|---|---|---|---|---|" + "---|" * (len(a.scales) + 5))
     for r in rows:
-        print(f"| {r['delay']} | {r['speed']:g} | {100 * r['success']:.1f} | {100 * r['active_steps']:.1f} | "
-              + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales)
-              + f" | {r['err_aligned']:.1f} | {r['err_best']:.1f} | {r['offset']:+.1f} |")
+        print(f"| {r['carry_height']:.2f} | {r['delay']} | {r['speed']:g} | {100 * r['success']:.1f} | "
+              f"{100 * r['active_steps']:.1f} | " + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales)
+              + f" | {r['err_aligned']:.1f} | {r['err_best']:.1f} | {r['offset']:+.1f} | {r['err_tr']:.1f}"
+              f" | {r['err_rot']:.1f} |")
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"task": a.task, "episodes": a.episodes, "time_alignment": a.time_alignment,

@@ -40,21 +40,23 @@ def mug_grasp_yaw(t: jax.Array, target_rot: jax.Array, mug_rot: jax.Array) -> ja
     return jnp.where(t < GRASP_PHASES[2], yaw_cur + delta, yaw_cur)
 
 
-def mug_grasp_goals(mug_pos: jax.Array, target_pos: jax.Array) -> jax.Array:
+def mug_grasp_goals(mug_pos: jax.Array, target_pos: jax.Array, lift_z: float | jax.Array = HOVER_Z) -> jax.Array:
     """``[4, 3]`` tcp goals of the grasp phases :data:`GRASP_PHASES`: above the mug at ``HOVER_Z``,
-    down to its centre height, stay (the fingers close), lift back to ``HOVER_Z``."""
+    down to its centre height, stay (the fingers close), lift to ``lift_z`` (m; ``HOVER_Z`` by default)."""
     return jnp.stack([
         _goal(mug_pos[:2], HOVER_Z),                 # approach
         _goal(mug_pos[:2], GRASP_Z),                 # descend
         _goal(target_pos[:2], GRASP_Z),              # close
-        _goal(target_pos[:2], HOVER_Z),              # lift
+        _goal(target_pos[:2], lift_z),               # lift
     ])
 
 
-def expert(env: PickPlace, noise: float = 0.0) -> Policy:
+def expert(env: PickPlace, noise: float = 0.0, carry_z: float | jax.Array = HOVER_Z) -> Policy:
     """PickNPlace demonstrator: approach above the mug with the fingers across its handle-free faces,
     descend, close, lift, carry above the plate, lower, open, retreat (phases ``PICK_PLACE_PHASES``).
-    ``noise`` adds N(0, noise²) to every action component (then clipped)."""
+    ``noise`` adds N(0, noise²) to every action component (then clipped). ``carry_z`` (m, may be traced) is the
+    tcp height of the lift and the carry: ``HOVER_Z`` for the demonstrations; lower values give the same motion
+    with a low carry (``experiments/flow_tempo.py --carry-heights``: what eq. 4 pays a carry off the demo's path)."""
     cfg = env.config
     p_carry = PICK_PLACE_PHASES[4]
 
@@ -71,9 +73,9 @@ def expert(env: PickPlace, noise: float = 0.0) -> Policy:
         hand_offset = jnp.clip((tcp - mug_pos)[:2], -0.03, 0.03)
         over_plate = plate[:2] + jnp.where(t >= p_carry, hand_offset, 0.0)
         goals = jnp.concatenate([
-            mug_grasp_goals(mug_pos, target_pos),
+            mug_grasp_goals(mug_pos, target_pos, carry_z),
             jnp.stack([
-                _goal(over_plate, HOVER_Z),                  # carry
+                _goal(over_plate, carry_z),                  # carry
                 _goal(over_plate, PLACE_Z),                  # lower
                 _goal(target_pos[:2], target_pos[2]),        # open
                 _goal(target_pos[:2], RETREAT_Z),            # retreat
