@@ -69,3 +69,20 @@ def test_compare_gaps_and_the_five_point_line():
     text = lc.table(list(rows.values()))
     assert "| pick_place | 100 | 95 | 97.3 | 93.0 | 80.0 | -4.3 | yes |" in text
     assert "| opening | 100 | 95 | – | – | – | – | – |" in text
+
+
+def test_rotation_scale_is_r2_sin_theta_for_a_rigid_turn():
+    """`experiments/rotation_scale.py`: points at radius R about their centroid, turned by θ, give |δ_rot| = R² sin θ
+    (eq. 2 through `gfrl_jax.delta_flow`), whatever the hidden points."""
+    import numpy as np
+
+    rs = _load("rotation_scale")
+    ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    uv = np.stack([200 + 10 * np.cos(ang), 150 + 10 * np.sin(ang)], -1)[None]  # [1, 16, 2], R = 10 px
+    visible = np.ones((1, 16), bool)
+    np.testing.assert_allclose(rs.turned_rotation(uv, visible, 30.0), [50.0], rtol=1e-4)
+    # a hidden point does not count: move it far off and hide it (the rest are symmetric pairs, R still 10)
+    uv2 = uv.copy()
+    uv2[0, 0] = (900.0, -400.0)
+    visible[0, 0] = visible[0, 8] = False
+    np.testing.assert_allclose(rs.turned_rotation(uv2, visible, 30.0), [50.0], rtol=1e-4)
