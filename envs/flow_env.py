@@ -424,13 +424,14 @@ class FlowTaskEnv(Env):
         # the all-point prior, also where a generated prior is scored on the observed points)
         carry = ((jnp.asarray(subgoal) != 0) & (jnp.asarray(success) == 0)).astype(jnp.float32)
         err_aligned, err_best, offset = gflow.frame_match(observed_vec, info["prior"].vector(), frame)
+        diff = observed_vec - generated  # T_R − T_G of eq. 4 at the scored frame, [3] = (Δδ_tr px, Δδ_rot px²)
         metrics = {
             "success": jnp.asarray(success, jnp.float32),
             "subgoal": jnp.asarray(subgoal, jnp.float32),
             "d_grip": jnp.asarray(d_grip, jnp.float32),
             "reward/delta": jnp.asarray(r_delta, jnp.float32),
             # ‖T_R − T_G‖² of eq. 4 before scaling: lets a trainer recompute R_δ for a traced (swept) C
-            "flow_err2": jnp.sum((observed_vec - generated) ** 2).astype(jnp.float32),
+            "flow_err2": jnp.sum(diff ** 2).astype(jnp.float32),
             # × carry, so that a mean over steps divided by the mean of flow/carry is the mean over carry steps
             # (the trainer logs that ratio): eq. 4's error at the aligned frame, at the best frame, and the offset
             "flow/carry": carry,
@@ -440,8 +441,8 @@ class FlowTaskEnv(Env):
             "flow/carry_offset": jnp.asarray(offset * carry, jnp.float32),
             # eq. 4's error against the frame it scored, split by channel: the centroid translation ‖Δδ_tr‖ (px)
             # and the rotation |Δδ_rot| (px², eq. 2's unnormalised cross product), and R_δ itself
-            "flow/carry_err_tr": jnp.asarray(jnp.linalg.norm(observed_vec[:2] - generated[:2]) * carry, jnp.float32),
-            "flow/carry_err_rot": jnp.asarray(jnp.abs(observed_vec[2] - generated[2]) * carry, jnp.float32),
+            "flow/carry_err_tr": jnp.asarray(jnp.linalg.norm(diff[:2]) * carry, jnp.float32),
+            "flow/carry_err_rot": jnp.asarray(jnp.abs(diff[2]) * carry, jnp.float32),
             "flow/carry_r_delta": jnp.asarray(r_delta * carry, jnp.float32),
             **{k: jnp.asarray(v, jnp.float32) for k, v in terms.items()},
         }

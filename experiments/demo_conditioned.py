@@ -56,8 +56,8 @@ class Args:
     `time to` is the whole program's (every member past the target); per-member first times:
     `experiments/run_table.py RUN_DIR`."""
     time_alignment: str = ""
-    """Which prior frame eq. 4 compares step t with: episode or subgoal (`gfrl train --time-alignment`); "": the
-    preset's."""
+    """Which prior frame eq. 4 compares step t with: episode, subgoal or progress (`gfrl train
+    --time-alignment`); "": the preset's."""
     prior: str = "demos"
     """Where the flow prior comes from: demos (this row), or generator (Table 2's second row; use
     `experiments/language_conditioned.py`, which sets the next two fields and compares the rows)."""

@@ -60,7 +60,7 @@ class Args:
     num_envs: int = 0
     """0: the preset's."""
     time_alignment: str = ""
-    """episode or subgoal; "": the preset's (use the demo-conditioned row's)."""
+    """episode, subgoal or progress; "": the preset's (use the demo-conditioned row's)."""
 
 
 def generator_tasks(generator_dir: str) -> tuple[str, ...] | None:

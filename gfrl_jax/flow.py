@@ -213,9 +213,8 @@ def progress_candidates(t: jax.Array, subgoal_t: jax.Array, anchor: jax.Array, p
         raise ValueError(f"window must be >= 1, got {window!r}")
     t, subgoal_t, anchor, pointer = (jnp.asarray(x, jnp.int32) for x in (t, subgoal_t, anchor, pointer))
     steps = jnp.arange(window + 1, dtype=jnp.int32)
-    before = jnp.minimum(t, anchor)[..., None] + 0 * steps
     lo = jnp.maximum(pointer, anchor + t - subgoal_t)
-    frames = jnp.where((subgoal_t < 0)[..., None], before, lo[..., None] + steps)
+    frames = jnp.where((subgoal_t < 0)[..., None], jnp.minimum(t, anchor)[..., None], lo[..., None] + steps)
     return jnp.clip(frames, 0, horizon - 1).astype(jnp.int32)
 
 

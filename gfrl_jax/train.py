@@ -42,14 +42,15 @@ from gfrl_jax import flow
 from gfrl_jax import parallel as gpar
 from gfrl_jax.agent import drqv2, replay
 from gfrl_jax.agent import rnd as grnd
-from gfrl_jax.config import TrainConfig, replay_steps
+from gfrl_jax.config import SWEEPABLE, TrainConfig, replay_steps
 
 Metrics = dict[str, jax.Array]
 
 
 @flax.struct.dataclass
 class HParams:
-    """Scalar hyperparameters that may differ between vmapped members (all float32 scalars)."""
+    """Scalar hyperparameters that may differ between vmapped members (all float32 scalars): one field per name of
+    `config.SWEEPABLE`."""
 
     lr: jax.Array
     flow_scale: jax.Array
@@ -64,9 +65,8 @@ class HParams:
     @staticmethod
     def values(cfg: TrainConfig, **swept: float) -> dict[str, float]:
         """The member's hyperparameters as Python floats: the config's, with ``swept`` ones replaced."""
-        base = {k: float(getattr(cfg, k)) for k in ("lr", "flow_scale", "alpha", "beta", "tau", "explore_std_max",
-                                                          "explore_noise_corr")}
-        base.update(rnd_coef=float(cfg.rnd.coef), std_schedule_steps=float(cfg.agent.std_schedule_steps))
+        nested = {"rnd_coef": cfg.rnd.coef, "std_schedule_steps": cfg.agent.std_schedule_steps}  # in sub-configs
+        base = {k: float(nested[k] if k in nested else getattr(cfg, k)) for k in SWEEPABLE}
         return {**base, **{k: float(v) for k, v in swept.items()}}
 
     @classmethod
