@@ -77,6 +77,8 @@ class FlowTaskConfig:
       keypoint_grid: lattice size of the keypoint selection (the paper: 32 × 32).
       lookahead_k: k, prior frames t+1 … t+k in the observation (Sec. 3.3; unpublished, ours: 4).
       flow_scale: C of eq. 4 in px² (unpublished; ours: 2500 px², i.e. a δ-flow 50 px off scores 0).
+      rot_weight: λ on eq. 4's squared rotation error (ours; :func:`gfrl_jax.flow.flow_error2`): 1, the paper's
+        plain norm; 1 / r² scores a turn by its keypoints' arc in px; 0 ignores rotation.
       alpha, beta, tau: eq. 5 weights (paper: 0.25, 0.75, 10).
       image_size: the camera image side in px (the paper: 480); keypoints live in these pixels.
       check_visibility: cast occlusion rays when tracking (an occluded keypoint is not visible).
@@ -99,6 +101,7 @@ class FlowTaskConfig:
     keypoint_grid: int = 32
     lookahead_k: int = 4
     flow_scale: float = gflow.DEFAULT_FLOW_SCALE
+    rot_weight: float = 1.0
     alpha: float = 0.25
     beta: float = 0.75
     tau: float = 10.0
@@ -120,7 +123,7 @@ class FlowTaskConfig:
         if self.num_keypoints not in VALID_NUM_KEYPOINTS:
             raise ValueError(f"num_keypoints must be one of {VALID_NUM_KEYPOINTS}, got {self.num_keypoints!r}")
         positive_fields(self, ("flow_scale", "rot_obs_scale", "onset_px"))
-        for name in ("alpha", "beta", "tau"):
+        for name in ("alpha", "beta", "tau", "rot_weight"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if not isinstance(self.noise, gnoise.TrackingNoise):
@@ -413,12 +416,12 @@ class FlowTaskEnv(Env):
             cands = gflow.progress_candidates(t, subgoal_t, info["prior_anchor"], info["prior_t"], horizon,
                                               cfg.progress_window)
             vecs = self._prior_at(info, cands, vis)[1]  # [W + 1, 3]
-            pick = jnp.argmin(jnp.sum((vecs - observed_vec) ** 2, axis=-1))
+            pick = jnp.argmin(gflow.flow_error2(observed_vec, vecs, cfg.rot_weight))
             frame, generated = cands[pick], vecs[pick]
         else:
             frame = self._prior_frame(info, t, subgoal_t)
             generated = self._prior_at(info, jnp.reshape(frame, (1,)), vis)[1][0]
-        r_delta = gflow.flow_matching_reward(observed_vec, generated, cfg.flow_scale)
+        r_delta = gflow.flow_matching_reward(observed_vec, generated, cfg.flow_scale, cfg.rot_weight)
         terms = gflow.reward_terms(d_grip, subgoal, success, r_delta, cfg.alpha, cfg.beta, cfg.tau)
         # where along the prior the object is while eq. 5's flow term acts (the time-alignment diagnostic; against
         # the all-point prior, also where a generated prior is scored on the observed points)
@@ -430,8 +433,11 @@ class FlowTaskEnv(Env):
             "subgoal": jnp.asarray(subgoal, jnp.float32),
             "d_grip": jnp.asarray(d_grip, jnp.float32),
             "reward/delta": jnp.asarray(r_delta, jnp.float32),
-            # ‖T_R − T_G‖² of eq. 4 before scaling: lets a trainer recompute R_δ for a traced (swept) C
-            "flow_err2": jnp.sum(diff ** 2).astype(jnp.float32),
+            # ‖T_R − T_G‖² of eq. 4 before scaling (λ-weighted, gflow.flow_error2), and its two channels unweighted:
+            # flow_err2 = flow_err2_tr + λ flow_err2_rot, so a trainer can recompute R_δ for a traced (swept) C and λ
+            "flow_err2": gflow.flow_error2(observed_vec, generated, cfg.rot_weight).astype(jnp.float32),
+            "flow_err2_tr": jnp.sum(diff[:2] ** 2).astype(jnp.float32),
+            "flow_err2_rot": jnp.square(diff[2]).astype(jnp.float32),
             # × carry, so that a mean over steps divided by the mean of flow/carry is the mean over carry steps
             # (the trainer logs that ratio): eq. 4's error at the aligned frame, at the best frame, and the offset
             "flow/carry": carry,
@@ -480,8 +486,9 @@ class FlowTaskEnv(Env):
 
         ``state.metrics``: ``success``, ``subgoal``, ``d_grip`` (eq. 5's signals of this step), ``success_any``
         (latched), ``episode_success`` (the config's protocol: ``success_any`` or ``success``), ``nan``,
-        ``flow_err2``, ``reward/*`` (the terms of eq. 5), ``flow/frame`` (the prior frame used) and ``flow/carry*``
-        (the time-alignment diagnostic: :meth:`_reward`, :func:`gfrl_jax.flow.frame_match`).
+        ``flow_err2`` (= ``flow_err2_tr`` + λ ``flow_err2_rot``), ``reward/*`` (the terms of eq. 5), ``flow/frame``
+        (the prior frame used) and ``flow/carry*`` (the time-alignment diagnostic: :meth:`_reward`,
+        :func:`gfrl_jax.flow.frame_match`).
         """
         cfg = self._config
         t_frames = cfg.episode_length + 1

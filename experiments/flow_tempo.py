@@ -21,6 +21,11 @@ speed), where eq. 5's flow term acts (subgoal held, not yet success):
     python experiments/flow_tempo.py --task pick_place --delays 0 10 --speeds 1 1.5 2
     python experiments/flow_tempo.py --task pick_place --delays 0 --carry-heights 0.16 0.1 0.07 \
         --time-alignment subgoal      # a carry lower than the demo's: off its path, what eq. 4 pays for it
+    python experiments/flow_tempo.py --task pick_place --delays 0 --grasp-yaws 0 10 20 30 \
+        --time-alignment subgoal      # fingers turned off the mug's faces: the mug turns in the hand
+
+For PickNPlace the table also gives the mug's in-plane turn over the carry steps (|yaw − yaw at reset|, degrees,
+from the simulator), the quantity eq. 2's rotation channel sees.
 
 A C under which R_δ falls from ~1 at d = 0 to ~0 within a few steps asks the agent to match the demo's tempo
 closely; a C under which it stays high at every delay rewards any motion alike.
@@ -29,6 +34,7 @@ closely; a C under which it stays high at every delay rewards any motion alike.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
 import time
@@ -54,6 +60,9 @@ class Args:
     carry_heights: tuple[float, ...] = ()
     """PickNPlace only: tcp heights (m) of the expert's lift and carry (`envs.experts.pick_place.expert`'s
     `carry_z`); the demos' priors were made at 0.16 m, so a lower carry is off the demo's path. Empty: 0.16."""
+    grasp_yaws: tuple[float, ...] = ()
+    """PickNPlace only: degrees by which the expert's fingers are turned off the mug's faces before they close
+    (`envs.experts.pick_place.expert`'s `grasp_yaw`), so that the grasp turns the mug in the hand. Empty: 0."""
     scales: tuple[float, ...] = (625.0, 2500.0, 10000.0)
     """Values of C (px²) to score the same rollouts with."""
     time_alignment: Literal["episode", "subgoal", "progress"] = "episode"
@@ -79,8 +88,11 @@ def main(a: Args) -> list[dict]:
         raise ValueError("--delays must be >= 0 and --scales > 0")
     if any(v <= 0 for v in a.speeds):
         raise ValueError(f"--speeds must be > 0, got {a.speeds}")
-    if a.carry_heights and a.task != "pick_place":
-        raise ValueError(f"--carry-heights is for --task pick_place only, got --task {a.task}")
+    if (a.carry_heights or a.grasp_yaws) and a.task != "pick_place":
+        raise ValueError(f"--carry-heights and --grasp-yaws are for --task pick_place only, got --task {a.task}")
+    if any(not -45.0 <= y <= 45.0 for y in a.grasp_yaws):
+        raise ValueError(f"--grasp-yaws must be in [-45, 45] degrees (the mug's faces repeat every 90), "
+                         f"got {a.grasp_yaws}")
     if any(not 0.05 <= h <= 0.3 for h in a.carry_heights):
         raise ValueError(f"--carry-heights must be in [0.05, 0.3] m (the mug's centre rests at 0.045), "
                          f"got {a.carry_heights}")
@@ -93,14 +105,23 @@ def main(a: Args) -> list[dict]:
     from envs.experts import pick_place as pp_expert
 
     heights = a.carry_heights or (pp_expert.HOVER_Z,)
+    yaws = a.grasp_yaws or (0.0,)
+
+    def mug_yaw(s):
+        if a.task != "pick_place":
+            return jnp.float32(0.0)
+        rot = env.mug_pose(s.pipeline_state)[1]
+        return jnp.arctan2(rot[1, 0], rot[0, 0])
 
     @jax.jit
-    def rollout(keys, delay, speed, height):
-        policy = (pp_expert.expert(env, carry_z=height) if a.task == "pick_place" else envs.scripted_expert(env))
+    def rollout(keys, delay, speed, height, yaw):
+        policy = (pp_expert.expert(env, carry_z=height, grasp_yaw=jnp.deg2rad(yaw)) if a.task == "pick_place"
+                  else envs.scripted_expert(env))
 
         def one(key):
             k_reset, k_act = jax.random.split(key)
             state = env.reset(k_reset)
+            yaw0 = mug_yaw(state)
 
             def body(s, k):
                 clock = jnp.floor((s.info["step"] - delay) * speed).astype(jnp.int32)
@@ -108,8 +129,9 @@ def main(a: Args) -> list[dict]:
                 act = jnp.where(s.info["step"] >= delay, policy(late, k), 0.0)
                 s = env.step(s, act)
                 m = s.metrics
+                turn = jnp.abs(jnp.mod(mug_yaw(s) - yaw0 + jnp.pi, 2 * jnp.pi) - jnp.pi)  # rad, wrapped
                 diag = jnp.stack([m["flow/carry_err_aligned"], m["flow/carry_err_best"], m["flow/carry_offset"],
-                                  m["flow/carry_err_tr"], m["flow/carry_err_rot"]])
+                                  m["flow/carry_err_tr"], m["flow/carry_err_rot"], jnp.rad2deg(turn)])
                 return s, (m["subgoal"] * (1.0 - m["success"]), m["flow_err2"], diag)
 
             state, (active, err2, diag) = jax.lax.scan(body, state, jax.random.split(k_act, horizon))
@@ -120,35 +142,35 @@ def main(a: Args) -> list[dict]:
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.episodes)
     rows = []
     t0 = time.time()
-    for h in heights:
-        for d in a.delays:
-            for v in a.speeds:
-                success, active, err2, diag = (
-                    np.asarray(x) for x in rollout(keys, jnp.int32(d), jnp.float32(v), jnp.float32(h)))
-                on = active > 0.5
-                row = {"carry_height": float(h), "delay": int(d), "speed": float(v),
-                       "success": float(success.mean()), "active_steps": float(on.mean())}
-                for c in a.scales:
-                    r = 1.0 - np.clip(err2 / c, 0.0, 1.0)
-                    row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
-                # each logged × carry: read on the carry steps
-                for i, name in enumerate(("err_aligned", "err_best", "offset", "err_tr", "err_rot")):
-                    row[name] = float(diag[..., i][on].mean()) if on.any() else float("nan")
-                rows.append(row)
-    head = "| carry height (m) | delay (steps) | speed | expert success % | flow term active, % of steps | " + (
+    for h, y, d, v in itertools.product(heights, yaws, a.delays, a.speeds):
+        success, active, err2, diag = (
+            np.asarray(x) for x in rollout(keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y)))
+        on = active > 0.5
+        row = {"carry_height": float(h), "grasp_yaw": float(y), "delay": int(d), "speed": float(v),
+               "success": float(success.mean()), "active_steps": float(on.mean())}
+        for c in a.scales:
+            r = 1.0 - np.clip(err2 / c, 0.0, 1.0)
+            row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
+        # each logged × carry (the turn is not, but is read on the same steps): read on the carry steps
+        for i, name in enumerate(("err_aligned", "err_best", "offset", "err_tr", "err_rot", "mug_turn_deg")):
+            row[name] = float(diag[..., i][on].mean()) if on.any() else float("nan")
+        rows.append(row)
+    head = ("| carry height (m) | grasp yaw (°) | delay (steps) | speed | expert success % "
+            "| flow term active, % of steps | ") + (
         " | ".join(f"mean R_δ, C = {c:g} px²" for c in a.scales))
     head += (" | error at aligned frame | at best frame | best frame ahead by | aligned error: translation (px)"
-             " | rotation (px²) |")
+             " | rotation (px²) | mug turn (°) |")
     window = f" (window {a.progress_window})" if a.time_alignment == "progress" else ""
     print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, "
           f"{jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
     print(head)
-    print("|---|---|---|---|---|" + "---|" * (len(a.scales) + 5))
+    print("|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 6))
     for r in rows:
-        print(f"| {r['carry_height']:.2f} | {r['delay']} | {r['speed']:g} | {100 * r['success']:.1f} | "
+        print(f"| {r['carry_height']:.2f} | {r['grasp_yaw']:g} | {r['delay']} | {r['speed']:g} "
+              f"| {100 * r['success']:.1f} | "
               f"{100 * r['active_steps']:.1f} | " + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales)
               + f" | {r['err_aligned']:.1f} | {r['err_best']:.1f} | {r['offset']:+.1f} | {r['err_tr']:.1f}"
-              f" | {r['err_rot']:.1f} |")
+              f" | {r['err_rot']:.1f} | {r['mug_turn_deg']:.1f} |")
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"task": a.task, "episodes": a.episodes, "time_alignment": a.time_alignment,

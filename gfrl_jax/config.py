@@ -19,8 +19,8 @@ from gfrl_jax.agent.drqv2 import AgentConfig
 from gfrl_jax.agent.rnd import RNDConfig
 from gfrl_jax.flow import DEFAULT_FLOW_SCALE, TIME_ALIGNMENTS
 
-SWEEPABLE = ("lr", "flow_scale", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps", "explore_std_max",
-             "explore_noise_corr")
+SWEEPABLE = ("lr", "flow_scale", "rot_weight", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps",
+             "explore_std_max", "explore_noise_corr")
 """Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program (`rnd_coef` is
 `rnd.coef`; `std_schedule_steps` is `agent.std_schedule_steps`, the env steps per member over which the
 exploration σ decays)."""
@@ -109,6 +109,11 @@ class TrainConfig:
     """Adam learning rate (sweepable)."""
     flow_scale: float = DEFAULT_FLOW_SCALE
     """C of eq. 4, in px² at 480×480 (sweepable)."""
+    rot_weight: float = 1.0
+    """λ on eq. 4's squared rotation error (ours; sweepable; `gfrl_jax.flow.flow_error2`): 1 (default), the paper's
+    plain norm, where eq. 2's unnormalised rotation makes a 1° turn of PickNPlace's mug cost as much as an 18 px
+    shift; 1 / r² (r: the keypoints' radius about their centroid, px) scores a turn by the arc its keypoints
+    travel; 0 ignores rotation."""
     alpha: float = 0.25
     """α of eq. 5 (sweepable)."""
     beta: float = 0.75
@@ -138,9 +143,9 @@ class TrainConfig:
     env_overrides: tuple[str, ...] = ()
     """Further `envs.make` overrides as `field=value` strings."""
     sweep: str = ""
-    """`NAME=v1,v2,...`: vmap over a scalar hyperparameter (one of lr, flow_scale, alpha, beta, tau, rnd_coef,
-    std_schedule_steps, explore_std_max, explore_noise_corr), each value trained with every seed. Several names
-    joined by `;` are zipped, not crossed: `"beta=0.75,0,0;rnd_coef=0,0,0.1"` is three settings (GenFlowRL, PSR,
+    """`NAME=v1,v2,...`: vmap over a scalar hyperparameter (one of lr, flow_scale, rot_weight, alpha, beta, tau,
+    rnd_coef, std_schedule_steps, explore_std_max, explore_noise_corr), each value trained with every seed. Several
+    names joined by `;` are zipped, not crossed: `"beta=0.75,0,0;rnd_coef=0,0,0.1"` is three settings (GenFlowRL, PSR,
     RND), so every baseline of the paper trains in one program. A program with any rnd_coef > 0 carries the RND
     network for every member; members with rnd_coef = 0 get no bonus from it."""
     agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
@@ -189,6 +194,7 @@ class TrainConfig:
             "checkpoint_every": self.checkpoint_every >= 1,
             "lr": self.lr > 0,
             "flow_scale": self.flow_scale > 0,
+            "rot_weight": self.rot_weight >= 0,
             "alpha": self.alpha >= 0,
             "beta": self.beta >= 0,
             "tau": self.tau > 0,
@@ -203,8 +209,8 @@ class TrainConfig:
         if bad:
             raise ValueError(
                 f"invalid TrainConfig values: {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)} "
-                "(counts must be >= 1, lr/flow_scale/tau > 0, alpha/beta/explore_std_max >= 0, stop_at_success "
-                "in [0, 1], explore_noise_corr in [0, 1))"
+                "(counts must be >= 1, lr/flow_scale/tau > 0, rot_weight/alpha/beta/explore_std_max >= 0, "
+                "stop_at_success in [0, 1], explore_noise_corr in [0, 1))"
             )
         if self.num_keypoints not in (32, 64, 128):
             raise ValueError(f"num_keypoints must be one of 32, 64, 128, got {self.num_keypoints}")
@@ -234,7 +240,8 @@ class TrainConfig:
         return self.rnd.enabled or any(v > 0 for v in parse_sweep(self.sweep).get("rnd_coef", ()))
 
 
-_SWEEP_MIN = {"rnd_coef": 0.0, "explore_std_max": 0.0, "std_schedule_steps": 1.0, "explore_noise_corr": 0.0}
+_SWEEP_MIN = {"rnd_coef": 0.0, "explore_std_max": 0.0, "std_schedule_steps": 1.0, "explore_noise_corr": 0.0,
+              "rot_weight": 0.0}
 """The smallest valid value of a swept name, where there is one."""
 _SWEEP_BELOW = {"explore_noise_corr": 1.0}
 """A bound every swept value of the name must stay below."""

@@ -99,25 +99,50 @@ def delta_flow(
     return DeltaFlow(centroid=centroid, translation=translation, rotation=rotation)
 
 
+def flow_error2(
+    observed: jax.Array,
+    generated: jax.Array,
+    rot_weight: jax.Array | float = 1.0,
+) -> jax.Array:
+    """Eq. 4's numerator ``‖T_R − T_G‖²``, with an optional weight on the rotation channel (ours).
+
+    ``Δδ_tr,x² + Δδ_tr,y² + λ Δδ_rot²``. ``λ = 1`` (default) is the paper's plain squared norm. Eq. 2's
+    rotation is unnormalised (px², about ``r² sin θ`` for keypoints at radius r from their centroid), so with
+    λ = 1 a turn of the object costs eq. 4 as much as a centroid shift of ``r² θ`` px: 18 px a degree for
+    PickNPlace's mug (`experiments/rotation_scale.py`). ``λ = 1 / r²`` scores the turn by the arc ``r θ`` (px)
+    its keypoints travel instead, in the translation's units; ``λ = 0`` ignores rotation.
+
+    Args:
+      observed, generated: ``[..., 3]`` δ-flow vectors (translation x, translation y, rotation).
+      rot_weight: ``λ >= 0``, a scalar or an array broadcastable to ``[...]``; may be traced.
+
+    Returns:
+      ``[...]`` in px².
+    """
+    d = jnp.asarray(observed) - jnp.asarray(generated)
+    return jnp.sum(jnp.square(d[..., :2]), axis=-1) + rot_weight * jnp.square(d[..., 2])
+
+
 def flow_matching_reward(
     observed: jax.Array,
     generated: jax.Array,
     scale: jax.Array | float,
+    rot_weight: jax.Array | float = 1.0,
 ) -> jax.Array:
     """Dense δ-flow matching reward, paper eq. 4.
 
-    ``R_δ^t = 1 − clip(‖T_R^t − T_G^t‖² / C, 0, 1)``.
+    ``R_δ^t = 1 − clip(‖T_R^t − T_G^t‖² / C, 0, 1)`` (the norm weighted as :func:`flow_error2` says).
 
     Args:
       observed: ``[..., 3]`` observed (robot) δ-flow vector ``T_R^t`` (see :meth:`DeltaFlow.vector`).
       generated: ``[..., 3]`` generated δ-flow vector ``T_G^t``.
       scale: ``C > 0``, a scalar or an array broadcastable to ``[...]``; may be traced.
+      rot_weight: ``λ`` of :func:`flow_error2` (1: the paper's eq. 4); may be traced.
 
     Returns:
       ``[...]`` reward in ``[0, 1]``; 1 for a perfect match.
     """
-    sq = jnp.sum(jnp.square(jnp.asarray(observed) - jnp.asarray(generated)), axis=-1)
-    return 1.0 - jnp.clip(sq / scale, 0.0, 1.0)
+    return 1.0 - jnp.clip(flow_error2(observed, generated, rot_weight) / scale, 0.0, 1.0)
 
 
 DEFAULT_FLOW_SCALE = 2500.0

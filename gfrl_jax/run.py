@@ -52,6 +52,7 @@ def env_overrides(cfg: TrainConfig) -> dict[str, Any]:
     """The `envs.make` overrides a run implies (reward constants, look-ahead, keypoints, user extras)."""
     ov = dict(
         flow_scale=cfg.flow_scale,
+        rot_weight=cfg.rot_weight,
         alpha=cfg.alpha,
         beta=cfg.beta,
         tau=cfg.tau,

@@ -24,9 +24,9 @@ would turn into computing both branches. An env whose physics produced a NaN (`m
 its own start state of that episode; its transition is stored as terminal with reward 0 and counted.
 
 The reward stored in the replay is recomputed here from the env's signals, eq. 5 with R_δ of eq. 4:
-`hybrid_reward(d_grip, subgoal, success, 1 − clip(flow_err2 / C, 0, 1), α, β, τ)`, so that C, α, β, τ are traced
-per member (a sweep is a vmap). With the member's values equal to the env's config this is exactly the env's own
-`reward`.
+`hybrid_reward(d_grip, subgoal, success, 1 − clip((flow_err2_tr + λ flow_err2_rot) / C, 0, 1), α, β, τ)`, so that
+C, λ, α, β, τ are traced per member (a sweep is a vmap). With the member's values equal to the env's config this
+is exactly the env's own `reward`.
 """
 
 from __future__ import annotations
@@ -54,6 +54,7 @@ class HParams:
 
     lr: jax.Array
     flow_scale: jax.Array
+    rot_weight: jax.Array  # λ on eq. 4's squared rotation error (gfrl_jax.flow.flow_error2); 1: the paper
     alpha: jax.Array
     beta: jax.Array
     tau: jax.Array
@@ -95,7 +96,8 @@ class Trainer(NamedTuple):
 
 def task_reward(metrics: dict[str, jax.Array], hp: HParams) -> jax.Array:
     """Eq. 5 (hybrid reward) with eq. 4's R_δ, from the env's signals and the member's hyperparameters. `[E]`."""
-    r_delta = 1.0 - jnp.clip(metrics["flow_err2"] / hp.flow_scale, 0.0, 1.0)
+    err2 = metrics["flow_err2_tr"] + hp.rot_weight * metrics["flow_err2_rot"]  # eq. 4's numerator, λ-weighted
+    r_delta = 1.0 - jnp.clip(err2 / hp.flow_scale, 0.0, 1.0)
     return flow.hybrid_reward(
         metrics["d_grip"], metrics["subgoal"], metrics["success"], r_delta, hp.alpha, hp.beta, hp.tau
     )

@@ -256,6 +256,36 @@ def test_trainer_reward_matches_env_reward(env, expert_run):
     m = np.asarray(state.metrics["subgoal"]) * (1 - np.asarray(state.metrics["success"]))
     same = np.isclose(np.asarray(task_reward(state.metrics, hp2)), np.asarray(state.reward))
     assert np.all(same[m == 0])
+    # λ of eq. 4's rotation channel: flow_err2 is the channels' sum at the env's λ = 1; a member's λ reweights it
+    met = {k: np.asarray(v) for k, v in state.metrics.items()}
+    np.testing.assert_allclose(met["flow_err2"], met["flow_err2_tr"] + met["flow_err2_rot"], rtol=1e-5, atol=1e-3)
+    hp3 = hp.replace(rot_weight=jax.numpy.float32(0.01))
+    r3 = 1.0 - np.clip((met["flow_err2_tr"] + 0.01 * met["flow_err2_rot"]) / c.flow_scale, 0.0, 1.0)
+    want = np.where(met["success"] > 0.5, 1.0, np.where(
+        met["subgoal"] > 0.5, c.alpha + c.beta * r3, c.alpha * (1.0 - np.tanh(c.tau * met["d_grip"]))))
+    np.testing.assert_allclose(np.asarray(task_reward(state.metrics, hp3)), want, rtol=1e-5, atol=1e-6)
+
+
+def test_rotation_weight_reweights_eq4_in_the_env(expert_run):
+    """The env's own λ (``rot_weight``): eq. 4's numerator is Δtr² + λ Δrot² against the aligned prior frame, the
+    channels are logged unweighted, and R_δ follows (eagerly on one expert end state, no second compile)."""
+    state, _, _ = expert_run
+    one = jax.tree_util.tree_map(lambda x: x[0], state)
+    horizon = one.info["prior"].rotation.shape[-1]
+    prior = gflow.DeltaFlow(centroid=jnp.zeros((horizon, 2)), translation=jnp.zeros((horizon, 2)),
+                            rotation=jnp.full((horizon,), 40.0))
+    observed = gflow.DeltaFlow(centroid=jnp.zeros(2), translation=jnp.asarray([3.0, 4.0]), rotation=jnp.asarray(0.0))
+    info = {**one.info, "prior": prior}
+    for lam in (1.0, 0.01, 0.0):
+        wenv = envs.make("pick_place", num_keypoints=N, rot_weight=lam, flow_scale=2500.0)
+        _, m = wenv._reward(one.pipeline_state, info, observed, one.info["kp_vis0"], jnp.int32(50))
+        np.testing.assert_allclose(float(m["flow_err2_tr"]), 25.0, rtol=1e-6)
+        np.testing.assert_allclose(float(m["flow_err2_rot"]), 1600.0, rtol=1e-6)
+        np.testing.assert_allclose(float(m["flow_err2"]), 25.0 + lam * 1600.0, rtol=1e-6)
+        np.testing.assert_allclose(float(m["reward/delta"]), 1.0 - min((25.0 + lam * 1600.0) / 2500.0, 1.0),
+                                   rtol=1e-6)
+    with pytest.raises(ValueError, match="rot_weight must be >= 0"):
+        envs.make("pick_place", num_keypoints=N, rot_weight=-1.0)
 
 
 def test_expert_records_its_first_subgoal_step(expert_run):

@@ -155,10 +155,11 @@ def test_delta_flow_jit_vmap(traj):
         np.testing.assert_allclose(leaves[2], leaves[0], rtol=1e-6, atol=1e-4)
 
 
-def _ref_fm(o, g, c):
+def _ref_fm(o, g, c, rot_weight=1.0):
     out = np.zeros(o.shape[:-1])
     for idx in np.ndindex(out.shape):
-        sq = sum((float(o[idx][k]) - float(g[idx][k])) ** 2 for k in range(3))
+        w = (1.0, 1.0, rot_weight)
+        sq = sum(w[k] * (float(o[idx][k]) - float(g[idx][k])) ** 2 for k in range(3))
         out[idx] = 1.0 - min(max(sq / c, 0.0), 1.0)
     return out
 
@@ -180,6 +181,31 @@ def test_flow_matching_reward():
         np.testing.assert_allclose(swept[i], _ref_fm(o, g, c), rtol=RTOL, atol=1e-6)
     per_row = flow_matching_reward(o, g, jnp.array([1.0, 2.0, 3.0, 4.0])[:, None])
     np.testing.assert_allclose(per_row[2], _ref_fm(o[2], g[2], 3.0), rtol=RTOL, atol=1e-6)
+
+
+def test_flow_matching_reward_rotation_weight():
+    """λ on the squared rotation error (ours): against the NumPy reference; λ = 0 scores translation alone, a
+    traced λ can be vmapped (a sweep), and flow_error2 is the weighted numerator."""
+    from gfrl_jax.flow import flow_error2
+
+    rng = np.random.default_rng(3)
+    o = rng.normal(size=(4, 5, 3)).astype(np.float32) * 3
+    g = rng.normal(size=(4, 5, 3)).astype(np.float32) * 3
+    g_turned = g.copy()
+    g_turned[..., 2] += 50.0  # a rotation error only
+    for lam in (0.0, 0.01, 1.0, 4.0):
+        np.testing.assert_allclose(flow_matching_reward(o, g, 100.0, lam), _ref_fm(o, g, 100.0, lam),
+                                   rtol=RTOL, atol=1e-6)
+        want = np.sum((o[..., :2] - g[..., :2]) ** 2, -1) + lam * (o[..., 2] - g[..., 2]) ** 2
+        np.testing.assert_allclose(flow_error2(o, g, lam), want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(flow_matching_reward(o, g_turned, 100.0, 0.0), flow_matching_reward(o, g, 100.0, 0.0),
+                               rtol=1e-6)
+    assert np.all(np.asarray(flow_matching_reward(o, g_turned, 100.0)) < np.asarray(
+        flow_matching_reward(o, g_turned, 100.0, 0.01)) + 1e-6)
+    lams = jnp.array([0.0, 0.5, 1.0])
+    swept = jax.jit(jax.vmap(flow_matching_reward, in_axes=(None, None, None, 0)))(o, g, 30.0, lams)
+    for i, lam in enumerate(np.asarray(lams)):
+        np.testing.assert_allclose(swept[i], _ref_fm(o, g, 30.0, float(lam)), rtol=RTOL, atol=1e-6)
 
 
 def _ref_hybrid(d, sub, suc, r, a, b, tau):

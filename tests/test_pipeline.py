@@ -54,9 +54,10 @@ def tiny_cfg(workdir, demo_path):
         agent=AgentConfig(hidden_dim=32, feature_dim=16),
         # GenFlowRL and the RND baseline as members of one program; the RND path trains, checkpoints, resumes
         # ... and the RND members' exploration σ decays over 2 episodes (sweepable std_schedule_steps), with the
-        # mixed-exploration floor spread over their envs and exploration noise correlated in time
+        # mixed-exploration floor spread over their envs, exploration noise correlated in time and eq. 4's rotation
+        # channel down-weighted (a traced λ)
         sweep=(f"beta=0.75,0;rnd_coef=0,0.1;std_schedule_steps=3e6,{NUM_ENVS * HORIZON * 2};explore_std_max=0,0.6;"
-               "explore_noise_corr=0,0.9"),
+               "explore_noise_corr=0,0.9;rot_weight=1,0.01"),
         rnd=RNDConfig(hidden_dim=16, out_dim=8),
         demos=DemoConfig(path=demo_path),
         run_dir=str(workdir / "run"),
@@ -93,6 +94,7 @@ def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
     assert last[0]["train/critic_loss"] != last[1]["train/critic_loss"]
     assert [m["beta"] for m in first_run["members"]] == [0.75, 0.75, 0.0, 0.0]
     assert [m["rnd_coef"] for m in first_run["members"]] == [0.0, 0.0, 0.1, 0.1]
+    assert [m["rot_weight"] for m in first_run["members"]] == [1.0, 1.0, 0.01, 0.01]
     for r in rows:
         assert 0.0 <= float(r["train/reward"]) <= 1.0
         assert np.isfinite(float(r["train/critic_loss"]))

@@ -30,12 +30,13 @@ def _goal(xy: jax.Array, z: jax.Array | float) -> jax.Array:
     return jnp.concatenate([xy, jnp.reshape(z, (1,))])
 
 
-def mug_grasp_yaw(t: jax.Array, target_rot: jax.Array, mug_rot: jax.Array) -> jax.Array:
+def mug_grasp_yaw(t: jax.Array, target_rot: jax.Array, mug_rot: jax.Array,
+                  offset: float | jax.Array = 0.0) -> jax.Array:
     """Tool yaw goal of the grasp: before the close phase, the mug yaw modulo π closest to the current
-    tool yaw (the fingers then close along the mug's handle-free local y axis); from then on the current
-    yaw (held). ``target_rot``, ``mug_rot``: ``[3, 3]``."""
+    tool yaw (the fingers then close along the mug's handle-free local y axis), plus ``offset`` (rad; 0 for
+    the demonstrations); from then on the current yaw (held). ``target_rot``, ``mug_rot``: ``[3, 3]``."""
     yaw_cur = yaw_of(target_rot)
-    mug_yaw = jnp.arctan2(mug_rot[1, 0], mug_rot[0, 0])
+    mug_yaw = jnp.arctan2(mug_rot[1, 0], mug_rot[0, 0]) + offset
     delta = jnp.mod(mug_yaw - yaw_cur + 0.5 * jnp.pi, jnp.pi) - 0.5 * jnp.pi
     return jnp.where(t < GRASP_PHASES[2], yaw_cur + delta, yaw_cur)
 
@@ -51,12 +52,15 @@ def mug_grasp_goals(mug_pos: jax.Array, target_pos: jax.Array, lift_z: float | j
     ])
 
 
-def expert(env: PickPlace, noise: float = 0.0, carry_z: float | jax.Array = HOVER_Z) -> Policy:
+def expert(env: PickPlace, noise: float = 0.0, carry_z: float | jax.Array = HOVER_Z,
+           grasp_yaw: float | jax.Array = 0.0) -> Policy:
     """PickNPlace demonstrator: approach above the mug with the fingers across its handle-free faces,
     descend, close, lift, carry above the plate, lower, open, retreat (phases ``PICK_PLACE_PHASES``).
     ``noise`` adds N(0, noise²) to every action component (then clipped). ``carry_z`` (m, may be traced) is the
     tcp height of the lift and the carry: ``HOVER_Z`` for the demonstrations; lower values give the same motion
-    with a low carry (``experiments/flow_tempo.py --carry-heights``: what eq. 4 pays a carry off the demo's path)."""
+    with a low carry (``experiments/flow_tempo.py --carry-heights``: what eq. 4 pays a carry off the demo's path).
+    ``grasp_yaw`` (rad, may be traced) turns the fingers by that much off the mug's faces before they close, so
+    that closing them turns the mug in the hand, as a grasp found by RL may (``flow_tempo.py --grasp-yaws``)."""
     cfg = env.config
     p_carry = PICK_PLACE_PHASES[4]
 
@@ -68,7 +72,7 @@ def expert(env: PickPlace, noise: float = 0.0, carry_z: float | jax.Array = HOVE
         mug_pos, mug_rot = env.mug_pose(d)
         plate = env.plate_pos(d)
         tcp = d.site_xpos[env.tcp_id]
-        yaw_goal = mug_grasp_yaw(t, target_rot, mug_rot)
+        yaw_goal = mug_grasp_yaw(t, target_rot, mug_rot, grasp_yaw)
         # The mug's offset in the hand, to put the mug (not the tcp) over the plate.
         hand_offset = jnp.clip((tcp - mug_pos)[:2], -0.03, 0.03)
         over_plate = plate[:2] + jnp.where(t >= p_carry, hand_offset, 0.0)
