@@ -65,6 +65,9 @@ class Args:
     (`envs.experts.pick_place.expert`'s `grasp_yaw`), so that the grasp turns the mug in the hand. Empty: 0."""
     scales: tuple[float, ...] = (625.0, 2500.0, 10000.0)
     """Values of C (px²) to score the same rollouts with."""
+    rot_weight: float = 1.0
+    """λ on eq. 4's squared rotation error (`gfrl_jax.flow.flow_error2`; 1: the paper's); the R_δ columns use it,
+    the error columns stay unweighted."""
     time_alignment: Literal["episode", "subgoal", "progress"] = "episode"
     """Which prior frame eq. 4 uses at step t: `episode` (frame t), `subgoal` (the prior replayed from the demo's
     first subgoal frame at the agent's first subgoal step; `gfrl_jax.flow.prior_frame`) or `progress` (from there,
@@ -84,8 +87,8 @@ def main(a: Args) -> list[dict]:
     if a.task not in envs.SUITES["im2flow2act"]:
         valid = ", ".join(envs.SUITES["im2flow2act"])
         raise ValueError(f"--task must be an arm task with a phase-timed expert: {valid}; got {a.task!r}")
-    if any(d < 0 for d in a.delays) or any(c <= 0 for c in a.scales):
-        raise ValueError("--delays must be >= 0 and --scales > 0")
+    if any(d < 0 for d in a.delays) or any(c <= 0 for c in a.scales) or a.rot_weight < 0:
+        raise ValueError("--delays and --rot-weight must be >= 0 and --scales > 0")
     if any(v <= 0 for v in a.speeds):
         raise ValueError(f"--speeds must be > 0, got {a.speeds}")
     if (a.carry_heights or a.grasp_yaws) and a.task != "pick_place":
@@ -100,7 +103,8 @@ def main(a: Args) -> list[dict]:
     if not os.path.exists(path):
         build_demos(a.task, 64, path, seed=0, batch=64)
     bank, _ = load_bank(path, "all")
-    env = envs.make(a.task, time_alignment=a.time_alignment, progress_window=a.progress_window).with_bank(bank)
+    env = envs.make(a.task, time_alignment=a.time_alignment, progress_window=a.progress_window,
+                    rot_weight=a.rot_weight).with_bank(bank)
     horizon = env.episode_length
     from envs.experts import pick_place as pp_expert
 
@@ -161,7 +165,7 @@ def main(a: Args) -> list[dict]:
     head += (" | error at aligned frame | at best frame | best frame ahead by | aligned error: translation (px)"
              " | rotation (px²) | mug turn (°) |")
     window = f" (window {a.progress_window})" if a.time_alignment == "progress" else ""
-    print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, "
+    print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, λ = {a.rot_weight:g}, "
           f"{jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
     print(head)
     print("|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 6))
@@ -174,7 +178,7 @@ def main(a: Args) -> list[dict]:
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"task": a.task, "episodes": a.episodes, "time_alignment": a.time_alignment,
-                       "progress_window": a.progress_window,
+                       "rot_weight": a.rot_weight, "progress_window": a.progress_window,
                        "date": time.strftime("%Y-%m-%d"), "rows": rows}, f, indent=2)
     return rows
 
