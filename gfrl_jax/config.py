@@ -113,7 +113,8 @@ class TrainConfig:
     """λ on eq. 4's squared rotation error (ours; sweepable; `gfrl_jax.flow.flow_error2`): 1 (default), the paper's
     plain norm, where eq. 2's unnormalised rotation makes a 1° turn of PickNPlace's mug cost as much as an 18 px
     shift; 1 / r² (r: the keypoints' radius about their centroid, px) scores a turn by the arc its keypoints
-    travel; 0 ignores rotation."""
+    travel; 0 ignores rotation. Swept, each member's λ sets its reward; the `progress` alignment's choice of prior
+    frame and the logged `reward/delta` use this base value."""
     alpha: float = 0.25
     """α of eq. 5 (sweepable)."""
     beta: float = 0.75

@@ -134,9 +134,9 @@ def frames():
     return env, np.asarray(inits), np.asarray(img), pose, kp0
 
 
-def _host_reference(env, pose, i, window=None):
+def _host_reference(env, pose, i, window=None, segmentation=False):
     """Class (0 background, 1 object, 2 other) and normalised depth per pixel from mujoco.mj_ray on the host,
-    plus the class map of MuJoCo's segmentation renderer (whole frame only: ``window`` None). ``window``:
+    plus, with ``segmentation`` (whole frame only), the class map of MuJoCo's segmentation renderer. ``window``:
     ``(u_c, v_c, half)`` of the 480-px image, the crop's pixel (r, c) then being the ray through
     ``u_c + ((c + 0.5) · 2 / S − 1) · half``, likewise v from r."""
     m = env.mj_model
@@ -169,7 +169,7 @@ def _host_reference(env, pose, i, window=None):
             if gid[0] >= 0:
                 z = dist * float(vec @ -rot[:, 2])
                 depth[r, c] = np.clip((z - gframe.DEPTH_NEAR) / (gframe.DEPTH_FAR - gframe.DEPTH_NEAR), 0, 1)
-    if window is not None:
+    if window is not None or not segmentation:
         return cls, depth, None
     renderer = mujoco.Renderer(m, FRAME_SIZE, FRAME_SIZE)
     try:
@@ -192,22 +192,35 @@ def test_crop_window_is_the_margined_bounding_box():
 
 
 def test_render_frame_matches_host_mujoco(frames):
+    """The ray-cast frame and its object crop against mujoco.mj_ray on the host, pixel by pixel."""
     env, _, img, pose, kp0 = frames
     c = gframe.NUM_CHANNELS
     assert img.shape == (2, FRAME_SIZE, FRAME_SIZE, 2 * c) and img.dtype == np.float32
     for i in range(2):
-        cls, depth, seg_cls = _host_reference(env, pose, i)
+        cls, depth, _ = _host_reference(env, pose, i)
         ours = np.where(img[i, ..., 1] > 0.5, 1, np.where(img[i, ..., 2] > 0.5, 2, 0))
         assert (cls == 1).sum() >= 10 and (cls == 2).sum() >= 10  # the mug and the robot/plate are in view
         assert (ours == cls).mean() == 1.0
         np.testing.assert_allclose(img[i, ..., 0], depth, atol=1e-4)
-        assert (ours == seg_cls).mean() >= 0.99  # the renderer's pixel grid (rasterisation at pixel centres)
         # the object crop: the same rays through the window around the keypoints, the mug filling much of it
         cls_c, depth_c, _ = _host_reference(env, pose, i, np.asarray(gframe.crop_window(jnp.asarray(kp0[i]))))
         crop = np.where(img[i, ..., c + 1] > 0.5, 1, np.where(img[i, ..., c + 2] > 0.5, 2, 0))
         assert (crop == cls_c).mean() == 1.0 and (cls_c == 1).mean() > 4 * (cls == 1).mean()
         np.testing.assert_allclose(img[i, ..., c], depth_c, atol=1e-4)
     assert set(np.unique(img[..., 1:c])) <= {0.0, 1.0} and set(np.unique(img[..., c + 1:])) <= {0.0, 1.0}
+
+
+def test_render_frame_matches_mujoco_segmentation_renderer(frames):
+    """The frame's classes against MuJoCo's own segmentation renderer (needs an offscreen GL: skipped without)."""
+    try:
+        mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8).close()
+    except Exception as e:  # no offscreen GL on this machine
+        pytest.skip(f"MuJoCo renderer unavailable: {e}")
+    env, _, img, pose, _ = frames
+    for i in range(2):
+        _, _, seg_cls = _host_reference(env, pose, i, segmentation=True)
+        ours = np.where(img[i, ..., 1] > 0.5, 1, np.where(img[i, ..., 2] > 0.5, 2, 0))
+        assert (ours == seg_cls).mean() >= 0.99  # the renderer's pixel grid (rasterisation at pixel centres)
 
 
 def test_build_dataset_renders_and_caches(frames, tmp_path, monkeypatch):
