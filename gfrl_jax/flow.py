@@ -113,13 +113,17 @@ def flow_error2(
     its keypoints travel instead, in the translation's units; ``λ = 0`` ignores rotation.
 
     Args:
-      observed, generated: ``[..., 3]`` δ-flow vectors (translation x, translation y, rotation).
+      observed, generated: ``[..., 3]`` δ-flow vectors (translation x, translation y, rotation); vectors of
+        another length (e.g. ``[..., 2]`` translations alone) have no rotation channel and get the plain squared
+        norm.
       rot_weight: ``λ >= 0``, a scalar or an array broadcastable to ``[...]``; may be traced.
 
     Returns:
       ``[...]`` in px².
     """
     d = jnp.asarray(observed) - jnp.asarray(generated)
+    if d.shape[-1] != 3:
+        return jnp.sum(jnp.square(d), axis=-1)
     return jnp.sum(jnp.square(d[..., :2]), axis=-1) + rot_weight * jnp.square(d[..., 2])
 
 

@@ -202,6 +202,9 @@ def test_flow_matching_reward_rotation_weight():
                                rtol=1e-6)
     assert np.all(np.asarray(flow_matching_reward(o, g_turned, 100.0)) < np.asarray(
         flow_matching_reward(o, g_turned, 100.0, 0.01)) + 1e-6)
+    # translation-only vectors ([..., 2]) have no rotation channel: the plain squared norm
+    want2 = 1.0 - np.clip(np.sum((o[..., :2] - g[..., :2]) ** 2, -1) / 100.0, 0.0, 1.0)
+    np.testing.assert_allclose(flow_matching_reward(o[..., :2], g[..., :2], 100.0), want2, rtol=RTOL, atol=1e-6)
     lams = jnp.array([0.0, 0.5, 1.0])
     swept = jax.jit(jax.vmap(flow_matching_reward, in_axes=(None, None, None, 0)))(o, g, 30.0, lams)
     for i, lam in enumerate(np.asarray(lams)):
