@@ -23,9 +23,11 @@ speed), where eq. 5's flow term acts (subgoal held, not yet success):
         --time-alignment subgoal      # a carry lower than the demo's: off its path, what eq. 4 pays for it
     python experiments/flow_tempo.py --task pick_place --delays 0 --grasp-yaws 0 10 20 30 \
         --time-alignment subgoal      # fingers turned off the mug's faces: the mug turns in the hand
+    python experiments/flow_tempo.py --task pouring --delays 0 --pour-tilts 80 60 40 0 \
+        --time-alignment subgoal --rot-weight 0.001   # a shallower pour: what eq. 4 (with λ) still tells apart
 
-For PickNPlace the table also gives the mug's in-plane turn over the carry steps (|yaw − yaw at reset|, degrees,
-from the simulator), the quantity eq. 2's rotation channel sees.
+For PickNPlace and Pouring the table also gives the mug's turn over the carry steps (its rotation angle from the
+reset about any axis, degrees, from the simulator), which eq. 2's rotation channel sees in projection.
 
 A C under which R_δ falls from ~1 at d = 0 to ~0 within a few steps asks the agent to match the demo's tempo
 closely; a C under which it stays high at every delay rewards any motion alike.
@@ -63,6 +65,9 @@ class Args:
     grasp_yaws: tuple[float, ...] = ()
     """PickNPlace only: degrees by which the expert's fingers are turned off the mug's faces before they close
     (`envs.experts.pick_place.expert`'s `grasp_yaw`), so that the grasp turns the mug in the hand. Empty: 0."""
+    pour_tilts: tuple[float, ...] = ()
+    """Pouring only: the tool tilt of the expert's pour in degrees (`envs.experts.pouring.expert`'s `tilt`; the
+    demos' 80). Success needs the mug tilted > 60°. Empty: 80."""
     scales: tuple[float, ...] = (625.0, 2500.0, 10000.0)
     """Values of C (px²) to score the same rollouts with."""
     rot_weight: float = 1.0
@@ -93,6 +98,10 @@ def main(a: Args) -> list[dict]:
         raise ValueError(f"--speeds must be > 0, got {a.speeds}")
     if (a.carry_heights or a.grasp_yaws) and a.task != "pick_place":
         raise ValueError(f"--carry-heights and --grasp-yaws are for --task pick_place only, got --task {a.task}")
+    if a.pour_tilts and a.task != "pouring":
+        raise ValueError(f"--pour-tilts is for --task pouring only, got --task {a.task}")
+    if any(not 0.0 <= x <= 90.0 for x in a.pour_tilts):
+        raise ValueError(f"--pour-tilts must be in [0, 90] degrees, got {a.pour_tilts}")
     if any(not -45.0 <= y <= 45.0 for y in a.grasp_yaws):
         raise ValueError(f"--grasp-yaws must be in [-45, 45] degrees (the mug's faces repeat every 90), "
                          f"got {a.grasp_yaws}")
@@ -107,25 +116,35 @@ def main(a: Args) -> list[dict]:
                     rot_weight=a.rot_weight).with_bank(bank)
     horizon = env.episode_length
     from envs.experts import pick_place as pp_expert
+    from envs.experts import pouring as pour_expert
 
     heights = a.carry_heights or (pp_expert.HOVER_Z,)
     yaws = a.grasp_yaws or (0.0,)
+    tilts = a.pour_tilts or (float(np.rad2deg(pour_expert.TILT_GOAL)),)
 
-    def mug_yaw(s):
-        if a.task != "pick_place":
+    def mug_turn(s, rot0):
+        """The mug's rotation angle from its reset orientation ``rot0 [3, 3]`` (rad; 0 for other tasks)."""
+        if a.task not in ("pick_place", "pouring"):
             return jnp.float32(0.0)
-        rot = env.mug_pose(s.pipeline_state)[1]
-        return jnp.arctan2(rot[1, 0], rot[0, 0])
+        rel = env.mug_pose(s.pipeline_state)[1] @ rot0.T
+        return jnp.arccos(jnp.clip(0.5 * (jnp.trace(rel) - 1.0), -1.0, 1.0))
+
+    def mug_rot(s):
+        return env.mug_pose(s.pipeline_state)[1] if a.task in ("pick_place", "pouring") else jnp.eye(3)
 
     @jax.jit
-    def rollout(keys, delay, speed, height, yaw):
-        policy = (pp_expert.expert(env, carry_z=height, grasp_yaw=jnp.deg2rad(yaw)) if a.task == "pick_place"
-                  else envs.scripted_expert(env))
+    def rollout(keys, delay, speed, height, yaw, tilt):
+        if a.task == "pick_place":
+            policy = pp_expert.expert(env, carry_z=height, grasp_yaw=jnp.deg2rad(yaw))
+        elif a.task == "pouring":
+            policy = pour_expert.expert(env, tilt=jnp.deg2rad(tilt))
+        else:
+            policy = envs.scripted_expert(env)
 
         def one(key):
             k_reset, k_act = jax.random.split(key)
             state = env.reset(k_reset)
-            yaw0 = mug_yaw(state)
+            rot0 = mug_rot(state)
 
             def body(s, k):
                 clock = jnp.floor((s.info["step"] - delay) * speed).astype(jnp.int32)
@@ -133,7 +152,7 @@ def main(a: Args) -> list[dict]:
                 act = jnp.where(s.info["step"] >= delay, policy(late, k), 0.0)
                 s = env.step(s, act)
                 m = s.metrics
-                turn = jnp.abs(jnp.mod(mug_yaw(s) - yaw0 + jnp.pi, 2 * jnp.pi) - jnp.pi)  # rad, wrapped
+                turn = mug_turn(s, rot0)
                 diag = jnp.stack([m["flow/carry_err_aligned"], m["flow/carry_err_best"], m["flow/carry_offset"],
                                   m["flow/carry_err_tr"], m["flow/carry_err_rot"], jnp.rad2deg(turn)])
                 return s, (m["subgoal"] * (1.0 - m["success"]), m["flow_err2"], diag)
@@ -146,11 +165,13 @@ def main(a: Args) -> list[dict]:
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.episodes)
     rows = []
     t0 = time.time()
-    for h, y, d, v in itertools.product(heights, yaws, a.delays, a.speeds):
-        success, active, err2, diag = (
-            np.asarray(x) for x in rollout(keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y)))
+    for h, y, p, d, v in itertools.product(heights, yaws, tilts, a.delays, a.speeds):
+        success, active, err2, diag = (np.asarray(x) for x in rollout(
+            keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y), jnp.float32(p)))
         on = active > 0.5
-        row = {"carry_height": float(h), "grasp_yaw": float(y), "delay": int(d), "speed": float(v),
+        pp, pour = a.task == "pick_place", a.task == "pouring"  # the expert knobs of the task (others: None)
+        row = {"carry_height": float(h) if pp else None, "grasp_yaw": float(y) if pp else None,
+               "pour_tilt": float(p) if pour else None, "delay": int(d), "speed": float(v),
                "success": float(success.mean()), "active_steps": float(on.mean())}
         for c in a.scales:
             r = 1.0 - np.clip(err2 / c, 0.0, 1.0)
@@ -159,7 +180,7 @@ def main(a: Args) -> list[dict]:
         for i, name in enumerate(("err_aligned", "err_best", "offset", "err_tr", "err_rot", "mug_turn_deg")):
             row[name] = float(diag[..., i][on].mean()) if on.any() else float("nan")
         rows.append(row)
-    head = ("| carry height (m) | grasp yaw (°) | delay (steps) | speed | expert success % "
+    head = ("| carry height (m) | grasp yaw (°) | pour tilt (°) | delay (steps) | speed | expert success % "
             "| flow term active, % of steps | ") + (
         " | ".join(f"mean R_δ, C = {c:g} px²" for c in a.scales))
     head += (" | error at aligned frame | at best frame | best frame ahead by | aligned error: translation (px)"
@@ -168,9 +189,11 @@ def main(a: Args) -> list[dict]:
     print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, λ = {a.rot_weight:g}, "
           f"{jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
     print(head)
-    print("|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 6))
+    print("|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 6))
     for r in rows:
-        print(f"| {r['carry_height']:.2f} | {r['grasp_yaw']:g} | {r['delay']} | {r['speed']:g} "
+        knobs = " | ".join("–" if r[k] is None else f"{r[k]:{f}}"
+                           for k, f in (("carry_height", ".2f"), ("grasp_yaw", "g"), ("pour_tilt", "g")))
+        print(f"| {knobs} | {r['delay']} | {r['speed']:g} "
               f"| {100 * r['success']:.1f} | "
               f"{100 * r['active_steps']:.1f} | " + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales)
               + f" | {r['err_aligned']:.1f} | {r['err_best']:.1f} | {r['offset']:+.1f} | {r['err_tr']:.1f}"

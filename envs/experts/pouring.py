@@ -66,9 +66,11 @@ def tilt_axis(target_rot: jax.Array, direction: jax.Array) -> jax.Array:
     return jnp.where(jnp.dot(jnp.cross(jnp.asarray(_UP), x), direction) >= 0.0, x, -x)
 
 
-def expert(env: Pouring, noise: float = 0.0) -> Policy:
+def expert(env: Pouring, noise: float = 0.0, tilt: float | jax.Array = TILT_GOAL) -> Policy:
     """Pouring demonstrator (module docstring): grasp the mug as PickNPlace, carry it above the bowl, tilt it to
-    ``TILT_GOAL`` at ``POUR_Z`` and hold. ``noise`` adds N(0, noise²) to every action component (then clipped)."""
+    ``TILT_GOAL`` at ``POUR_Z`` and hold. ``noise`` adds N(0, noise²) to every action component (then clipped).
+    ``tilt`` (rad, may be traced): the tool tilt of the pour, ``TILT_GOAL`` for the demonstrations; less gives the
+    same motion with a shallower pour (``experiments/flow_tempo.py --pour-tilts``: what eq. 4 pays for it)."""
     cfg = env.config
     p_carry, p_pour = POURING_PHASES[4], POURING_PHASES[5]
     flat = jnp.array([1.0, 1.0, 0.0])
@@ -100,7 +102,7 @@ def expert(env: Pouring, noise: float = 0.0) -> Policy:
         tilt_now = jnp.arccos(jnp.clip(-target_rot[2, 2], -1.0, 1.0))
         direction = jnp.where(tilt_now > TILT_LOCK, target_rot[:, 2] * flat, bowl * flat)
         axis = tilt_axis(target_rot, direction)
-        tilted = axis_angle_to_matrix(TILT_GOAL * axis) @ level_frame(target_rot)
+        tilted = axis_angle_to_matrix(tilt * axis) @ level_frame(target_rot)
         tilt_a = rotation_error(target_rot, tilted) / cfg.rot_scale
         tilt_a = tilt_a * jnp.minimum(1.0, TILT_SPEED / (jnp.linalg.norm(tilt_a) + 1e-9))  # keeps the direction
         rot_a = jnp.where(t >= p_pour, tilt_a, level_a)
