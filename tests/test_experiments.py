@@ -86,3 +86,37 @@ def test_rotation_scale_is_r2_sin_theta_for_a_rigid_turn():
     uv2[0, 0] = (900.0, -400.0)
     visible[0, 0] = visible[0, 8] = False
     np.testing.assert_allclose(rs.turned_rotation(uv2, visible, 30.0), [50.0], rtol=1e-4)
+
+
+def test_grasp_yaw_offset_turns_the_fingers_before_the_close():
+    """`envs.experts.pick_place.mug_grasp_yaw(offset=...)` (`flow_tempo.py --grasp-yaws`): before the close phase
+    the yaw goal is the mug's face nearest the tool, turned by the offset; from the close on the current yaw."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from envs.experts.common import down_rot
+    from envs.experts.pick_place import GRASP_PHASES, mug_grasp_yaw
+
+    tool = down_rot(jnp.float32(0.1))
+    c, s = np.cos(0.3), np.sin(0.3)
+    mug = jnp.asarray([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # mug yaw 0.3 rad
+    before = jnp.int32(GRASP_PHASES[2] - 1)
+    assert float(mug_grasp_yaw(before, tool, mug)) == pytest.approx(0.3, abs=1e-5)
+    assert float(mug_grasp_yaw(before, tool, mug, np.deg2rad(20.0))) == pytest.approx(0.3 + np.deg2rad(20), abs=1e-5)
+    # a face π away is the same face: the goal stays within π/2 of the tool's yaw
+    assert float(mug_grasp_yaw(before, tool, mug, np.pi)) == pytest.approx(0.3, abs=1e-5)
+    assert float(mug_grasp_yaw(jnp.int32(GRASP_PHASES[2]), tool, mug, 0.5)) == pytest.approx(0.1, abs=1e-5)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"task": "pouring", "grasp_yaws": (10.0,)}, "for --task pick_place only"),
+    ({"task": "pick_place", "pour_tilts": (40.0,)}, "for --task pouring only"),
+    ({"task": "pick_place", "grasp_yaws": (60.0,)}, r"\[-45, 45\] degrees"),
+    ({"task": "pouring", "pour_tilts": (120.0,)}, r"\[0, 90\] degrees"),
+    ({"task": "pick_place", "rot_weight": -1.0}, "--rot-weight must be >= 0"),
+])
+def test_flow_tempo_refuses_bad_knobs(kw, match):
+    """`experiments/flow_tempo.py` stops at once on an expert knob its task has not, or a value out of range."""
+    ft = _load("flow_tempo")
+    with pytest.raises(ValueError, match=match):
+        ft.main(ft.Args(**kw))
