@@ -428,6 +428,7 @@ class FlowTaskEnv(Env):
         carry = ((jnp.asarray(subgoal) != 0) & (jnp.asarray(success) == 0)).astype(jnp.float32)
         err_aligned, err_best, offset = gflow.frame_match(observed_vec, info["prior"].vector(), frame)
         diff = observed_vec - generated  # T_R − T_G of eq. 4 at the scored frame, [3] = (Δδ_tr px, Δδ_rot px²)
+        err2_tr, err2_rot = jnp.sum(diff[:2] ** 2), jnp.square(diff[2])  # its two channels, unweighted
         metrics = {
             "success": jnp.asarray(success, jnp.float32),
             "subgoal": jnp.asarray(subgoal, jnp.float32),
@@ -435,9 +436,9 @@ class FlowTaskEnv(Env):
             "reward/delta": jnp.asarray(r_delta, jnp.float32),
             # ‖T_R − T_G‖² of eq. 4 before scaling (λ-weighted, gflow.flow_error2), and its two channels unweighted:
             # flow_err2 = flow_err2_tr + λ flow_err2_rot, so a trainer can recompute R_δ for a traced (swept) C and λ
-            "flow_err2": gflow.flow_error2(observed_vec, generated, cfg.rot_weight).astype(jnp.float32),
-            "flow_err2_tr": jnp.sum(diff[:2] ** 2).astype(jnp.float32),
-            "flow_err2_rot": jnp.square(diff[2]).astype(jnp.float32),
+            "flow_err2": (err2_tr + cfg.rot_weight * err2_rot).astype(jnp.float32),
+            "flow_err2_tr": err2_tr.astype(jnp.float32),
+            "flow_err2_rot": err2_rot.astype(jnp.float32),
             # × carry, so that a mean over steps divided by the mean of flow/carry is the mean over carry steps
             # (the trainer logs that ratio): eq. 4's error at the aligned frame, at the best frame, and the offset
             "flow/carry": carry,
@@ -447,7 +448,7 @@ class FlowTaskEnv(Env):
             "flow/carry_offset": jnp.asarray(offset * carry, jnp.float32),
             # eq. 4's error against the frame it scored, split by channel: the centroid translation ‖Δδ_tr‖ (px)
             # and the rotation |Δδ_rot| (px², eq. 2's unnormalised cross product), and R_δ itself
-            "flow/carry_err_tr": jnp.asarray(jnp.linalg.norm(diff[:2]) * carry, jnp.float32),
+            "flow/carry_err_tr": jnp.asarray(jnp.sqrt(err2_tr) * carry, jnp.float32),
             "flow/carry_err_rot": jnp.asarray(jnp.abs(diff[2]) * carry, jnp.float32),
             "flow/carry_r_delta": jnp.asarray(r_delta * carry, jnp.float32),
             **{k: jnp.asarray(v, jnp.float32) for k, v in terms.items()},

@@ -122,21 +122,21 @@ def main(a: Args) -> list[dict]:
     yaws = a.grasp_yaws or (0.0,)
     tilts = a.pour_tilts or (float(np.rad2deg(pour_expert.TILT_GOAL)),)
 
-    def mug_turn(s, rot0):
-        """The mug's rotation angle from its reset orientation ``rot0 [3, 3]`` (rad; 0 for other tasks)."""
-        if a.task not in ("pick_place", "pouring"):
-            return jnp.float32(0.0)
-        rel = env.mug_pose(s.pipeline_state)[1] @ rot0.T
-        return jnp.arccos(jnp.clip(0.5 * (jnp.trace(rel) - 1.0), -1.0, 1.0))
+    pp, pour = a.task == "pick_place", a.task == "pouring"  # the expert knobs of the task (others: None)
 
     def mug_rot(s):
-        return env.mug_pose(s.pipeline_state)[1] if a.task in ("pick_place", "pouring") else jnp.eye(3)
+        """``[3, 3]`` the mug's orientation (the identity for tasks without a mug, whose turn reads 0)."""
+        return env.mug_pose(s.pipeline_state)[1] if pp or pour else jnp.eye(3)
+
+    def mug_turn(s, rot0):
+        """The mug's rotation angle from its reset orientation ``rot0 [3, 3]`` (rad)."""
+        return jnp.arccos(jnp.clip(0.5 * (jnp.trace(mug_rot(s) @ rot0.T) - 1.0), -1.0, 1.0))
 
     @jax.jit
     def rollout(keys, delay, speed, height, yaw, tilt):
-        if a.task == "pick_place":
+        if pp:
             policy = pp_expert.expert(env, carry_z=height, grasp_yaw=jnp.deg2rad(yaw))
-        elif a.task == "pouring":
+        elif pour:
             policy = pour_expert.expert(env, tilt=jnp.deg2rad(tilt))
         else:
             policy = envs.scripted_expert(env)
@@ -169,7 +169,6 @@ def main(a: Args) -> list[dict]:
         success, active, err2, diag = (np.asarray(x) for x in rollout(
             keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y), jnp.float32(p)))
         on = active > 0.5
-        pp, pour = a.task == "pick_place", a.task == "pouring"  # the expert knobs of the task (others: None)
         row = {"carry_height": float(h) if pp else None, "grasp_yaw": float(y) if pp else None,
                "pour_tilt": float(p) if pour else None, "delay": int(d), "speed": float(v),
                "success": float(success.mean()), "active_steps": float(on.mean())}
