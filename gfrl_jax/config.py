@@ -296,7 +296,9 @@ def num_chunks(cfg: TrainConfig, episode_length: int) -> int:
 
 
 def preset(name: str) -> TrainConfig:
-    """Named presets: `quick` (minutes on a 2-core CPU), `default`, `h100` (the benchmarked GPU run)."""
+    """Named presets: `quick` (minutes on a 2-core CPU), `default` (the paper's and DrQv2's values), `h100` (the
+    benchmarked GPU run: 3 seeds × 2048 envs, lr 3e-4, subgoal time alignment, C = 10 000 px², and PQL-style mixed
+    plus AR(1)-correlated exploration noise; README "Design choices")."""
     presets = {
         "quick": TrainConfig(
             num_envs=16,
@@ -327,6 +329,12 @@ def preset(name: str) -> TrainConfig:
             checkpoint_every=1000,
             checkpoint_replay=False,
             agent=AgentConfig(std_schedule_steps=5_000_000),
+            # the PickNPlace GPU runs' choices (RESULTS.md, 2026-12-22): with these and `--rot-weight 0.001` all 3
+            # seeds reached 95 % held-out success in 455 s on the H100, and PSR (β = 0) with them in 463 s
+            time_alignment="subgoal",
+            flow_scale=10_000.0,
+            explore_std_max=0.5,
+            explore_noise_corr=0.9,
         ),
     }
     if name not in presets:
