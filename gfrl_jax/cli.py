@@ -7,6 +7,7 @@ tyro layer over the config tree).
     gfrl train --run-dir runs/x --resume
     gfrl eval --run-dir runs/x --episodes 512
     gfrl render --run-dir runs/x --out rollout.mp4
+    gfrl render --run-dir runs/x --rollout-out roll.npz   # no OpenGL needed; then: gfrl render --rollout roll.npz
     gfrl train-generator --demos data/pick_place_arm.npz data/pouring_floating.npz --run-dir runs/gen
     gfrl eval-generator --run-dir runs/gen --demos data/pick_place_arm.npz [--paraphrase]
     gfrl export-generator --run-dir runs/gen --out gen_weights     # the EMA weights alone, to carry elsewhere
@@ -60,10 +61,13 @@ class EvalArgs:
 
 @dataclasses.dataclass(frozen=True)
 class RenderArgs:
-    """Write a video of an evaluation rollout from the task camera, with observed and prior flows drawn."""
+    """Write a video of an evaluation rollout from the task camera, with observed and prior flows drawn.
 
-    run_dir: str
-    """Run folder written by `gfrl train`."""
+    On a machine without OpenGL (the GPU machine): `--rollout-out X.npz` writes the rollout only; then, where
+    MuJoCo can render, `gfrl render --rollout X.npz` makes the video from it."""
+
+    run_dir: str = ""
+    """Run folder written by `gfrl train` (not with --rollout)."""
     out: str = ""
     """Video path (.mp4 or .gif); empty: <run_dir>/rollout_member<M>.mp4."""
     member: int = 0
@@ -72,6 +76,10 @@ class RenderArgs:
     """Picks the held-out demo."""
     expert: bool = False
     """Render the scripted expert instead of the learned policy."""
+    rollout_out: str = ""
+    """Write the rollout (scene poses, keypoints, prior flow; .npz) here instead of rendering a video."""
+    rollout: str = ""
+    """Render this saved rollout (.npz from --rollout-out) instead of rolling out a run."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -271,9 +279,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {path} ({os.path.getsize(path) / 2**20:.1f} MiB); use it as --generator-dir {a.out}")
         else:
             a = tyro.cli(RenderArgs, args=rest, prog="gfrl render")
-            from gfrl_jax.render import render_run
+            from gfrl_jax.render import render_run, render_saved
 
-            render_run(a.run_dir, a.out, a.member, a.seed, a.expert)
+            if bool(a.run_dir) == bool(a.rollout):
+                raise ValueError("pass exactly one of --run-dir (roll out a trained run) and --rollout (render a "
+                                 "rollout file written by --rollout-out)")
+            if a.rollout:
+                render_saved(a.rollout, a.out)
+            else:
+                render_run(a.run_dir, a.out, a.member, a.seed, a.expert, a.rollout_out)
     except (ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"gfrl {cmd}: error: {e}", file=sys.stderr)
         return 2

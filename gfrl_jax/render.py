@@ -8,6 +8,7 @@ centroid tracks so far (observed: green line, prior: red line).
 
 from __future__ import annotations
 
+import json
 import os
 
 import jax
@@ -123,10 +124,14 @@ def render_video(env, poses: dict[str, np.ndarray] | np.ndarray, keypoints: np.n
     return out_path
 
 
-def render_run(run_dir: str, out: str = "", member: int = 0, seed: int = 0, expert: bool = False) -> str:
-    """Roll out member `member` of a trained run (or the scripted expert) on a held-out demo and render it."""
+def rollout_run(run_dir: str, member: int = 0, seed: int = 0, expert: bool = False) -> dict:
+    """Roll out member `member` of a trained run (or the scripted expert) on a held-out demo, on device; no
+    rendering. Returns what :func:`render_video` draws (``poses``, ``keypoints``, ``prior``: the demo's flow
+    ``[T+1, N, 3]`` or None), the env it ran in (``env``), what rebuilds its scene elsewhere (``task``,
+    ``env_overrides``), ``success`` (at the last step), ``demo_index``, ``member`` and ``expert``."""
     import envs
     from gfrl_jax import demos as gdemos
+    from gfrl_jax import run as grun
     from gfrl_jax.evaluate import restore_run
 
     cfg, prog, runner, _, desc, demo_path = restore_run(run_dir)
@@ -142,10 +147,69 @@ def render_run(run_dir: str, out: str = "", member: int = 0, seed: int = 0, expe
             return prog.trainer.agent.act(params, state.obs, k, jnp.zeros(()), True)
 
     poses, kp, success, demo_index = rollout(eval_env, policy, jax.random.PRNGKey(seed))
-    data, _ = gdemos.load_demos(demo_path)
-    held = data["flow"][data["split"] == 1].astype(np.float32)
-    prior = held[int(demo_index)] if int(demo_index) >= 0 else None
-    out = out or os.path.join(run_dir, f"rollout_member{member}{'_expert' if expert else ''}.mp4")
-    path = render_video(eval_env, poses, kp, prior, out)
-    print(f"[gfrl] wrote {path} (success at the last step: {bool(success > 0.5)})")
+    prior = None
+    if demo_path and int(demo_index) >= 0:
+        data, _ = gdemos.load_demos(demo_path)
+        prior = data["flow"][data["split"] == 1][int(demo_index)].astype(np.float32)
+    return {"env": eval_env, "task": cfg.task, "env_overrides": grun.env_overrides(cfg), "poses": poses,
+            "keypoints": kp, "prior": prior, "success": bool(np.asarray(success) > 0.5), "demo_index": int(demo_index),
+            "member": member, "expert": expert}
+
+
+def save_rollout(path: str, r: dict) -> str:
+    """Write a :func:`rollout_run` result to one ``.npz`` (a few hundred kB), for rendering on another machine
+    (the GPU machine may have no OpenGL: roll out there, render here with :func:`render_saved`)."""
+    if not path.endswith(".npz"):
+        raise ValueError(f"a rollout file ends in .npz, got {path!r}")
+    meta = {k: r[k] for k in ("task", "env_overrides", "success", "demo_index", "member", "expert")}
+    arrays = {f"pose_{k}": np.asarray(v) for k, v in r["poses"].items()}
+    arrays["keypoints"] = np.asarray(r["keypoints"])
+    if r["prior"] is not None:
+        arrays["prior"] = np.asarray(r["prior"])
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    np.savez_compressed(path, meta=np.asarray(json.dumps(meta, default=str)), **arrays)
     return path
+
+
+def load_rollout(path: str) -> dict:
+    """The dict :func:`save_rollout` wrote (``poses`` as a dict of arrays, ``prior`` None if none was saved)."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no rollout file at {path!r}; write one with `gfrl render --rollout-out X.npz`")
+    with np.load(path) as z:
+        if "meta" not in z.files or "keypoints" not in z.files:
+            raise ValueError(f"{path!r} is not a rollout file (written by `gfrl render --rollout-out`)")
+        r = json.loads(str(z["meta"]))
+        r["poses"] = {k[len("pose_"):]: z[k] for k in z.files if k.startswith("pose_")}
+        r["keypoints"] = z["keypoints"]
+        r["prior"] = z["prior"] if "prior" in z.files else None
+    return r
+
+
+def render_saved(path: str, out: str = "") -> str:
+    """Render a rollout file (:func:`save_rollout`) from its task camera; the scene is rebuilt with
+    ``envs.make(task, **env_overrides)`` as the run made it. `out`: empty: beside the file, ``.mp4``."""
+    import envs
+
+    r = load_rollout(path)
+    env = envs.make(r["task"], **r["env_overrides"])
+    video = render_video(env, r["poses"], r["keypoints"], r["prior"], out or path[: -len(".npz")] + ".mp4")
+    print(f"[gfrl] wrote {video} (success at the last step: {r['success']})")
+    return video
+
+
+def render_run(run_dir: str, out: str = "", member: int = 0, seed: int = 0, expert: bool = False,
+               rollout_out: str = "") -> str:
+    """Roll out member `member` of a trained run (or the scripted expert) on a held-out demo and render it; with
+    `rollout_out`, write the rollout to that ``.npz`` instead of rendering (see :func:`save_rollout`)."""
+    if rollout_out and not rollout_out.endswith(".npz"):  # before the restore and rollout, which take a while
+        raise ValueError(f"--rollout-out must end in .npz, got {rollout_out!r}")
+    r = rollout_run(run_dir, member, seed, expert)
+    if rollout_out:
+        path = save_rollout(rollout_out, r)
+        print(f"[gfrl] wrote {path} (success at the last step: {r['success']}); render it with "
+              f"`gfrl render --rollout {path}`")
+        return path
+    out = out or os.path.join(run_dir, f"rollout_member{member}{'_expert' if expert else ''}.mp4")
+    video = render_video(r["env"], r["poses"], r["keypoints"], r["prior"], out)
+    print(f"[gfrl] wrote {video} (success at the last step: {r['success']})")
+    return video

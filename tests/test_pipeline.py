@@ -195,14 +195,39 @@ def test_eval_and_render(first_run, tiny_cfg):
     with open(os.path.join(tiny_cfg.run_dir, "eval.json")) as f:
         assert json.load(f)["episodes"] == 4
     assert all(0.0 <= m["eval/grip_closing"] <= 1.0 for m in out["members"])
+    from gfrl_jax.render import load_rollout, render_saved, rollout_run, save_rollout
+
+    # the two-stage path of a machine without OpenGL: roll out (and save) there, render elsewhere
+    r = rollout_run(tiny_cfg.run_dir, member=1, seed=3)
+    T = r["keypoints"].shape[0]
+    assert r["keypoints"].shape == (T, tiny_cfg.num_keypoints, 3) and r["poses"]["qpos"].shape[0] == T
+    assert r["prior"] is not None and r["prior"].ndim == 3 and r["prior"].shape[-1] == 3  # the demo set's [T, N, 3]
+    path = save_rollout(os.path.join(tiny_cfg.run_dir, "roll.npz"), r)
+    back = load_rollout(path)
+    assert back["task"] == "pick_place" and back["member"] == 1 and back["success"] == r["success"]
+    for k, v in r["poses"].items():
+        np.testing.assert_array_equal(back["poses"][k], v)
+    np.testing.assert_array_equal(back["keypoints"], r["keypoints"])
+    np.testing.assert_array_equal(back["prior"], r["prior"])
+    assert back["env_overrides"]["num_keypoints"] == tiny_cfg.num_keypoints
+    with pytest.raises(ValueError, match="ends in .npz"):
+        save_rollout(os.path.join(tiny_cfg.run_dir, "roll.mp4"), r)
     try:
         import mujoco
 
-        r = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8)
-        r.close()
+        rd = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8)
+        rd.close()
     except Exception as e:  # no offscreen GL on this machine
         pytest.skip(f"MuJoCo renderer unavailable: {e}")
-    from gfrl_jax.render import render_run
+    video = render_saved(path, str(os.path.join(tiny_cfg.run_dir, "v.gif")))
+    assert os.path.getsize(video) > 1000
 
-    path = render_run(tiny_cfg.run_dir, str(os.path.join(tiny_cfg.run_dir, "v.gif")))
-    assert os.path.getsize(path) > 1000
+
+def test_render_args_checked(tmp_path, capsys):
+    from gfrl_jax.cli import main
+
+    assert main(["render"]) == 2
+    assert "exactly one of --run-dir" in capsys.readouterr().err
+    assert main(["render", "--run-dir", str(tmp_path), "--rollout", "x.npz"]) == 2
+    assert main(["render", "--rollout", str(tmp_path / "missing.npz")]) == 2
+    assert "no rollout file" in capsys.readouterr().err
