@@ -8,6 +8,7 @@ instead of the arm's own expert (cross-embodiment, issue 3).
     python experiments/demo_conditioned.py --preset quick --tasks pick_place --out-dir /tmp/dc     # CPU smoke run
     python experiments/demo_conditioned.py --tasks pouring --together          # GenFlowRL + PSR in one program
     python experiments/demo_conditioned.py --tasks assembly --baselines genflowrl psr rnd --together   # all three
+    python experiments/demo_conditioned.py --tasks pick_place --rot-weight 0.001 --rollout   # issue 2's GPU command
 
 With `--prior generator --generator-dir DIR` the same runs take their priors from the flow generator instead
 (Table 2's second row); `experiments/language_conditioned.py` drives that and sets the two rows side by side.
@@ -65,6 +66,12 @@ class Args:
     """`gfrl train-generator` run folder (prior = generator)."""
     generator_paraphrase: bool = False
     """With prior = generator: condition on each task's held-out paraphrases instead of its training instructions."""
+    rot_weight: float | None = None
+    """λ on eq. 4's rotation channel (`gfrl train --rot-weight`); None: the preset's (1, the paper's). PickNPlace's
+    GPU runs used 0.001."""
+    rollout: bool = False
+    """After each run, roll out the first member of each baseline on a held-out demo and save it to
+    <run_dir>/rollout_<baseline>.npz (`gfrl render --rollout FILE` makes the video where OpenGL exists)."""
 
 
 def main(a: Args) -> list[dict]:
@@ -92,6 +99,10 @@ def main(a: Args) -> list[dict]:
         over["total_env_steps"] = a.total_env_steps
     if a.num_envs:
         over["num_envs"] = a.num_envs
+    if a.rot_weight is not None:
+        if a.rot_weight < 0:
+            raise ValueError(f"--rot-weight must be >= 0, got {a.rot_weight}")
+        over["rot_weight"] = a.rot_weight
     source = prior_label(a)
     rows = []
     print("| task | run | prior | device | seeds | eval episodes | success % per seed | mean % | subgoal held, % "
@@ -106,6 +117,12 @@ def main(a: Args) -> list[dict]:
         succ, sub = np.array(pick["eval_success"]), np.array(pick["eval_subgoal_any"])
         rows.append({"task": task, "run": name, "beta": beta, "rnd_coef": rnd_coef, "embodiment": a.embodiment,
                      "prior": source, **s, **pick})
+        if a.rollout:
+            from gfrl_jax.render import rollout_run, save_rollout
+
+            path = save_rollout(os.path.join(s["run_dir"], f"rollout_{name}.npz"), rollout_run(s["run_dir"],
+                                                                                                members[0]))
+            print(f"[demo_conditioned] {task} {name}: rollout of member {members[0]} in {path}", flush=True)
         print(f"| {task} | {name} | {source} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "
               f"{' / '.join(f'{100 * x:.1f}' for x in succ)} | {100 * succ.mean():.1f} | {100 * sub.mean():.1f} | "
               f"{s['env_steps_per_member']:.3g} | {s['wall_s']:.0f} | {json.dumps(s['time_to'])} |", flush=True)

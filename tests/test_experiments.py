@@ -158,3 +158,13 @@ def test_compile_flags_sets_parse_and_refuse_bad_input():
         cf.xla_flags("--xla_backend_optimization_level=0")
     with pytest.raises(ValueError, match="valid: pick_place"):
         cf.main(cf.Args(tasks=("fold",)))
+
+
+def test_demo_conditioned_refuses_bad_input_before_training():
+    dc = _load("demo_conditioned")
+    with pytest.raises(ValueError, match="rot-weight must be >= 0"):
+        dc.main(dc.Args(rot_weight=-1.0))
+    with pytest.raises(ValueError, match="valid tasks"):
+        dc.main(dc.Args(tasks=("pick_n_place",)))
+    with pytest.raises(ValueError, match="valid: genflowrl, psr, rnd"):
+        dc.main(dc.Args(baselines=("sparse",)))
