@@ -184,3 +184,18 @@ def test_scene_solver_reaches_the_model():
     assert got == {"newton": (int(mujoco.mjtSolver.mjSOL_NEWTON), 7, 3), "cg": (int(mujoco.mjtSolver.mjSOL_CG), 7, 3)}
     with pytest.raises(ValueError, match="solver must be one of"):
         mjcf.preamble("t", 0.01, 7, 3, solver="pgs")
+
+
+def test_h100_preset_is_the_measured_pick_place_run():
+    """README's GPU command (`--preset h100 --rot-weight 0.001`) is the config of the run that met issue 2's target
+    (RESULTS.md), but for the run's own stop/wall/folder flags."""
+    import os
+
+    from gfrl_jax.evaluate import load_config
+
+    run = os.path.join(os.path.dirname(__file__), os.pardir, "results",
+                       "h100_2026-12-22_pick_place_c10000_subgoal_explore05_corr09_rotw0001")
+    measured, _ = load_config(run)
+    ours = dataclasses.replace(preset("h100"), task="pick_place", rot_weight=0.001)
+    differ = {f.name for f in dataclasses.fields(TrainConfig) if getattr(measured, f.name) != getattr(ours, f.name)}
+    assert differ == {"stop_at_success", "max_wall_s", "run_dir"}
