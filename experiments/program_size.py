@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import time
 
 import jax
 import jax.numpy as jnp
@@ -67,10 +68,15 @@ def train_sizes(task: str, preset_name: str) -> dict:
     prog = grun.program(cfg, demo_path)
     _, hps, keys = grun.members(cfg)
     runner = jax.eval_shape(prog.init, keys, hps)
-    return {
-        "chunk": count_ops(prog.chunk.lower(runner, hps)),
-        "evaluate": count_ops(prog.evaluate.lower(runner.agent.params, keys, hps)),
-    }
+    t0 = time.perf_counter()
+    chunk = prog.chunk.lower(runner, hps)
+    t1 = time.perf_counter()
+    evaluate = prog.evaluate.lower(runner.agent.params, keys, hps)
+    t2 = time.perf_counter()
+    # lowering = Python tracing + vmap's batching + StableHLO emission: the "lower" of a run's compile_s, paid
+    # on every run, also when the persistent cache then serves the compiled executable
+    return {"chunk": count_ops(chunk), "evaluate": count_ops(evaluate), "lower_chunk_s": t1 - t0,
+            "lower_evaluate_s": t2 - t1}
 
 
 def main(a: Args) -> list[dict]:
@@ -81,7 +87,8 @@ def main(a: Args) -> list[dict]:
     if a.chunk:
         t = train_sizes(a.tasks[0], a.chunk)
         rows[0].update(t)
-        print(f"\n{a.tasks[0]}, preset {a.chunk}: training chunk {t['chunk']} ops, evaluation {t['evaluate']} ops")
+        print(f"\n{a.tasks[0]}, preset {a.chunk}: training chunk {t['chunk']} ops (lowered in "
+              f"{t['lower_chunk_s']:.1f} s), evaluation {t['evaluate']} ops ({t['lower_evaluate_s']:.1f} s)")
     return rows
 
 

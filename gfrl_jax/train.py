@@ -116,6 +116,25 @@ def carry_means(metrics: Metrics) -> Metrics:
     return out
 
 
+def _tied_to(key: jax.Array, tree: Any) -> Any:
+    """`tree` with the same values, every leaf made to depend on `key` (an exact zero from its bits is added).
+
+    Used on the initial carry of a scan over env steps: under the members' vmap a leaf that does not depend on
+    the member (zeros, the reset's constants) enters the scan unbatched, and `lax.scan`'s batching rule finds
+    which carries are batched by a fixpoint that batches the whole body again each time one turns batched. The
+    env step's body, and the physics loop inside it, were batched 5 times per trace (2 + 3 passes) instead of
+    once, which made lowering a run's programs several seconds slower. A leaf tied to the member's key is
+    batched from the start. The values do not change (x + 0, or x | False; −0.0 becomes +0.0)."""
+    bits = jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key
+    zero = bits.reshape(-1)[0] & 0  # uint32 0
+
+    def tie(x):
+        x = jnp.asarray(x)
+        return x | zero.astype(bool) if x.dtype == jnp.bool_ else x + zero.astype(x.dtype)
+
+    return jax.tree_util.tree_map(tie, tree)
+
+
 def _tree_where(mask: jax.Array, a: Any, b: Any) -> Any:
     """Per-env select between two batched pytrees (`mask [E]`)."""
 
@@ -245,7 +264,8 @@ def make_trainer(
         runner = runner.replace(key=key)
         # ε_0 ~ N(0, I) [E, A], the AR(1) noise's stationary law (its own key: the other streams are unchanged)
         noise0 = jax.random.normal(jax.random.fold_in(k_reset, 1), (num_envs, env.action_size), jnp.float32)
-        (runner, _, _), metrics = jax.lax.scan(vector_step, (runner, start, noise0), jnp.arange(horizon))
+        carry0 = (runner, *_tied_to(k_reset, (start, noise0)))
+        (runner, _, _), metrics = jax.lax.scan(vector_step, carry0, jnp.arange(horizon))
         summary = {k: jnp.mean(v) for k, v in metrics.items()}
         summary["train/success"] = jnp.sum(metrics["train/success"])  # only the last step was non-zero
         summary["train/nan"] = jnp.sum(metrics["train/nan"])
@@ -272,7 +292,7 @@ def make_trainer(
 
         zeros = jnp.zeros((eval_episodes,), jnp.float32)
         (state, ret, any_success, closing), _ = jax.lax.scan(
-            body, (state, zeros, zeros, zeros), jax.random.split(k_act, eval_env.episode_length)
+            body, _tied_to(k_act, (state, zeros, zeros, zeros)), jax.random.split(k_act, eval_env.episode_length)
         )
         return shard_mean({
             "eval/success": jnp.mean(state.metrics["episode_success"]),  # the task's protocol (config.success_any)
