@@ -231,3 +231,16 @@ def test_render_args_checked(tmp_path, capsys):
     assert main(["render", "--run-dir", str(tmp_path), "--rollout", "x.npz"]) == 2
     assert main(["render", "--rollout", str(tmp_path / "missing.npz")]) == 2
     assert "no rollout file" in capsys.readouterr().err
+
+
+def test_tied_carries_keep_values_and_are_batched_per_member():
+    from gfrl_jax.train import _tied_to
+
+    tree = (jnp.zeros(3), jnp.array([True, False]), jnp.int32(7), jnp.array([-1.5, jnp.inf]))
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    out = jax.vmap(lambda k: _tied_to(k, tree))(keys)  # a member-independent tree comes out batched over members
+    for x, y in zip(jax.tree_util.tree_leaves(tree), jax.tree_util.tree_leaves(out), strict=True):
+        assert y.shape == (4, *x.shape) and y.dtype == x.dtype
+        np.testing.assert_array_equal(y, np.broadcast_to(x, y.shape))
+    typed = jax.random.split(jax.random.key(1), 2)  # new-style typed keys too
+    assert jax.vmap(lambda k: _tied_to(k, jnp.ones(2)))(typed).shape == (2, 2)
