@@ -157,7 +157,7 @@ def rollout_run(run_dir: str, member: int = 0, seed: int = 0, expert: bool = Fal
 
 
 def save_rollout(path: str, r: dict) -> str:
-    """Write a :func:`rollout_run` result to one ``.npz`` (a few hundred kB), for rendering on another machine
+    """Write a :func:`rollout_run` result to one ``.npz`` (tens of kB), for rendering on another machine
     (the GPU machine may have no OpenGL: roll out there, render here with :func:`render_saved`)."""
     if not path.endswith(".npz"):
         raise ValueError(f"a rollout file ends in .npz, got {path!r}")
@@ -191,8 +191,11 @@ def render_saved(path: str, out: str = "") -> str:
     import envs
 
     r = load_rollout(path)
-    env = envs.make(r["task"], **r["env_overrides"])
-    video = render_video(env, r["poses"], r["keypoints"], r["prior"], out or path[: -len(".npz")] + ".mp4")
+    return _render(envs.make(r["task"], **r["env_overrides"]), r, out or path[: -len(".npz")] + ".mp4")
+
+
+def _render(env, r: dict, out: str) -> str:
+    video = render_video(env, r["poses"], r["keypoints"], r["prior"], out)
     print(f"[gfrl] wrote {video} (success at the last step: {r['success']})")
     return video
 
@@ -209,7 +212,5 @@ def render_run(run_dir: str, out: str = "", member: int = 0, seed: int = 0, expe
         print(f"[gfrl] wrote {path} (success at the last step: {r['success']}); render it with "
               f"`gfrl render --rollout {path}`")
         return path
-    out = out or os.path.join(run_dir, f"rollout_member{member}{'_expert' if expert else ''}.mp4")
-    video = render_video(r["env"], r["poses"], r["keypoints"], r["prior"], out)
-    print(f"[gfrl] wrote {video} (success at the last step: {r['success']})")
-    return video
+    default = os.path.join(run_dir, f"rollout_member{member}{'_expert' if expert else ''}.mp4")
+    return _render(r["env"], r, out or default)
