@@ -20,7 +20,8 @@ Metrics (eq. 5):
     0.1 % of their training steps (the scripted expert: 31 %), so eq. 5's flow term, which needs the subgoal,
     never acted;
   * ``subgoal`` (grasp): the mug is lifted ≥ 2 cm above its resting height while the tcp is
-    within 5 cm of the mug's grasp point (its body centre);
+    within 5 cm of the mug's grasp point (its body centre); ``subgoal="grasp"``: both finger pads on the
+    mug instead of the lift (:mod:`envs.mug`);
   * ``d_grip``: distance from the tcp to the grasp point (m).
 """
 
@@ -34,7 +35,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from envs import mug
-from envs.arm_env import ArmEnv, ArmTaskConfig
+from envs.arm_env import ArmEnv
 from envs.flow_env import subgoal_reached
 from envs.mug import MUG_HALF, MUG_X, MUG_Y  # noqa: F401  (re-exported: PickNPlace's mug range)
 from envs.prior import PriorBank
@@ -46,27 +47,24 @@ _CANDIDATES = 8
 
 
 @dataclasses.dataclass(frozen=True)
-class PickPlaceConfig(ArmTaskConfig):
-    """PickNPlace settings: the shared :class:`~envs.arm_env.ArmTaskConfig` plus the task thresholds.
+class PickPlaceConfig(mug.MugTaskConfig):
+    """PickNPlace settings: the mug tasks' :class:`~envs.mug.MugTaskConfig` (the arm's settings and the grasp
+    subgoal: ``lift_height``, ``grasp_radius``, ``subgoal``, ``contact_distance``) plus the task thresholds.
 
     Attributes:
       success_radius: mug–plate xy distance for success (m; SPEC: 0.10).
       success_height: mug bottom height bound for success (m; SPEC: 0.03).
-      lift_height: lift above the resting height that counts as grasped (m; ours: 0.02).
-      grasp_radius: tcp–grasp-point distance that counts as grasped (m; ours: 0.05).
       require_pick: success also needs the grasp subgoal to have held earlier in the episode (ours; the
         module docstring says why). False: SPEC's placement test alone.
     """
 
     success_radius: float = 0.10
     success_height: float = 0.03
-    lift_height: float = 0.02
-    grasp_radius: float = 0.05
     require_pick: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("success_radius", "success_height", "lift_height", "grasp_radius"):
+        for name in ("success_radius", "success_height"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
 
@@ -122,8 +120,7 @@ class PickPlace(ArmEnv):
         bottom = mug.lowest_corner(pos, rot)
         near = jnp.linalg.norm(pos[:2] - self.plate_pos(d)[:2]) < cfg.success_radius
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - pos)
-        lifted = pos[2] - MUG_HALF[2] >= cfg.lift_height
-        subgoal = lifted & (d_grip < cfg.grasp_radius)
+        subgoal = self._mug.subgoal(cfg, d, pos, d_grip)
         success = near & (bottom < cfg.success_height)
         if cfg.require_pick:
             success = success & subgoal_reached(info, subgoal)

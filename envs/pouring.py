@@ -29,7 +29,8 @@ Metrics (eq. 5):
         bowl, not dropped into it or lying on the table) and the tcp within 5 cm of the mug centre
         (the mug is held);
   * ``subgoal`` (grasp, as PickNPlace): the mug is lifted ≥ 2 cm above its resting height while the
-    tcp is within 5 cm of the mug's grasp point (its body centre);
+    tcp is within 5 cm of the mug's grasp point (its body centre); ``subgoal="grasp"``: both finger pads on
+    the mug instead of the lift (:mod:`envs.mug` says why it exists);
   * ``d_grip``: distance from the tcp to the grasp point (m).
 """
 
@@ -45,8 +46,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs import mug
-from envs.arm_env import ArmEnv, ArmTaskConfig
-from envs.mug import MUG_HALF
+from envs.arm_env import ArmEnv
 from envs.prior import PriorBank
 
 BOWL_X = (0.42, 0.65)
@@ -63,28 +63,25 @@ BOWL_GEOMS = tuple(f"bowl_wall{i}" for i in range(BOWL_SIDES)) + ("bowl_floor0",
 
 
 @dataclasses.dataclass(frozen=True)
-class PouringConfig(ArmTaskConfig):
-    """Pouring settings: the shared :class:`~envs.arm_env.ArmTaskConfig` plus the task thresholds.
+class PouringConfig(mug.MugTaskConfig):
+    """Pouring settings: the mug tasks' :class:`~envs.mug.MugTaskConfig` (the arm's settings and the grasp
+    subgoal: ``lift_height``, ``grasp_radius``, ``subgoal``, ``contact_distance``) plus the task thresholds.
 
     Attributes:
       success_dx: bound on ``|mug x − bowl x|`` for success (m; SPEC: 0.07).
       min_tilt_deg: the mug's tilt from upright must exceed this (degrees, in (0, 180); SPEC: 60).
       success_radius: mug-centre–bowl-centre xy distance bound for success (m; ours: the rim radius 0.075).
       min_height: the mug's lowest corner must be above this height for success (m; ours: the rim, 0.05).
-      lift_height: lift above the resting height that counts as grasped (m; ours: 0.02, as PickNPlace).
-      grasp_radius: tcp–grasp-point distance that counts as grasped / held (m; ours: 0.05, as PickNPlace).
     """
 
     success_dx: float = 0.07
     min_tilt_deg: float = 60.0
     success_radius: float = BOWL_RIM_RADIUS
     min_height: float = BOWL_HEIGHT
-    lift_height: float = 0.02
-    grasp_radius: float = 0.05
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("success_dx", "success_radius", "min_height", "lift_height", "grasp_radius"):
+        for name in ("success_dx", "success_radius", "min_height"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if not 0.0 < float(self.min_tilt_deg) < 180.0:
@@ -180,6 +177,5 @@ class Pouring(ArmEnv):
         over_bowl = jnp.linalg.norm(pos[:2] - bowl[:2]) < cfg.success_radius
         above = mug.lowest_corner(pos, rot) > cfg.min_height
         success = tilted & over_x & over_bowl & above & held
-        lifted = pos[2] - MUG_HALF[2] >= cfg.lift_height
-        subgoal = lifted & held
+        subgoal = self._mug.subgoal(cfg, d, pos, d_grip)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

@@ -9,6 +9,7 @@ instead of the arm's own expert (cross-embodiment, issue 3).
     python experiments/demo_conditioned.py --tasks pouring --together          # GenFlowRL + PSR in one program
     python experiments/demo_conditioned.py --tasks assembly --baselines genflowrl psr rnd --together   # all three
     python experiments/demo_conditioned.py --tasks pick_place --rot-weight 0.001 --rollout   # issue 2's GPU command
+    python experiments/demo_conditioned.py --tasks pouring --env-overrides subgoal=grasp      # the grasp subgoal
 
 With `--prior generator --generator-dir DIR` the same runs take their priors from the flow generator instead
 (Table 2's second row); `experiments/language_conditioned.py` drives that and sets the two rows side by side.
@@ -69,6 +70,10 @@ class Args:
     rot_weight: float | None = None
     """λ on eq. 4's rotation channel (`gfrl train --rot-weight`); None: the preset's (1, the paper's). PickNPlace's
     GPU runs used 0.001."""
+    env_overrides: tuple[str, ...] = ()
+    """`envs.make` overrides for every run, ``field=value`` (`gfrl train --env-overrides`), e.g. ``subgoal=grasp``
+    (the mug tasks' grasp-before-lift subgoal, envs/mug.py). The demos are built with them too, into a dataset
+    of their own (e.g. `data/pouring_arm_subgoal-grasp.npz`)."""
     rollout: bool = False
     """After each run, roll out the first member of each baseline on a held-out demo and save it to
     <run_dir>/rollout_<baseline>.npz (`gfrl render --rollout FILE` makes the video where OpenGL exists)."""
@@ -99,6 +104,8 @@ def main(a: Args) -> list[dict]:
         over["total_env_steps"] = a.total_env_steps
     if a.num_envs:
         over["num_envs"] = a.num_envs
+    if a.env_overrides:
+        over["env_overrides"] = tuple(a.env_overrides)
     if a.rot_weight is not None:
         if a.rot_weight < 0:
             raise ValueError(f"--rot-weight must be >= 0, got {a.rot_weight}")
@@ -129,9 +136,10 @@ def main(a: Args) -> list[dict]:
 
     def config(task: str, name: str, **extra):
         beta, rnd_coef = BASELINES[name]
+        path = demos_path(task, a.embodiment, a.env_overrides) or base.demos.path
         fields = {"task": task, "beta": beta, "run_dir": os.path.join(a.out_dir, f"{task}_{tag}_{name}"),
                   "rnd": dataclasses.replace(base.rnd, coef=rnd_coef),
-                  "demos": dataclasses.replace(base.demos, embodiment=a.embodiment), **over, **extra}
+                  "demos": dataclasses.replace(base.demos, embodiment=a.embodiment, path=path), **over, **extra}
         return dataclasses.replace(base, **fields)
 
     for task in a.tasks:
@@ -153,6 +161,17 @@ def main(a: Args) -> list[dict]:
     with open(os.path.join(a.out_dir, "results.json"), "w") as f:
         json.dump(rows, f, indent=2, default=str)
     return rows
+
+
+def demos_path(task: str, embodiment: str, env_overrides: tuple[str, ...]) -> str:
+    """"" (the run's default dataset) without env overrides; with them, a dataset of their own beside the default
+    (`data/pouring_arm_subgoal-grasp.npz`), built under them on first use."""
+    if not env_overrides:
+        return ""
+    from gfrl_jax.demos import default_path
+
+    suffix = "_".join("".join(c if c.isalnum() else "-" for c in o) for o in env_overrides)
+    return default_path(task, embodiment)[:-len(".npz")] + f"_{suffix}.npz"
 
 
 def prior_label(a: Args) -> str:

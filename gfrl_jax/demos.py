@@ -138,6 +138,8 @@ def build_demos(
         "attempted": int(num_demos),
         "expert_success_rate": float(success.mean()),
         "motion_threshold_px": MOTION_THRESHOLD_PX,
+        # what the env was built with beyond its defaults (the subgoal test sets `subgoal_t`): a run checks it
+        "env_overrides": {k: v for k, v in (env_overrides or {}).items() if k != "num_keypoints"},
         "build_seconds": round(time.time() - t0, 1),
         "created": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
@@ -161,6 +163,14 @@ def load_demos(path: str) -> tuple[dict[str, np.ndarray], dict]:
     if meta.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: format_version {meta.get('format_version')} != {FORMAT_VERSION}")
     return data, meta
+
+
+def read_meta(path: str) -> dict:
+    """The ``meta`` record of a dataset written by `build_demos`, without reading its arrays."""
+    with np.load(path) as z:
+        if "meta" not in z.files:
+            raise ValueError(f"{path} is not a gfrl demo dataset (no meta)")
+        return json.loads(str(z["meta"]))
 
 
 def prior_from_flow(flow: jax.Array) -> gflow.DeltaFlow:

@@ -70,6 +70,7 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
     if cfg.prior == "generator":
         return ""
     path = cfg.demos.path or gdemos.default_path(cfg.task, cfg.demos.embodiment)
+    overrides = {k: v for k, v in parse_overrides(cfg.env_overrides).items() if k != "num_keypoints"}
     if not os.path.exists(path):
         print(f"[gfrl] no demo dataset at {path}: building {cfg.demos.num_demos} expert demos (first use)")
         gdemos.build_demos(
@@ -80,8 +81,14 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
             heldout_fraction=cfg.demos.heldout_fraction,
             embodiment=cfg.demos.embodiment,
             progress=progress,
-            env_overrides={k: v for k, v in parse_overrides(cfg.env_overrides).items() if k != "num_keypoints"},
+            env_overrides=overrides,
         )
+        return path
+    built = gdemos.read_meta(path).get("env_overrides")  # absent in datasets written before it was recorded
+    if built is not None and built != overrides:
+        raise ValueError(f"{path} was built with env overrides {built}, this run has {overrides}: the demos' "
+                         "subgoal frames may not match this env. Pass --demos.path NEW.npz (built on first use) "
+                         "or remove the file")
     return path
 
 

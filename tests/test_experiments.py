@@ -168,3 +168,22 @@ def test_demo_conditioned_refuses_bad_input_before_training():
         dc.main(dc.Args(tasks=("pick_n_place",)))
     with pytest.raises(ValueError, match="valid: genflowrl, psr, rnd"):
         dc.main(dc.Args(baselines=("sparse",)))
+
+
+def test_demo_conditioned_env_overrides_get_a_dataset_of_their_own():
+    dc = _load("demo_conditioned")
+    assert dc.demos_path("pouring", "arm", ()) == ""  # the run's default dataset
+    path = dc.demos_path("pouring", "floating", ("subgoal=grasp", 'scene={"iterations": 3}'))
+    assert path == os.path.join("data", "pouring_floating_subgoal-grasp_scene---iterations---3-.npz")
+
+
+def test_subgoal_events_refuses_bad_input():
+    se = _load("subgoal_events")
+    with pytest.raises(ValueError, match="valid tasks"):
+        se.main(se.Args(task="pour"))
+    with pytest.raises(ValueError, match=r"noise-corr must be in \[0, 1\)"):
+        se.main(se.Args(noise_corr=1.0))
+    with pytest.raises(ValueError, match="std must be > 0"):
+        se.main(se.Args(std=0.0))
+    with pytest.raises(ValueError, match="policy must be noise or hover"):
+        se.main(se.Args(policy="expert"))

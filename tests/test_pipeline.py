@@ -81,6 +81,16 @@ def test_demo_dataset_format(demo_path):
     np.testing.assert_allclose(np.asarray(bank.prior.translation[:, 0]), 0.0, atol=1e-4)
 
 
+def test_demos_built_under_other_env_overrides_are_refused(demo_path, tiny_cfg, workdir):
+    """A dataset records the env overrides it was built with (the subgoal test sets its `subgoal_t`); a run with
+    other overrides stops before compiling anything, naming both and the way out."""
+    assert gdemos.read_meta(demo_path)["env_overrides"] == {"episode_length": HORIZON}
+    other = dataclasses.replace(tiny_cfg, env_overrides=(f"episode_length={HORIZON}", "subgoal=grasp"),
+                                run_dir=str(workdir / "refused"))
+    with pytest.raises(ValueError, match=r"built with env overrides .*episode_length.*--demos.path"):
+        train(other, progress=False)
+
+
 def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
     run_dir = tiny_cfg.run_dir
     for name in ("config.json", "metrics.csv", "curve.png", "summary.json"):

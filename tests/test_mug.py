@@ -1,0 +1,87 @@
+"""The mug tasks' grasp subgoal (envs/mug.py): ``subgoal="grasp"`` (both finger pads on the mug box, tcp within
+``grasp_radius``) against a reference from MuJoCo's own (C) collision detection on the same states, and the
+config's validation. One jitted ``mjx.forward`` over a small batch of hand-made states (no env step)."""
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from mujoco import mjx  # noqa: E402
+
+import envs  # noqa: E402
+from envs import mug, pick_place, pouring, scene  # noqa: E402
+
+
+@pytest.mark.parametrize("cls", [pick_place.PickPlaceConfig, pouring.PouringConfig])
+def test_config_validation(cls):
+    assert cls().subgoal == "lift"  # the measured default
+    with pytest.raises(ValueError, match="lift.*grasp"):
+        cls(subgoal="pinch")
+    for name in ("lift_height", "grasp_radius", "contact_distance"):
+        with pytest.raises(ValueError, match=name):
+            cls(**{name: 0.0})
+
+
+def _states(env, rng):
+    """Host states: the arm at home, the mug (yaw 0: its ±y faces towards the pads) centred between the pads
+    with an offset, the fingers at an opening. Returns ``[(qpos [nq], offset [3], finger slide)]``."""
+    m = env.mj_model
+    data = mujoco.MjData(m)
+    arm_q, _, finger_q, _ = scene.arm_indices(m)
+    data.qpos[arm_q] = env.home_qpos
+    mujoco.mj_forward(m, data)
+    tcp = data.site_xpos[env.tcp_id].copy()
+    qadr = int(m.jnt_qposadr[m.joint(mug.MUG_JOINT).id])
+    out = []
+    cases = [(np.zeros(3), f) for f in (0.0, 0.02, 0.033, 0.036, 0.045, 0.06)]  # closing on a 7 cm box
+    cases += [(np.array([0.0, dy, 0.0]), 0.03) for dy in (0.01, 0.03)]  # off-centre: one pad or both
+    cases += [(np.array([dx, 0.0, 0.0]), 0.0) for dx in (0.03, 0.049)]  # tcp off the grasp point, pads close
+    cases += [(np.array([0.0, 0.0, 0.06]), 0.0)]  # mug above the pads
+    cases += [(rng.uniform(-0.03, 0.03, 3), rng.uniform(0.0, 0.05)) for _ in range(5)]
+    for offset, slide in cases:
+        q = data.qpos.copy()
+        q[qadr:qadr + 7] = np.concatenate([tcp + offset, [1.0, 0.0, 0.0, 0.0]])
+        q[finger_q] = slide
+        out.append((q, offset, slide))
+    return out
+
+
+def _reference(env, qpos: np.ndarray, cfg) -> bool:
+    """Both pads touch the mug box (MuJoCo C contact distance < ``contact_distance``) and the tcp is within
+    ``grasp_radius`` of the mug centre."""
+    m = env.mj_model
+    data = mujoco.MjData(m)
+    data.qpos[:] = qpos
+    mujoco.mj_forward(m, data)
+    box = m.geom(mug.MUG_GEOMS[0]).id
+    touching = []
+    for pad in ("pad_left", "pad_right"):
+        g = m.geom(pad).id
+        dists = [data.contact[i].dist for i in range(data.ncon) if {int(data.contact[i].geom1),
+                                                                      int(data.contact[i].geom2)} == {g, box}]
+        touching.append(bool(dists) and min(dists) < cfg.contact_distance)
+    d_grip = np.linalg.norm(data.site_xpos[env.tcp_id] - data.xpos[m.body(mug.MUG_BODY).id])
+    return all(touching) and d_grip < cfg.grasp_radius
+
+
+def test_grasp_subgoal_matches_mujoco_contacts():
+    env = envs.make("pouring", num_keypoints=32, subgoal="grasp")
+    cfg = env.config
+    states = _states(env, np.random.default_rng(0))
+    qpos = jnp.asarray(np.stack([q for q, _, _ in states]), jnp.float32)
+    d0 = mjx.put_data(env.mj_model, mujoco.MjData(env.mj_model))
+
+    def one(q):
+        d = mjx.forward(env.mjx_model, d0.replace(qpos=q))
+        return env.task_metrics(d, {})[1]
+
+    got = np.asarray(jax.jit(jax.vmap(one))(qpos)) > 0.5
+    want = np.array([_reference(env, q, cfg) for q, _, _ in states])
+    np.testing.assert_array_equal(got, want)
+    assert want[0] and not want[5]  # closed on the box: grasped; wide open: not
+    assert want.sum() >= 2 and (~want).sum() >= 4  # both outcomes occur among the hand-made states
