@@ -163,6 +163,12 @@ def contact_distance(d: mjx.Data, pairs: Any) -> jax.Array:
     return jnp.min(jnp.where(mask, contact.dist, 1.0))
 
 
+def pad_contact_distances(d: mjx.Data, pairs: Any) -> jax.Array:
+    """``[P]`` :func:`contact_distance` of each ``(pad geom, object geom)`` pair of ``pairs`` on its own (the grasp
+    tests: every pad on the object)."""
+    return jnp.stack([contact_distance(d, [pair]) for pair in pairs])
+
+
 def subgoal_reached(info: dict[str, Any], subgoal: jax.Array) -> jax.Array:
     """bool: the subgoal holds now or held at an earlier step of this episode (``info["subgoal_any"]``, latched by
     :meth:`FlowTaskEnv.step`): the "picked before placed" part of a success test (PickNPlace, Folding)."""

@@ -43,7 +43,10 @@ Metrics (eq. 5; the original has no success test, SPEC.md §4, so all three are 
     retreat), and (``require_pick``) the subgoal below held at some step of the episode up to this one
     (``state.info["subgoal_any"]``): a handle pushed along the table onto the corner does not count;
   * ``subgoal`` (handle grasped): the handle corner lifted ≥ ``lift_height`` = 0.02 m above its resting
-    height while the tcp is within ``grasp_radius`` = 0.04 m of the handle centre;
+    height while the tcp is within ``grasp_radius`` = 0.04 m of the handle centre; ``subgoal="grasp"``: both
+    finger pads touch the handle box (contact distance < ``contact_distance``) with the tcp within
+    ``grasp_radius``, before any lift (as the mug tasks', :mod:`envs.mug` says why; with it ``require_pick``
+    asks for a grasp at some step);
   * ``d_grip``: distance from the tcp to the handle centre (m).
 
 Cost, and the default grid (ours). Measured on the shared 2-core CPU at 16 envs, Newton solver with 5
@@ -85,7 +88,7 @@ the CG default (2026-12-22, 926 s, 112 expert env steps/s: ``experiments/expert_
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -93,7 +96,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs.arm_env import ArmEnv, ArmTaskConfig
-from envs.flow_env import subgoal_reached
+from envs.flow_env import pad_contact_distances, subgoal_reached
 from envs.prior import PriorBank
 from envs.scene import SceneConfig
 
@@ -132,6 +135,8 @@ class FoldingConfig(ArmTaskConfig):
       grasp_radius: tcp – handle-centre distance that counts as grasped (m; ours).
       require_pick: success also needs the subgoal (handle grasped and lifted) to have held earlier in the
         episode, so that a handle dragged over the table by a push does not count (ours; as PickNPlace's).
+      subgoal: ``"lift"`` (default) or ``"grasp"`` (both pads on the handle; module docstring).
+      contact_distance: pad–handle contact distance below which a pad touches it (m; ours: 0.002).
       scene: the shared physics settings, with Folding's own solver: conjugate gradient, 20 iterations (the
         other tasks: Newton, 5). Measured on the CPU: the expert's folds, link overstretch and final cloth are
         Newton's at 1.6× its speed (module docstring, Cost); ``scene={"solver": "newton", "iterations": 5}``
@@ -146,14 +151,18 @@ class FoldingConfig(ArmTaskConfig):
     lift_height: float = 0.02
     grasp_radius: float = 0.04
     require_pick: bool = True
+    subgoal: Literal["lift", "grasp"] = "lift"
+    contact_distance: float = 0.002
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.grid not in VALID_GRIDS:
             raise ValueError(f"grid must be one of {VALID_GRIDS}, got {self.grid!r}")
-        for name in ("fold_radius", "set_down_height", "lift_height", "grasp_radius"):
+        for name in ("fold_radius", "set_down_height", "lift_height", "grasp_radius", "contact_distance"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if self.subgoal not in ("lift", "grasp"):
+            raise ValueError(f"subgoal must be one of ('lift', 'grasp'), got {self.subgoal!r}")
         if not 0.0 < float(self.area_ratio) < 1.0:
             raise ValueError(f"area_ratio must be in (0, 1), got {self.area_ratio!r}")
 
@@ -200,6 +209,7 @@ class Folding(ArmEnv):
         self._particle_ids = np.array([model.body(f"cloth_{i}_{j}").id for i, j in cells], np.int32)
         self._far_id = int(model.body(f"cloth_{n - 1}_{n - 1}").id)
         self._handle_geom = int(model.geom("handle").id)
+        self._pad_pairs = tuple((int(model.geom(pad).id), self._handle_geom) for pad in ("pad_left", "pad_right"))
         ij = np.array(cells, np.float32) * self._spacing
         self._lattice_local = jnp.asarray(ij)  # [grid², 2] (i s, j s)
         default = np.concatenate([ij + np.asarray(DEFAULT_ORIGIN, np.float32),
@@ -321,8 +331,11 @@ class Folding(ArmEnv):
         folded = hull_area(self.particles(d)[:, :2]) <= cfg.area_ratio * CLOTH_SIDE ** 2
         success = near & down & folded
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - self.handle_pos(d))
-        lifted = corner[2] - PARTICLE_RADIUS >= cfg.lift_height
-        subgoal = lifted & (d_grip < cfg.grasp_radius)
+        if cfg.subgoal == "grasp":
+            held = jnp.all(pad_contact_distances(d, self._pad_pairs) < cfg.contact_distance)
+        else:
+            held = corner[2] - PARTICLE_RADIUS >= cfg.lift_height
+        subgoal = held & (d_grip < cfg.grasp_radius)
         if cfg.require_pick:
             success = success & subgoal_reached(info, subgoal)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

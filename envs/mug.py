@@ -28,7 +28,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs.arm_env import ArmTaskConfig
-from envs.flow_env import contact_distance
+from envs.flow_env import pad_contact_distances
 
 MUG_HALF = (0.035, 0.035, 0.045)  # box half sizes (m)
 MUG_X = (0.42, 0.76)
@@ -141,7 +141,7 @@ class MugState:
 
     def pad_distances(self, d: mjx.Data) -> jax.Array:
         """``[2]`` MJX contact distances (m) of the left / right finger pad to the mug box (1.0 when not listed)."""
-        return jnp.stack([contact_distance(d, [pair]) for pair in self.pad_pairs])
+        return pad_contact_distances(d, self.pad_pairs)
 
     def subgoal(self, cfg: MugTaskConfig, d: mjx.Data, pos: jax.Array, d_grip: jax.Array) -> jax.Array:
         """bool: eq. 5's subgoal under ``cfg.subgoal`` (module docstring), for the mug at ``pos [3]`` and the

@@ -32,7 +32,8 @@ class Args:
     task: str = "pouring"
     """A task with a ``subgoal`` setting (pick_place, pouring, opening)."""
     subgoals: tuple[str, ...] = ("lift", "grasp")
-    """Subgoal tests to count (the task config's ``subgoal`` values)."""
+    """Subgoal tests to count (the task config's ``subgoal`` values); empty: the task's own test alone (for a task
+    without a ``subgoal`` setting, e.g. pivoting)."""
     num_envs: int = 64
     episodes: int = 8
     """Episodes per env."""
@@ -54,11 +55,13 @@ def main(a: Args) -> dict:
         raise ValueError(f"unknown task {a.task!r}; valid tasks: {', '.join(envs.TASKS)}")
     if not 0.0 <= a.noise_corr < 1.0:
         raise ValueError(f"--noise-corr must be in [0, 1), got {a.noise_corr}")
-    if not a.std > 0 or a.num_envs < 1 or a.episodes < 1 or not a.subgoals:
-        raise ValueError("--std must be > 0, --num-envs and --episodes >= 1, --subgoals non-empty")
+    if not a.std > 0 or a.num_envs < 1 or a.episodes < 1:
+        raise ValueError("--std must be > 0, --num-envs and --episodes >= 1")
     if a.policy not in ("noise", "hover"):
         raise ValueError(f"--policy must be noise or hover, got {a.policy!r}")
-    tests = [envs.make(a.task, subgoal=s) for s in a.subgoals]  # a bad value stops here, naming the valid ones
+    names = a.subgoals or ("default",)
+    # a bad value stops here, naming the valid ones
+    tests = [envs.make(a.task, subgoal=s) for s in a.subgoals] if a.subgoals else [envs.make(a.task)]
     env = tests[0]
     if a.policy == "hover" and not hasattr(env, "mug_pose"):
         raise ValueError(f"--policy hover needs a mug task (pick_place, pouring), got {a.task!r}")
@@ -101,7 +104,7 @@ def main(a: Args) -> dict:
     succ = np.concatenate(succ)  # [E, H]
     steps = subs.shape[0] * subs.shape[1]
     rows = {s: {"step_share": float(subs[..., i].mean()), "episode_share": float(subs[..., i].max(1).mean())}
-            for i, s in enumerate(a.subgoals)}
+            for i, s in enumerate(names)}
     rows["success"] = {"step_share": float(succ.mean()), "episode_share": float(succ.max(1).mean())}
     where = f"{wall:.0f} s on {jax.devices()[0].device_kind}"
     print(f"| task | test | agent steps | share of steps holding | share of episodes holding at some step |  "

@@ -189,3 +189,47 @@ def test_metrics_match_reference(env):
         assert never_picked[i] == reference_metrics(env, points, qpos[i], picked=False)[0] == 0.0, name
         assert subgoal[i] == ref_g == float(name == "corner held at the tcp"), name
         np.testing.assert_allclose(d_grip[i], ref_d, atol=1e-4, err_msg=name)
+
+
+def test_grasp_subgoal_matches_mujoco_contacts():
+    """`subgoal="grasp"`: both pads on the handle box with the tcp within `grasp_radius`, against MuJoCo's (C)
+    contact list on the same states (the handle centred between the pads, the fingers at several openings, and
+    moved off the grasp point)."""
+    env = envs.make("folding", num_keypoints=32, subgoal="grasp")
+    cfg, m = env.config, env.mj_model
+    data = mujoco.MjData(m)
+    data.qpos[env._arm_qadr] = env.home_qpos
+    mujoco.mj_kinematics(m, data)
+    tcp = data.site_xpos[env.tcp_id].copy()
+    handle = m.geom("handle").id
+    shift = tcp - data.geom_xpos[handle]  # moves particle (0, 0), and with it the handle, onto the tcp
+    fingers = [m.jnt_qposadr[m.joint(n).id] for n in ("finger_left", "finger_right")]
+    cases = [(np.zeros(3), f) for f in (0.0, 0.01, 0.02, 0.03, 0.06)]
+    cases += [(np.array([0.0, 0.02, 0.0]), 0.0), (np.array([0.045, 0.0, 0.0]), 0.0), (np.array([0, 0, 0.08]), 0.0)]
+    qpos = []
+    for offset, slide in cases:
+        q = data.qpos.copy()
+        q[env._cloth_qadr[:3]] += shift + offset
+        q[fingers] = slide
+        qpos.append(q)
+
+    def reference(q):
+        d = mujoco.MjData(m)
+        d.qpos[:] = q
+        mujoco.mj_forward(m, d)
+        touching = []
+        for pad in ("pad_left", "pad_right"):
+            g = m.geom(pad).id
+            dists = [d.contact[i].dist for i in range(d.ncon)
+                     if {int(d.contact[i].geom1), int(d.contact[i].geom2)} == {g, handle}]
+            touching.append(bool(dists) and min(dists) < cfg.contact_distance)
+        return all(touching) and np.linalg.norm(d.site_xpos[env.tcp_id] - d.geom_xpos[handle]) < cfg.grasp_radius
+
+    d0 = mjx.put_data(m, mujoco.MjData(m))
+    got = jax.jit(jax.vmap(lambda q: env.task_metrics(mjx.forward(env.mjx_model, d0.replace(qpos=q)),
+                                                      {"subgoal_any": jnp.zeros(())})[1]))(jnp.asarray(np.stack(qpos)))
+    want = np.array([reference(q) for q in qpos])
+    np.testing.assert_array_equal(np.asarray(got) > 0.5, want)
+    assert want[0] and not want[4] and want.sum() >= 2 and (~want).sum() >= 3
+    with pytest.raises(ValueError, match="subgoal must be one of"):
+        fd.FoldingConfig(subgoal="pinch")
