@@ -79,18 +79,24 @@ def embodiment_overrides(name: str, embodiment: str) -> dict[str, Any]:
     return {}
 
 
-def make(name: str, bank: PriorBank | None = None, **overrides: Any) -> FlowTaskEnv:
-    """Builds task ``name`` with config ``overrides``; raises ValueError for unknown names / fields / values."""
-    cls, factory = _entry(name)
+def config(name: str, **overrides: Any) -> FlowTaskConfig:
+    """Task ``name``'s default config with ``overrides``, validated, without building the scene; raises ValueError
+    for unknown names / fields / values (what :func:`make` would refuse)."""
+    _, factory = _entry(name)
     cfg = factory()
     fields = sorted(f.name for f in dataclasses.fields(cfg))
     unknown = sorted(set(overrides) - set(fields))
     if unknown:
         raise ValueError(f"unknown override(s) {unknown} for task {name!r}; valid fields: {', '.join(fields)}")
-    cfg = dataclasses.replace(cfg, **overrides)
-    return cls(cfg, bank=bank)
+    return dataclasses.replace(cfg, **overrides)
+
+
+def make(name: str, bank: PriorBank | None = None, **overrides: Any) -> FlowTaskEnv:
+    """Builds task ``name`` with config ``overrides``; raises ValueError for unknown names / fields / values."""
+    cls, _ = _entry(name)
+    return cls(config(name, **overrides), bank=bank)
 
 
 __all__ = ["ALL_TASKS", "SUITES", "ArmEnv", "ArmTaskConfig", "FlowTaskConfig", "FlowTaskEnv", "PickPlace",
            "PickPlaceConfig", "PriorBank", "TASKS",
-           "default_config", "embodiment_overrides", "make", "scripted_expert"]
+           "config", "default_config", "embodiment_overrides", "make", "scripted_expert"]

@@ -82,7 +82,7 @@ class Args:
 def main(a: Args) -> list[dict]:
     import envs
     from gfrl_jax.config import preset
-    from gfrl_jax.run import train
+    from gfrl_jax.run import parse_overrides, train
 
     for t in a.tasks:
         if t not in envs.TASKS:
@@ -112,8 +112,6 @@ def main(a: Args) -> list[dict]:
         over["rot_weight"] = a.rot_weight
     source = prior_label(a)
     rows = []
-    print("| task | run | prior | device | seeds | eval episodes | success % per seed | mean % | subgoal held, % "
-          "of episodes | env steps / seed | wall s | time to |")
 
     def report(task: str, name: str, s: dict, members: list[int]) -> None:
         beta, rnd_coef = BASELINES[name]
@@ -142,12 +140,29 @@ def main(a: Args) -> list[dict]:
                   "demos": dataclasses.replace(base.demos, embodiment=a.embodiment, path=path), **over, **extra}
         return dataclasses.replace(base, **fields)
 
+    sweep = ";".join(f"{k}=" + ",".join(f"{BASELINES[b][i]:g}" for b in a.baselines)
+                     for i, k in enumerate(("beta", "rnd_coef")))
+
+    def together(task: str):
+        """The one program of `--together`: every baseline a member group of the zipped sweep."""
+        return config(task, "psr", sweep=sweep,
+                      run_dir=os.path.join(a.out_dir, f"{task}_{tag}_{'+'.join(a.baselines)}"))
+
+    # every run's config (TrainConfig validates its fields) and the env overrides (the task's config validates them)
+    # are checked before the first run starts, so bad input stops at once rather than after an earlier task's run
+    for task in a.tasks:
+        envs.config(task, **parse_overrides(a.env_overrides))
+        if a.together:
+            together(task)
+        else:
+            for name in a.baselines:
+                config(task, name)
+
+    print("| task | run | prior | device | seeds | eval episodes | success % per seed | mean % | subgoal held, % "
+          "of episodes | env steps / seed | wall s | time to |")
     for task in a.tasks:
         if a.together:  # one program: the baselines are members of a zipped (β, rnd_coef) sweep
-            sweep = ";".join(f"{k}=" + ",".join(f"{BASELINES[b][i]:g}" for b in a.baselines)
-                             for i, k in enumerate(("beta", "rnd_coef")))
-            s = train(config(task, "psr", sweep=sweep,
-                             run_dir=os.path.join(a.out_dir, f"{task}_{tag}_{'+'.join(a.baselines)}")))
+            s = train(together(task))
             for name in a.baselines:
                 beta, rnd_coef = BASELINES[name]
                 members = [i for i, m in enumerate(s["members"])

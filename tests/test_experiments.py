@@ -168,6 +168,13 @@ def test_demo_conditioned_refuses_bad_input_before_training():
         dc.main(dc.Args(tasks=("pick_n_place",)))
     with pytest.raises(ValueError, match="valid: genflowrl, psr, rnd"):
         dc.main(dc.Args(baselines=("sparse",)))
+    # a bad env override or run setting of any task stops before the first task's run
+    with pytest.raises(ValueError, match="subgoal must be"):
+        dc.main(dc.Args(tasks=("opening", "pouring"), env_overrides=("subgoal=pinch",)))
+    with pytest.raises(ValueError, match="unknown override"):
+        dc.main(dc.Args(tasks=("pouring",), env_overrides=("subgoals=grasp",)))
+    with pytest.raises(ValueError, match="num_envs"):
+        dc.main(dc.Args(tasks=("pouring", "opening"), num_envs=-4, together=True))
 
 
 def test_demo_conditioned_env_overrides_get_a_dataset_of_their_own():
