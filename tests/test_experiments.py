@@ -7,6 +7,7 @@ import json
 import os
 import sys
 
+import numpy as np
 import pytest
 
 _EXP = os.path.join(os.path.dirname(__file__), os.pardir, "experiments")
@@ -194,3 +195,20 @@ def test_subgoal_events_refuses_bad_input():
         se.main(se.Args(std=0.0))
     with pytest.raises(ValueError, match="policy must be noise or hover"):
         se.main(se.Args(policy="expert"))
+
+
+def test_rollout_pose_refuses_bad_input(tmp_path):
+    rp = _load("rollout_pose")
+    with pytest.raises(FileNotFoundError, match="no rollout file"):
+        rp.main(rp.Args(rollout=str(tmp_path / "missing.npz")))
+
+
+def test_rollout_pose_reads_a_saved_rollout():
+    """On a rollout the H100 returned (results/): the first step is the home pose (tool down, fingers open)."""
+    rp = _load("rollout_pose")
+    path = os.path.join(os.path.dirname(_EXP), "results",
+                        "h100_2026-12-22_pouring_c10000_subgoal_explore05_corr09_rotw0001", "rollout_genflowrl.npz")
+    rows = rp.main(rp.Args(rollout=path, steps=(0, 20, 1000)))
+    assert [r["step"] for r in rows] == [0, 20, 100]  # clipped to the 100-step rollout
+    np.testing.assert_allclose(rows[0]["tool_axis"], [0.0, 0.0, -1.0], atol=0.01)
+    np.testing.assert_allclose(rows[0]["fingers_cm"], [6.0, 6.0], atol=0.05)
