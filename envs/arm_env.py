@@ -53,7 +53,11 @@ from mujoco import mjx
 from envs import ik, physics, scene
 from envs.flow_env import VALID_NUM_KEYPOINTS, FlowTaskConfig, FlowTaskEnv, nested_config, positive_fields, sanitize
 
-__all__ = ["VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig", "axis_angle_to_matrix", "orthonormalize", "sanitize"]
+PAD_GEOMS = ("pad_left", "pad_right")
+"""The finger pads' geoms (the gripper's only colliding parts)."""
+
+__all__ = ["PAD_GEOMS", "VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig", "axis_angle_to_matrix", "orthonormalize",
+           "sanitize"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +74,10 @@ class ArmTaskConfig(FlowTaskConfig):
       workspace_low, workspace_high: box the target tcp position is clipped to (m).
       scene: physics settings of the MJCF scene.
       embodiment: the body in the scene, ``"arm"`` or ``"floating"`` (module docstring).
+      pad_table_contact: also collide the two finger pads with the table (ours; off by default, as every
+        measured run). Without it the pads pass through the table like the rest of the robot, and a policy
+        can pinch an object top to bottom with the lower pad inside the table (the H100 Pouring policies
+        turned the gripper so, RESULTS.md issue 3).
     """
 
     pos_scale: float = 0.04
@@ -81,6 +89,7 @@ class ArmTaskConfig(FlowTaskConfig):
     workspace_high: tuple[float, float, float] = (0.85, 0.45, 0.45)
     scene: scene.SceneConfig = scene.SceneConfig()
     embodiment: str = "arm"
+    pad_table_contact: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -128,7 +137,10 @@ class ArmEnv(FlowTaskEnv):
     # ---- embodiment ---------------------------------------------------------------------------------
     def _build_model(self) -> mujoco.MjModel:
         cfg = self._config
-        return scene.build_model(self.objects_xml(), self.contact_pairs(), cfg.scene, cfg.embodiment)
+        pairs = self.contact_pairs()
+        if cfg.pad_table_contact:
+            pairs = pairs + tuple((pad, "table") for pad in PAD_GEOMS)
+        return scene.build_model(self.objects_xml(), pairs, cfg.scene, cfg.embodiment)
 
     def _initial_data(self, model: mujoco.MjModel) -> mujoco.MjData:
         self._floating = self._config.embodiment == "floating"

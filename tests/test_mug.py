@@ -85,3 +85,37 @@ def test_grasp_subgoal_matches_mujoco_contacts():
     np.testing.assert_array_equal(got, want)
     assert want[0] and not want[5]  # closed on the box: grasped; wide open: not
     assert want.sum() >= 2 and (~want).sum() >= 4  # both outcomes occur among the hand-made states
+
+
+def test_pad_table_contact_option():
+    """`pad_table_contact=True` adds the two pad–table pairs (and nothing else); MJX's distance of each matches the
+    capsule–plane distance computed from MuJoCo's (C) kinematics: the lower end of the pad's segment, less its
+    radius, above the table plane (z = 0)."""
+    from envs.arm_env import PAD_GEOMS
+    from envs.flow_env import pad_contact_distances
+
+    off, on = envs.make("pouring", num_keypoints=32), envs.make("pouring", num_keypoints=32, pad_table_contact=True)
+
+    def pairs(env):
+        m = env.mj_model
+        return {frozenset((m.geom(int(a)).name, m.geom(int(b)).name)) for a, b in zip(m.pair_geom1, m.pair_geom2,
+                                                                                         strict=True)}
+
+    assert pairs(on) - pairs(off) == {frozenset((pad, "table")) for pad in PAD_GEOMS}
+    m = on.mj_model
+    data = mujoco.MjData(m)
+    arm_q, _, _, _ = scene.arm_indices(m)
+    data.qpos[arm_q] = on.home_qpos
+    mujoco.mj_forward(m, data)
+    table = m.geom("table").id
+    ids = [m.geom(p).id for p in PAD_GEOMS]
+    want = []
+    for g in ids:
+        radius, half = m.geom_size[g, :2]
+        axis = data.geom_xmat[g].reshape(3, 3)[:, 2] * half
+        want.append(min(data.geom_xpos[g][2] + axis[2], data.geom_xpos[g][2] - axis[2]) - radius)
+    pad_pairs = [(g, table) for g in ids]
+    got = np.asarray(jax.jit(lambda d: pad_contact_distances(mjx.forward(on.mjx_model, d), pad_pairs))(
+        mjx.put_data(m, data)))
+    np.testing.assert_allclose(got, want, atol=1e-4)
+    assert (got > 0.05).all()  # at the home pose the pads are well above the table
