@@ -46,6 +46,9 @@ class BuildDemosArgs:
     """Demonstrating body: arm, or floating (the gripper with no arm; its flows condition the arm's RL)."""
     batch: int = 256
     """Demos rolled out per compiled batch."""
+    env_overrides: tuple[str, ...] = ()
+    """Task config overrides, ``field=value`` (JSON values), as `gfrl train --env-overrides` (e.g. ``subgoal=grasp``);
+    recorded in the dataset, and a run with other overrides refuses it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -209,8 +212,10 @@ def main(argv: list[str] | None = None) -> int:
         if cmd == "build-demos":
             a = tyro.cli(BuildDemosArgs, args=rest, prog="gfrl build-demos")
             from gfrl_jax.demos import build_demos, load_demos
+            from gfrl_jax.run import demo_overrides
 
-            path = build_demos(a.task, a.num_demos, a.out, a.seed, a.batch, a.heldout_fraction, a.embodiment)
+            path = build_demos(a.task, a.num_demos, a.out, a.seed, a.batch, a.heldout_fraction, a.embodiment,
+                               env_overrides=demo_overrides(a.env_overrides))
             data, meta = load_demos(path)
             print(f"wrote {path}: {len(data['init'])} demos ({int((data['split'] == 1).sum())} held out), "
                   f"expert success {meta['expert_success_rate']:.3f}")

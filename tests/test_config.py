@@ -1,6 +1,7 @@
 """Config tree and CLI argument handling: bad input stops at once with a message naming what is valid."""
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -94,6 +95,15 @@ def test_cli_unknown_command_and_preset(capsys):
     assert "build-demos, train, eval, render" in capsys.readouterr().err
     assert cli.main(["train", "--preset", "turbo"]) == 2
     assert "valid presets: quick, default, h100" in capsys.readouterr().err
+
+
+def test_cli_build_demos_checks_env_overrides(capsys, tmp_path):
+    """A bad task setting stops `gfrl build-demos` before any rollout, naming the valid values."""
+    out = str(tmp_path / "d.npz")
+    assert cli.main(["build-demos", "--task", "pouring", "--num-demos", "2", "--out", out,
+                     "--env-overrides", "subgoal=pinch"]) == 2
+    assert "subgoal must be one of ('lift', 'grasp')" in capsys.readouterr().err
+    assert not os.path.exists(out)
 
 
 def test_cli_bad_value_is_reported(capsys):
