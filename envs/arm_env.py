@@ -42,7 +42,7 @@ adds ``target_pos [3]`` and ``target_rot [3, 3]``, the commanded tcp pose.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -51,13 +51,24 @@ import numpy as np
 from mujoco import mjx
 
 from envs import ik, physics, scene
-from envs.flow_env import VALID_NUM_KEYPOINTS, FlowTaskConfig, FlowTaskEnv, nested_config, positive_fields, sanitize
+from envs.flow_env import (
+    VALID_NUM_KEYPOINTS,
+    FlowTaskConfig,
+    FlowTaskEnv,
+    nested_config,
+    pad_contact_distances,
+    positive_fields,
+    sanitize,
+)
 
 PAD_GEOMS = ("pad_left", "pad_right")
 """The finger pads' geoms (the gripper's only colliding parts)."""
 
-__all__ = ["PAD_GEOMS", "VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig", "axis_angle_to_matrix", "orthonormalize",
-           "sanitize"]
+GRASP_SUBGOALS = ("lift", "grasp")
+"""Valid ``subgoal`` tests of the grasping arm tasks (:class:`GraspTaskConfig`)."""
+
+__all__ = ["GRASP_SUBGOALS", "PAD_GEOMS", "VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig", "GraspTaskConfig",
+           "axis_angle_to_matrix", "grasp_subgoal", "orthonormalize", "sanitize"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +111,48 @@ class ArmTaskConfig(FlowTaskConfig):
             raise ValueError("workspace_low must be < workspace_high in every axis")
         if self.embodiment not in scene.EMBODIMENTS:
             raise ValueError(f"embodiment must be one of {scene.EMBODIMENTS}, got {self.embodiment!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspTaskConfig(ArmTaskConfig):
+    """An arm task whose eq. 5 subgoal is a grasp (PickNPlace, Pouring, Folding's handle): the arm's settings plus
+    the grasp test of :func:`grasp_subgoal` (ours).
+
+    Attributes:
+      lift_height: lift of the object above its rest that counts as grasped (m; 0.02; ``subgoal="lift"``).
+      grasp_radius: tcp–grasp-point distance that counts as grasped / held (m; the mug tasks 0.05).
+      subgoal: ``"lift"`` (default: lifted with the tcp near) or ``"grasp"`` (both pads touching the object
+        with the tcp near, before any lift). Why the second exists: on the H100 (RESULTS.md, issue 3,
+        2026-12-22) Pouring's agents never learned to close the gripper in 17–19M env steps a seed. PickNPlace
+        learned the same grasp from the same chance lift rate (3.3e-4 of steps) because its chance
+        pick-and-drops also met its success test (6e-4 of steps, reward 1), which Pouring's never does by
+        chance. ``"grasp"`` rewards the closing itself.
+      contact_distance: pad–object contact distance below which a pad touches it (m; 0.002, as Pivoting;
+        ``subgoal="grasp"``).
+    """
+
+    lift_height: float = 0.02
+    grasp_radius: float = 0.05
+    subgoal: Literal["lift", "grasp"] = "lift"
+    contact_distance: float = 0.002
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        positive_fields(self, ("lift_height", "grasp_radius", "contact_distance"))
+        if self.subgoal not in GRASP_SUBGOALS:
+            raise ValueError(f"subgoal must be one of {GRASP_SUBGOALS}, got {self.subgoal!r}")
+
+
+def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.Array, d_grip: jax.Array
+                  ) -> jax.Array:
+    """bool: eq. 5's grasp subgoal under ``cfg.subgoal``: the tcp within ``grasp_radius`` of the grasp point
+    (``d_grip``, m) and either the object lifted ``lift`` ≥ ``lift_height`` above its rest (m) or every
+    ``(pad geom, object geom)`` pair of ``pad_pairs`` in contact (distance < ``contact_distance``)."""
+    if cfg.subgoal == "grasp":
+        held = jnp.all(pad_contact_distances(d, pad_pairs) < cfg.contact_distance)
+    else:
+        held = lift >= cfg.lift_height
+    return held & (d_grip < cfg.grasp_radius)
 
 
 def axis_angle_to_matrix(v: jax.Array) -> jax.Array:

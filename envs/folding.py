@@ -88,15 +88,15 @@ the CG default (2026-12-22, 926 s, 112 expert env steps/s: ``experiments/expert_
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from envs.arm_env import ArmEnv, ArmTaskConfig
-from envs.flow_env import pad_contact_distances, subgoal_reached
+from envs.arm_env import PAD_GEOMS, ArmEnv, GraspTaskConfig, grasp_subgoal
+from envs.flow_env import subgoal_reached
 from envs.prior import PriorBank
 from envs.scene import SceneConfig
 
@@ -123,20 +123,19 @@ HULL_DIRECTIONS = 512  # support directions of the convex-hull area (see hull_ar
 
 
 @dataclasses.dataclass(frozen=True)
-class FoldingConfig(ArmTaskConfig):
-    """Folding settings: the shared :class:`~envs.arm_env.ArmTaskConfig` plus the cloth and the thresholds.
+class FoldingConfig(GraspTaskConfig):
+    """Folding settings: the grasping arm tasks' :class:`~envs.arm_env.GraspTaskConfig` (the arm's settings and the
+    grasp subgoal on the handle: ``lift_height``, ``grasp_radius`` 0.04 here, ``subgoal``, ``contact_distance``)
+    plus the cloth and the thresholds.
 
     Attributes:
       grid: particles per cloth side, one of ``VALID_GRIDS``; the side stays 0.324 m.
       fold_radius: handle corner – opposite corner xy distance for success (m; ours).
       set_down_height: the handle corner's centre must be below this for success (m; ours).
       area_ratio: convex-hull area of the folded cloth / L² for success (ours; a diagonal fold: 0.5).
-      lift_height: lift of the handle corner above rest that counts as grasped (m; ours).
-      grasp_radius: tcp – handle-centre distance that counts as grasped (m; ours).
+      grasp_radius: tcp – handle-centre distance that counts as grasped (m; ours: 0.04).
       require_pick: success also needs the subgoal (handle grasped and lifted) to have held earlier in the
         episode, so that a handle dragged over the table by a push does not count (ours; as PickNPlace's).
-      subgoal: ``"lift"`` (default) or ``"grasp"`` (both pads on the handle; module docstring).
-      contact_distance: pad–handle contact distance below which a pad touches it (m; ours: 0.002).
       scene: the shared physics settings, with Folding's own solver: conjugate gradient, 20 iterations (the
         other tasks: Newton, 5). Measured on the CPU: the expert's folds, link overstretch and final cloth are
         Newton's at 1.6× its speed (module docstring, Cost); ``scene={"solver": "newton", "iterations": 5}``
@@ -148,21 +147,16 @@ class FoldingConfig(ArmTaskConfig):
     fold_radius: float = 0.05
     set_down_height: float = 0.04
     area_ratio: float = 0.65
-    lift_height: float = 0.02
     grasp_radius: float = 0.04
     require_pick: bool = True
-    subgoal: Literal["lift", "grasp"] = "lift"
-    contact_distance: float = 0.002
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.grid not in VALID_GRIDS:
             raise ValueError(f"grid must be one of {VALID_GRIDS}, got {self.grid!r}")
-        for name in ("fold_radius", "set_down_height", "lift_height", "grasp_radius", "contact_distance"):
+        for name in ("fold_radius", "set_down_height"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        if self.subgoal not in ("lift", "grasp"):
-            raise ValueError(f"subgoal must be one of ('lift', 'grasp'), got {self.subgoal!r}")
         if not 0.0 < float(self.area_ratio) < 1.0:
             raise ValueError(f"area_ratio must be in (0, 1), got {self.area_ratio!r}")
 
@@ -209,7 +203,7 @@ class Folding(ArmEnv):
         self._particle_ids = np.array([model.body(f"cloth_{i}_{j}").id for i, j in cells], np.int32)
         self._far_id = int(model.body(f"cloth_{n - 1}_{n - 1}").id)
         self._handle_geom = int(model.geom("handle").id)
-        self._pad_pairs = tuple((int(model.geom(pad).id), self._handle_geom) for pad in ("pad_left", "pad_right"))
+        self._pad_pairs = tuple((int(model.geom(pad).id), self._handle_geom) for pad in PAD_GEOMS)
         ij = np.array(cells, np.float32) * self._spacing
         self._lattice_local = jnp.asarray(ij)  # [grid², 2] (i s, j s)
         default = np.concatenate([ij + np.asarray(DEFAULT_ORIGIN, np.float32),
@@ -331,11 +325,7 @@ class Folding(ArmEnv):
         folded = hull_area(self.particles(d)[:, :2]) <= cfg.area_ratio * CLOTH_SIDE ** 2
         success = near & down & folded
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - self.handle_pos(d))
-        if cfg.subgoal == "grasp":
-            held = jnp.all(pad_contact_distances(d, self._pad_pairs) < cfg.contact_distance)
-        else:
-            held = corner[2] - PARTICLE_RADIUS >= cfg.lift_height
-        subgoal = held & (d_grip < cfg.grasp_radius)
+        subgoal = grasp_subgoal(cfg, d, self._pad_pairs, corner[2] - PARTICLE_RADIUS, d_grip)
         if cfg.require_pick:
             success = success & subgoal_reached(info, subgoal)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

@@ -6,20 +6,14 @@ table plane and the capsule finger pads) with a C-shaped handle of three thin ca
 (local ±y). Its randomisation range (SPEC.md §4, PickNPlace's): x ∈ [0.42, 0.76], y ∈ [−0.10, 0.02],
 yaw ∈ [−π, π), resting upright on the table.
 
-Eq. 5's subgoal for both tasks (:class:`MugTaskConfig`, :func:`mug_subgoal`; ours): ``subgoal="lift"`` (the
-default) — the mug lifted ≥ ``lift_height`` above its resting height with the tcp within ``grasp_radius`` of its
-centre; ``subgoal="grasp"`` — both finger pads touch the mug box (MJX contact distance < ``contact_distance`` on
-each pad–box pair) with the tcp within ``grasp_radius``: the grasp before the lift. Why the second exists: on the
-H100 (RESULTS.md, issue 3, 2026-12-22) Pouring's agents never learned to close the gripper on the mug in 17–19M
-env steps a seed, hovering at it with the fingers open; PickNPlace learned the same grasp from the same random
-lift rate (3.3e-4 of steps) because its random pick-and-drops also met its success test (6e-4 of steps, reward
-1), which Pouring's tilt-over-the-bowl test never is by chance. "grasp" rewards the closing itself.
+Eq. 5's subgoal for both tasks (:meth:`MugState.subgoal`, the arm tasks' shared
+:func:`envs.arm_env.grasp_subgoal`; ours): ``subgoal="lift"`` (the default) — the mug lifted ≥ ``lift_height``
+above its resting height with the tcp within ``grasp_radius`` of its centre; ``subgoal="grasp"`` — both finger
+pads touch the mug box (MJX contact distance < ``contact_distance`` on each pad–box pair) with the tcp within
+``grasp_radius``: the grasp before the lift (:class:`envs.arm_env.GraspTaskConfig` says why it exists).
 """
 
 from __future__ import annotations
-
-import dataclasses
-from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -27,8 +21,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs.arm_env import ArmTaskConfig
-from envs.flow_env import pad_contact_distances
+from envs.arm_env import PAD_GEOMS, GraspTaskConfig, grasp_subgoal
 
 MUG_HALF = (0.035, 0.035, 0.045)  # box half sizes (m)
 MUG_X = (0.42, 0.76)
@@ -42,36 +35,6 @@ MUG_BODY = "mug"
 MUG_JOINT = "mug"
 MUG_GEOMS = ("mug_body", "mug_handle_top", "mug_handle_bottom", "mug_handle_side")
 """The mug's geoms: the box first (the one that collides), then the three handle capsules."""
-
-MUG_SUBGOALS = ("lift", "grasp")
-"""Valid ``subgoal`` tests of the mug tasks (module docstring)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class MugTaskConfig(ArmTaskConfig):
-    """The mug tasks' shared settings (PickNPlace, Pouring): the arm's plus eq. 5's grasp subgoal.
-
-    Attributes:
-      lift_height: lift above the resting height that counts as grasped (m; ours: 0.02; ``subgoal="lift"``).
-      grasp_radius: tcp–grasp-point (mug centre) distance that counts as grasped / held (m; ours: 0.05).
-      subgoal: ``"lift"`` (default) or ``"grasp"`` (both pads on the mug), see the module docstring.
-      contact_distance: pad–box contact distance below which a pad touches the mug (m; ours: 0.002, as
-        Pivoting; ``subgoal="grasp"``).
-    """
-
-    lift_height: float = 0.02
-    grasp_radius: float = 0.05
-    subgoal: Literal["lift", "grasp"] = "lift"
-    contact_distance: float = 0.002
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        for name in ("lift_height", "grasp_radius", "contact_distance"):
-            if not float(getattr(self, name)) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        if self.subgoal not in MUG_SUBGOALS:
-            raise ValueError(f"subgoal must be one of {MUG_SUBGOALS}, got {self.subgoal!r}")
-
 
 # Corner signs of the box, [8, 3].
 CORNER_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float32)
@@ -137,19 +100,12 @@ class MugState:
         self.dadr = int(model.jnt_dofadr[joint])
         self.body_id = int(model.body(MUG_BODY).id)
         box = int(model.geom(MUG_GEOMS[0]).id)
-        self.pad_pairs = tuple((int(model.geom(pad).id), box) for pad in ("pad_left", "pad_right"))
+        self.pad_pairs = tuple((int(model.geom(pad).id), box) for pad in PAD_GEOMS)
 
-    def pad_distances(self, d: mjx.Data) -> jax.Array:
-        """``[2]`` MJX contact distances (m) of the left / right finger pad to the mug box (1.0 when not listed)."""
-        return pad_contact_distances(d, self.pad_pairs)
-
-    def subgoal(self, cfg: MugTaskConfig, d: mjx.Data, pos: jax.Array, d_grip: jax.Array) -> jax.Array:
+    def subgoal(self, cfg: GraspTaskConfig, d: mjx.Data, pos: jax.Array, d_grip: jax.Array) -> jax.Array:
         """bool: eq. 5's subgoal under ``cfg.subgoal`` (module docstring), for the mug at ``pos [3]`` and the
         tcp–mug distance ``d_grip``."""
-        near = d_grip < cfg.grasp_radius
-        if cfg.subgoal == "grasp":
-            return near & jnp.all(self.pad_distances(d) < cfg.contact_distance)
-        return near & (pos[2] - MUG_HALF[2] >= cfg.lift_height)
+        return grasp_subgoal(cfg, d, self.pad_pairs, pos[2] - MUG_HALF[2], d_grip)
 
     def place(self, d: mjx.Data, x: jax.Array, y: jax.Array, yaw: jax.Array) -> mjx.Data:
         """``d`` with the mug upright at rest at (x, y, yaw) (:func:`upright_qpos`)."""

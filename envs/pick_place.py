@@ -35,7 +35,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from envs import mug
-from envs.arm_env import ArmEnv
+from envs.arm_env import ArmEnv, GraspTaskConfig
 from envs.flow_env import subgoal_reached
 from envs.mug import MUG_HALF, MUG_X, MUG_Y  # noqa: F401  (re-exported: PickNPlace's mug range)
 from envs.prior import PriorBank
@@ -47,9 +47,10 @@ _CANDIDATES = 8
 
 
 @dataclasses.dataclass(frozen=True)
-class PickPlaceConfig(mug.MugTaskConfig):
-    """PickNPlace settings: the mug tasks' :class:`~envs.mug.MugTaskConfig` (the arm's settings and the grasp
-    subgoal: ``lift_height``, ``grasp_radius``, ``subgoal``, ``contact_distance``) plus the task thresholds.
+class PickPlaceConfig(GraspTaskConfig):
+    """PickNPlace settings: the grasping arm tasks' :class:`~envs.arm_env.GraspTaskConfig` (the arm's settings and
+    the grasp subgoal: ``lift_height``, ``grasp_radius``, ``subgoal``, ``contact_distance``) plus the task
+    thresholds.
 
     Attributes:
       success_radius: mug–plate xy distance for success (m; SPEC: 0.10).

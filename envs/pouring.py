@@ -46,7 +46,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs import mug
-from envs.arm_env import ArmEnv
+from envs.arm_env import ArmEnv, GraspTaskConfig
 from envs.prior import PriorBank
 
 BOWL_X = (0.42, 0.65)
@@ -63,9 +63,10 @@ BOWL_GEOMS = tuple(f"bowl_wall{i}" for i in range(BOWL_SIDES)) + ("bowl_floor0",
 
 
 @dataclasses.dataclass(frozen=True)
-class PouringConfig(mug.MugTaskConfig):
-    """Pouring settings: the mug tasks' :class:`~envs.mug.MugTaskConfig` (the arm's settings and the grasp
-    subgoal: ``lift_height``, ``grasp_radius``, ``subgoal``, ``contact_distance``) plus the task thresholds.
+class PouringConfig(GraspTaskConfig):
+    """Pouring settings: the grasping arm tasks' :class:`~envs.arm_env.GraspTaskConfig` (the arm's settings and
+    the grasp subgoal: ``lift_height``, ``grasp_radius``, ``subgoal``, ``contact_distance``) plus the task
+    thresholds.
 
     Attributes:
       success_dx: bound on ``|mug x − bowl x|`` for success (m; SPEC: 0.07).

@@ -72,8 +72,8 @@ class Args:
     GPU runs used 0.001."""
     env_overrides: tuple[str, ...] = ()
     """`envs.make` overrides for every run, ``field=value`` (`gfrl train --env-overrides`), e.g. ``subgoal=grasp``
-    (the mug tasks' grasp-before-lift subgoal, envs/mug.py). The demos are built with them too, into a dataset
-    of their own (e.g. `data/pouring_arm_subgoal-grasp.npz`)."""
+    (the grasp-before-lift subgoal, envs/arm_env.py `GraspTaskConfig`). The demos are built with them too, into a
+    dataset of their own (e.g. `data/pouring_arm_subgoal-grasp.npz`)."""
     rollout: bool = False
     """After each run, roll out the first member of each baseline on a held-out demo and save it to
     <run_dir>/rollout_<baseline>.npz (`gfrl render --rollout FILE` makes the video where OpenGL exists)."""

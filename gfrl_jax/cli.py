@@ -212,10 +212,10 @@ def main(argv: list[str] | None = None) -> int:
         if cmd == "build-demos":
             a = tyro.cli(BuildDemosArgs, args=rest, prog="gfrl build-demos")
             from gfrl_jax.demos import build_demos, load_demos
-            from gfrl_jax.run import demo_overrides
+            from gfrl_jax.run import parse_overrides
 
             path = build_demos(a.task, a.num_demos, a.out, a.seed, a.batch, a.heldout_fraction, a.embodiment,
-                               env_overrides=demo_overrides(a.env_overrides))
+                               env_overrides=parse_overrides(a.env_overrides))
             data, meta = load_demos(path)
             print(f"wrote {path}: {len(data['init'])} demos ({int((data['split'] == 1).sum())} held out), "
                   f"expert success {meta['expert_success_rate']:.3f}")

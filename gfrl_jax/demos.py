@@ -139,7 +139,7 @@ def build_demos(
         "expert_success_rate": float(success.mean()),
         "motion_threshold_px": MOTION_THRESHOLD_PX,
         # what the env was built with beyond its defaults (the subgoal test sets `subgoal_t`): a run checks it
-        "env_overrides": {k: v for k, v in (env_overrides or {}).items() if k != "num_keypoints"},
+        "env_overrides": recorded_overrides(env_overrides or {}),
         "build_seconds": round(time.time() - t0, 1),
         "created": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
@@ -163,6 +163,12 @@ def load_demos(path: str) -> tuple[dict[str, np.ndarray], dict]:
     if meta.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: format_version {meta.get('format_version')} != {FORMAT_VERSION}")
     return data, meta
+
+
+def recorded_overrides(env_overrides: dict) -> dict:
+    """The env overrides a dataset records (and a run is checked against): all but ``num_keypoints``, which a
+    dataset always sets to 128."""
+    return {k: v for k, v in env_overrides.items() if k != "num_keypoints"}
 
 
 def read_meta(path: str) -> dict:

@@ -48,12 +48,6 @@ def parse_overrides(items: tuple[str, ...]) -> dict[str, Any]:
     return out
 
 
-def demo_overrides(items: tuple[str, ...]) -> dict[str, Any]:
-    """The `envs.make` overrides a demo dataset is built and recorded with: the user's ``field=value`` items but
-    ``num_keypoints`` (datasets always track N = 128)."""
-    return {k: v for k, v in parse_overrides(items).items() if k != "num_keypoints"}
-
-
 def env_overrides(cfg: TrainConfig) -> dict[str, Any]:
     """The `envs.make` overrides a run implies (reward constants, look-ahead, keypoints, user extras)."""
     ov = dict(
@@ -76,7 +70,7 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
     if cfg.prior == "generator":
         return ""
     path = cfg.demos.path or gdemos.default_path(cfg.task, cfg.demos.embodiment)
-    overrides = demo_overrides(cfg.env_overrides)
+    overrides = gdemos.recorded_overrides(parse_overrides(cfg.env_overrides))
     if not os.path.exists(path):
         print(f"[gfrl] no demo dataset at {path}: building {cfg.demos.num_demos} expert demos (first use)")
         gdemos.build_demos(
