@@ -10,6 +10,7 @@ instead of the arm's own expert (cross-embodiment, issue 3).
     python experiments/demo_conditioned.py --tasks assembly --baselines genflowrl psr rnd --together   # all three
     python experiments/demo_conditioned.py --tasks pick_place --rot-weight 0.001 --rollout   # issue 2's GPU command
     python experiments/demo_conditioned.py --tasks pouring --env-overrides subgoal=grasp      # the grasp subgoal
+    python experiments/demo_conditioned.py --tasks pivoting --together --max-wall-s 430 --resume   # a second call
 
 With `--prior generator --generator-dir DIR` the same runs take their priors from the flow generator instead
 (Table 2's second row); `experiments/language_conditioned.py` drives that and sets the two rows side by side.
@@ -74,6 +75,14 @@ class Args:
     """`envs.make` overrides for every run, ``field=value`` (`gfrl train --env-overrides`), e.g. ``subgoal=grasp``
     (the grasp-before-lift subgoal, envs/arm_env.py `GraspTaskConfig`). The demos are built with them too, into a
     dataset of their own (e.g. `data/pouring_arm_subgoal-grasp.npz`)."""
+    flow_scale: float | None = None
+    """C of eq. 4 in px² (`gfrl train --flow-scale`); None: the preset's (`h100`: 10 000, PickNPlace's timing
+    tolerance; the library default is 2500)."""
+    resume: bool = False
+    """Continue each run from its folder's last checkpoint (the same arguments as the call that started it, a
+    fresh `--max-wall-s` for this call): a run longer than one device call, as two calls on one warm machine.
+    Every run's folder must hold a checkpoint; this is checked before anything runs. Wall-clock and `time to`
+    count all the calls (`gfrl_jax.run.train`)."""
     rollout: bool = False
     """After each run, roll out the first member of each baseline on a held-out demo and save it to
     <run_dir>/rollout_<baseline>.npz (`gfrl render --rollout FILE` makes the video where OpenGL exists)."""
@@ -110,6 +119,12 @@ def main(a: Args) -> list[dict]:
         if a.rot_weight < 0:
             raise ValueError(f"--rot-weight must be >= 0, got {a.rot_weight}")
         over["rot_weight"] = a.rot_weight
+    if a.flow_scale is not None:
+        if not a.flow_scale > 0:
+            raise ValueError(f"--flow-scale must be > 0 (px²), got {a.flow_scale}")
+        over["flow_scale"] = a.flow_scale
+    if a.resume:
+        over["resume"] = True
     source = prior_label(a)
     rows = []
 
@@ -152,11 +167,10 @@ def main(a: Args) -> list[dict]:
     # are checked before the first run starts, so bad input stops at once rather than after an earlier task's run
     for task in a.tasks:
         envs.config(task, **parse_overrides(a.env_overrides))
-        if a.together:
-            together(task)
-        else:
-            for name in a.baselines:
-                config(task, name)
+        for cfg in [together(task)] if a.together else [config(task, name) for name in a.baselines]:
+            if a.resume and not os.path.isdir(os.path.join(cfg.run_dir, "checkpoints")):
+                raise FileNotFoundError(f"--resume: {cfg.run_dir} holds no checkpoint; run once without --resume "
+                                        "(the same other arguments) to start it")
 
     print("| task | run | prior | device | seeds | eval episodes | success % per seed | mean % | subgoal held, % "
           "of episodes | env steps / seed | wall s | time to |")

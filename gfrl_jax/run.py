@@ -189,6 +189,29 @@ class RunLogger:
 
             self.tb = SummaryWriter(os.path.join(run_dir, "tb"))
 
+    def resume_from(self, chunk: int, thresholds: tuple[float, ...]) -> tuple[float, dict[float, dict[str, Any]]]:
+        """Continue the log after checkpointed chunk ``chunk``: rows of later chunks (logged after the checkpoint,
+        by a run that was killed) are dropped, since the resumed run repeats those chunks. Returns the wall-clock
+        the earlier calls had spent by then (their last row's ``wall_s``) and the success thresholds already met
+        (``{threshold: {"env_steps", "wall_s"}}``, from the evaluation rows: the first chunk where every member's
+        ``eval/success`` was at least the threshold)."""
+        self.rows = [r for r in self.rows if int(float(r["chunk"])) <= chunk]
+        wall = max((float(r["wall_s"]) for r in self.rows), default=0.0)
+        by_chunk: dict[int, list[dict[str, Any]]] = {}
+        for r in self.rows:
+            by_chunk.setdefault(int(float(r["chunk"])), []).append(r)
+        hit: dict[float, dict[str, Any]] = {}
+        for c in sorted(by_chunk):
+            rows = by_chunk[c]
+            vals = [r.get("eval/success") for r in rows]
+            if len(rows) < len(self.members) or any(v in (None, "", "nan") for v in vals):
+                continue
+            low = min(float(v) for v in vals)
+            for thr in thresholds:
+                if thr not in hit and low >= thr:
+                    hit[thr] = {"env_steps": int(float(rows[0]["env_steps"])), "wall_s": float(rows[0]["wall_s"])}
+        return wall, hit
+
     def log(self, chunk: int, env_steps: int, wall: float, metrics: dict[str, np.ndarray]) -> None:
         for m, d in enumerate(self.members):
             row = {"chunk": chunk, "env_steps": env_steps, "wall_s": round(wall, 2), "member": m,
@@ -292,6 +315,10 @@ def restore_checkpoint(run_dir: str, template: Any, keep_replay: bool) -> tuple[
     return step, restored
 
 
+SUCCESS_THRESHOLDS = (0.9, 0.95)
+"""Held-out success levels whose first crossing (every member at or above it) a run records as ``time_to``."""
+
+
 EVAL_GPU_COMPILER_OPTIONS = {"xla_gpu_autotune_level": 0}
 """XLA options of the evaluation's compile on a GPU: no autotuning of its GEMMs. Measured on an H200
 (2026-12-13, BENCHMARKS.md): compiled behind the running training, the evaluation took 257 s with XLA's default
@@ -370,10 +397,11 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
 
     t0 = time.time()
     runner = prog.init(keys, hps)
-    start_chunk = 0
+    start_chunk, wall_before, hit = 0, 0.0, {}
     if cfg.resume:
         start_chunk, runner = restore_checkpoint(run_dir, runner, cfg.checkpoint_replay)
-        print(f"[gfrl] resumed {run_dir} after chunk {start_chunk}")
+        wall_before, hit = logger.resume_from(start_chunk, SUCCESS_THRESHOLDS)
+        print(f"[gfrl] resumed {run_dir} after chunk {start_chunk} ({wall_before:.0f} s of earlier calls)")
         if not cfg.checkpoint_replay:  # the replay was not checkpointed: the next episode refills it at random
             runner = runner.replace(learn_from=runner.env_steps + cfg.num_envs * env.episode_length)
     runner = layout.place(runner)  # fresh and restored states share one sharding: no recompile on resume
@@ -395,7 +423,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
 
         bar = tqdm(total=n_chunks * per_chunk, initial=start_chunk * per_chunk, unit="step", unit_scale=True,
                    desc=f"train {cfg.task} ×{n_members}")
-    train_time, eval_res, hit = 0.0, {}, {}
+    train_time, eval_res = 0.0, {}
     for c in range(start_chunk, n_chunks):
         tc = time.time()
         runner, metrics = run_chunk(runner, hps)
@@ -413,10 +441,11 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
             eval_res = eval_now(runner, c)
             metrics.update(eval_res)
             succ = np.asarray(eval_res["eval/success"])
-            for thr in (0.9, 0.95):
+            for thr in SUCCESS_THRESHOLDS:
                 if thr not in hit and succ.min() >= thr:
-                    hit[thr] = {"env_steps": (c + 1) * per_chunk, "wall_s": round(time.time() - t_start, 1)}
-        wall = time.time() - t_start
+                    hit[thr] = {"env_steps": (c + 1) * per_chunk,
+                                "wall_s": round(wall_before + time.time() - t_start, 1)}
+        wall = wall_before + time.time() - t_start
         logger.log(c + 1, (c + 1) * per_chunk, wall, metrics)
         if (c + 1) % cfg.checkpoint_every == 0 or last:
             save_checkpoint(run_dir, c + 1, runner, cfg.checkpoint_replay)
@@ -449,7 +478,10 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         "compile_s": {k: round(v, 2) for k, v in compile_s.items()},
         "train_env_steps_per_s": (per_chunk * n_members * done_chunks / train_time) if train_time > 0 else None,
         "time_to": {str(k): v for k, v in hit.items()},
-        "wall_s": round(time.time() - t_start, 1),
+        # the run's wall-clock over all its calls (each call's compile included, the time between calls not);
+        # `wall_s_call`: this call's alone
+        "wall_s": round(wall_before + time.time() - t_start, 1),
+        "wall_s_call": round(time.time() - t_start, 1),
         "device": str(jax.devices()[0].device_kind),
         "parallel": cfg.parallel,
         "num_devices": len(gpar.select_devices(cfg)),

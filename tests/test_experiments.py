@@ -176,6 +176,19 @@ def test_demo_conditioned_refuses_bad_input_before_training():
         dc.main(dc.Args(tasks=("pouring",), env_overrides=("subgoals=grasp",)))
     with pytest.raises(ValueError, match="num_envs"):
         dc.main(dc.Args(tasks=("pouring", "opening"), num_envs=-4, together=True))
+    with pytest.raises(ValueError, match="flow-scale must be > 0"):
+        dc.main(dc.Args(flow_scale=0.0))
+
+
+def test_demo_conditioned_resume_needs_every_runs_checkpoint(tmp_path):
+    """`--resume` checks every run's folder before the first run starts, and names the way to start one."""
+    dc = _load("demo_conditioned")
+    os.makedirs(tmp_path / "pivoting_arm_genflowrl+psr" / "checkpoints")
+    args = dict(out_dir=str(tmp_path), resume=True)
+    with pytest.raises(FileNotFoundError, match=r"opening_arm_genflowrl\+psr holds no checkpoint.*without --resume"):
+        dc.main(dc.Args(tasks=("pivoting", "opening"), together=True, **args))
+    with pytest.raises(FileNotFoundError, match=r"pivoting_arm_genflowrl holds no checkpoint"):
+        dc.main(dc.Args(tasks=("pivoting",), **args))
 
 
 def test_demo_conditioned_env_overrides_get_a_dataset_of_their_own():

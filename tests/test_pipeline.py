@@ -138,12 +138,50 @@ def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
 
 
 def test_resume_continues_from_checkpoint(first_run, tiny_cfg):
+    path = os.path.join(tiny_cfg.run_dir, "metrics.csv")
+    with open(path) as f:
+        before = list(csv.DictReader(f))
+    wall2 = max(float(r["wall_s"]) for r in before)
+    # a run killed after logging chunk 3 but before checkpointing it: the resume repeats chunk 3, once
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(before[0]))
+        w.writerows([{**r, "chunk": "3", "wall_s": "1e6"} for r in before if r["chunk"] == "2"])
     cfg = dataclasses.replace(tiny_cfg, total_env_steps=NUM_ENVS * HORIZON * 3, resume=True)
     s = train(cfg, progress=False)
     assert s["env_steps_per_member"] == NUM_ENVS * HORIZON * 3
-    with open(os.path.join(tiny_cfg.run_dir, "metrics.csv")) as f:
-        chunks = [int(r["chunk"]) for r in csv.DictReader(f)]
-    assert sorted(set(chunks)) == [1, 2, 3]  # nothing lost, nothing repeated
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    assert sorted(int(r["chunk"]) for r in rows) == [1] * 4 + [2] * 4 + [3] * 4  # nothing lost, nothing repeated
+    # the wall-clock goes on from the first call's: chunk 3's rows and the summary count both calls
+    wall3 = {float(r["wall_s"]) for r in rows if r["chunk"] == "3"}
+    assert len(wall3) == 1 and wall2 < wall3.pop() < 1e6
+    assert s["wall_s"] == pytest.approx(wall2 + s["wall_s_call"], abs=0.2)
+
+
+def test_resumed_log_keeps_the_first_calls_time_to(tmp_path):
+    """`RunLogger.resume_from` drops rows past the checkpoint and recovers the thresholds already crossed, with
+    the env steps and wall-clock of the first chunk where every member's evaluation reached them."""
+    from gfrl_jax.run import SUCCESS_THRESHOLDS, RunLogger
+
+    members = [{"seed": 0, "value": ""}, {"seed": 1, "value": ""}]
+    succ = {1: (0.5, 0.92), 2: (0.91, 0.97), 3: (0.99, 0.96)}  # chunk -> (member 0, member 1)
+
+    def resume(chunk, unevaluated=()):
+        rows = [{"chunk": c, "env_steps": 100 * c, "wall_s": 10.0 * c, "member": m, "seed": m, "sweep_value": "",
+                 "eval/success": "" if (c, m) in unevaluated else succ[c][m]} for c in (1, 2, 3) for m in (0, 1)]
+        with open(tmp_path / "metrics.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        log = RunLogger(str(tmp_path), members, write=False)
+        wall, hit = log.resume_from(chunk, SUCCESS_THRESHOLDS)
+        return wall, hit, sorted({int(r["chunk"]) for r in log.rows})
+
+    at = {c: {"env_steps": 100 * c, "wall_s": 10.0 * c} for c in (1, 2, 3)}
+    assert resume(2) == (20.0, {0.9: at[2]}, [1, 2])  # chunk 3 (past the checkpoint) is dropped
+    assert resume(3) == (30.0, {0.9: at[2], 0.95: at[3]}, [1, 2, 3])
+    # a chunk where a member was not evaluated (the evaluation still compiling) does not count
+    assert resume(3, unevaluated={(2, 0)}) == (30.0, {0.9: at[3], 0.95: at[3]}, [1, 2, 3])
 
 
 def _rows(run_dir, max_chunk=2):
