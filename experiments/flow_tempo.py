@@ -25,9 +25,12 @@ speed), where eq. 5's flow term acts (subgoal held, not yet success):
         --time-alignment subgoal      # fingers turned off the mug's faces: the mug turns in the hand
     python experiments/flow_tempo.py --task pouring --delays 0 --pour-tilts 80 60 40 0 \
         --time-alignment subgoal --rot-weight 0.001   # a shallower pour: what eq. 4 (with λ) still tells apart
+    python experiments/flow_tempo.py --task pouring --delays 0 --carry-heights 0.16 0.1 0.045 \
+        --env-overrides subgoal=grasp --time-alignment subgoal --rot-weight 0.001   # a drag (0.045) against lifts
 
 For PickNPlace and Pouring the table also gives the mug's turn over the carry steps (its rotation angle from the
-reset about any axis, degrees, from the simulator), which eq. 2's rotation channel sees in projection.
+reset about any axis, degrees, from the simulator), which eq. 2's rotation channel sees in projection, and its
+mean height there (4.5 cm: resting on the table).
 
 A C under which R_δ falls from ~1 at d = 0 to ~0 within a few steps asks the agent to match the demo's tempo
 closely; a C under which it stays high at every delay rewards any motion alike.
@@ -46,6 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import tyro
+from demo_conditioned import demos_path  # a sibling script: the dataset name of a run's env overrides
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,8 +64,10 @@ class Args:
     """How fast the expert's phase clock runs once it starts (1: the demo's tempo; 2: every phase in half the
     steps, as far as the arm keeps up)."""
     carry_heights: tuple[float, ...] = ()
-    """PickNPlace only: tcp heights (m) of the expert's lift and carry (`envs.experts.pick_place.expert`'s
-    `carry_z`); the demos' priors were made at 0.16 m, so a lower carry is off the demo's path. Empty: 0.16."""
+    """PickNPlace and Pouring: tcp heights (m) of the expert's lift and carry (the `carry_z` of
+    `envs.experts.pick_place.expert` and `envs.experts.pouring.expert`, whose pour drops by as much); the demos'
+    priors were made at 0.16 m, so a lower carry is off the demo's path, and 0.045 (the grasp height) drags the
+    mug along the table. Empty: 0.16."""
     grasp_yaws: tuple[float, ...] = ()
     """PickNPlace only: degrees by which the expert's fingers are turned off the mug's faces before they close
     (`envs.experts.pick_place.expert`'s `grasp_yaw`), so that the grasp turns the mug in the hand. Empty: 0."""
@@ -80,6 +86,10 @@ class Args:
     `gfrl_jax.flow.progress_candidates`)."""
     progress_window: int = 4
     """W of the `progress` alignment."""
+    env_overrides: tuple[str, ...] = ()
+    """`envs.make` overrides, ``field=value`` (e.g. ``subgoal=grasp``, under which a drag holds the subgoal and
+    so gets eq. 5's flow term). The default dataset then is one built under them (`data/<task>_arm_<overrides>.npz`,
+    64 demos if missing)."""
     seed: int = 0
     out: str = ""
     """Write the table's numbers as JSON here."""
@@ -96,8 +106,10 @@ def main(a: Args) -> list[dict]:
         raise ValueError("--delays and --rot-weight must be >= 0 and --scales > 0")
     if any(v <= 0 for v in a.speeds):
         raise ValueError(f"--speeds must be > 0, got {a.speeds}")
-    if (a.carry_heights or a.grasp_yaws) and a.task != "pick_place":
-        raise ValueError(f"--carry-heights and --grasp-yaws are for --task pick_place only, got --task {a.task}")
+    if a.grasp_yaws and a.task != "pick_place":
+        raise ValueError(f"--grasp-yaws is for --task pick_place only, got --task {a.task}")
+    if a.carry_heights and a.task not in ("pick_place", "pouring"):
+        raise ValueError(f"--carry-heights is for --task pick_place or pouring, got --task {a.task}")
     if a.pour_tilts and a.task != "pouring":
         raise ValueError(f"--pour-tilts is for --task pouring only, got --task {a.task}")
     if any(not 0.0 <= x <= 90.0 for x in a.pour_tilts):
@@ -105,15 +117,19 @@ def main(a: Args) -> list[dict]:
     if any(not -45.0 <= y <= 45.0 for y in a.grasp_yaws):
         raise ValueError(f"--grasp-yaws must be in [-45, 45] degrees (the mug's faces repeat every 90), "
                          f"got {a.grasp_yaws}")
-    if any(not 0.05 <= h <= 0.3 for h in a.carry_heights):
-        raise ValueError(f"--carry-heights must be in [0.05, 0.3] m (the mug's centre rests at 0.045), "
-                         f"got {a.carry_heights}")
-    path = a.demos or os.path.join("data", f"{a.task}_arm.npz")
+    if any(not 0.045 <= h <= 0.3 for h in a.carry_heights):
+        raise ValueError(f"--carry-heights must be in [0.045, 0.3] m (0.045: the grasp height, where the mug's "
+                         f"centre rests), got {a.carry_heights}")
+    from gfrl_jax.run import parse_overrides
+
+    overrides = parse_overrides(a.env_overrides)
+    envs.config(a.task, **overrides)  # a bad override stops here, naming the valid fields
+    path = a.demos or demos_path(a.task, "arm", a.env_overrides) or os.path.join("data", f"{a.task}_arm.npz")
     if not os.path.exists(path):
-        build_demos(a.task, 64, path, seed=0, batch=64)
+        build_demos(a.task, 64, path, seed=0, batch=64, env_overrides=overrides)
     bank, _ = load_bank(path, "all")
     env = envs.make(a.task, time_alignment=a.time_alignment, progress_window=a.progress_window,
-                    rot_weight=a.rot_weight).with_bank(bank)
+                    rot_weight=a.rot_weight, **overrides).with_bank(bank)
     horizon = env.episode_length
     from envs.experts import pick_place as pp_expert
     from envs.experts import pouring as pour_expert
@@ -128,6 +144,10 @@ def main(a: Args) -> list[dict]:
         """``[3, 3]`` the mug's orientation (the identity for tasks without a mug, whose turn reads 0)."""
         return env.mug_pose(s.pipeline_state)[1] if pp or pour else jnp.eye(3)
 
+    def mug_z(s):
+        """The mug centre's height (m; 0 for tasks without a mug). Resting on the table it is 0.045."""
+        return env.mug_pose(s.pipeline_state)[0][2] if pp or pour else jnp.float32(0.0)
+
     def mug_turn(s, rot0):
         """The mug's rotation angle from its reset orientation ``rot0 [3, 3]`` (rad)."""
         return jnp.arccos(jnp.clip(0.5 * (jnp.trace(mug_rot(s) @ rot0.T) - 1.0), -1.0, 1.0))
@@ -137,7 +157,7 @@ def main(a: Args) -> list[dict]:
         if pp:
             policy = pp_expert.expert(env, carry_z=height, grasp_yaw=jnp.deg2rad(yaw))
         elif pour:
-            policy = pour_expert.expert(env, tilt=jnp.deg2rad(tilt))
+            policy = pour_expert.expert(env, tilt=jnp.deg2rad(tilt), carry_z=height)
         else:
             policy = envs.scripted_expert(env)
 
@@ -154,7 +174,8 @@ def main(a: Args) -> list[dict]:
                 m = s.metrics
                 turn = mug_turn(s, rot0)
                 diag = jnp.stack([m["flow/carry_err_aligned"], m["flow/carry_err_best"], m["flow/carry_offset"],
-                                  m["flow/carry_err_tr"], m["flow/carry_err_rot"], jnp.rad2deg(turn)])
+                                  m["flow/carry_err_tr"], m["flow/carry_err_rot"], jnp.rad2deg(turn),
+                                  100.0 * mug_z(s)])
                 return s, (m["subgoal"] * (1.0 - m["success"]), m["flow_err2"], diag)
 
             state, (active, err2, diag) = jax.lax.scan(body, state, jax.random.split(k_act, horizon))
@@ -169,38 +190,40 @@ def main(a: Args) -> list[dict]:
         success, active, err2, diag = (np.asarray(x) for x in rollout(
             keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y), jnp.float32(p)))
         on = active > 0.5
-        row = {"carry_height": float(h) if pp else None, "grasp_yaw": float(y) if pp else None,
+        row = {"carry_height": float(h) if pp or pour else None, "grasp_yaw": float(y) if pp else None,
                "pour_tilt": float(p) if pour else None, "delay": int(d), "speed": float(v),
                "success": float(success.mean()), "active_steps": float(on.mean())}
         for c in a.scales:
             r = 1.0 - np.clip(err2 / c, 0.0, 1.0)
             row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
         # each logged × carry (the turn is not, but is read on the same steps): read on the carry steps
-        for i, name in enumerate(("err_aligned", "err_best", "offset", "err_tr", "err_rot", "mug_turn_deg")):
+        for i, name in enumerate(("err_aligned", "err_best", "offset", "err_tr", "err_rot", "mug_turn_deg",
+                                  "mug_z_cm")):
             row[name] = float(diag[..., i][on].mean()) if on.any() else float("nan")
         rows.append(row)
     head = ("| carry height (m) | grasp yaw (°) | pour tilt (°) | delay (steps) | speed | expert success % "
             "| flow term active, % of steps | ") + (
         " | ".join(f"mean R_δ, C = {c:g} px²" for c in a.scales))
     head += (" | error at aligned frame | at best frame | best frame ahead by | aligned error: translation (px)"
-             " | rotation (px²) | mug turn (°) |")
+             " | rotation (px²) | mug turn (°) | mug height (cm) |")
     window = f" (window {a.progress_window})" if a.time_alignment == "progress" else ""
     print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, λ = {a.rot_weight:g}, "
           f"{jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
     print(head)
-    print("|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 6))
+    print("|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 7))
     for r in rows:
         knobs = " | ".join("–" if r[k] is None else f"{r[k]:{f}}"
-                           for k, f in (("carry_height", ".2f"), ("grasp_yaw", "g"), ("pour_tilt", "g")))
+                           for k, f in (("carry_height", ".3g"), ("grasp_yaw", "g"), ("pour_tilt", "g")))
         print(f"| {knobs} | {r['delay']} | {r['speed']:g} "
               f"| {100 * r['success']:.1f} | "
               f"{100 * r['active_steps']:.1f} | " + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales)
               + f" | {r['err_aligned']:.1f} | {r['err_best']:.1f} | {r['offset']:+.1f} | {r['err_tr']:.1f}"
-              f" | {r['err_rot']:.1f} | {r['mug_turn_deg']:.1f} |")
+              f" | {r['err_rot']:.1f} | {r['mug_turn_deg']:.1f} | {r['mug_z_cm']:.1f} |")
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"task": a.task, "episodes": a.episodes, "time_alignment": a.time_alignment,
                        "rot_weight": a.rot_weight, "progress_window": a.progress_window,
+                       "env_overrides": list(a.env_overrides), "demos": path,
                        "date": time.strftime("%Y-%m-%d"), "rows": rows}, f, indent=2)
     return rows
 

@@ -115,6 +115,9 @@ def test_grasp_yaw_offset_turns_the_fingers_before_the_close():
     ({"task": "pick_place", "grasp_yaws": (60.0,)}, r"\[-45, 45\] degrees"),
     ({"task": "pouring", "pour_tilts": (120.0,)}, r"\[0, 90\] degrees"),
     ({"task": "pick_place", "rot_weight": -1.0}, "--rot-weight must be >= 0"),
+    ({"task": "opening", "carry_heights": (0.1,)}, "for --task pick_place or pouring"),
+    ({"task": "pouring", "carry_heights": (0.03,)}, r"\[0.045, 0.3\] m"),
+    ({"task": "pouring", "env_overrides": ("subgoal=pinch",)}, "subgoal must be"),
 ])
 def test_flow_tempo_refuses_bad_knobs(kw, match):
     """`experiments/flow_tempo.py` stops at once on an expert knob its task has not, or a value out of range."""

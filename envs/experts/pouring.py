@@ -66,11 +66,15 @@ def tilt_axis(target_rot: jax.Array, direction: jax.Array) -> jax.Array:
     return jnp.where(jnp.dot(jnp.cross(jnp.asarray(_UP), x), direction) >= 0.0, x, -x)
 
 
-def expert(env: Pouring, noise: float = 0.0, tilt: float | jax.Array = TILT_GOAL) -> Policy:
+def expert(env: Pouring, noise: float = 0.0, tilt: float | jax.Array = TILT_GOAL,
+           carry_z: float | jax.Array = HOVER_Z) -> Policy:
     """Pouring demonstrator (module docstring): grasp the mug as PickNPlace, carry it above the bowl, tilt it to
     ``TILT_GOAL`` at ``POUR_Z`` and hold. ``noise`` adds N(0, noise²) to every action component (then clipped).
     ``tilt`` (rad, may be traced): the tool tilt of the pour, ``TILT_GOAL`` for the demonstrations; less gives the
-    same motion with a shallower pour (``experiments/flow_tempo.py --pour-tilts``: what eq. 4 pays for it)."""
+    same motion with a shallower pour (``experiments/flow_tempo.py --pour-tilts``: what eq. 4 pays for it).
+    ``carry_z`` (m, may be traced): the tcp height of the lift and the carry, ``HOVER_Z`` for the demonstrations;
+    the pour is lowered by as much. At the grasp height (``pick_place.GRASP_Z``) the mug is dragged along the
+    table into the bowl's wall (``flow_tempo.py --carry-heights``: what eq. 4 pays for a drag)."""
     cfg = env.config
     p_carry, p_pour = POURING_PHASES[4], POURING_PHASES[5]
     flat = jnp.array([1.0, 1.0, 0.0])
@@ -88,10 +92,11 @@ def expert(env: Pouring, noise: float = 0.0, tilt: float | jax.Array = TILT_GOAL
         pour_xy = bowl[:2] + jnp.asarray(POUR_SHIFT)
         hand_offset = jnp.clip((tcp - mug_pos)[:2], -OFFSET_LIMIT, OFFSET_LIMIT)
         over_bowl = jnp.where(t >= p_carry, pour_xy + hand_offset, bowl[:2])
+        carry = jnp.asarray(carry_z, jnp.float32)
         goals = jnp.concatenate([
-            mug_grasp_goals(mug_pos, target_pos),
-            jnp.stack([jnp.concatenate([over_bowl, jnp.array([HOVER_Z])]),      # carry
-                       jnp.concatenate([over_bowl, jnp.array([POUR_Z])])]),     # pour
+            mug_grasp_goals(mug_pos, target_pos, carry),
+            jnp.stack([jnp.concatenate([over_bowl, carry[None]]),                      # carry
+                       jnp.concatenate([over_bowl, (carry + POUR_Z - HOVER_Z)[None]])]),  # pour
         ])
         speed = jnp.where(phase == 4, CARRY_SPEED, 1.0)
         pos_a = jnp.clip((goals[phase] - target_pos) / cfg.pos_scale, -speed, speed)
