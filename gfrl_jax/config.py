@@ -328,7 +328,9 @@ def preset(name: str) -> TrainConfig:
             eval_every=1,
             eval_episodes=512,
             eval_in_background=True,
-            checkpoint_every=1000,
+            # every 4 chunks (~100 s on the H100): a device call cut short by its time limit keeps all but the
+            # last few chunks for `--resume` (the replay, GBs at this size, is not saved; a resume refills it)
+            checkpoint_every=4,
             checkpoint_replay=False,
             agent=AgentConfig(std_schedule_steps=5_000_000),
             # the PickNPlace GPU runs' choices (RESULTS.md, 2026-12-22): with these and `--rot-weight 0.001` all 3

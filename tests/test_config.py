@@ -198,7 +198,8 @@ def test_scene_solver_reaches_the_model():
 
 def test_h100_preset_is_the_measured_pick_place_run():
     """README's GPU command (`--preset h100 --rot-weight 0.001`) is the config of the run that met issue 2's target
-    (RESULTS.md), but for the run's own stop/wall/folder flags."""
+    (RESULTS.md), but for the run's own stop/wall/folder flags and the checkpoint cadence (bookkeeping: the
+    preset now checkpoints every 4 chunks for `--resume`, the run only at its end)."""
     import os
 
     from gfrl_jax.evaluate import load_config
@@ -208,4 +209,4 @@ def test_h100_preset_is_the_measured_pick_place_run():
     measured, _ = load_config(run)
     ours = dataclasses.replace(preset("h100"), task="pick_place", rot_weight=0.001)
     differ = {f.name for f in dataclasses.fields(TrainConfig) if getattr(measured, f.name) != getattr(ours, f.name)}
-    assert differ == {"stop_at_success", "max_wall_s", "run_dir"}
+    assert differ == {"stop_at_success", "max_wall_s", "run_dir", "checkpoint_every"}
