@@ -15,6 +15,9 @@ instead of the arm's own expert (cross-embodiment, issue 3).
 With `--prior generator --generator-dir DIR` the same runs take their priors from the flow generator instead
 (Table 2's second row); `experiments/language_conditioned.py` drives that and sets the two rows side by side.
 
+Like `gfrl train`, the script keeps JAX's persistent compilation cache (README; `GFRL_JAX_CACHE=off` for cold
+compile times): a `--resume` call on the same machine loads the programs the first call compiled.
+
 Each run stops early once every seed's held-out success reaches `--stop-at` (wall-clock to 90 % / 95 % and env
 steps are recorded by the run itself) or at `--max-wall-s`. Prints one Markdown table row per run for RESULTS.md
 and writes results.json.
@@ -212,4 +215,7 @@ def prior_label(a: Args) -> str:
 
 
 if __name__ == "__main__":
+    from gfrl_jax import enable_compile_cache
+
+    enable_compile_cache()  # as `gfrl train`: $GFRL_JAX_CACHE, default ~/.cache/gfrl_jax/xla; "off" disables
     main(tyro.cli(Args))

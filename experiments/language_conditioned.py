@@ -163,4 +163,7 @@ def main(a: Args) -> list[dict]:
 
 
 if __name__ == "__main__":
+    from gfrl_jax import enable_compile_cache
+
+    enable_compile_cache()  # as `gfrl train`: $GFRL_JAX_CACHE, default ~/.cache/gfrl_jax/xla; "off" disables
     main(tyro.cli(Args))
