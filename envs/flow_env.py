@@ -43,6 +43,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
@@ -260,6 +261,9 @@ class FlowTaskEnv(Env):
         self._tcp_id = int(model.site("tcp").id)
         self._body_id = int(model.body(self.object_body).id)
         self._geom_ids = tuple(int(model.geom(g).id) for g in self.object_geoms)
+        # the bodies of the object's geoms, in the order of first appearance over `object_geoms`: the same
+        # objects in every embodiment's scene, so a demo's keypoints (stored as indices into this list) carry over
+        self._object_bodies = tuple(dict.fromkeys(int(model.geom_bodyid[g]) for g in self._geom_ids))
         self._data0 = mjx.put_data(model, self._initial_data(model))
         self._bank: PriorBank | None = None
         self._generator: Any = None
@@ -268,6 +272,14 @@ class FlowTaskEnv(Env):
     def _set_bank(self, bank: PriorBank | None) -> None:
         if bank is not None:
             t = self._config.episode_length + 1
+            if bank.has_keypoints:
+                n, n_bank = self._config.num_keypoints, bank.kp_local.shape[1]
+                if n_bank < n:
+                    raise ValueError(f"the bank's demos have {n_bank} keypoints; the env tracks num_keypoints = {n}")
+                top = int(np.max(np.asarray(bank.kp_body))) if bank.size else 0
+                if top >= len(self._object_bodies):
+                    raise ValueError(f"bank.kp_body indexes object body {top}; {type(self).__name__} has "
+                                     f"{len(self._object_bodies)} object bodies (a dataset of another task?)")
             if bank.init.ndim != 2 or bank.init.shape[1] != self.init_size:
                 raise ValueError(f"bank.init must be [D, {self.init_size}], got {tuple(bank.init.shape)}")
             if bank.horizon != t or bank.prior.centroid.shape != (bank.size, t, 2):
@@ -299,6 +311,19 @@ class FlowTaskEnv(Env):
         return self._generator
 
     # ---- properties -------------------------------------------------------------------------------
+    @property
+    def object_body_ids(self) -> tuple[int, ...]:
+        """Body ids of the object's geoms, in order of first appearance over ``object_geoms``; a demo dataset
+        stores its keypoints' bodies as indices into this tuple (:func:`object_body_index`)."""
+        return self._object_bodies
+
+    def object_body_index(self, body: jax.Array) -> jax.Array:
+        """``[...]`` int32 index into :attr:`object_body_ids` of body ids ``body [...]`` (0 for a body that is
+        not the object's, as :func:`gfrl_jax.keypoints.select_keypoints`' fallback is the first geom's body)."""
+        table = np.zeros(self._mj_model.nbody, np.int32)
+        table[list(self._object_bodies)] = np.arange(len(self._object_bodies), dtype=np.int32)
+        return jnp.asarray(table)[jnp.asarray(body)]
+
     @property
     def config(self) -> FlowTaskConfig:
         return self._config
@@ -491,14 +516,23 @@ class FlowTaskEnv(Env):
         if self._bank is not None:
             index = jax.random.randint(k_pick, (), 0, self._bank.size, dtype=jnp.int32)
             init, prior, prior_subgoal_t = self._bank.take(index)
-            return self.reset_to(k_rest, init, prior, index, prior_subgoal_t)
+            kp = None
+            if self._bank.has_keypoints:  # the demo's own points (static branch: the bank's fields)
+                n = self._config.num_keypoints
+                local, body_index, valid = self._bank.take_keypoints(index)
+                kp = gkp.Keypoints(local=local[:n], valid=valid[:n],
+                                   body=jnp.asarray(self._object_bodies, jnp.int32)[body_index[:n]])
+            return self.reset_to(k_rest, init, prior, index, prior_subgoal_t, keypoints=kp)
         prior = zero_prior(self._config.episode_length + 1)
         return self.reset_to(k_rest, self.sample_init(k_init), prior)
 
     def reset_to(self, rng: jax.Array, init: jax.Array, prior: DeltaFlow | None,
-                 demo_index: jax.Array | int = -1, prior_subgoal_t: jax.Array | int = -1) -> State:
+                 demo_index: jax.Array | int = -1, prior_subgoal_t: jax.Array | int = -1,
+                 keypoints: gkp.Keypoints | None = None) -> State:
         """An episode from an explicit ``init [P]`` and ``prior`` (a :class:`DeltaFlow` of T = L + 1 frames;
         None with a generator attached: the generated prior of this first frame, :meth:`with_generator`).
+        ``keypoints``: the points to track (``[N]`` fields, the demo's own; :meth:`reset` passes a bank's),
+        else N are sampled on the object's visible surface (:func:`gfrl_jax.keypoints.select_keypoints`).
 
         ``state.info``: ``step`` (int32), ``init [P]``, ``prior``, ``kp`` (:class:`Keypoints`),
         ``kp_uv0 [N, 2]``, ``kp_vis0 [N]`` (first-frame tracked keypoints, noised if configured),
@@ -537,8 +571,11 @@ class FlowTaskEnv(Env):
         # (`experiments/program_size.py`: 16,855 → 13,878 StableHLO ops for PickNPlace), in the chunk and the
         # evaluation alike.
         d = mjx.fwd_position(self._mjx_model, d)
-        kp = gkp.select_keypoints(self._mjx_model, d, self._camera_id, self._geom_ids, k_kp,
-                                  cfg.num_keypoints, cfg.keypoint_grid, cfg.image_size, cfg.image_size)
+        if keypoints is None:
+            kp = gkp.select_keypoints(self._mjx_model, d, self._camera_id, self._geom_ids, k_kp,
+                                      cfg.num_keypoints, cfg.keypoint_grid, cfg.image_size, cfg.image_size)
+        else:
+            kp = jax.tree_util.tree_map(jnp.asarray, keypoints)
         world = gkp.keypoints_world(d, kp)
         w = kp.valid.astype(jnp.float32)
         centroid3d0 = jnp.sum(world * w[:, None], axis=0) / jnp.maximum(jnp.sum(w), 1.0)

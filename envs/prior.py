@@ -4,6 +4,12 @@ A bank holds D demonstrations: each one's initial-state vector (the task's rando
 the δ-flow (eqs. 1–2) of its object keypoints, ``T = episode_length + 1`` frames (frame t ↔ the
 observation after t agent steps). ``reset`` draws one uniformly, starts from its ``init`` and carries
 its prior in ``state.info["prior"]``; the reward (eq. 4) compares the observed δ-flow with it.
+
+Where the bank also holds the demo's keypoints (``kp_*``: the object points whose flow the prior is, with the
+motion filter's mask), ``reset`` tracks those same points, so eq. 4 compares the flow of one set of points, as the
+paper does (the generator is conditioned on the keypoints it is scored on). For a rigid object any sample of its
+points gives the same δ-flow; for the cloth, whose motion filter keeps only the folded part, a fresh sample of the
+whole cloth does not (`experiments/flow_tempo.py --task folding`: RESULTS.md).
 """
 
 from __future__ import annotations
@@ -25,11 +31,25 @@ class PriorBank:
         rotation ``[D, T]``.
       subgoal_t: ``[D]`` int32 first frame at which the demo's subgoal held (−1: not recorded; the env then
         anchors "subgoal" time alignment at the prior's motion onset), or None (none recorded).
+      kp_local: ``[D, N, 3]`` float32 the demo's keypoints in the frames of their bodies (m), or None (not
+        recorded: the env samples fresh keypoints at reset).
+      kp_body: ``[D, N]`` int32 each keypoint's body as an index into the env's object bodies
+        (:attr:`envs.flow_env.FlowTaskEnv.object_body_ids`, the same for every embodiment), or None.
+      kp_valid: ``[D, N]`` bool: the point is on the object and passed the motion filter (the points the prior
+        was computed from), or None.
     """
 
     init: jax.Array
     prior: DeltaFlow
     subgoal_t: jax.Array | None = None
+    kp_local: jax.Array | None = None
+    kp_body: jax.Array | None = None
+    kp_valid: jax.Array | None = None
+
+    @property
+    def has_keypoints(self) -> bool:
+        """Whether the bank holds the demos' keypoints (static)."""
+        return self.kp_local is not None
 
     @property
     def size(self) -> int:
@@ -45,6 +65,14 @@ class PriorBank:
         """``(init [P], prior DeltaFlow [T], subgoal_t [])`` of demo ``index`` (int32 scalar, may be traced)."""
         subgoal_t = jnp.asarray(-1, jnp.int32) if self.subgoal_t is None else self.subgoal_t[index]
         return self.init[index], jax.tree_util.tree_map(lambda x: x[index], self.prior), subgoal_t
+
+
+    def take_keypoints(self, index: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``(local [N, 3], object body index [N], valid [N])`` of demo ``index``'s keypoints (a bank with
+        :attr:`has_keypoints`)."""
+        if not self.has_keypoints:
+            raise ValueError("this PriorBank holds no keypoints (a dataset built before they were recorded)")
+        return self.kp_local[index], self.kp_body[index], self.kp_valid[index]
 
 
 def zero_prior(horizon: int) -> DeltaFlow:

@@ -5,7 +5,8 @@ resets, records the keypoint flow of the manipulated object from the task camera
 successful episodes and writes one `.npz` file. `load_bank` turns a split of that file into the `PriorBank` that the
 demo-conditioned env draws from at reset (the paper's oracle setting, Table 2's first row).
 
-File format (`format_version` 1), all arrays indexed by demo d:
+File format (`format_version` 2; version 1 files, without the `kp_*` keys, still load), all arrays indexed by
+demo d:
 
 | key | shape, dtype | meaning |
 |---|---|---|
@@ -13,12 +14,17 @@ File format (`format_version` 1), all arrays indexed by demo d:
 | `flow` | `[D, T+1, N, 3]` float16 | keypoints (u, v, visible), 480×480 px; frame 0 = the reset, t = after t steps |
 | `split` | `[D]` int8 | 0 = train, 1 = held out (by initial state: every demo has its own random initial state) |
 | `subgoal_t` | `[D]` int16 | first frame at which the expert's subgoal (eq. 5) held, −1: never (optional) |
+| `kp_local` | `[D, N, 3]` float32 | the N keypoints in the frames of their bodies (m) |
+| `kp_body` | `[D, N]` int16 | each keypoint's body, as an index into the env's `object_body_ids` |
+| `kp_valid` | `[D, N]` bool | on the object and moving (the motion filter below): the points the flow counts |
 | `meta` | `[]` str (JSON) | task, embodiment, image size, episode length, N, seed, expert success rate, ... |
 
 Post-processing as in the paper's appendix ("Flow Post Processing"): the on-object filter is applied when the
 keypoints are chosen (rays that hit the object, `gfrl_jax.keypoints.select_keypoints`); the motion filter (points
 that move less than 50 px over the episode) is applied here by clearing their visibility, so that `delta_flow`
-ignores them; N = 128 points are kept per demo.
+ignores them; N = 128 points are kept per demo. The points themselves (`kp_*`) let the demo-conditioned env
+track the very points whose flow the prior is (`envs.prior.PriorBank`): a fresh sample of a cloth is not the
+folded part the motion filter kept.
 """
 
 from __future__ import annotations
@@ -35,7 +41,8 @@ from gfrl_jax import flow as gflow
 from gfrl_jax import keypoints as gkp
 from gfrl_jax.rollout import episode
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 MOTION_THRESHOLD_PX = 50.0
 
 
@@ -44,11 +51,14 @@ def default_path(task: str, embodiment: str = "arm") -> str:
 
 
 def _rollout_fn(env, policy):
-    """Jitted batched expert rollout: keys [B] → (init [B,P], flow [B,T+1,N,3], success [B], subgoal_t [B])."""
+    """Jitted batched expert rollout: keys [B] → (init [B,P], flow [B,T+1,N,3], success [B], subgoal_t [B],
+    keypoints: local [B,N,3], object body index [B,N], valid [B,N])."""
 
     def one(key):
         state, flow = episode(env, policy, key, env.keypoints)
-        return state.info["init"], flow, state.metrics["episode_success"], state.info["subgoal_t"]
+        kp = state.info["kp"]
+        return (state.info["init"], flow, state.metrics["episode_success"], state.info["subgoal_t"],
+                (kp.local, env.object_body_index(kp.body), kp.valid))
 
     return jax.jit(jax.vmap(one))
 
@@ -96,7 +106,7 @@ def build_demos(
     batch = min(batch, num_demos)
     n_batches = -(-num_demos // batch)
     key = jax.random.PRNGKey(seed)
-    inits, flows, successes, subgoal_ts = [], [], [], []
+    inits, flows, successes, subgoal_ts, kps = [], [], [], [], []
     t0 = time.time()
     it = range(n_batches)
     if progress:
@@ -105,8 +115,9 @@ def build_demos(
         it = tqdm(it, desc=f"build-demos {task}", unit="batch")
     for b in it:
         keys = jax.random.split(jax.random.fold_in(key, b), batch)
-        init, flow, success, subgoal_t = jax.device_get(rollout(keys))
+        init, flow, success, subgoal_t, kp = jax.device_get(rollout(keys))
         inits.append(init)
+        kps.append(kp)
         subgoal_ts.append(subgoal_t.astype(np.int16))
         flows.append(flow.astype(np.float16))
         successes.append(success > 0.5)
@@ -116,12 +127,15 @@ def build_demos(
     flow = np.concatenate(flows)[:num_demos]
     success = np.concatenate(successes)[:num_demos]
     subgoal_t = np.concatenate(subgoal_ts)[:num_demos]
+    kp_local, kp_body, kp_valid = (np.concatenate([k[i] for k in kps])[:num_demos] for i in range(3))
     keep = np.ones_like(success) if keep_failures else success
     if keep.sum() < 2:
         raise RuntimeError(f"the scripted expert solved only {int(keep.sum())} of {num_demos} resets of {task}")
     init, flow, subgoal_t = init[keep], flow[keep], subgoal_t[keep]
+    kp_local, kp_body, kp_valid = kp_local[keep], kp_body[keep], kp_valid[keep]
     moving = np.asarray(gkp.motion_filter(jnp.asarray(flow[..., :2], jnp.float32), MOTION_THRESHOLD_PX))
     flow[..., 2] = flow[..., 2] * moving[:, None, :]
+    kp_valid = kp_valid & moving
     d = len(init)
     rng = np.random.default_rng(seed)
     split = np.zeros(d, np.int8)
@@ -144,7 +158,8 @@ def build_demos(
         "created": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
-    np.savez(out_path, init=init, flow=flow, split=split, subgoal_t=subgoal_t, meta=np.array(json.dumps(meta)))
+    np.savez(out_path, init=init, flow=flow, split=split, subgoal_t=subgoal_t, kp_local=kp_local.astype(np.float32),
+             kp_body=kp_body.astype(np.int16), kp_valid=kp_valid.astype(bool), meta=np.array(json.dumps(meta)))
     return out_path
 
 
@@ -157,11 +172,13 @@ def load_demos(path: str) -> tuple[dict[str, np.ndarray], dict]:
         if missing:
             raise ValueError(f"{path} is not a gfrl demo dataset (missing {sorted(missing)})")
         data = {k: z[k] for k in ("init", "flow", "split")}
-        if "subgoal_t" in z.files:
-            data["subgoal_t"] = z["subgoal_t"]
+        for k in ("subgoal_t", "kp_local", "kp_body", "kp_valid"):  # optional (kp_*: format 2)
+            if k in z.files:
+                data[k] = z[k]
         meta = json.loads(str(z["meta"]))
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: format_version {meta.get('format_version')} != {FORMAT_VERSION}")
+    if meta.get("format_version") not in READABLE_VERSIONS:
+        raise ValueError(f"{path}: format_version {meta.get('format_version')}; this version reads "
+                         f"{', '.join(map(str, READABLE_VERSIONS))} (rebuild it with `gfrl build-demos`)")
     return data, meta
 
 
@@ -196,5 +213,10 @@ def load_bank(path: str, split: str = "train"):
     if not sel.any():
         raise ValueError(f"{path}: the {split!r} split is empty")
     subgoal_t = jnp.asarray(data["subgoal_t"][sel], jnp.int32) if "subgoal_t" in data else None
+    kp = {}
+    if "kp_local" in data:  # format 2: the demos' own keypoints, tracked again at reset
+        kp = {"kp_local": jnp.asarray(data["kp_local"][sel], jnp.float32),
+              "kp_body": jnp.asarray(data["kp_body"][sel], jnp.int32),
+              "kp_valid": jnp.asarray(data["kp_valid"][sel], bool)}
     return PriorBank(init=jnp.asarray(data["init"][sel]), prior=prior_from_flow(data["flow"][sel]),
-                     subgoal_t=subgoal_t), meta
+                     subgoal_t=subgoal_t, **kp), meta

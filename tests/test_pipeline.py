@@ -81,6 +81,31 @@ def test_demo_dataset_format(demo_path):
     np.testing.assert_allclose(np.asarray(bank.prior.translation[:, 0]), 0.0, atol=1e-4)
 
 
+def test_demo_keypoints_are_tracked_again_at_reset(demo_path):
+    """A dataset stores each demo's keypoints (format 2); the demo-conditioned env tracks those same points, so at
+    reset its first frame is the demo's first frame, point for point, and its visibility mask is the demo's
+    (on the object and moving: the motion filter's points)."""
+    import envs
+
+    data, _ = gdemos.load_demos(demo_path)
+    d = len(data["init"])
+    assert data["kp_local"].shape == (d, 128, 3) and data["kp_body"].shape == data["kp_valid"].shape == (d, 128)
+    # the motion filter's mask is the flow's: a point counts in the flow at some frame only if it is kept
+    assert not np.any((data["flow"][..., 2] > 0.5).any(axis=1) & ~data["kp_valid"])
+    bank, _ = gdemos.load_bank(demo_path, "all")
+    env = envs.make("pick_place", episode_length=HORIZON, num_keypoints=32).with_bank(bank)
+    assert bank.has_keypoints and max(np.asarray(bank.kp_body).max(), 0) < len(env.object_body_ids)
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 6))
+    for i in range(6):
+        demo = int(states.info["demo_index"][i])
+        np.testing.assert_array_equal(np.asarray(states.info["kp"].local[i]), data["kp_local"][demo, :32])
+        np.testing.assert_array_equal(np.asarray(states.info["kp"].valid[i]), data["kp_valid"][demo, :32])
+        seen = np.asarray(states.info["kp_vis0"][i]) > 0.5
+        np.testing.assert_array_equal(seen, data["flow"][demo, 0, :32, 2] > 0.5)
+        uv0 = np.asarray(states.info["kp_uv0"][i])[seen]
+        np.testing.assert_allclose(uv0, data["flow"][demo, 0, :32, :2].astype(np.float32)[seen], atol=0.25)
+
+
 def test_demos_built_under_other_env_overrides_are_refused(demo_path, tiny_cfg, workdir):
     """A dataset records the env overrides it was built with (the subgoal test sets its `subgoal_t`); a run with
     other overrides stops before compiling anything, naming both and the way out."""
