@@ -67,3 +67,15 @@ def test_floating_demos_condition_the_arm(tmp_path):
     arm = envs.make("pick_place").with_bank(bank)  # the arm draws the floating demonstrator's flows
     assert arm.bank.size == bank.size and arm.embodiment == "arm"
     assert np.all(np.isfinite(np.asarray(jax.tree_util.tree_leaves(bank.prior)[0])))
+    # the arm tracks the floating demonstrator's own keypoints: the same points of the mug (stored against the
+    # object's bodies, not the scene's body ids), so its first frame is the demo's wherever both see the point
+    states = jax.jit(jax.vmap(arm.reset))(jax.random.split(jax.random.PRNGKey(0), 4))
+    train = np.flatnonzero(data["split"] == 0)
+    compared = 0
+    for i in range(4):
+        demo = train[int(states.info["demo_index"][i])]
+        both = (np.asarray(states.info["kp_vis0"][i]) > 0.5) & (data["flow"][demo, 0, :, 2] > 0.5)
+        np.testing.assert_allclose(np.asarray(states.info["kp_uv0"][i])[both],
+                                   data["flow"][demo, 0, both, :2].astype(np.float32), atol=0.25)
+        compared += int(both.sum())
+    assert compared > 0
