@@ -264,6 +264,8 @@ class FlowTaskEnv(Env):
         # the bodies of the object's geoms, in the order of first appearance over `object_geoms`: the same
         # objects in every embodiment's scene, so a demo's keypoints (stored as indices into this list) carry over
         self._object_bodies = tuple(dict.fromkeys(int(model.geom_bodyid[g]) for g in self._geom_ids))
+        self._object_body_table = np.zeros(model.nbody, np.int32)  # body id -> index into _object_bodies
+        self._object_body_table[list(self._object_bodies)] = np.arange(len(self._object_bodies))
         self._data0 = mjx.put_data(model, self._initial_data(model))
         self._bank: PriorBank | None = None
         self._generator: Any = None
@@ -320,9 +322,7 @@ class FlowTaskEnv(Env):
     def object_body_index(self, body: jax.Array) -> jax.Array:
         """``[...]`` int32 index into :attr:`object_body_ids` of body ids ``body [...]`` (0 for a body that is
         not the object's, as :func:`gfrl_jax.keypoints.select_keypoints`' fallback is the first geom's body)."""
-        table = np.zeros(self._mj_model.nbody, np.int32)
-        table[list(self._object_bodies)] = np.arange(len(self._object_bodies), dtype=np.int32)
-        return jnp.asarray(table)[jnp.asarray(body)]
+        return jnp.asarray(self._object_body_table)[jnp.asarray(body)]
 
     @property
     def config(self) -> FlowTaskConfig:

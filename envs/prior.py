@@ -66,7 +66,6 @@ class PriorBank:
         subgoal_t = jnp.asarray(-1, jnp.int32) if self.subgoal_t is None else self.subgoal_t[index]
         return self.init[index], jax.tree_util.tree_map(lambda x: x[index], self.prior), subgoal_t
 
-
     def take_keypoints(self, index: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """``(local [N, 3], object body index [N], valid [N])`` of demo ``index``'s keypoints (a bank with
         :attr:`has_keypoints`)."""
