@@ -68,7 +68,7 @@ GRASP_SUBGOALS = ("lift", "grasp")
 """Valid ``subgoal`` tests of the grasping arm tasks (:class:`GraspTaskConfig`)."""
 
 __all__ = ["GRASP_SUBGOALS", "PAD_GEOMS", "VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig", "GraspTaskConfig",
-           "axis_angle_to_matrix", "grasp_subgoal", "orthonormalize", "sanitize"]
+           "axis_angle_to_matrix", "grasp_subgoal", "orthonormalize", "pads_opposed", "sanitize"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,16 +143,33 @@ class GraspTaskConfig(ArmTaskConfig):
             raise ValueError(f"subgoal must be one of {GRASP_SUBGOALS}, got {self.subgoal!r}")
 
 
-def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.Array, d_grip: jax.Array
-                  ) -> jax.Array:
+def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.Array, d_grip: jax.Array,
+                  center: jax.Array, closing_axis: jax.Array) -> jax.Array:
     """bool: eq. 5's grasp subgoal under ``cfg.subgoal``: the tcp within ``grasp_radius`` of the grasp point
-    (``d_grip``, m) and either the object lifted ``lift`` ≥ ``lift_height`` above its rest (m) or every
-    ``(pad geom, object geom)`` pair of ``pad_pairs`` in contact (distance < ``contact_distance``)."""
+    (``d_grip``, m) and either the object lifted ``lift`` ≥ ``lift_height`` above its rest (m) or a grasp: every
+    ``(pad geom, object geom)`` pair of ``pad_pairs`` in contact (distance < ``contact_distance``) with the pads
+    on opposite sides of the grasp point ``center [3]`` along the gripper's ``closing_axis [3]`` (world; the tcp
+    site's y axis, from the right pad towards the left one: :func:`pads_opposed`)."""
     if cfg.subgoal == "grasp":
-        held = jnp.all(pad_contact_distances(d, pad_pairs) < cfg.contact_distance)
+        touching = jnp.all(pad_contact_distances(d, pad_pairs) < cfg.contact_distance)
+        held = touching & pads_opposed(d, pad_pairs, center, closing_axis)
     else:
         held = lift >= cfg.lift_height
     return held & (d_grip < cfg.grasp_radius)
+
+
+def pads_opposed(d: mjx.Data, pad_pairs: Any, center: jax.Array, closing_axis: jax.Array) -> jax.Array:
+    """bool: the left pad (``pad_pairs[0]``) lies on the ``+closing_axis`` side of ``center`` and the right pad
+    (``pad_pairs[1]``) on the other side: the object is between the pads, not under two crossed fingers.
+
+    Why (ours): the finger slides are unlimited and the fingers do not collide with each other, so a finger pushed
+    hard enough slides past the other. On the H100 (RESULTS.md, issue 3, 2026-12-22) Pouring's agents under
+    ``subgoal="grasp"`` learned to rest both pads, fingers crossed, on the mug's top face with the closing axis
+    vertical: both pads touched the box and the tcp was at its centre, so the contact test alone held in 100 % of
+    episodes while nothing could be lifted."""
+    left = jnp.dot(d.geom_xpos[pad_pairs[0][0]] - center, closing_axis)
+    right = jnp.dot(d.geom_xpos[pad_pairs[1][0]] - center, closing_axis)
+    return (left > 0.0) & (right < 0.0)
 
 
 def axis_angle_to_matrix(v: jax.Array) -> jax.Array:

@@ -44,7 +44,8 @@ Metrics (eq. 5; the original has no success test, SPEC.md §4, so all three are 
     (``state.info["subgoal_any"]``): a handle pushed along the table onto the corner does not count;
   * ``subgoal`` (handle grasped): the handle corner lifted ≥ ``lift_height`` = 0.02 m above its resting
     height while the tcp is within ``grasp_radius`` = 0.04 m of the handle centre; ``subgoal="grasp"``: both
-    finger pads touch the handle box (contact distance < ``contact_distance``) with the tcp within
+    finger pads touch the handle box (contact distance < ``contact_distance``), on opposite sides of its centre
+    (:func:`envs.arm_env.pads_opposed`), with the tcp within
     ``grasp_radius``, before any lift (as the mug tasks', :mod:`envs.mug` says why; with it ``require_pick``
     asks for a grasp at some step);
   * ``d_grip``: distance from the tcp to the handle centre (m).
@@ -324,8 +325,10 @@ class Folding(ArmEnv):
         down = corner[2] < cfg.set_down_height
         folded = hull_area(self.particles(d)[:, :2]) <= cfg.area_ratio * CLOTH_SIDE ** 2
         success = near & down & folded
-        d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - self.handle_pos(d))
-        subgoal = grasp_subgoal(cfg, d, self._pad_pairs, corner[2] - PARTICLE_RADIUS, d_grip)
+        handle = self.handle_pos(d)
+        d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - handle)
+        subgoal = grasp_subgoal(cfg, d, self._pad_pairs, corner[2] - PARTICLE_RADIUS, d_grip, handle,
+                                d.site_xmat[self._tcp_id].reshape(3, 3)[:, 1])
         if cfg.require_pick:
             success = success & subgoal_reached(info, subgoal)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

@@ -9,8 +9,9 @@ yaw ∈ [−π, π), resting upright on the table.
 Eq. 5's subgoal for both tasks (:meth:`MugState.subgoal`, the arm tasks' shared
 :func:`envs.arm_env.grasp_subgoal`; ours): ``subgoal="lift"`` (the default) — the mug lifted ≥ ``lift_height``
 above its resting height with the tcp within ``grasp_radius`` of its centre; ``subgoal="grasp"`` — both finger
-pads touch the mug box (MJX contact distance < ``contact_distance`` on each pad–box pair) with the tcp within
-``grasp_radius``: the grasp before the lift (:class:`envs.arm_env.GraspTaskConfig` says why it exists).
+pads touch the mug box (MJX contact distance < ``contact_distance`` on each pad–box pair), on opposite sides
+of its centre along the closing axis (:func:`envs.arm_env.pads_opposed`), with the tcp within ``grasp_radius``:
+the grasp before the lift (:class:`envs.arm_env.GraspTaskConfig` says why it exists).
 """
 
 from __future__ import annotations
@@ -102,10 +103,11 @@ class MugState:
         box = int(model.geom(MUG_GEOMS[0]).id)
         self.pad_pairs = tuple((int(model.geom(pad).id), box) for pad in PAD_GEOMS)
 
-    def subgoal(self, cfg: GraspTaskConfig, d: mjx.Data, pos: jax.Array, d_grip: jax.Array) -> jax.Array:
-        """bool: eq. 5's subgoal under ``cfg.subgoal`` (module docstring), for the mug at ``pos [3]`` and the
-        tcp–mug distance ``d_grip``."""
-        return grasp_subgoal(cfg, d, self.pad_pairs, pos[2] - MUG_HALF[2], d_grip)
+    def subgoal(self, cfg: GraspTaskConfig, d: mjx.Data, pos: jax.Array, d_grip: jax.Array,
+                closing_axis: jax.Array) -> jax.Array:
+        """bool: eq. 5's subgoal under ``cfg.subgoal`` (module docstring), for the mug at ``pos [3]``, the
+        tcp–mug distance ``d_grip`` and the gripper's ``closing_axis [3]`` (the tcp site's y axis)."""
+        return grasp_subgoal(cfg, d, self.pad_pairs, pos[2] - MUG_HALF[2], d_grip, pos, closing_axis)
 
     def place(self, d: mjx.Data, x: jax.Array, y: jax.Array, yaw: jax.Array) -> mjx.Data:
         """``d`` with the mug upright at rest at (x, y, yaw) (:func:`upright_qpos`)."""

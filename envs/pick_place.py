@@ -21,7 +21,7 @@ Metrics (eq. 5):
     never acted;
   * ``subgoal`` (grasp): the mug is lifted ≥ 2 cm above its resting height while the tcp is
     within 5 cm of the mug's grasp point (its body centre); ``subgoal="grasp"``: both finger pads on the
-    mug instead of the lift (:mod:`envs.mug`);
+    mug, on opposite sides of it, instead of the lift (:mod:`envs.mug`);
   * ``d_grip``: distance from the tcp to the grasp point (m).
 """
 
@@ -121,7 +121,7 @@ class PickPlace(ArmEnv):
         bottom = mug.lowest_corner(pos, rot)
         near = jnp.linalg.norm(pos[:2] - self.plate_pos(d)[:2]) < cfg.success_radius
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - pos)
-        subgoal = self._mug.subgoal(cfg, d, pos, d_grip)
+        subgoal = self._mug.subgoal(cfg, d, pos, d_grip, d.site_xmat[self._tcp_id].reshape(3, 3)[:, 1])
         success = near & (bottom < cfg.success_height)
         if cfg.require_pick:
             success = success & subgoal_reached(info, subgoal)

@@ -30,7 +30,7 @@ Metrics (eq. 5):
         (the mug is held);
   * ``subgoal`` (grasp, as PickNPlace): the mug is lifted ≥ 2 cm above its resting height while the
     tcp is within 5 cm of the mug's grasp point (its body centre); ``subgoal="grasp"``: both finger pads on
-    the mug instead of the lift (:mod:`envs.mug` says why it exists);
+    the mug, on opposite sides of it, instead of the lift (:mod:`envs.mug` says why it exists);
   * ``d_grip``: distance from the tcp to the grasp point (m).
 """
 
@@ -178,5 +178,5 @@ class Pouring(ArmEnv):
         over_bowl = jnp.linalg.norm(pos[:2] - bowl[:2]) < cfg.success_radius
         above = mug.lowest_corner(pos, rot) > cfg.min_height
         success = tilted & over_x & over_bowl & above & held
-        subgoal = self._mug.subgoal(cfg, d, pos, d_grip)
+        subgoal = self._mug.subgoal(cfg, d, pos, d_grip, d.site_xmat[self._tcp_id].reshape(3, 3)[:, 1])
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

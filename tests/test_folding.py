@@ -192,9 +192,9 @@ def test_metrics_match_reference(env):
 
 
 def test_grasp_subgoal_matches_mujoco_contacts():
-    """`subgoal="grasp"`: both pads on the handle box with the tcp within `grasp_radius`, against MuJoCo's (C)
-    contact list on the same states (the handle centred between the pads, the fingers at several openings, and
-    moved off the grasp point)."""
+    """`subgoal="grasp"`: both pads on the handle box, on opposite sides of it, with the tcp within
+    `grasp_radius`, against MuJoCo's (C) contact list and kinematics on the same states (the handle centred
+    between the pads, the fingers at several openings, moved off the grasp point, and the fingers crossed)."""
     env = envs.make("folding", num_keypoints=32, subgoal="grasp")
     cfg, m = env.config, env.mj_model
     data = mujoco.MjData(m)
@@ -206,6 +206,7 @@ def test_grasp_subgoal_matches_mujoco_contacts():
     fingers = [m.jnt_qposadr[m.joint(n).id] for n in ("finger_left", "finger_right")]
     cases = [(np.zeros(3), f) for f in (0.0, 0.01, 0.02, 0.03, 0.06)]
     cases += [(np.array([0.0, 0.02, 0.0]), 0.0), (np.array([0.045, 0.0, 0.0]), 0.0), (np.array([0, 0, 0.08]), 0.0)]
+    cases += [(np.array([0.0, 0.03, 0.0]), (0.01, -0.03))]  # fingers crossed: both pads in the handle, on one side
     qpos = []
     for offset, slide in cases:
         q = data.qpos.copy()
@@ -213,7 +214,9 @@ def test_grasp_subgoal_matches_mujoco_contacts():
         q[fingers] = slide
         qpos.append(q)
 
-    def reference(q):
+    def reference(q, opposed=True):
+        """Both pads touch the handle (MuJoCo C contacts), the left pad on the +y (closing-axis) side of the handle
+        centre and the right one on the other (unless ``opposed=False``), the tcp within ``grasp_radius``."""
         d = mujoco.MjData(m)
         d.qpos[:] = q
         mujoco.mj_forward(m, d)
@@ -223,7 +226,11 @@ def test_grasp_subgoal_matches_mujoco_contacts():
             dists = [d.contact[i].dist for i in range(d.ncon)
                      if {int(d.contact[i].geom1), int(d.contact[i].geom2)} == {g, handle}]
             touching.append(bool(dists) and min(dists) < cfg.contact_distance)
-        return all(touching) and np.linalg.norm(d.site_xpos[env.tcp_id] - d.geom_xpos[handle]) < cfg.grasp_radius
+        axis = d.site_xmat[env.tcp_id].reshape(3, 3)[:, 1]
+        side = [float(np.dot(d.geom_xpos[m.geom(pad).id] - d.geom_xpos[handle], axis))
+                for pad in ("pad_left", "pad_right")]
+        near = np.linalg.norm(d.site_xpos[env.tcp_id] - d.geom_xpos[handle]) < cfg.grasp_radius
+        return all(touching) and (side[0] > 0 > side[1] or not opposed) and near
 
     d0 = mjx.put_data(m, mujoco.MjData(m))
     got = jax.jit(jax.vmap(lambda q: env.task_metrics(mjx.forward(env.mjx_model, d0.replace(qpos=q)),
@@ -231,5 +238,6 @@ def test_grasp_subgoal_matches_mujoco_contacts():
     want = np.array([reference(q) for q in qpos])
     np.testing.assert_array_equal(np.asarray(got) > 0.5, want)
     assert want[0] and not want[4] and want.sum() >= 2 and (~want).sum() >= 3
+    assert not want[-1] and reference(qpos[-1], opposed=False)  # crossed: both pads touch, yet no grasp
     with pytest.raises(ValueError, match="subgoal must be one of"):
         fd.FoldingConfig(subgoal="pinch")

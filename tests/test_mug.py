@@ -1,6 +1,7 @@
-"""The mug tasks' grasp subgoal (envs/mug.py): ``subgoal="grasp"`` (both finger pads on the mug box, tcp within
-``grasp_radius``) against a reference from MuJoCo's own (C) collision detection on the same states, and the
-config's validation. One jitted ``mjx.forward`` over a small batch of hand-made states (no env step)."""
+"""The mug tasks' grasp subgoal (envs/mug.py): ``subgoal="grasp"`` (both finger pads on the mug box, on opposite
+sides of its centre, tcp within ``grasp_radius``) against a reference from MuJoCo's own (C) collision detection
+and kinematics on the same states, and the config's validation. One jitted ``mjx.forward`` over a small batch of
+hand-made states (no env step)."""
 
 import os
 
@@ -43,6 +44,9 @@ def _states(env, rng):
     cases += [(np.array([dx, 0.0, 0.0]), 0.0) for dx in (0.03, 0.049)]  # tcp off the grasp point, pads close
     cases += [(np.array([0.0, 0.0, 0.06]), 0.0)]  # mug above the pads
     cases += [(rng.uniform(-0.03, 0.03, 3), rng.uniform(0.0, 0.05)) for _ in range(5)]
+    # fingers crossed (the right one slid 7 cm, past the left): both pads in the box on its -y side, tcp 4.5 cm
+    # from its centre; then uncrossed with the mug shifted so the pads straddle its centre
+    cases += [(np.array([0.0, 0.045, 0.0]), (0.03, -0.07)), (np.array([0.0, 0.005, 0.0]), (0.03, 0.03))]
     for offset, slide in cases:
         q = data.qpos.copy()
         q[qadr:qadr + 7] = np.concatenate([tcp + offset, [1.0, 0.0, 0.0, 0.0]])
@@ -51,9 +55,10 @@ def _states(env, rng):
     return out
 
 
-def _reference(env, qpos: np.ndarray, cfg) -> bool:
-    """Both pads touch the mug box (MuJoCo C contact distance < ``contact_distance``) and the tcp is within
-    ``grasp_radius`` of the mug centre."""
+def _reference(env, qpos: np.ndarray, cfg, opposed: bool = True) -> bool:
+    """Both pads touch the mug box (MuJoCo C contact distance < ``contact_distance``), the left pad's centre on the
+    +y side (the tcp's closing axis) of the mug centre and the right pad's on the other, and the tcp is within
+    ``grasp_radius`` of the mug centre. ``opposed=False`` drops the pads' sides (the contact test alone)."""
     m = env.mj_model
     data = mujoco.MjData(m)
     data.qpos[:] = qpos
@@ -65,8 +70,11 @@ def _reference(env, qpos: np.ndarray, cfg) -> bool:
         dists = [data.contact[i].dist for i in range(data.ncon) if {int(data.contact[i].geom1),
                                                                       int(data.contact[i].geom2)} == {g, box}]
         touching.append(bool(dists) and min(dists) < cfg.contact_distance)
-    d_grip = np.linalg.norm(data.site_xpos[env.tcp_id] - data.xpos[m.body(mug.MUG_BODY).id])
-    return all(touching) and d_grip < cfg.grasp_radius
+    centre = data.xpos[m.body(mug.MUG_BODY).id]
+    axis = data.site_xmat[env.tcp_id].reshape(3, 3)[:, 1]
+    side = [float(np.dot(data.geom_xpos[m.geom(pad).id] - centre, axis)) for pad in ("pad_left", "pad_right")]
+    d_grip = np.linalg.norm(data.site_xpos[env.tcp_id] - centre)
+    return all(touching) and (side[0] > 0 > side[1] or not opposed) and d_grip < cfg.grasp_radius
 
 
 def test_grasp_subgoal_matches_mujoco_contacts():
@@ -84,6 +92,8 @@ def test_grasp_subgoal_matches_mujoco_contacts():
     want = np.array([_reference(env, q, cfg) for q, _, _ in states])
     np.testing.assert_array_equal(got, want)
     assert want[0] and not want[5]  # closed on the box: grasped; wide open: not
+    assert not want[-2] and want[-1]  # crossed fingers, both pads in the box: not grasped; uncrossed: grasped
+    assert _reference(env, states[-2][0], cfg, opposed=False)  # ... though both pads touch it, the tcp near
     assert want.sum() >= 2 and (~want).sum() >= 4  # both outcomes occur among the hand-made states
 
 
