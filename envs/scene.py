@@ -59,6 +59,7 @@ ARM_RANGE = np.array(
     np.float32,
 )
 FINGER_OPEN = 0.06  # finger slide (m) when fully open; 0 = closed (pads touching)
+FINGER_RANGE = (0.0, FINGER_OPEN + 0.005)  # slide limits with ``SceneConfig.finger_limits`` (m; soft, as MuJoCo's)
 TCP_OFFSET = 0.12  # flange -> tcp along the tool axis (m)
 # The gripper pointing straight down, fingers closing along world y: columns = tool x, y, z axes.
 R_DOWN = np.diag(np.array([-1.0, 1.0, -1.0], np.float32))
@@ -86,6 +87,12 @@ class SceneConfig:
       arm_kv: velocity gains (N m s / rad), integrated implicitly (implicitfast).
       finger_kp: finger position gain (N / m); the squeeze force is ``finger_kp * slide``.
       finger_force: finger force limit (N).
+      finger_limits: limit each finger slide to ``FINGER_RANGE`` (ours; off by default, as in every measured
+        run). The fingers do not collide with each other, so without limits a finger pushed hard enough slides
+        through and past the other (on the H100 Pouring's agents crossed them to rest both pads on the mug's
+        top: RESULTS.md, issue 3). MuJoCo's limits are soft and a finger is light (0.05 kg): a push of twice
+        the actuator's force limit still takes a slide 1.1 cm past 0, short of the 2 cm at which the pads cross
+        (tests/test_mug.py). It adds two limit rows per env to the constraint solver.
     """
 
     timestep: float = 0.01
@@ -96,6 +103,7 @@ class SceneConfig:
     arm_kv: tuple[float, ...] = (200.0, 200.0, 150.0, 30.0, 30.0, 30.0)
     finger_kp: float = 400.0
     finger_force: float = 30.0
+    finger_limits: bool = False
 
     def __post_init__(self) -> None:
         mjcf.check_solver_options(self)
@@ -119,8 +127,10 @@ def _look_at_xyaxes(pos: tuple[float, ...], target: tuple[float, ...]) -> str:
     return " ".join(f"{v:.6f}" for v in (*right, *up))
 
 
-def _gripper_inner_xml() -> str:
-    """Contents of the ``gripper`` body (shared by both embodiments): palm, ``tcp`` site, two slide fingers."""
+def _gripper_inner_xml(finger_limits: bool) -> str:
+    """Contents of the ``gripper`` body (shared by both embodiments): palm, ``tcp`` site, two slide fingers
+    (unlimited, or limited to :data:`FINGER_RANGE` with ``finger_limits``)."""
+    limit = (f'limited="true" range="{FINGER_RANGE[0]} {FINGER_RANGE[1]}"' if finger_limits else 'limited="false"')
     return f"""      <inertial pos="0 0 0.05" mass="0.5" diaginertia="0.001 0.001 0.001"/>
       <geom class="visual" type="box" size="0.03 0.08 0.015" pos="0 0 0.035"
             rgba="0.2 0.2 0.2 1"/>
@@ -128,7 +138,7 @@ def _gripper_inner_xml() -> str:
       <body name="finger_left" pos="0 0.01 0.07" gravcomp="1">
         <inertial pos="0 0 0.03" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
         <joint name="finger_left" type="slide" axis="0 1 0" armature="0.05"
-               damping="5" limited="false"/>
+               damping="5" {limit}/>
         <geom class="visual" type="box" size="0.012 0.004 0.025" pos="0 0.012 0.005"/>
         <geom name="pad_left" class="pad" type="capsule" size="0.01"
               fromto="0 0 0.03 0 0 0.07"/>
@@ -136,14 +146,14 @@ def _gripper_inner_xml() -> str:
       <body name="finger_right" pos="0 -0.01 0.07" gravcomp="1">
         <inertial pos="0 0 0.03" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
         <joint name="finger_right" type="slide" axis="0 -1 0" armature="0.05"
-               damping="5" limited="false"/>
+               damping="5" {limit}/>
         <geom class="visual" type="box" size="0.012 0.004 0.025" pos="0 -0.012 0.005"/>
         <geom name="pad_right" class="pad" type="capsule" size="0.01"
               fromto="0 0 0.03 0 0 0.07"/>
       </body>"""
 
 
-def _arm_xml() -> str:
+def _arm_xml(finger_limits: bool) -> str:
     """The UR5e-like arm and gripper as nested bodies (positions from the DH parameters)."""
     return f"""
     <body name="base" pos="0 0 0">
@@ -175,7 +185,7 @@ def _arm_xml() -> str:
                   <joint name="wrist_3" axis="0 1 0" armature="0.05" damping="2" limited="false"/>
                   <geom class="visual" type="capsule" size="0.032" fromto="0 0 0 0 0.0996 0"/>
                   <body name="gripper" pos="0 0.0996 0" quat="0.70710678 -0.70710678 0 0" gravcomp="1">
-{_gripper_inner_xml()}
+{_gripper_inner_xml(finger_limits)}
                   </body>
                 </body>
               </body>
@@ -186,7 +196,7 @@ def _arm_xml() -> str:
     </body>"""
 
 
-def _floating_xml() -> str:
+def _floating_xml(finger_limits: bool) -> str:
     """The floating demonstrator: the same gripper on six joints (slides x, y, z about the home flange point, then
     hinges yaw z, pitch y, roll x), no arm. At q = 0 the tcp is at ``HOME_TCP`` pointing down."""
     flange = np.asarray(HOME_TCP) - R_DOWN[:, 2] * TCP_OFFSET
@@ -211,7 +221,7 @@ def _floating_xml() -> str:
                 {inertial}
                 <joint name="hand_roll" axis="1 0 0" armature="0.01" limited="false"/>
                 <body name="gripper" quat="0 0 1 0" gravcomp="1">
-{_gripper_inner_xml()}
+{_gripper_inner_xml(finger_limits)}
                 </body>
               </body>
             </body>
@@ -235,13 +245,13 @@ def build_xml(objects_xml: str, contact_pairs: tuple[tuple[str, str], ...], cfg:
     if embodiment not in EMBODIMENTS:
         raise ValueError(f"unknown embodiment {embodiment!r}; valid: {', '.join(EMBODIMENTS)}")
     if embodiment == "arm":
-        arm = _arm_xml()
+        arm = _arm_xml(cfg.finger_limits)
         acts = "\n".join(
             f'    <position name="{j}" joint="{j}" kp="{kp}" kv="{kv}" ctrlrange="-6.3 6.3"/>'
             for j, kp, kv in zip(ARM_JOINTS, cfg.arm_kp, cfg.arm_kv, strict=True)
         )
     else:
-        arm = _floating_xml()
+        arm = _floating_xml(cfg.finger_limits)
         acts = "\n".join(
             f'    <position name="{j}" joint="{j}" kp="{kp}" kv="{kv}" ctrlrange="-20 20"/>'
             for j, kp, kv in zip(HAND_JOINTS, HAND_KP, HAND_KV, strict=True)

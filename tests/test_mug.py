@@ -129,3 +129,30 @@ def test_pad_table_contact_option():
         mjx.put_data(m, data)))
     np.testing.assert_allclose(got, want, atol=1e-4)
     assert (got > 0.05).all()  # at the home pose the pads are well above the table
+
+
+def test_finger_limits_keep_the_fingers_from_crossing():
+    """`scene={"finger_limits": true}`: a finger pushed past the other by a force above its actuator's limit stops
+    at `FINGER_RANGE`; without it (the default) it slides through (the crossed-finger posture). MuJoCo (C) steps of
+    the two compiled scenes; the MJX model carries the same limits."""
+    def pushed(env, force=60.0, steps=100):
+        m = env.mj_model
+        data = mujoco.MjData(m)
+        arm_q, _, finger_q, finger_d = scene.arm_indices(m)
+        data.qpos[arm_q] = env.home_qpos
+        data.ctrl[:6] = env.home_qpos
+        data.qfrc_applied[finger_d[1]] = -force  # the right finger towards and past the left
+        for _ in range(steps):
+            mujoco.mj_step(m, data)
+        return float(data.qpos[finger_q[1]])
+
+    free = envs.make("pouring", num_keypoints=32)
+    limited = envs.make("pouring", num_keypoints=32, scene={"finger_limits": True})
+    assert not free.config.scene.finger_limits  # the measured default
+    # the pads' centres pass each other at a slide of -0.02 (the left finger held at 0 by its actuator)
+    assert pushed(free) < -0.03  # crossed
+    assert -0.02 < pushed(limited) < scene.FINGER_RANGE[0]  # pressed past the soft limit, not crossed
+    _, _, finger_q, _ = scene.arm_indices(limited.mj_model)
+    joints = [int(np.flatnonzero(limited.mj_model.jnt_qposadr == q)[0]) for q in finger_q]
+    np.testing.assert_array_equal(np.asarray(limited.mjx_model.jnt_limited)[joints], True)
+    np.testing.assert_allclose(np.asarray(limited.mjx_model.jnt_range)[joints], [scene.FINGER_RANGE] * 2)
