@@ -152,23 +152,24 @@ def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.A
     site's y axis, from the right pad towards the left one: :func:`pads_opposed`)."""
     if cfg.subgoal == "grasp":
         touching = jnp.all(pad_contact_distances(d, pad_pairs) < cfg.contact_distance)
-        held = touching & pads_opposed(d, pad_pairs, center, closing_axis)
+        held = touching & pads_opposed(d, (pad_pairs[0][0], pad_pairs[1][0]), center, closing_axis)
     else:
         held = lift >= cfg.lift_height
     return held & (d_grip < cfg.grasp_radius)
 
 
-def pads_opposed(d: mjx.Data, pad_pairs: Any, center: jax.Array, closing_axis: jax.Array) -> jax.Array:
-    """bool: the left pad (``pad_pairs[0]``) lies on the ``+closing_axis`` side of ``center`` and the right pad
-    (``pad_pairs[1]``) on the other side: the object is between the pads, not under two crossed fingers.
+def pads_opposed(d: mjx.Data, pads: tuple[int, int], center: jax.Array, closing_axis: jax.Array) -> jax.Array:
+    """bool: the left pad's centre (geom id ``pads[0]``) lies on the ``+closing_axis`` side of ``center [3]`` and
+    the right pad's (``pads[1]``) on the other side: the object is between the pads, not beside two crossed
+    fingers.
 
     Why (ours): the finger slides are unlimited and the fingers do not collide with each other, so a finger pushed
     hard enough slides past the other. On the H100 (RESULTS.md, issue 3, 2026-12-22) Pouring's agents under
     ``subgoal="grasp"`` learned to rest both pads, fingers crossed, on the mug's top face with the closing axis
     vertical: both pads touched the box and the tcp was at its centre, so the contact test alone held in 100 % of
     episodes while nothing could be lifted."""
-    left = jnp.dot(d.geom_xpos[pad_pairs[0][0]] - center, closing_axis)
-    right = jnp.dot(d.geom_xpos[pad_pairs[1][0]] - center, closing_axis)
+    left = jnp.dot(d.geom_xpos[pads[0]] - center, closing_axis)
+    right = jnp.dot(d.geom_xpos[pads[1]] - center, closing_axis)
     return (left > 0.0) & (right < 0.0)
 
 

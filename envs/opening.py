@@ -55,8 +55,9 @@ y ≈ −0.27 for x = 0.5, z = 0.1).
 Metrics (eq. 5):
   * ``success``: the handle bar's centre moved ≥ 0.10 m from its rest position (SPEC);
   * ``subgoal`` (ours): ``subgoal="contact"`` (the default): a finger pad touches the active handle bar
-    (capsule surface distance ≤ ``contact_tolerance``); ``subgoal="grasp"``: both pads touch it and the tcp is
-    within ``grasp_radius`` of the bar centre (a hooking pad sits ~5 cm from the tcp, so contact has no tcp
+    (capsule surface distance ≤ ``contact_tolerance``); ``subgoal="grasp"``: both pads touch it, on opposite sides
+    of the bar centre along the closing axis (:func:`envs.arm_env.pads_opposed`), and the tcp is within
+    ``grasp_radius`` of the bar centre (a hooking pad sits ~5 cm from the tcp, so contact has no tcp
     radius). Contact is the default because the drawer opens without a grasp: the scripted expert with its
     gripper held open (hooking the bar between the open fingers) opens 200 / 200 drawers
     (``experiments/expert_success.py --task opening --open-gripper``, CPU, 2026-12-14). The grasp test never
@@ -81,7 +82,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs import scene
-from envs.arm_env import ArmEnv, ArmTaskConfig
+from envs.arm_env import ArmEnv, ArmTaskConfig, pads_opposed
 from envs.mjcf import numbers as _f
 from envs.prior import PriorBank
 
@@ -366,7 +367,9 @@ class Opening(ArmEnv):
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - handle)
         on_bar = self.pad_handle_distances(d, init) <= cfg.contact_tolerance
         if cfg.subgoal == "grasp":
-            subgoal = jnp.all(on_bar) & (d_grip < cfg.grasp_radius)
+            opposed = pads_opposed(d, (int(self._pad_ids[0]), int(self._pad_ids[1])), handle,
+                                   d.site_xmat[self._tcp_id].reshape(3, 3)[:, 1])
+            subgoal = jnp.all(on_bar) & opposed & (d_grip < cfg.grasp_radius)
         else:
             subgoal = jnp.any(on_bar)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

@@ -181,8 +181,8 @@ def test_segment_distance_matches_brute_force():
 
 def test_metrics_on_handmade_states(env):
     """``success`` = handle moved ≥ 0.10 m (NumPy reference from the host kinematics); ``subgoal`` needs a pad on the
-    bar (``"contact"``, the default) or both and the tcp near the bar (``"grasp"``), the pad distances checked
-    against MuJoCo's own pad–bar contact distances."""
+    bar (``"contact"``, the default) or both, on opposite sides of it, and the tcp near the bar (``"grasp"``), the
+    pad distances checked against MuJoCo's own pad–bar contact distances."""
     m = env.mj_model
     cfg = env.config
     assert cfg.subgoal == "contact"
@@ -208,8 +208,11 @@ def test_metrics_on_handmade_states(env):
                                    atol=1e-5)
     # The tool pointing down (fingers along world y = the pull axis) with the tcp at the bar, by the host IK.
     # (finger slide, tcp lift): subgoal. Closed 6 cm above the bar: neither pad reaches it.
-    cases = {(0.006, 0.0): 1.0, (0.06, 0.0): 0.0, (0.006, 0.06): 0.0}
+    # Fingers crossed ((0.006, -0.026): both pad centres 1.6 cm on the bar's +y side): both pads on the bar, so
+    # contact holds, but the bar is not between them, so the grasp does not.
+    cases = {(0.006, 0.0): 1.0, (0.06, 0.0): 0.0, (0.006, 0.06): 0.0, ((0.006, -0.026), 0.0): (1.0, 0.0)}
     for (finger, lift), want in cases.items():
+        want_contact, want_grasp = want if isinstance(want, tuple) else (want, want)
         data = mujoco.MjData(m)
         data.qpos[:], data.mocap_pos[:], data.mocap_quat[:] = base.qpos, base.mocap_pos, base.mocap_quat
         tcp = (float(rest[0]), float(rest[1]), float(rest[2] + lift))
@@ -226,8 +229,13 @@ def test_metrics_on_handmade_states(env):
                 np.testing.assert_allclose(got[i], min(dist), atol=5e-4)
             else:
                 assert got[i] > 0.0
-        assert float(metrics(dx, jnp.asarray(init))[1]) == want, (finger, lift)
-        assert float(grasp_metrics(dx, jnp.asarray(init))[1]) == want, (finger, lift)  # both pads or neither here
+        assert float(metrics(dx, jnp.asarray(init))[1]) == want_contact, (finger, lift)
+        assert float(grasp_metrics(dx, jnp.asarray(init))[1]) == want_grasp, (finger, lift)
+        if want_grasp != want_contact:  # the crossed case: the NumPy side test on MuJoCo's kinematics agrees
+            axis = data.site_xmat[env.tcp_id].reshape(3, 3)[:, 1]
+            bar = data.geom_xpos[m.geom(f"drawer{k}_handle").id]
+            side = [float(np.dot(data.geom_xpos[m.geom(p).id] - bar, axis)) for p in ("pad_left", "pad_right")]
+            assert side[0] > 0 and side[1] > 0 and (got <= cfg.contact_tolerance).all()
     # The gripper open at the bar, shifted either way along the finger axis until one pad touches: contact, not a grasp.
     for shift in (-1.0, 1.0):
         data = mujoco.MjData(m)
