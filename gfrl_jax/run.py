@@ -173,6 +173,16 @@ def members(cfg: TrainConfig) -> tuple[list[dict[str, Any]], HParams, jax.Array]
     return desc, stacked, jnp.stack(keys)
 
 
+def mark_thresholds(hit: dict[float, dict[str, Any]], lowest: float, thresholds: tuple[float, ...], env_steps: int,
+                    wall_s: float) -> None:
+    """Records in ``hit`` (``{threshold: {"env_steps", "wall_s"}}``) each of ``thresholds`` not yet in it that the
+    lowest member's evaluation success ``lowest`` now reaches, at this chunk's ``env_steps`` and ``wall_s``: the
+    "time to" rule, shared by the training loop and :meth:`RunLogger.resume_from`."""
+    for thr in thresholds:
+        if thr not in hit and lowest >= thr:
+            hit[thr] = {"env_steps": env_steps, "wall_s": wall_s}
+
+
 class RunLogger:
     """CSV + TensorBoard + learning-curve PNG of one run folder."""
 
@@ -206,10 +216,8 @@ class RunLogger:
             vals = [r.get("eval/success") for r in rows]
             if len(rows) < len(self.members) or any(v in (None, "", "nan") for v in vals):
                 continue
-            low = min(float(v) for v in vals)
-            for thr in thresholds:
-                if thr not in hit and low >= thr:
-                    hit[thr] = {"env_steps": int(float(rows[0]["env_steps"])), "wall_s": float(rows[0]["wall_s"])}
+            mark_thresholds(hit, min(float(v) for v in vals), thresholds, int(float(rows[0]["env_steps"])),
+                            float(rows[0]["wall_s"]))
         return wall, hit
 
     def log(self, chunk: int, env_steps: int, wall: float, metrics: dict[str, np.ndarray]) -> None:
@@ -440,11 +448,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         if due and run_eval is not None:
             eval_res = eval_now(runner, c)
             metrics.update(eval_res)
-            succ = np.asarray(eval_res["eval/success"])
-            for thr in SUCCESS_THRESHOLDS:
-                if thr not in hit and succ.min() >= thr:
-                    hit[thr] = {"env_steps": (c + 1) * per_chunk,
-                                "wall_s": round(wall_before + time.time() - t_start, 1)}
+            mark_thresholds(hit, float(np.min(eval_res["eval/success"])), SUCCESS_THRESHOLDS, (c + 1) * per_chunk,
+                            round(wall_before + time.time() - t_start, 1))
         wall = wall_before + time.time() - t_start
         logger.log(c + 1, (c + 1) * per_chunk, wall, metrics)
         if (c + 1) % cfg.checkpoint_every == 0 or last:
