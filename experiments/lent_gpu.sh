@@ -6,6 +6,8 @@
 # so a second call with `--resume` (and the same other arguments) continues the runs of the first.
 #
 #   device command: bash experiments/lent_gpu.sh COMMIT TIMEOUT_S [demo_conditioned args ...]   (carry .whl)
+#   bash experiments/lent_gpu.sh COMMIT TIMEOUT_S -- CMD ARGS ...  # any other command (give it a run folder
+#       under /tmp/r, e.g. `-- python3 -m gfrl_jax.cli train ... --run-dir /tmp/r/NAME`)
 #   CACHE=/tmp/xla bash experiments/lent_gpu.sh ...   # keep the compile cache: a --resume call skips the compiles
 #   FRESH=1 bash experiments/lent_gpu.sh ...          # start from an empty /tmp/r
 set -u
@@ -17,7 +19,9 @@ mkdir -p /tmp/r
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader > /tmp/r/gpu.txt
 date -u > /tmp/r/date.txt; echo "$commit" > /tmp/r/commit.txt
 ( while sleep 60; do nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader; done ) > /tmp/r/smi.txt 2>&1 &
-timeout "$lim" python3 experiments/demo_conditioned.py --out-dir /tmp/r "$@" > /tmp/r/log.txt 2>&1
+if [ "${1:-}" = "--" ]; then shift; cmd=("$@"); else cmd=(python3 experiments/demo_conditioned.py --out-dir /tmp/r "$@"); fi
+echo "${cmd[*]}" > /tmp/r/cmd.txt
+timeout "$lim" "${cmd[@]}" > /tmp/r/log.txt 2>&1
 echo "rc=$?" >> /tmp/r/log.txt; date -u >> /tmp/r/date.txt
 (cd /tmp/r && tar czf "$OUT/res.tgz" --exclude=checkpoints --exclude='*.npy' --exclude=demos .)
 ls -la "$OUT"
