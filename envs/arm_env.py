@@ -122,11 +122,11 @@ class GraspTaskConfig(ArmTaskConfig):
       lift_height: lift of the object above its rest that counts as grasped (m; 0.02; ``subgoal="lift"``).
       grasp_radius: tcp–grasp-point distance that counts as grasped / held (m; the mug tasks 0.05).
       subgoal: ``"lift"`` (default: lifted with the tcp near) or ``"grasp"`` (both pads touching the object,
-        on opposite sides of it (:func:`pads_opposed`), with the tcp near, before any lift). Why the second exists: on the H100 (RESULTS.md, issue 3,
-        2026-12-22) Pouring's agents never learned to close the gripper in 17–19M env steps a seed. PickNPlace
-        learned the same grasp from the same chance lift rate (3.3e-4 of steps) because its chance
-        pick-and-drops also met its success test (6e-4 of steps, reward 1), which Pouring's never does by
-        chance. ``"grasp"`` rewards the closing itself.
+        on opposite sides of it (:func:`pads_opposed`), with the tcp near, before any lift). Why the second
+        exists: on the H100 (RESULTS.md, issue 3, 2026-12-22) Pouring's agents never learned to close the
+        gripper in 17–19M env steps a seed. PickNPlace learned the same grasp from the same chance lift rate
+        (3.3e-4 of steps) because its chance pick-and-drops also met its success test (6e-4 of steps, reward
+        1), which Pouring's never does by chance. ``"grasp"`` rewards the closing itself.
       contact_distance: pad–object contact distance below which a pad touches it (m; 0.002, as Pivoting;
         ``subgoal="grasp"``).
     """
