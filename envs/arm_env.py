@@ -163,11 +163,11 @@ def pads_opposed(d: mjx.Data, pads: tuple[int, int], center: jax.Array, closing_
     the right pad's (``pads[1]``) on the other side: the object is between the pads, not beside two crossed
     fingers.
 
-    Why (ours): the finger slides are unlimited and the fingers do not collide with each other, so a finger pushed
-    hard enough slides past the other. On the H100 (RESULTS.md, issue 3, 2026-12-22) Pouring's agents under
-    ``subgoal="grasp"`` learned to rest both pads, fingers crossed, on the mug's top face with the closing axis
-    vertical: both pads touched the box and the tcp was at its centre, so the contact test alone held in 100 % of
-    episodes while nothing could be lifted."""
+    Why (ours): the finger slides are unlimited by default (``SceneConfig.finger_limits``) and the fingers do not
+    collide with each other, so a finger pushed hard enough slides past the other. On the H100 (RESULTS.md,
+    issue 3, 2026-12-22) Pouring's agents under ``subgoal="grasp"`` learned to rest both pads, fingers crossed,
+    on the mug's top face with the closing axis vertical: both pads touched the box and the tcp was at its
+    centre, so the contact test alone held in 100 % of episodes while nothing could be lifted."""
     left = jnp.dot(d.geom_xpos[pads[0]] - center, closing_axis)
     right = jnp.dot(d.geom_xpos[pads[1]] - center, closing_axis)
     return (left > 0.0) & (right < 0.0)
