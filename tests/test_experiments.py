@@ -213,6 +213,21 @@ def test_subgoal_events_refuses_bad_input():
         se.main(se.Args(policy="expert"))
 
 
+@pytest.mark.parametrize("kw, match", [
+    ({"task": "opening"}, "mug task, pouring or pick_place"),
+    ({"stds": ()}, "stds must be one or more numbers >= 0"),
+    ({"stds": (0.5, -0.1)}, "stds must be one or more numbers >= 0"),
+    ({"noise_corr": 1.0}, r"noise-corr must be in \[0, 1\)"),
+    ({"scales": (0.0,)}, "scales must be one or more numbers > 0"),
+    ({"episodes": 0}, "episodes must be >= 1"),
+    ({"env_overrides": ("no_such_field=1",)}, "unknown"),
+])
+def test_lift_from_grasp_refuses_bad_input(kw, match):
+    lg = _load("lift_from_grasp")
+    with pytest.raises(ValueError, match=match):
+        lg.main(lg.Args(**kw))  # before any env or dataset is built
+
+
 def test_rollout_pose_refuses_bad_input(tmp_path):
     rp = _load("rollout_pose")
     with pytest.raises(FileNotFoundError, match="no rollout file"):
