@@ -13,7 +13,8 @@ to [−1, 1]. Per std it reports:
 - the share of episodes whose mug rose ≥ 2, 5 and 10 cm above its resting height at some post-grasp step with the
   subgoal held, and the mean of the episodes' highest such lift (cm);
 - the mean R_δ (eq. 4, recomputed from the env's ‖T_R − T_G‖² for each C of `--scales`) over the post-grasp steps
-  with the subgoal held, for all of them and for those with the mug ≥ 5 cm up (what a lift earns against a hold).
+  with the subgoal held, for all of them and for those with the mug ≥ 5 cm up (what a lift earns against a hold);
+- the demos' own pace after their grasp (:func:`demo_pace`): how soon the prior runs away from a mug that waits.
 
     python experiments/lift_from_grasp.py --task pouring --stds 0 0.25 0.5
     python experiments/lift_from_grasp.py --task pick_place --stds 0 0.5 --out lift_pick_place.json
@@ -37,6 +38,8 @@ from demo_conditioned import demos_path  # a sibling script: the dataset name of
 
 LIFTS_CM = (2.0, 5.0, 10.0)
 """Lift thresholds reported (cm above the mug's resting height)."""
+PACE_STEPS = (5, 10, 15, 20, 30)
+"""Steps after the demos' grasp at which their carry's image displacement is reported (:func:`demo_pace`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +63,19 @@ class Args:
     seed: int = 0
     out: str = ""
     """Optional JSON path."""
+
+
+def demo_pace(path: str, offsets: tuple[int, ...] = PACE_STEPS) -> dict[int, float]:
+    """How fast the demos carry after their grasp: the mean keypoint's image displacement from the first frame
+    (px), ``offsets`` agent steps after each demo's first subgoal frame (``subgoal_t``), averaged over the
+    demos. Points without a finite image position are left out."""
+    d = np.load(path)
+    xy = d["flow"][..., :2].astype(np.float64)  # [D, T, N, 2]
+    xy[~np.isfinite(xy) | (np.abs(xy) > 1e4)] = np.nan
+    disp = np.linalg.norm(np.nanmean(xy, axis=2) - np.nanmean(xy[:, :1], axis=2), axis=-1)  # [D, T]
+    last = xy.shape[1] - 1
+    return {k: float(np.nanmean([disp[i, min(int(t) + k, last)] for i, t in enumerate(d["subgoal_t"])]))
+            for k in offsets}
 
 
 def check_args(a: Args) -> None:
@@ -155,9 +171,13 @@ def main(a: Args) -> list[dict]:
         cells.append(f"{r['mean_max_lift_cm']:.1f}")
         cells += [f"{r[f'r_delta_C{c:g}']:.3f} / {r[f'r_delta_C{c:g}_up5cm']:.3f}" for c in a.scales]
         print("| " + " | ".join(cells) + " |")
+    pace = demo_pace(path)
+    print("\nThe demos' pace after their grasp (mean keypoint's image displacement from the first frame, px): "
+          + ", ".join(f"{v:.0f} at +{k}" for k, v in pace.items()))
     if a.out:
         with open(a.out, "w") as f:
-            json.dump({"task": a.task, "args": dataclasses.asdict(a), "rows": rows, "wall_s": round(wall, 1),
+            json.dump({"task": a.task, "args": dataclasses.asdict(a), "rows": rows, "demo_pace_px": pace,
+                       "wall_s": round(wall, 1),
                        "device": jax.devices()[0].device_kind,
                        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}, f, indent=2)
     return rows
