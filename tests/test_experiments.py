@@ -228,6 +228,19 @@ def test_lift_from_grasp_refuses_bad_input(kw, match):
         lg.main(lg.Args(**kw))  # before any env or dataset is built
 
 
+def test_lift_from_grasp_demo_pace_reads_the_carry_after_each_grasp(tmp_path):
+    """`demo_pace`: the mean keypoint's displacement from the first frame, k steps after each demo's own
+    `subgoal_t`, averaged over demos; non-finite points are left out; past the end it reads the last frame."""
+    lg = _load("lift_from_grasp")
+    flow = np.zeros((2, 10, 3, 3), np.float32)
+    for i, t0 in enumerate((2, 4)):  # demo i moves 5 px a step along x from its grasp frame t0 on
+        flow[i, t0:, :, 0] = 5.0 * np.arange(1, 11 - t0)[:, None]
+    flow[0, :, 2, :2] = np.inf  # an invisible point, everywhere
+    np.savez(tmp_path / "d.npz", flow=flow, subgoal_t=np.array([1, 3]))
+    pace = lg.demo_pace(str(tmp_path / "d.npz"), offsets=(0, 1, 3, 20))
+    assert pace == pytest.approx({0: 0.0, 1: 5.0, 3: 15.0, 20: 0.5 * (40.0 + 30.0)})
+
+
 def test_rollout_pose_refuses_bad_input(tmp_path):
     rp = _load("rollout_pose")
     with pytest.raises(FileNotFoundError, match="no rollout file"):
