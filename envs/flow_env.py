@@ -365,6 +365,11 @@ class FlowTaskEnv(Env):
         """Site id of the tcp (grasp centre)."""
         return self._tcp_id
 
+    def closing_axis(self, d: mjx.Data) -> jax.Array:
+        """``[3]`` the gripper's closing axis in the world: the tcp site's y axis, from the right pad towards the
+        left one (the grasp tests' :func:`envs.arm_env.pads_opposed`)."""
+        return d.site_xmat[self._tcp_id].reshape(3, 3)[:, 1]
+
     @property
     def object_body_id(self) -> int:
         return self._body_id

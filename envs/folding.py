@@ -328,7 +328,7 @@ class Folding(ArmEnv):
         handle = self.handle_pos(d)
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - handle)
         subgoal = grasp_subgoal(cfg, d, self._pad_pairs, corner[2] - PARTICLE_RADIUS, d_grip, handle,
-                                d.site_xmat[self._tcp_id].reshape(3, 3)[:, 1])
+                                self.closing_axis(d))
         if cfg.require_pick:
             success = success & subgoal_reached(info, subgoal)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

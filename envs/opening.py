@@ -367,8 +367,7 @@ class Opening(ArmEnv):
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - handle)
         on_bar = self.pad_handle_distances(d, init) <= cfg.contact_tolerance
         if cfg.subgoal == "grasp":
-            opposed = pads_opposed(d, (int(self._pad_ids[0]), int(self._pad_ids[1])), handle,
-                                   d.site_xmat[self._tcp_id].reshape(3, 3)[:, 1])
+            opposed = pads_opposed(d, (int(self._pad_ids[0]), int(self._pad_ids[1])), handle, self.closing_axis(d))
             subgoal = jnp.all(on_bar) & opposed & (d_grip < cfg.grasp_radius)
         else:
             subgoal = jnp.any(on_bar)

@@ -121,7 +121,7 @@ class PickPlace(ArmEnv):
         bottom = mug.lowest_corner(pos, rot)
         near = jnp.linalg.norm(pos[:2] - self.plate_pos(d)[:2]) < cfg.success_radius
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - pos)
-        subgoal = self._mug.subgoal(cfg, d, pos, d_grip, d.site_xmat[self._tcp_id].reshape(3, 3)[:, 1])
+        subgoal = self._mug.subgoal(cfg, d, pos, d_grip, self.closing_axis(d))
         success = near & (bottom < cfg.success_height)
         if cfg.require_pick:
             success = success & subgoal_reached(info, subgoal)

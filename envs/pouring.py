@@ -178,5 +178,5 @@ class Pouring(ArmEnv):
         over_bowl = jnp.linalg.norm(pos[:2] - bowl[:2]) < cfg.success_radius
         above = mug.lowest_corner(pos, rot) > cfg.min_height
         success = tilted & over_x & over_bowl & above & held
-        subgoal = self._mug.subgoal(cfg, d, pos, d_grip, d.site_xmat[self._tcp_id].reshape(3, 3)[:, 1])
+        subgoal = self._mug.subgoal(cfg, d, pos, d_grip, self.closing_axis(d))
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

@@ -43,7 +43,7 @@ import itertools
 import json
 import os
 import time
-from typing import Literal
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -95,9 +95,27 @@ class Args:
     """Write the table's numbers as JSON here."""
 
 
-def main(a: Args) -> list[dict]:
+def expert_replay_bank(task: str, demos: str, env_overrides: tuple[str, ...]
+                       ) -> tuple[Any, dict[str, Any], str]:
+    """The demos an expert replay runs on: ``(PriorBank of every demo of the dataset, the parsed env
+    overrides, the dataset's path)``. The dataset is ``demos``, or the one `experiments/demo_conditioned.py`
+    would use under ``env_overrides``, built with 64 demos if missing. A bad override stops first, naming the
+    valid fields."""
     import envs
     from gfrl_jax.demos import build_demos, load_bank
+    from gfrl_jax.run import parse_overrides
+
+    overrides = parse_overrides(env_overrides)
+    envs.config(task, **overrides)
+    path = demos or demos_path(task, "arm", env_overrides) or os.path.join("data", f"{task}_arm.npz")
+    if not os.path.exists(path):
+        build_demos(task, 64, path, seed=0, batch=64, env_overrides=overrides)
+    bank, _ = load_bank(path, "all")
+    return bank, overrides, path
+
+
+def main(a: Args) -> list[dict]:
+    import envs
 
     if a.task not in envs.SUITES["im2flow2act"]:
         valid = ", ".join(envs.SUITES["im2flow2act"])
@@ -120,14 +138,7 @@ def main(a: Args) -> list[dict]:
     if any(not 0.045 <= h <= 0.3 for h in a.carry_heights):
         raise ValueError(f"--carry-heights must be in [0.045, 0.3] m (0.045: the grasp height, where the mug's "
                          f"centre rests), got {a.carry_heights}")
-    from gfrl_jax.run import parse_overrides
-
-    overrides = parse_overrides(a.env_overrides)
-    envs.config(a.task, **overrides)  # a bad override stops here, naming the valid fields
-    path = a.demos or demos_path(a.task, "arm", a.env_overrides) or os.path.join("data", f"{a.task}_arm.npz")
-    if not os.path.exists(path):
-        build_demos(a.task, 64, path, seed=0, batch=64, env_overrides=overrides)
-    bank, _ = load_bank(path, "all")
+    bank, overrides, path = expert_replay_bank(a.task, a.demos, a.env_overrides)
     env = envs.make(a.task, time_alignment=a.time_alignment, progress_window=a.progress_window,
                     rot_weight=a.rot_weight, **overrides).with_bank(bank)
     horizon = env.episode_length

@@ -27,14 +27,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import tyro
-from demo_conditioned import demos_path  # a sibling script: the dataset name of a run's env overrides
+from flow_tempo import expert_replay_bank  # a sibling script: the demos an expert replay runs on
 
 LIFTS_CM = (2.0, 5.0, 10.0)
 """Lift thresholds reported (cm above the mug's resting height)."""
@@ -95,16 +94,9 @@ def check_args(a: Args) -> None:
 def main(a: Args) -> list[dict]:
     import envs
     from envs.mug import MUG_HALF
-    from gfrl_jax.demos import build_demos, load_bank
-    from gfrl_jax.run import parse_overrides
 
     check_args(a)
-    overrides = parse_overrides(a.env_overrides)
-    envs.config(a.task, **overrides)  # a bad override stops here, naming the valid fields
-    path = a.demos or demos_path(a.task, "arm", a.env_overrides) or os.path.join("data", f"{a.task}_arm.npz")
-    if not os.path.exists(path):
-        build_demos(a.task, 64, path, seed=0, batch=64, env_overrides=overrides)
-    bank, _ = load_bank(path, "all")
+    bank, overrides, path = expert_replay_bank(a.task, a.demos, a.env_overrides)
     env = envs.make(a.task, time_alignment=a.time_alignment, rot_weight=a.rot_weight, **overrides).with_bank(bank)
     expert = envs.scripted_expert(env)
     horizon, n_act = env.episode_length, env.action_size
