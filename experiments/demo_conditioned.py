@@ -11,6 +11,8 @@ instead of the arm's own expert (cross-embodiment, issue 3).
     python experiments/demo_conditioned.py --tasks pick_place --rot-weight 0.001 --rollout   # issue 2's GPU command
     python experiments/demo_conditioned.py --tasks pouring --env-overrides subgoal=grasp      # the grasp subgoal
     python experiments/demo_conditioned.py --tasks pivoting --together --max-wall-s 430 --resume   # a second call
+    python experiments/demo_conditioned.py --tasks pouring --baselines genflowrl --num-seeds 2 \
+        --sweep rot_weight=0.001,0.02        # 2 settings × 2 seeds: four members of one program
 
 With `--prior generator --generator-dir DIR` the same runs take their priors from the flow generator instead
 (Table 2's second row); `experiments/language_conditioned.py` drives that and sets the two rows side by side.
@@ -86,6 +88,10 @@ class Args:
     fresh `--max-wall-s` for this call): a run longer than one device call, as two calls on one warm machine.
     Every run's folder must hold a checkpoint; this is checked before anything runs. Wall-clock and `time to`
     count all the calls (`gfrl_jax.run.train`)."""
+    sweep: str = ""
+    """A `gfrl train --sweep` inside each run (not with `--together`, whose members are the baselines), e.g.
+    ``rot_weight=0.001,0.02``: every seed × setting is a member of the run's one program; the table row then lists
+    success per member in the sweep's order (setting-major), and results.json each member's values."""
     rollout: bool = False
     """After each run, roll out the first member of each baseline on a held-out demo and save it to
     <run_dir>/rollout_<baseline>.npz (`gfrl render --rollout FILE` makes the video where OpenGL exists)."""
@@ -126,6 +132,14 @@ def main(a: Args) -> list[dict]:
         if not a.flow_scale > 0:
             raise ValueError(f"--flow-scale must be > 0 (px²), got {a.flow_scale}")
         over["flow_scale"] = a.flow_scale
+    if a.sweep:
+        from gfrl_jax.config import parse_sweep
+
+        if a.together:
+            raise ValueError("--sweep and --together both set the members of one program; give one of them")
+        if {"beta", "rnd_coef"} & set(parse_sweep(a.sweep)):
+            raise ValueError(f"--sweep may not name beta or rnd_coef (--baselines sets them); got {a.sweep!r}")
+        over["sweep"] = a.sweep
     if a.resume:
         over["resume"] = True
     source = prior_label(a)
@@ -143,9 +157,14 @@ def main(a: Args) -> list[dict]:
         if a.rollout:
             from gfrl_jax.render import rollout_run, save_rollout
 
-            path = save_rollout(os.path.join(s["run_dir"], f"rollout_{name}.npz"), rollout_run(s["run_dir"],
-                                                                                                members[0]))
-            print(f"[demo_conditioned] {task} {name}: rollout of member {members[0]} in {path}", flush=True)
+            # the first member of each swept setting (one without a sweep); a setting's file is named by its member
+            firsts = {}
+            for i in members:
+                firsts.setdefault(s["members"][i].get("value"), i)
+            for i in firsts.values():
+                fname = f"rollout_{name}_m{i}.npz" if len(firsts) > 1 else f"rollout_{name}.npz"
+                path = save_rollout(os.path.join(s["run_dir"], fname), rollout_run(s["run_dir"], i))
+                print(f"[demo_conditioned] {task} {name}: rollout of member {i} in {path}", flush=True)
         print(f"| {task} | {name} | {source} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "
               f"{' / '.join(f'{100 * x:.1f}' for x in succ)} | {100 * succ.mean():.1f} | {100 * sub.mean():.1f} | "
               f"{s['env_steps_per_member']:.3g} | {s['wall_s']:.0f} | {json.dumps(s['time_to'])} |", flush=True)
