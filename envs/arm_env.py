@@ -67,8 +67,12 @@ PAD_GEOMS = ("pad_left", "pad_right")
 GRASP_SUBGOALS = ("lift", "grasp")
 """Valid ``subgoal`` tests of the grasping arm tasks (:class:`GraspTaskConfig`)."""
 
-__all__ = ["GRASP_SUBGOALS", "PAD_GEOMS", "VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig", "GraspTaskConfig",
-           "axis_angle_to_matrix", "grasp_subgoal", "orthonormalize", "pads_opposed", "sanitize"]
+FLOW_GATES = ("subgoal", "lift")
+"""Valid ``flow_gate`` settings of the grasping arm tasks (:class:`GraspTaskConfig`): where eq. 5's flow term acts."""
+
+__all__ = ["FLOW_GATES", "GRASP_SUBGOALS", "PAD_GEOMS", "VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig",
+           "GraspTaskConfig", "axis_angle_to_matrix", "grasp_subgoal", "lift_gate", "orthonormalize", "pads_opposed",
+           "sanitize"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,18 +133,29 @@ class GraspTaskConfig(ArmTaskConfig):
         1), which Pouring's never does by chance. ``"grasp"`` rewards the closing itself.
       contact_distance: pad–object contact distance below which a pad touches it (m; 0.002, as Pivoting;
         ``subgoal="grasp"``).
+      flow_gate: where eq. 5's flow term β R_δ acts (ours). ``"subgoal"`` (default, the paper's): wherever the
+        subgoal holds. ``"lift"``: only while the object is also lifted ≥ ``lift_height`` above its rest (the
+        lift measure of ``subgoal="lift"``); the subgoal's α is paid as before. Meant with ``subgoal="grasp"``.
+        Why it exists: the flow is 2-D, seen from one camera, and a mug slid along the table away from the
+        camera moves in the image as a lifted one does. On the H100 (RESULTS.md, issue 3, 2026-12-22) Pouring's
+        agents under ``subgoal="grasp"`` grasped in every episode and then dragged the mug along the table on
+        the demo's image path (R_δ 0.65–0.69 at C = 10 000) instead of lifting it; the demos' flow never shows
+        the object resting on the table after the grasp, so the gate pays the flow only off the table.
     """
 
     lift_height: float = 0.02
     grasp_radius: float = 0.05
     subgoal: Literal["lift", "grasp"] = "lift"
     contact_distance: float = 0.002
+    flow_gate: Literal["subgoal", "lift"] = "subgoal"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         positive_fields(self, ("lift_height", "grasp_radius", "contact_distance"))
         if self.subgoal not in GRASP_SUBGOALS:
             raise ValueError(f"subgoal must be one of {GRASP_SUBGOALS}, got {self.subgoal!r}")
+        if self.flow_gate not in FLOW_GATES:
+            raise ValueError(f"flow_gate must be one of {FLOW_GATES}, got {self.flow_gate!r}")
 
 
 def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.Array, d_grip: jax.Array,
@@ -156,6 +171,14 @@ def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.A
     else:
         held = lift >= cfg.lift_height
     return held & (d_grip < cfg.grasp_radius)
+
+
+def lift_gate(cfg: GraspTaskConfig, lift: jax.Array) -> jax.Array:
+    """float32 0/1: where eq. 5's flow term may act under ``cfg.flow_gate``: always for ``"subgoal"``, else while
+    the object's lift above its rest ``lift`` (m, as :func:`grasp_subgoal`'s) is ≥ ``cfg.lift_height``."""
+    if cfg.flow_gate == "lift":
+        return (jnp.asarray(lift) >= cfg.lift_height).astype(jnp.float32)
+    return jnp.ones((), jnp.float32)
 
 
 def pads_opposed(d: mjx.Data, pads: tuple[int, int], center: jax.Array, closing_axis: jax.Array) -> jax.Array:

@@ -228,6 +228,13 @@ class FlowTaskEnv(Env):
         """``(success, subgoal, d_grip)`` float32 scalars of eq. 5 for the data ``d``."""
         raise NotImplementedError
 
+    def flow_gate(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
+        """float32 scalar in {0, 1}: whether eq. 5's flow term may act in the data ``d`` (it acts where this and
+        the subgoal hold, before success). 1 here (the paper's eq. 5); the grasping arm tasks gate it on a lift
+        with ``flow_gate="lift"`` (:class:`envs.arm_env.GraspTaskConfig`)."""
+        del d, info
+        return jnp.ones((), jnp.float32)
+
     # ---- embodiment hooks ---------------------------------------------------------------------------
     def _build_model(self) -> mujoco.MjModel:
         """The compiled scene: robot + the task's objects and contact pairs."""
@@ -478,11 +485,12 @@ class FlowTaskEnv(Env):
         else:
             frame = self._prior_frame(info, t, subgoal_t)
             generated = self._prior_at(info, jnp.reshape(frame, (1,)), vis)[1][0]
-        r_delta = gflow.flow_matching_reward(observed_vec, generated, cfg.flow_scale, cfg.rot_weight)
+        gate = self.flow_gate(d, info)  # 1 unless the task gates the flow term (flow_gate="lift")
+        r_delta = gate * gflow.flow_matching_reward(observed_vec, generated, cfg.flow_scale, cfg.rot_weight)
         terms = gflow.reward_terms(d_grip, subgoal, success, r_delta, cfg.alpha, cfg.beta, cfg.tau)
         # where along the prior the object is while eq. 5's flow term acts (the time-alignment diagnostic; against
         # the all-point prior, also where a generated prior is scored on the observed points)
-        carry = ((jnp.asarray(subgoal) != 0) & (jnp.asarray(success) == 0)).astype(jnp.float32)
+        carry = ((jnp.asarray(subgoal) != 0) & (jnp.asarray(success) == 0) & (gate > 0.5)).astype(jnp.float32)
         err_aligned, err_best, offset = gflow.frame_match(observed_vec, info["prior"].vector(), frame)
         diff = observed_vec - generated  # T_R − T_G of eq. 4 at the scored frame, [3] = (Δδ_tr px, Δδ_rot px²)
         err2_tr, err2_rot = jnp.sum(diff[:2] ** 2), jnp.square(diff[2])  # its two channels, unweighted
@@ -490,7 +498,8 @@ class FlowTaskEnv(Env):
             "success": jnp.asarray(success, jnp.float32),
             "subgoal": jnp.asarray(subgoal, jnp.float32),
             "d_grip": jnp.asarray(d_grip, jnp.float32),
-            "reward/delta": jnp.asarray(r_delta, jnp.float32),
+            "reward/delta": jnp.asarray(r_delta, jnp.float32),  # eq. 4's R_δ × the flow gate
+            "flow_gate": jnp.asarray(gate, jnp.float32),
             # ‖T_R − T_G‖² of eq. 4 before scaling (λ-weighted, gflow.flow_error2), and its two channels unweighted:
             # flow_err2 = flow_err2_tr + λ flow_err2_rot, so a trainer can recompute R_δ for a traced (swept) C and λ
             "flow_err2": (err2_tr + cfg.rot_weight * err2_rot).astype(jnp.float32),

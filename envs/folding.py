@@ -96,7 +96,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from envs.arm_env import PAD_GEOMS, ArmEnv, GraspTaskConfig, grasp_subgoal
+from envs.arm_env import PAD_GEOMS, ArmEnv, GraspTaskConfig, grasp_subgoal, lift_gate
 from envs.flow_env import subgoal_reached
 from envs.prior import PriorBank
 from envs.scene import SceneConfig
@@ -317,6 +317,11 @@ class Folding(ArmEnv):
     def target_pos(self, d: mjx.Data) -> jax.Array:
         """``[3]`` centre of the opposite corner particle (grid − 1, grid − 1), the fold target."""
         return d.xpos[self._far_id]
+
+    def flow_gate(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
+        """``flow_gate="lift"``: 1 while the handled corner is ≥ ``lift_height`` above its rest (the lift of
+        ``subgoal="lift"``), else 0."""
+        return lift_gate(self._config, self.corner_pos(d)[2] - PARTICLE_RADIUS)  # type: ignore[arg-type]
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: FoldingConfig = self._config  # type: ignore[assignment]

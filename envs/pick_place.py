@@ -35,7 +35,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from envs import mug
-from envs.arm_env import ArmEnv, GraspTaskConfig
+from envs.arm_env import ArmEnv, GraspTaskConfig, lift_gate
 from envs.flow_env import subgoal_reached
 from envs.mug import MUG_HALF, MUG_X, MUG_Y  # noqa: F401  (re-exported: PickNPlace's mug range)
 from envs.prior import PriorBank
@@ -114,6 +114,11 @@ class PickPlace(ArmEnv):
     def plate_pos(self, d: mjx.Data) -> jax.Array:
         """``[3]`` plate centre (privileged)."""
         return d.mocap_pos[self._plate_mocap]
+
+    def flow_gate(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
+        """``flow_gate="lift"``: 1 while the mug's centre is ≥ ``lift_height`` above its rest (the lift of
+        ``subgoal="lift"``; a mug resting on the table in any pose stays below it), else 0."""
+        return lift_gate(self._config, self.mug_pose(d)[0][2] - mug.MUG_HALF[2])  # type: ignore[arg-type]
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: PickPlaceConfig = self._config  # type: ignore[assignment]

@@ -46,7 +46,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs import mug
-from envs.arm_env import ArmEnv, GraspTaskConfig
+from envs.arm_env import ArmEnv, GraspTaskConfig, lift_gate
 from envs.prior import PriorBank
 
 BOWL_X = (0.42, 0.65)
@@ -166,6 +166,11 @@ class Pouring(ArmEnv):
     def bowl_pos(self, d: mjx.Data) -> jax.Array:
         """``[3]`` bowl centre on the table (privileged)."""
         return d.mocap_pos[self._bowl_mocap]
+
+    def flow_gate(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
+        """``flow_gate="lift"``: 1 while the mug's centre is ≥ ``lift_height`` above its rest (the lift of
+        ``subgoal="lift"``; a mug resting on the table in any pose stays below it), else 0."""
+        return lift_gate(self._config, self.mug_pose(d)[0][2] - mug.MUG_HALF[2])  # type: ignore[arg-type]
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: PouringConfig = self._config  # type: ignore[assignment]

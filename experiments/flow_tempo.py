@@ -9,7 +9,9 @@ speed), where eq. 5's flow term acts (subgoal held, not yet success):
 
 - the expert's success rate (the late expert must still finish within the episode);
 - the share of steps with the flow term active;
-- the mean R_δ over those steps for each C in `--scales` (recomputed from the env's ‖T_R − T_G‖², eq. 4);
+- the mean R_δ over those steps for each C in `--scales` (recomputed from the env's ‖T_R − T_G‖², eq. 4), 0 where
+  the task's flow gate is closed (`--env-overrides flow_gate=lift`: the object on the table; the table gives the
+  share of those steps with the gate open), so that it reads eq. 5's flow term over β on the subgoal's steps;
 - the env's time-alignment diagnostic over the same steps (`flow/carry_*`, `gfrl_jax.flow.frame_match`): eq. 4's
   error at the aligned prior frame and at the best one, and how many frames ahead the best one lies. A late
   expert should read behind (< 0) and a fast one ahead (> 0), each with a small best-frame error: the reading
@@ -27,6 +29,8 @@ speed), where eq. 5's flow term acts (subgoal held, not yet success):
         --time-alignment subgoal --rot-weight 0.001   # a shallower pour: what eq. 4 (with λ) still tells apart
     python experiments/flow_tempo.py --task pouring --delays 0 --carry-heights 0.16 0.1 0.045 \
         --env-overrides subgoal=grasp --time-alignment subgoal --rot-weight 0.001   # a drag (0.045) against lifts
+    python experiments/flow_tempo.py --task pouring --delays 0 --carry-heights 0.16 0.1 0.045 \
+        --env-overrides subgoal=grasp flow_gate=lift --time-alignment subgoal --rot-weight 0.02   # the drag unpaid
 
 For PickNPlace and Pouring the table also gives the mug's turn over the carry steps (its rotation angle from the
 reset about any axis, degrees, from the simulator), which eq. 2's rotation channel sees in projection, and its
@@ -187,10 +191,10 @@ def main(a: Args) -> list[dict]:
                 diag = jnp.stack([m["flow/carry_err_aligned"], m["flow/carry_err_best"], m["flow/carry_offset"],
                                   m["flow/carry_err_tr"], m["flow/carry_err_rot"], jnp.rad2deg(turn),
                                   100.0 * mug_z(s)])
-                return s, (m["subgoal"] * (1.0 - m["success"]), m["flow_err2"], diag)
+                return s, (m["subgoal"] * (1.0 - m["success"]), m["flow_err2"], m["flow_gate"], diag)
 
-            state, (active, err2, diag) = jax.lax.scan(body, state, jax.random.split(k_act, horizon))
-            return state.metrics["episode_success"], active, err2, diag
+            state, (active, err2, gate, diag) = jax.lax.scan(body, state, jax.random.split(k_act, horizon))
+            return state.metrics["episode_success"], active, err2, gate, diag
 
         return jax.vmap(one)(keys)
 
@@ -198,22 +202,25 @@ def main(a: Args) -> list[dict]:
     rows = []
     t0 = time.time()
     for h, y, p, d, v in itertools.product(heights, yaws, tilts, a.delays, a.speeds):
-        success, active, err2, diag = (np.asarray(x) for x in rollout(
+        success, active, err2, gate, diag = (np.asarray(x) for x in rollout(
             keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y), jnp.float32(p)))
         on = active > 0.5
         row = {"carry_height": float(h) if pp or pour else None, "grasp_yaw": float(y) if pp else None,
                "pour_tilt": float(p) if pour else None, "delay": int(d), "speed": float(v),
-               "success": float(success.mean()), "active_steps": float(on.mean())}
+               "success": float(success.mean()), "active_steps": float(on.mean()),
+               "gate_open": float(gate[on].mean()) if on.any() else float("nan")}
         for c in a.scales:
-            r = 1.0 - np.clip(err2 / c, 0.0, 1.0)
+            r = gate * (1.0 - np.clip(err2 / c, 0.0, 1.0))  # eq. 4's R_δ where the task's flow gate is open, else 0
             row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
-        # each logged × carry (the turn is not, but is read on the same steps): read on the carry steps
+        # each logged × carry (the env's carry: the flow term acting, gate open; the turn is not logged so, but is
+        # read on the same steps): read on the carry steps
+        carry = on & (gate > 0.5)
         for i, name in enumerate(("err_aligned", "err_best", "offset", "err_tr", "err_rot", "mug_turn_deg",
                                   "mug_z_cm")):
-            row[name] = float(diag[..., i][on].mean()) if on.any() else float("nan")
+            row[name] = float(diag[..., i][carry].mean()) if carry.any() else float("nan")
         rows.append(row)
     head = ("| carry height (m) | grasp yaw (°) | pour tilt (°) | delay (steps) | speed | expert success % "
-            "| flow term active, % of steps | ") + (
+            "| flow term active, % of steps | flow gate open, % of those | ") + (
         " | ".join(f"mean R_δ, C = {c:g} px²" for c in a.scales))
     head += (" | error at aligned frame | at best frame | best frame ahead by | aligned error: translation (px)"
              " | rotation (px²) | mug turn (°) | mug height (cm) |")
@@ -221,13 +228,13 @@ def main(a: Args) -> list[dict]:
     print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, λ = {a.rot_weight:g}, "
           f"{jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
     print(head)
-    print("|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 7))
+    print("|---|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 7))
     for r in rows:
         knobs = " | ".join("–" if r[k] is None else f"{r[k]:{f}}"
                            for k, f in (("carry_height", ".3g"), ("grasp_yaw", "g"), ("pour_tilt", "g")))
-        print(f"| {knobs} | {r['delay']} | {r['speed']:g} "
-              f"| {100 * r['success']:.1f} | "
-              f"{100 * r['active_steps']:.1f} | " + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales)
+        print(f"| {knobs} | {r['delay']} | {r['speed']:g} | {100 * r['success']:.1f} | "
+              f"{100 * r['active_steps']:.1f} | {100 * r['gate_open']:.1f} | "
+              + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales)
               + f" | {r['err_aligned']:.1f} | {r['err_best']:.1f} | {r['offset']:+.1f} | {r['err_tr']:.1f}"
               f" | {r['err_rot']:.1f} | {r['mug_turn_deg']:.1f} | {r['mug_z_cm']:.1f} |")
     if a.out:

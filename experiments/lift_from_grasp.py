@@ -13,11 +13,13 @@ to [−1, 1]. Per std it reports:
 - the share of episodes whose mug rose ≥ 2, 5 and 10 cm above its resting height at some post-grasp step with the
   subgoal held, and the mean of the episodes' highest such lift (cm);
 - the mean R_δ (eq. 4, recomputed from the env's ‖T_R − T_G‖² for each C of `--scales`) over the post-grasp steps
-  with the subgoal held, for all of them and for those with the mug ≥ 5 cm up (what a lift earns against a hold);
+  with the subgoal held, for all of them and for those with the mug ≥ 5 cm up (what a lift earns against a hold),
+  0 where the task's flow gate is closed (`--env-overrides subgoal=grasp flow_gate=lift`: the mug under 2 cm up);
 - the demos' own pace after their grasp (:func:`demo_pace`): how soon the prior runs away from a mug that waits.
 
     python experiments/lift_from_grasp.py --task pouring --stds 0 0.25 0.5
     python experiments/lift_from_grasp.py --task pick_place --stds 0 0.5 --out lift_pick_place.json
+    python experiments/lift_from_grasp.py --task pouring --env-overrides subgoal=grasp flow_gate=lift --rot-weight 0.02
 
 A lift that noise finds often, and that eq. 4 pays more than the hold, is a gradient the agent can climb; one it
 finds rarely, or pays no more, is not.
@@ -119,7 +121,7 @@ def main(a: Args) -> list[dict]:
                 s = env.step(s, act)
                 m = s.metrics
                 lift = env.mug_pose(s.pipeline_state)[0][2] - MUG_HALF[2]
-                out = (grasped, m["subgoal"] > 0.5, m["success"] > 0.5, lift, m["flow_err2"])
+                out = (grasped, m["subgoal"] > 0.5, m["success"] > 0.5, lift, m["flow_err2"], m["flow_gate"])
                 return (s, noise, grasped | (m["subgoal"] > 0.5)), out
 
             noise0 = std * jax.random.normal(k0, (n_act,))
@@ -132,7 +134,7 @@ def main(a: Args) -> list[dict]:
     rows = []
     t0 = time.time()
     for std in a.stds:
-        after, held, success, lift, err2 = (np.asarray(x) for x in rollout(keys, jnp.float32(std)))
+        after, held, success, lift, err2, gate = (np.asarray(x) for x in rollout(keys, jnp.float32(std)))
         on = after & held & ~success  # post-grasp steps where eq. 5's flow term acts
         lifted_cm = np.where(on, 100.0 * lift, -np.inf).max(axis=1)  # [E] highest lift while held
         reached = after.any(axis=1)
@@ -145,7 +147,7 @@ def main(a: Args) -> list[dict]:
             row[f"lifted_{h:g}cm"] = float((lifted_cm >= h).mean())
         up = on & (100.0 * lift >= 5.0)
         for c in a.scales:
-            r = 1.0 - np.clip(err2 / c, 0.0, 1.0)
+            r = gate * (1.0 - np.clip(err2 / c, 0.0, 1.0))  # 0 where the task's flow gate is closed (flow_gate=lift)
             row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
             row[f"r_delta_C{c:g}_up5cm"] = float(r[up].mean()) if up.any() else float("nan")
         rows.append(row)

@@ -24,7 +24,8 @@ would turn into computing both branches. An env whose physics produced a NaN (`m
 its own start state of that episode; its transition is stored as terminal with reward 0 and counted.
 
 The reward stored in the replay is recomputed here from the env's signals, eq. 5 with R_δ of eq. 4:
-`hybrid_reward(d_grip, subgoal, success, 1 − clip((flow_err2_tr + λ flow_err2_rot) / C, 0, 1), α, β, τ)`, so that
+`hybrid_reward(d_grip, subgoal, success, flow_gate · (1 − clip((flow_err2_tr + λ flow_err2_rot) / C, 0, 1)), α, β, τ)`
+(`flow_gate`: the env's, 1 unless a task's `flow_gate="lift"`), so that
 C, λ, α, β, τ are traced per member (a sweep is a vmap). With the member's values equal to the env's config this
 is exactly the env's own `reward`.
 """
@@ -97,7 +98,7 @@ class Trainer(NamedTuple):
 def task_reward(metrics: dict[str, jax.Array], hp: HParams) -> jax.Array:
     """Eq. 5 (hybrid reward) with eq. 4's R_δ, from the env's signals and the member's hyperparameters. `[E]`."""
     err2 = metrics["flow_err2_tr"] + hp.rot_weight * metrics["flow_err2_rot"]  # eq. 4's numerator, λ-weighted
-    r_delta = 1.0 - jnp.clip(err2 / hp.flow_scale, 0.0, 1.0)
+    r_delta = metrics["flow_gate"] * (1.0 - jnp.clip(err2 / hp.flow_scale, 0.0, 1.0))  # gate: 1 but flow_gate="lift"
     return flow.hybrid_reward(
         metrics["d_grip"], metrics["subgoal"], metrics["success"], r_delta, hp.alpha, hp.beta, hp.tau
     )

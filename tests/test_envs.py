@@ -264,6 +264,13 @@ def test_trainer_reward_matches_env_reward(env, expert_run):
     want = np.where(met["success"] > 0.5, 1.0, np.where(
         met["subgoal"] > 0.5, c.alpha + c.beta * r3, c.alpha * (1.0 - np.tanh(c.tau * met["d_grip"]))))
     np.testing.assert_allclose(np.asarray(task_reward(state.metrics, hp3)), want, rtol=1e-5, atol=1e-6)
+    # the flow gate (`flow_gate="lift"` tasks; 1 in this env): where it is 0 the subgoal pays α alone
+    assert np.all(met["flow_gate"] == 1.0)
+    gate = (np.arange(met["flow_gate"].size).reshape(met["flow_gate"].shape) % 2).astype(np.float32)
+    want_g = np.where(met["success"] > 0.5, 1.0, np.where(
+        met["subgoal"] > 0.5, c.alpha + c.beta * gate * r3, c.alpha * (1.0 - np.tanh(c.tau * met["d_grip"]))))
+    np.testing.assert_allclose(np.asarray(task_reward({**state.metrics, "flow_gate": jnp.asarray(gate)}, hp3)),
+                               want_g, rtol=1e-5, atol=1e-6)
 
 
 def test_rotation_weight_reweights_eq4_in_the_env(expert_run):

@@ -21,8 +21,11 @@ from envs import mug, pick_place, pouring, scene  # noqa: E402
 @pytest.mark.parametrize("cls", [pick_place.PickPlaceConfig, pouring.PouringConfig])
 def test_config_validation(cls):
     assert cls().subgoal == "lift"  # the measured default
+    assert cls().flow_gate == "subgoal"  # the paper's eq. 5
     with pytest.raises(ValueError, match="lift.*grasp"):
         cls(subgoal="pinch")
+    with pytest.raises(ValueError, match="flow_gate must be one of.*subgoal.*lift"):
+        cls(flow_gate="air")
     for name in ("lift_height", "grasp_radius", "contact_distance"):
         with pytest.raises(ValueError, match=name):
             cls(**{name: 0.0})
@@ -77,19 +80,51 @@ def _reference(env, qpos: np.ndarray, cfg, opposed: bool = True) -> bool:
     return all(touching) and (side[0] > 0 > side[1] or not opposed) and d_grip < cfg.grasp_radius
 
 
+def _resting_states(env, qpos: np.ndarray) -> list[np.ndarray]:
+    """``qpos`` with the mug moved onto the table, away from the gripper: upright at rest, 1 cm and 2.5 cm up,
+    and tipped 40° about x onto an edge (its centre as high as a resting tipped box's: lowest corner on z = 0)."""
+    qadr = int(env.mj_model.jnt_qposadr[env.mj_model.joint(mug.MUG_JOINT).id])
+    hx, hy, hz = mug.MUG_HALF
+    tip = np.deg2rad(40.0)
+    out = []
+    for z, angle in ((hz, 0.0), (hz + 0.01, 0.0), (hz + 0.025, 0.0),
+                     (hy * np.sin(tip) + hz * np.cos(tip), tip)):
+        q = qpos.copy()
+        q[qadr:qadr + 7] = [0.6, -0.05, z, np.cos(angle / 2), np.sin(angle / 2), 0.0, 0.0]
+        out.append(q)
+    return out
+
+
 def test_grasp_subgoal_matches_mujoco_contacts():
-    env = envs.make("pouring", num_keypoints=32, subgoal="grasp")
+    """The grasp test against MuJoCo's contacts, and on the same compiled forward the ``flow_gate="lift"`` gate
+    (eq. 5's flow term only while the mug's centre is ≥ ``lift_height`` above its rest) against MuJoCo's
+    kinematics, with the mug also resting on the table, lifted a little, and tipped onto an edge."""
+    env = envs.make("pouring", num_keypoints=32, subgoal="grasp", flow_gate="lift")
     cfg = env.config
     states = _states(env, np.random.default_rng(0))
-    qpos = jnp.asarray(np.stack([q for q, _, _ in states]), jnp.float32)
+    resting = _resting_states(env, states[0][0])
+    qpos = jnp.asarray(np.stack([q for q, _, _ in states] + resting), jnp.float32)
     d0 = mjx.put_data(env.mj_model, mujoco.MjData(env.mj_model))
 
     def one(q):
         d = mjx.forward(env.mjx_model, d0.replace(qpos=q))
-        return env.task_metrics(d, {})[1]
+        return env.task_metrics(d, {})[1], env.flow_gate(d, {})
 
-    got = np.asarray(jax.jit(jax.vmap(one))(qpos)) > 0.5
+    sub, gate = (np.asarray(x) for x in jax.jit(jax.vmap(one))(qpos))
+    got, gate = sub[:len(states)] > 0.5, gate > 0.5
     want = np.array([_reference(env, q, cfg) for q, _, _ in states])
+
+    def lifted(q):
+        data = mujoco.MjData(env.mj_model)
+        data.qpos[:] = q
+        mujoco.mj_forward(env.mj_model, data)
+        return data.xpos[env.mj_model.body(mug.MUG_BODY).id][2] - mug.MUG_HALF[2] >= cfg.lift_height
+
+    all_q = [q for q, _, _ in states] + resting
+    np.testing.assert_array_equal(gate, [lifted(q) for q in all_q])
+    np.testing.assert_array_equal(gate[len(states):], [False, False, True, False])  # rest, 1 cm, 2.5 cm, tipped
+    assert gate[:len(states)].all()  # the grasp states hold the mug at the tcp, high above the table
+    assert not sub[len(states):].any()  # and the resting mug is not grasped
     np.testing.assert_array_equal(got, want)
     assert want[0] and not want[5]  # closed on the box: grasped; wide open: not
     assert not want[-2] and want[-1]  # crossed fingers, both pads in the box: not grasped; uncrossed: grasped
