@@ -216,11 +216,13 @@ def main(a: Args) -> list[dict]:
 
 def demos_path(task: str, embodiment: str, env_overrides: tuple[str, ...]) -> str:
     """"" (the run's default dataset) without env overrides; with them, a dataset of their own beside the default
-    (`data/pouring_arm_subgoal-grasp.npz`), built under them on first use."""
+    (`data/pouring_arm_subgoal-grasp.npz`), built under them on first use. Overrides that change only the reward
+    (`gfrl_jax.demos.REWARD_ONLY_OVERRIDES`, e.g. ``flow_gate=lift``) do not name a dataset of their own."""
+    from gfrl_jax.demos import REWARD_ONLY_OVERRIDES, default_path
+
+    env_overrides = tuple(o for o in env_overrides if o.partition("=")[0].strip() not in REWARD_ONLY_OVERRIDES)
     if not env_overrides:
         return ""
-    from gfrl_jax.demos import default_path
-
     suffix = "_".join("".join(c if c.isalnum() else "-" for c in o) for o in env_overrides)
     return default_path(task, embodiment)[:-len(".npz")] + f"_{suffix}.npz"
 

@@ -182,10 +182,17 @@ def load_demos(path: str) -> tuple[dict[str, np.ndarray], dict]:
     return data, meta
 
 
+REWARD_ONLY_OVERRIDES = frozenset({"flow_scale", "rot_weight", "alpha", "beta", "tau", "flow_gate", "time_alignment",
+                                   "onset_px", "progress_window", "lookahead_k"})
+"""Env settings that change only the reward or the observation's look-ahead, never the scripted expert's motion,
+its success, the recorded flow or the recorded subgoal frames: a dataset neither records them nor is refused
+over them (eqs. 4–5's C, λ, α, β, τ, the flow gate, the time alignment and its knobs, k)."""
+
+
 def recorded_overrides(env_overrides: dict) -> dict:
     """The env overrides a dataset records (and a run is checked against): all but ``num_keypoints``, which a
-    dataset always sets to 128."""
-    return {k: v for k, v in env_overrides.items() if k != "num_keypoints"}
+    dataset always sets to 128, and the :data:`REWARD_ONLY_OVERRIDES`, which do not change the demos."""
+    return {k: v for k, v in env_overrides.items() if k != "num_keypoints" and k not in REWARD_ONLY_OVERRIDES}
 
 
 def read_meta(path: str) -> dict:

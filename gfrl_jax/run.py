@@ -85,7 +85,7 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
         )
         return path
     built = gdemos.read_meta(path).get("env_overrides")  # absent in datasets written before it was recorded
-    if built is not None and built != overrides:
+    if built is not None and gdemos.recorded_overrides(built) != overrides:  # older datasets recorded reward knobs
         raise ValueError(f"{path} was built with env overrides {built}, this run has {overrides}: the demos' "
                          "subgoal frames may not match this env. Pass --demos.path NEW.npz (built on first use) "
                          "or remove the file")

@@ -205,6 +205,10 @@ def test_demo_conditioned_env_overrides_get_a_dataset_of_their_own():
     assert dc.demos_path("pouring", "arm", ()) == ""  # the run's default dataset
     path = dc.demos_path("pouring", "floating", ("subgoal=grasp", 'scene={"iterations": 3}'))
     assert path == os.path.join("data", "pouring_floating_subgoal-grasp_scene---iterations---3-.npz")
+    # reward-only overrides name no dataset of their own: the demos are the same
+    assert dc.demos_path("pouring", "arm", ("subgoal=grasp", "flow_gate=lift", "rot_weight=0.02")) == \
+        os.path.join("data", "pouring_arm_subgoal-grasp.npz")
+    assert dc.demos_path("pouring", "arm", ("flow_gate=lift",)) == ""
 
 
 def test_subgoal_events_refuses_bad_input():

@@ -114,6 +114,12 @@ def test_demos_built_under_other_env_overrides_are_refused(demo_path, tiny_cfg, 
                                 run_dir=str(workdir / "refused"))
     with pytest.raises(ValueError, match=r"built with env overrides .*episode_length.*--demos.path"):
         train(other, progress=False)
+    # overrides that change only the reward (gfrl_jax.demos.REWARD_ONLY_OVERRIDES) do not make the demos another's
+    from gfrl_jax.run import ensure_demos
+
+    same = dataclasses.replace(tiny_cfg, env_overrides=(f"episode_length={HORIZON}", "flow_gate=lift",
+                                                        "rot_weight=0.02", "time_alignment=progress"))
+    assert ensure_demos(same, progress=False) == demo_path
 
 
 def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
