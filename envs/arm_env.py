@@ -67,7 +67,7 @@ PAD_GEOMS = ("pad_left", "pad_right")
 GRASP_SUBGOALS = ("lift", "grasp")
 """Valid ``subgoal`` tests of the grasping arm tasks (:class:`GraspTaskConfig`)."""
 
-FLOW_GATES = ("subgoal", "lift")
+FLOW_GATES = ("subgoal", "lift", "no_drag")
 """Valid ``flow_gate`` settings of the grasping arm tasks (:class:`GraspTaskConfig`): where eq. 5's flow term acts."""
 
 __all__ = ["FLOW_GATES", "GRASP_SUBGOALS", "PAD_GEOMS", "VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig",
@@ -141,17 +141,24 @@ class GraspTaskConfig(ArmTaskConfig):
         agents under ``subgoal="grasp"`` grasped in every episode and then dragged the mug along the table on
         the demo's image path (R_δ 0.65–0.69 at C = 10 000) instead of lifting it; the demos' flow never shows
         the object resting on the table after the grasp, so the gate pays the flow only off the table.
+        ``"no_drag"`` (the mug tasks): the flow term acts unless the object is down (lifted < ``lift_height``)
+        and slid ≥ ``drag_distance`` in xy from where it started; a grasp held in place keeps it, as the demo's
+        own first post-grasp frames do, so the closing itself stays paid (under ``"lift"`` a grasp on the table
+        earns α alone, the same as a perfect approach).
+      drag_distance: xy displacement from the start (m) beyond which a down object counts as dragged
+        (``flow_gate="no_drag"``; 0.02).
     """
 
     lift_height: float = 0.02
     grasp_radius: float = 0.05
     subgoal: Literal["lift", "grasp"] = "lift"
     contact_distance: float = 0.002
-    flow_gate: Literal["subgoal", "lift"] = "subgoal"
+    flow_gate: Literal["subgoal", "lift", "no_drag"] = "subgoal"
+    drag_distance: float = 0.02
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        positive_fields(self, ("lift_height", "grasp_radius", "contact_distance"))
+        positive_fields(self, ("lift_height", "grasp_radius", "contact_distance", "drag_distance"))
         if self.subgoal not in GRASP_SUBGOALS:
             raise ValueError(f"subgoal must be one of {GRASP_SUBGOALS}, got {self.subgoal!r}")
         if self.flow_gate not in FLOW_GATES:
@@ -173,11 +180,18 @@ def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.A
     return held & (d_grip < cfg.grasp_radius)
 
 
-def lift_gate(cfg: GraspTaskConfig, lift: jax.Array) -> jax.Array:
-    """float32 0/1: where eq. 5's flow term may act under ``cfg.flow_gate``: always for ``"subgoal"``, else while
-    the object's lift above its rest ``lift`` (m, as :func:`grasp_subgoal`'s) is ≥ ``cfg.lift_height``."""
+def lift_gate(cfg: GraspTaskConfig, lift: jax.Array, slid: jax.Array | None = None) -> jax.Array:
+    """float32 0/1: where eq. 5's flow term may act under ``cfg.flow_gate``: always for ``"subgoal"``; for
+    ``"lift"`` while the object's lift above its rest ``lift`` (m, as :func:`grasp_subgoal`'s) is ≥
+    ``cfg.lift_height``; for ``"no_drag"`` also while it is down but its xy displacement from its start ``slid``
+    (m) is < ``cfg.drag_distance``."""
+    up = jnp.asarray(lift) >= cfg.lift_height
     if cfg.flow_gate == "lift":
-        return (jnp.asarray(lift) >= cfg.lift_height).astype(jnp.float32)
+        return up.astype(jnp.float32)
+    if cfg.flow_gate == "no_drag":
+        if slid is None:
+            raise ValueError('flow_gate="no_drag" needs the object\'s displacement from its start')
+        return (up | (jnp.asarray(slid) < cfg.drag_distance)).astype(jnp.float32)
     return jnp.ones((), jnp.float32)
 
 

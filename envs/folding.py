@@ -153,6 +153,9 @@ class FoldingConfig(GraspTaskConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.flow_gate == "no_drag":
+            raise ValueError('flow_gate must be "subgoal" or "lift" for folding ("no_drag" is the mug tasks\'), '
+                             f"got {self.flow_gate!r}")
         if self.grid not in VALID_GRIDS:
             raise ValueError(f"grid must be one of {VALID_GRIDS}, got {self.grid!r}")
         for name in ("fold_radius", "set_down_height"):

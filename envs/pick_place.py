@@ -117,8 +117,11 @@ class PickPlace(ArmEnv):
 
     def flow_gate(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
         """``flow_gate="lift"``: 1 while the mug's centre is ≥ ``lift_height`` above its rest (the lift of
-        ``subgoal="lift"``; a mug resting on the table in any pose stays below it), else 0."""
-        return lift_gate(self._config, self.mug_pose(d)[0][2] - mug.MUG_HALF[2])  # type: ignore[arg-type]
+        ``subgoal="lift"``; a mug resting on the table in any pose stays below it), else 0; ``"no_drag"``: also
+        1 while the mug is down within ``drag_distance`` (xy) of its start (``info["init"][:2]``)."""
+        pos = self.mug_pose(d)[0]
+        slid = jnp.linalg.norm(pos[:2] - info["init"][:2])
+        return lift_gate(self._config, pos[2] - mug.MUG_HALF[2], slid)  # type: ignore[arg-type]
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: PickPlaceConfig = self._config  # type: ignore[assignment]

@@ -34,6 +34,9 @@ def test_config_validation():
         fd.FoldingConfig(area_ratio=1.2)
     with pytest.raises(ValueError, match="fold_radius"):
         fd.FoldingConfig(fold_radius=0.0)
+    with pytest.raises(ValueError, match="subgoal.*or.*lift.*for folding"):
+        fd.FoldingConfig(flow_gate="no_drag")
+    assert fd.FoldingConfig(flow_gate="lift").flow_gate == "lift"
 
 
 def particle_positions(env, qpos: np.ndarray) -> np.ndarray:

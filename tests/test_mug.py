@@ -24,8 +24,10 @@ def test_config_validation(cls):
     assert cls().flow_gate == "subgoal"  # the paper's eq. 5
     with pytest.raises(ValueError, match="lift.*grasp"):
         cls(subgoal="pinch")
-    with pytest.raises(ValueError, match="flow_gate must be one of.*subgoal.*lift"):
+    with pytest.raises(ValueError, match="flow_gate must be one of.*subgoal.*lift.*no_drag"):
         cls(flow_gate="air")
+    with pytest.raises(ValueError, match="drag_distance"):
+        cls(drag_distance=0.0)
     for name in ("lift_height", "grasp_radius", "contact_distance"):
         with pytest.raises(ValueError, match=name):
             cls(**{name: 0.0})
@@ -96,33 +98,44 @@ def _resting_states(env, qpos: np.ndarray) -> list[np.ndarray]:
 
 
 def test_grasp_subgoal_matches_mujoco_contacts():
-    """The grasp test against MuJoCo's contacts, and on the same compiled forward the ``flow_gate="lift"`` gate
-    (eq. 5's flow term only while the mug's centre is ≥ ``lift_height`` above its rest) against MuJoCo's
-    kinematics, with the mug also resting on the table, lifted a little, and tipped onto an edge."""
+    """The grasp test against MuJoCo's contacts, and on the same compiled forward the flow gates against MuJoCo's
+    kinematics: ``flow_gate="lift"`` (eq. 5's flow term only while the mug's centre is ≥ ``lift_height`` above
+    its rest) and ``"no_drag"`` (also while it is down within ``drag_distance`` of its start), with the mug also
+    resting on the table (at its start, 1 cm and 5 cm from it), lifted a little, and tipped onto an edge."""
     env = envs.make("pouring", num_keypoints=32, subgoal="grasp", flow_gate="lift")
+    env_nd = envs.make("pouring", num_keypoints=32, subgoal="grasp", flow_gate="no_drag")
     cfg = env.config
     states = _states(env, np.random.default_rng(0))
     resting = _resting_states(env, states[0][0])
-    qpos = jnp.asarray(np.stack([q for q, _, _ in states] + resting), jnp.float32)
+    resting += [resting[0], resting[0]]  # at rest, its start 1 cm and 5 cm away
+    start = np.array([[0.6, -0.05]] * (len(states) + 4) + [[0.61, -0.05], [0.6, 0.0]], np.float32)
+    all_q = [q for q, _, _ in states] + resting
+    qpos = jnp.asarray(np.stack(all_q), jnp.float32)
     d0 = mjx.put_data(env.mj_model, mujoco.MjData(env.mj_model))
 
-    def one(q):
+    def one(q, xy):
         d = mjx.forward(env.mjx_model, d0.replace(qpos=q))
-        return env.task_metrics(d, {})[1], env.flow_gate(d, {})
+        info = {"init": jnp.concatenate([xy, jnp.zeros(3)])}
+        return env.task_metrics(d, info)[1], env.flow_gate(d, info), env_nd.flow_gate(d, info)
 
-    sub, gate = (np.asarray(x) for x in jax.jit(jax.vmap(one))(qpos))
-    got, gate = sub[:len(states)] > 0.5, gate > 0.5
+    sub, gate, gate_nd = (np.asarray(x) for x in jax.jit(jax.vmap(one))(qpos, jnp.asarray(start)))
+    got, gate, gate_nd = sub[:len(states)] > 0.5, gate > 0.5, gate_nd > 0.5
     want = np.array([_reference(env, q, cfg) for q, _, _ in states])
 
-    def lifted(q):
+    def mug_pos(q):
         data = mujoco.MjData(env.mj_model)
         data.qpos[:] = q
         mujoco.mj_forward(env.mj_model, data)
-        return data.xpos[env.mj_model.body(mug.MUG_BODY).id][2] - mug.MUG_HALF[2] >= cfg.lift_height
+        return data.xpos[env.mj_model.body(mug.MUG_BODY).id]
 
-    all_q = [q for q, _, _ in states] + resting
-    np.testing.assert_array_equal(gate, [lifted(q) for q in all_q])
-    np.testing.assert_array_equal(gate[len(states):], [False, False, True, False])  # rest, 1 cm, 2.5 cm, tipped
+    up = np.array([mug_pos(q)[2] - mug.MUG_HALF[2] >= cfg.lift_height for q in all_q])
+    near = np.array([np.linalg.norm(mug_pos(q)[:2] - xy) < cfg.drag_distance for q, xy in zip(all_q, start,
+                                                                                                strict=True)])
+    np.testing.assert_array_equal(gate, up)
+    np.testing.assert_array_equal(gate_nd, up | near)
+    # rest, 1 cm up, 2.5 cm up, tipped, rest 1 cm from its start, rest 5 cm from it
+    np.testing.assert_array_equal(gate[len(states):], [False, False, True, False, False, False])
+    np.testing.assert_array_equal(gate_nd[len(states):], [True, True, True, True, True, False])
     assert gate[:len(states)].all()  # the grasp states hold the mug at the tcp, high above the table
     assert not sub[len(states):].any()  # and the resting mug is not grasped
     np.testing.assert_array_equal(got, want)
