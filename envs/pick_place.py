@@ -35,7 +35,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from envs import mug
-from envs.arm_env import ArmEnv, GraspTaskConfig, lift_gate
+from envs.arm_env import ArmEnv, GraspTaskConfig
 from envs.flow_env import subgoal_reached
 from envs.mug import MUG_HALF, MUG_X, MUG_Y  # noqa: F401  (re-exported: PickNPlace's mug range)
 from envs.prior import PriorBank
@@ -116,12 +116,8 @@ class PickPlace(ArmEnv):
         return d.mocap_pos[self._plate_mocap]
 
     def flow_gate(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
-        """``flow_gate="lift"``: 1 while the mug's centre is ≥ ``lift_height`` above its rest (the lift of
-        ``subgoal="lift"``; a mug resting on the table in any pose stays below it), else 0; ``"no_drag"``: also
-        1 while the mug is down within ``drag_distance`` (xy) of its start (``info["init"][:2]``)."""
-        pos = self.mug_pose(d)[0]
-        slid = jnp.linalg.norm(pos[:2] - info["init"][:2])
-        return lift_gate(self._config, pos[2] - mug.MUG_HALF[2], slid)  # type: ignore[arg-type]
+        """The mug's flow gate (:meth:`envs.mug.MugState.flow_gate`)."""
+        return self._mug.flow_gate(self._config, d, info)  # type: ignore[arg-type]
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: PickPlaceConfig = self._config  # type: ignore[assignment]

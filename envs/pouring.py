@@ -46,7 +46,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs import mug
-from envs.arm_env import ArmEnv, GraspTaskConfig, lift_gate
+from envs.arm_env import ArmEnv, GraspTaskConfig
 from envs.prior import PriorBank
 
 BOWL_X = (0.42, 0.65)
@@ -168,12 +168,8 @@ class Pouring(ArmEnv):
         return d.mocap_pos[self._bowl_mocap]
 
     def flow_gate(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
-        """``flow_gate="lift"``: 1 while the mug's centre is ≥ ``lift_height`` above its rest (the lift of
-        ``subgoal="lift"``; a mug resting on the table in any pose stays below it), else 0; ``"no_drag"``: also
-        1 while the mug is down within ``drag_distance`` (xy) of its start (``info["init"][:2]``)."""
-        pos = self.mug_pose(d)[0]
-        slid = jnp.linalg.norm(pos[:2] - info["init"][:2])
-        return lift_gate(self._config, pos[2] - mug.MUG_HALF[2], slid)  # type: ignore[arg-type]
+        """The mug's flow gate (:meth:`envs.mug.MugState.flow_gate`)."""
+        return self._mug.flow_gate(self._config, d, info)  # type: ignore[arg-type]
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: PouringConfig = self._config  # type: ignore[assignment]
