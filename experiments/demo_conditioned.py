@@ -56,6 +56,11 @@ class Args:
     """Body whose expert demonstrated the flows: arm, or floating (cross-embodiment)."""
     num_envs: int = 0
     """0: the preset's."""
+    updates_per_step: int = -1
+    """Agent updates per vectorised env step (`gfrl train --updates-per-step`); −1: the preset's (`h100`: 2). A task
+    whose physics dominates the step can take more updates per env step for little wall-clock: on the H100 a
+    Folding 5 × 5 step took ~0.34 s at 6 × 2048 envs (137 s a chunk of 400 steps), the agent's 2 updates of a
+    rigid task's step ~8 ms (BENCHMARKS.md)."""
     together: bool = False
     """Run the baselines as members of one program (a zipped `--sweep beta=...;rnd_coef=...` of num_seeds seeds
     each) instead of one run each: one compile and one demo build for all, the same card and the same wall-clock
@@ -122,6 +127,8 @@ def main(a: Args) -> list[dict]:
         over["total_env_steps"] = a.total_env_steps
     if a.num_envs:
         over["num_envs"] = a.num_envs
+    if a.updates_per_step != -1:
+        over["updates_per_step"] = a.updates_per_step
     if a.env_overrides:
         over["env_overrides"] = tuple(a.env_overrides)
     if a.rot_weight is not None:

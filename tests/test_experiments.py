@@ -181,6 +181,8 @@ def test_demo_conditioned_refuses_bad_input_before_training():
         dc.main(dc.Args(tasks=("pouring", "opening"), num_envs=-4, together=True))
     with pytest.raises(ValueError, match="flow-scale must be > 0"):
         dc.main(dc.Args(flow_scale=0.0))
+    with pytest.raises(ValueError, match="updates_per_step"):
+        dc.main(dc.Args(tasks=("folding",), updates_per_step=-2))
     with pytest.raises(ValueError, match="--sweep and --together"):
         dc.main(dc.Args(sweep="rot_weight=0.001,0.02", together=True))
     with pytest.raises(ValueError, match="may not name beta or rnd_coef"):
