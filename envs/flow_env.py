@@ -230,8 +230,8 @@ class FlowTaskEnv(Env):
 
     def flow_gate(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
         """float32 scalar in {0, 1}: whether eq. 5's flow term may act in the data ``d`` (it acts where this and
-        the subgoal hold, before success). 1 here (the paper's eq. 5); the grasping arm tasks gate it on a lift
-        with ``flow_gate="lift"`` (:class:`envs.arm_env.GraspTaskConfig`)."""
+        the subgoal hold, before success). 1 here (the paper's eq. 5); the grasping arm tasks gate it with
+        ``flow_gate="lift"`` or ``"no_drag"`` (:class:`envs.arm_env.GraspTaskConfig`)."""
         del d, info
         return jnp.ones((), jnp.float32)
 
@@ -485,7 +485,7 @@ class FlowTaskEnv(Env):
         else:
             frame = self._prior_frame(info, t, subgoal_t)
             generated = self._prior_at(info, jnp.reshape(frame, (1,)), vis)[1][0]
-        gate = self.flow_gate(d, info)  # 1 unless the task gates the flow term (flow_gate="lift")
+        gate = self.flow_gate(d, info)  # 1 unless the task gates the flow term (flow_gate="lift" / "no_drag")
         r_delta = gate * gflow.flow_matching_reward(observed_vec, generated, cfg.flow_scale, cfg.rot_weight)
         terms = gflow.reward_terms(d_grip, subgoal, success, r_delta, cfg.alpha, cfg.beta, cfg.tau)
         # where along the prior the object is while eq. 5's flow term acts (the time-alignment diagnostic; against

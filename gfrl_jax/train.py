@@ -25,7 +25,7 @@ its own start state of that episode; its transition is stored as terminal with r
 
 The reward stored in the replay is recomputed here from the env's signals, eq. 5 with R_δ of eq. 4:
 `hybrid_reward(d_grip, subgoal, success, flow_gate · (1 − clip((flow_err2_tr + λ flow_err2_rot) / C, 0, 1)), α, β, τ)`
-(`flow_gate`: the env's, 1 unless a task's `flow_gate="lift"`), so that
+(`flow_gate`: the env's, 1 unless a grasping task's `flow_gate` is "lift" or "no_drag"), so that
 C, λ, α, β, τ are traced per member (a sweep is a vmap). With the member's values equal to the env's config this
 is exactly the env's own `reward`.
 """
@@ -98,7 +98,7 @@ class Trainer(NamedTuple):
 def task_reward(metrics: dict[str, jax.Array], hp: HParams) -> jax.Array:
     """Eq. 5 (hybrid reward) with eq. 4's R_δ, from the env's signals and the member's hyperparameters. `[E]`."""
     err2 = metrics["flow_err2_tr"] + hp.rot_weight * metrics["flow_err2_rot"]  # eq. 4's numerator, λ-weighted
-    r_delta = metrics["flow_gate"] * (1.0 - jnp.clip(err2 / hp.flow_scale, 0.0, 1.0))  # gate: 1 but flow_gate="lift"
+    r_delta = metrics["flow_gate"] * (1.0 - jnp.clip(err2 / hp.flow_scale, 0.0, 1.0))  # the env's flow gate, 0/1
     return flow.hybrid_reward(
         metrics["d_grip"], metrics["subgoal"], metrics["success"], r_delta, hp.alpha, hp.beta, hp.tau
     )
