@@ -103,9 +103,10 @@ class TrainConfig:
     stop_at_success: float = 0.0
     """Stop early once every seed's eval success reaches this (0: never, run to total_env_steps)."""
     max_wall_s: float = 0.0
-    """Stop (evaluate, checkpoint) after the chunk that passes this wall-clock budget, compile included (0: none).
-    The budget is per call: a `--resume`d run gets it afresh, while its logged `wall_s` and `time_to` go on from
-    the earlier calls' total."""
+    """Stop (evaluate, checkpoint) before a chunk that would end past this wall-clock budget, compile included
+    (0: none): after each chunk, the run stops if the time so far plus that chunk's own time reaches the budget, so
+    a run ends within it (give the last evaluation and checkpoint a few seconds more). The budget is per call: a
+    `--resume`d run gets it afresh, while its logged `wall_s` and `time_to` go on from the earlier calls' total."""
     # Reward and env knobs (passed to `envs.make`); the first five are sweepable.
     lr: float = 1e-4
     """Adam learning rate (sweepable)."""

@@ -375,6 +375,12 @@ def compile_programs(prog: Program, runner: Any, hps: HParams, eval_in_backgroun
     return run_chunk, warm, times
 
 
+def past_budget(elapsed_s: float, chunk_s: float, max_wall_s: float) -> bool:
+    """Whether a run with `max_wall_s` of budget (0: none) should stop after a chunk: `elapsed_s` seconds have
+    passed in this call and the next chunk, about as long as the last (`chunk_s`), would end at or past it."""
+    return max_wall_s > 0 and elapsed_s + chunk_s >= max_wall_s
+
+
 def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) a training run; returns its summary (also written to `summary.json`)."""
     t_start = time.time()
@@ -440,7 +446,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         train_time += dt
         metrics["timing/chunk_s"] = np.full(n_members, dt)
         metrics["timing/env_steps_per_s"] = np.full(n_members, per_chunk * n_members / dt)
-        out_of_time = cfg.max_wall_s > 0 and time.time() - t_start >= cfg.max_wall_s
+        out_of_time = past_budget(time.time() - t_start, dt, cfg.max_wall_s)
         last = c == n_chunks - 1 or out_of_time
         due = (c + 1) % cfg.eval_every == 0 or last
         if due and run_eval is None and (last or not cfg.eval_in_background or warm.done()):

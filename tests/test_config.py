@@ -210,3 +210,12 @@ def test_h100_preset_is_the_measured_pick_place_run():
     ours = dataclasses.replace(preset("h100"), task="pick_place", rot_weight=0.001)
     differ = {f.name for f in dataclasses.fields(TrainConfig) if getattr(measured, f.name) != getattr(ours, f.name)}
     assert differ == {"stop_at_success", "max_wall_s", "run_dir", "checkpoint_every"}
+
+
+def test_wall_budget_stops_before_a_chunk_that_would_pass_it():
+    from gfrl_jax.run import past_budget
+
+    assert not past_budget(300.0, 60.0, 420.0)  # the next chunk ends at 360 s: go on
+    assert past_budget(370.0, 60.0, 420.0)  # it would end at 430 s: stop now, inside the budget
+    assert past_budget(360.0, 60.0, 420.0)  # ends exactly at the budget: stop
+    assert not past_budget(1e6, 60.0, 0.0)  # 0: no budget
