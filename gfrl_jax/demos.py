@@ -156,6 +156,7 @@ def build_demos(
         "env_overrides": recorded_overrides(env_overrides or {}),
         "build_seconds": round(time.time() - t0, 1),
         "created": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "device": jax.devices()[0].device_kind,  # where it was built (a dataset built on a CPU may be carried to a GPU)
     }
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
     np.savez(out_path, init=init, flow=flow, split=split, subgoal_t=subgoal_t, kp_local=kp_local.astype(np.float32),

@@ -89,6 +89,9 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
         raise ValueError(f"{path} was built with env overrides {built}, this run has {overrides}: the demos' "
                          "subgoal frames may not match this env. Pass --demos.path NEW.npz (built on first use) "
                          "or remove the file")
+    if progress:
+        meta = gdemos.read_meta(path)
+        print(f"[gfrl] demos: {path} (built {meta.get('created', '?')} on {meta.get('device', '?')})")
     return path
 
 

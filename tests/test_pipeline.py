@@ -109,7 +109,9 @@ def test_demo_keypoints_are_tracked_again_at_reset(demo_path):
 def test_demos_built_under_other_env_overrides_are_refused(demo_path, tiny_cfg, workdir):
     """A dataset records the env overrides it was built with (the subgoal test sets its `subgoal_t`); a run with
     other overrides stops before compiling anything, naming both and the way out."""
-    assert gdemos.read_meta(demo_path)["env_overrides"] == {"episode_length": HORIZON}
+    meta = gdemos.read_meta(demo_path)
+    assert meta["env_overrides"] == {"episode_length": HORIZON}
+    assert meta["device"] == jax.devices()[0].device_kind  # where it was built (datasets may be carried elsewhere)
     other = dataclasses.replace(tiny_cfg, env_overrides=(f"episode_length={HORIZON}", "subgoal=grasp"),
                                 run_dir=str(workdir / "refused"))
     with pytest.raises(ValueError, match=r"built with env overrides .*episode_length.*--demos.path"):
