@@ -84,13 +84,13 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
             env_overrides=overrides,
         )
         return path
-    built = gdemos.read_meta(path).get("env_overrides")  # absent in datasets written before it was recorded
+    meta = gdemos.read_meta(path)
+    built = meta.get("env_overrides")  # absent in datasets written before it was recorded
     if built is not None and gdemos.recorded_overrides(built) != overrides:  # older datasets recorded reward knobs
         raise ValueError(f"{path} was built with env overrides {built}, this run has {overrides}: the demos' "
                          "subgoal frames may not match this env. Pass --demos.path NEW.npz (built on first use) "
                          "or remove the file")
     if progress:
-        meta = gdemos.read_meta(path)
         print(f"[gfrl] demos: {path} (built {meta.get('created', '?')} on {meta.get('device', '?')})")
     return path
 
