@@ -13,10 +13,9 @@
 #   background compile. A lent machine may keep /tmp from an earlier call (seen 2026-12-22): for cold compile
 #   times (BENCHMARKS.md) give CACHE=off or FRESH=1 (empties the cache first).
 #   A run builds its demo dataset on first use (Pouring's 2048: ~50 s of a call on the H100, 44 s of it compile).
-#   To spend none of the call on it, build it here (`gfrl build-demos --task pouring --env-overrides subgoal=grasp
-#   --out data/pouring_arm_subgoal-grasp.npz`, ~3 min on a 2-core CPU; the name `demo_conditioned.py` looks for)
-#   and carry it beside the wheels (carry [".whl", "data/pouring_arm_subgoal-grasp.npz"]; 64 MiB in all, a
-#   dataset is ~5 MB); the run prints the dataset it uses with its build date and device.
+#   A 2048-demo dataset is ~160 MB (its flows: 2048 x 101 x 128 x 3 float16; ~60 MB compressed), more than the
+#   64 MiB carry with the wheels, so a call builds its own; the run prints the dataset it uses with its build
+#   date and device.
 #   A call without --resume starts from an empty /tmp/r (a lent machine may keep an earlier call's run folders,
 #   whose stale files would come back with this call's).
 set -u
