@@ -71,8 +71,8 @@ FLOW_GATES = ("subgoal", "lift", "no_drag")
 """Valid ``flow_gate`` settings of the grasping arm tasks (:class:`GraspTaskConfig`): where eq. 5's flow term acts."""
 
 __all__ = ["FLOW_GATES", "GRASP_SUBGOALS", "PAD_GEOMS", "VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig",
-           "GraspTaskConfig", "axis_angle_to_matrix", "grasp_subgoal", "lift_gate", "orthonormalize", "pads_opposed",
-           "sanitize"]
+           "GraspTaskConfig", "axis_angle_to_matrix", "flow_gate_open", "grasp_subgoal", "orthonormalize",
+           "pads_opposed", "sanitize"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,7 +180,7 @@ def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.A
     return held & (d_grip < cfg.grasp_radius)
 
 
-def lift_gate(cfg: GraspTaskConfig, lift: jax.Array, slid: jax.Array | None = None) -> jax.Array:
+def flow_gate_open(cfg: GraspTaskConfig, lift: jax.Array, slid: jax.Array | None = None) -> jax.Array:
     """float32 0/1: where eq. 5's flow term may act under ``cfg.flow_gate``: always for ``"subgoal"``; for
     ``"lift"`` while the object's lift above its rest ``lift`` (m, as :func:`grasp_subgoal`'s) is ≥
     ``cfg.lift_height``; for ``"no_drag"`` also while it is down but its xy displacement from its start ``slid``

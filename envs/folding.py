@@ -96,7 +96,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from envs.arm_env import PAD_GEOMS, ArmEnv, GraspTaskConfig, grasp_subgoal, lift_gate
+from envs.arm_env import PAD_GEOMS, ArmEnv, GraspTaskConfig, flow_gate_open, grasp_subgoal
 from envs.flow_env import subgoal_reached
 from envs.prior import PriorBank
 from envs.scene import SceneConfig
@@ -324,7 +324,7 @@ class Folding(ArmEnv):
     def flow_gate(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
         """``flow_gate="lift"``: 1 while the handled corner is ≥ ``lift_height`` above its rest (the lift of
         ``subgoal="lift"``), else 0."""
-        return lift_gate(self._config, self.corner_pos(d)[2] - PARTICLE_RADIUS)  # type: ignore[arg-type]
+        return flow_gate_open(self._config, self.corner_pos(d)[2] - PARTICLE_RADIUS)  # type: ignore[arg-type]
 
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: FoldingConfig = self._config  # type: ignore[assignment]

@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs.arm_env import PAD_GEOMS, GraspTaskConfig, grasp_subgoal, lift_gate
+from envs.arm_env import PAD_GEOMS, GraspTaskConfig, flow_gate_open, grasp_subgoal
 
 MUG_HALF = (0.035, 0.035, 0.045)  # box half sizes (m)
 MUG_X = (0.42, 0.76)
@@ -110,12 +110,12 @@ class MugState:
         return grasp_subgoal(cfg, d, self.pad_pairs, pos[2] - MUG_HALF[2], d_grip, pos, closing_axis)
 
     def flow_gate(self, cfg: GraspTaskConfig, d: mjx.Data, info: dict) -> jax.Array:
-        """float32 0/1 of ``cfg.flow_gate`` (:func:`envs.arm_env.lift_gate`) for the mug: ``"lift"``, 1 while its
+        """float32 0/1 of ``cfg.flow_gate`` (:func:`envs.arm_env.flow_gate_open`) for the mug: ``"lift"``, 1 while its
         centre is ≥ ``lift_height`` above its rest (the lift of ``subgoal="lift"``; a mug resting on the table in
         any pose stays below it); ``"no_drag"``, also while it is within ``drag_distance`` (xy) of its start
         (``info["init"][:2]``, the tasks' init vector)."""
         pos = self.pose(d)[0]
-        return lift_gate(cfg, pos[2] - MUG_HALF[2], jnp.linalg.norm(pos[:2] - info["init"][:2]))
+        return flow_gate_open(cfg, pos[2] - MUG_HALF[2], jnp.linalg.norm(pos[:2] - info["init"][:2]))
 
     def place(self, d: mjx.Data, x: jax.Array, y: jax.Array, yaw: jax.Array) -> mjx.Data:
         """``d`` with the mug upright at rest at (x, y, yaw) (:func:`upright_qpos`)."""
