@@ -116,6 +116,9 @@ class FlowTaskConfig:
         to the frame the observed δ-flow fits best (:func:`gfrl_jax.flow.progress_candidates`).
       onset_px: the motion-onset threshold of ``"subgoal"`` alignment, px (:func:`gfrl_jax.flow.motion_onset`).
       progress_window: the most prior frames ``"progress"`` alignment's pointer may run ahead in one agent step.
+      gate_floor: the share of eq. 5's flow term kept where the task's flow gate is shut (ours; the grasping
+        tasks' ``flow_gate="lift"`` / ``"no_drag"``, :class:`envs.arm_env.GraspTaskConfig`): 0 (default), the gate
+        as set; 1, no gate. A soft gate: a drag earns ``gate_floor`` R_δ, a lift all of R_δ.
     """
 
     episode_length: int = 100
@@ -135,6 +138,7 @@ class FlowTaskConfig:
     time_alignment: str = "episode"
     onset_px: float = 4.0
     progress_window: int = 4
+    gate_floor: float = 0.0
 
     def __post_init__(self) -> None:
         if self.time_alignment not in gflow.TIME_ALIGNMENTS:
@@ -148,6 +152,8 @@ class FlowTaskConfig:
         for name in ("alpha", "beta", "tau", "rot_weight"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0.0 <= float(self.gate_floor) <= 1.0:
+            raise ValueError(f"gate_floor must be in [0, 1], got {self.gate_floor!r}")
         if not isinstance(self.noise, gnoise.TrackingNoise):
             raise ValueError(f"noise must be a gfrl_jax.noise.TrackingNoise, got {type(self.noise).__name__}")
 
@@ -486,7 +492,8 @@ class FlowTaskEnv(Env):
             frame = self._prior_frame(info, t, subgoal_t)
             generated = self._prior_at(info, jnp.reshape(frame, (1,)), vis)[1][0]
         gate = self.flow_gate(d, info)  # 1 unless the task gates the flow term (flow_gate="lift" / "no_drag")
-        r_delta = gate * gflow.flow_matching_reward(observed_vec, generated, cfg.flow_scale, cfg.rot_weight)
+        r_delta = gflow.soft_gate(gate, cfg.gate_floor) * gflow.flow_matching_reward(
+            observed_vec, generated, cfg.flow_scale, cfg.rot_weight)
         terms = gflow.reward_terms(d_grip, subgoal, success, r_delta, cfg.alpha, cfg.beta, cfg.tau)
         # where along the prior the object is while eq. 5's flow term acts (the time-alignment diagnostic; against
         # the all-point prior, also where a generated prior is scored on the observed points)
@@ -498,7 +505,7 @@ class FlowTaskEnv(Env):
             "success": jnp.asarray(success, jnp.float32),
             "subgoal": jnp.asarray(subgoal, jnp.float32),
             "d_grip": jnp.asarray(d_grip, jnp.float32),
-            "reward/delta": jnp.asarray(r_delta, jnp.float32),  # eq. 4's R_δ × the flow gate
+            "reward/delta": jnp.asarray(r_delta, jnp.float32),  # eq. 4's R_δ × the (soft) flow gate
             "flow_gate": jnp.asarray(gate, jnp.float32),
             # ‖T_R − T_G‖² of eq. 4 before scaling (λ-weighted, gflow.flow_error2), and its two channels unweighted:
             # flow_err2 = flow_err2_tr + λ flow_err2_rot, so a trainer can recompute R_δ for a traced (swept) C and λ

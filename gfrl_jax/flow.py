@@ -149,6 +149,14 @@ def flow_matching_reward(
     return 1.0 - jnp.clip(flow_error2(observed, generated, rot_weight) / scale, 0.0, 1.0)
 
 
+def soft_gate(gate: jax.Array, floor: jax.Array | float) -> jax.Array:
+    """The weight of eq. 5's flow term under a task's flow gate (ours): ``gate + (1 − gate) · floor``, i.e. 1
+    where the 0/1 ``gate [...]`` is open and ``floor`` (in [0, 1]; may be traced) where it is shut. ``floor = 0``:
+    the gate as set; 1: no gate (the paper's eq. 5)."""
+    gate = jnp.asarray(gate, jnp.float32)
+    return gate + (1.0 - gate) * floor
+
+
 DEFAULT_FLOW_SCALE = 2500.0
 """C of eq. 4 in px² at 480 × 480 (unpublished; ours: a δ-flow 50 px off scores 0), the default everywhere."""
 

@@ -59,6 +59,7 @@ def env_overrides(cfg: TrainConfig) -> dict[str, Any]:
         lookahead_k=cfg.lookahead_k,
         num_keypoints=cfg.num_keypoints,
         time_alignment=cfg.time_alignment,
+        gate_floor=cfg.gate_floor,
     )
     ov.update(parse_overrides(cfg.env_overrides))
     return ov

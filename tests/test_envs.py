@@ -271,6 +271,13 @@ def test_trainer_reward_matches_env_reward(env, expert_run):
         met["subgoal"] > 0.5, c.alpha + c.beta * gate * r3, c.alpha * (1.0 - np.tanh(c.tau * met["d_grip"]))))
     np.testing.assert_allclose(np.asarray(task_reward({**state.metrics, "flow_gate": jnp.asarray(gate)}, hp3)),
                                want_g, rtol=1e-5, atol=1e-6)
+    # a soft gate (gate_floor): where the gate is shut the flow term keeps that share of R_δ; 1 undoes the gate
+    for floor in (0.3, 1.0):
+        want_f = np.where(met["success"] > 0.5, 1.0, np.where(
+            met["subgoal"] > 0.5, c.alpha + c.beta * (gate + (1.0 - gate) * floor) * r3,
+            c.alpha * (1.0 - np.tanh(c.tau * met["d_grip"]))))
+        got = task_reward({**state.metrics, "flow_gate": jnp.asarray(gate)}, hp3.replace(gate_floor=jnp.float32(floor)))
+        np.testing.assert_allclose(np.asarray(got), want_f, rtol=1e-5, atol=1e-6)
 
 
 def test_rotation_weight_reweights_eq4_in_the_env(expert_run):

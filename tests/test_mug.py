@@ -28,6 +28,8 @@ def test_config_validation(cls):
         cls(flow_gate="air")
     with pytest.raises(ValueError, match="drag_distance"):
         cls(drag_distance=0.0)
+    with pytest.raises(ValueError, match=r"gate_floor must be in \[0, 1\]"):
+        cls(gate_floor=1.5)
     for name in ("lift_height", "grasp_radius", "contact_distance"):
         with pytest.raises(ValueError, match=name):
             cls(**{name: 0.0})
