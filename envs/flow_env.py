@@ -119,6 +119,9 @@ class FlowTaskConfig:
       gate_floor: the share of eq. 5's flow term kept where the task's flow gate is shut (ours; the grasping
         tasks' ``flow_gate="lift"`` / ``"no_drag"``, :class:`envs.arm_env.GraspTaskConfig`): 0 (default), the gate
         as set; 1, no gate. A soft gate: a drag earns ``gate_floor`` R_δ, a lift all of R_δ.
+      subgoal_share: the share of eq. 5's β paid for holding the subgoal itself, whatever R_δ (ours;
+        :func:`gfrl_jax.flow.held_flow_term`): 0 (default), the paper's eq. 5; the flow term is then
+        β (share + (1 − share) R_δ).
     """
 
     episode_length: int = 100
@@ -139,6 +142,7 @@ class FlowTaskConfig:
     onset_px: float = 4.0
     progress_window: int = 4
     gate_floor: float = 0.0
+    subgoal_share: float = 0.0
 
     def __post_init__(self) -> None:
         if self.time_alignment not in gflow.TIME_ALIGNMENTS:
@@ -152,8 +156,9 @@ class FlowTaskConfig:
         for name in ("alpha", "beta", "tau", "rot_weight"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
-        if not 0.0 <= float(self.gate_floor) <= 1.0:
-            raise ValueError(f"gate_floor must be in [0, 1], got {self.gate_floor!r}")
+        for name in ("gate_floor", "subgoal_share"):
+            if not 0.0 <= float(getattr(self, name)) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
         if not isinstance(self.noise, gnoise.TrackingNoise):
             raise ValueError(f"noise must be a gfrl_jax.noise.TrackingNoise, got {type(self.noise).__name__}")
 
@@ -492,8 +497,8 @@ class FlowTaskEnv(Env):
             frame = self._prior_frame(info, t, subgoal_t)
             generated = self._prior_at(info, jnp.reshape(frame, (1,)), vis)[1][0]
         gate = self.flow_gate(d, info)  # 1 unless the task gates the flow term (flow_gate="lift" / "no_drag")
-        r_delta = gflow.soft_gate(gate, cfg.gate_floor) * gflow.flow_matching_reward(
-            observed_vec, generated, cfg.flow_scale, cfg.rot_weight)
+        r_delta = gflow.held_flow_term(gflow.soft_gate(gate, cfg.gate_floor) * gflow.flow_matching_reward(
+            observed_vec, generated, cfg.flow_scale, cfg.rot_weight), cfg.subgoal_share)
         terms = gflow.reward_terms(d_grip, subgoal, success, r_delta, cfg.alpha, cfg.beta, cfg.tau)
         # where along the prior the object is while eq. 5's flow term acts (the time-alignment diagnostic; against
         # the all-point prior, also where a generated prior is scored on the observed points)
@@ -505,7 +510,7 @@ class FlowTaskEnv(Env):
             "success": jnp.asarray(success, jnp.float32),
             "subgoal": jnp.asarray(subgoal, jnp.float32),
             "d_grip": jnp.asarray(d_grip, jnp.float32),
-            "reward/delta": jnp.asarray(r_delta, jnp.float32),  # eq. 4's R_δ × the (soft) flow gate
+            "reward/delta": jnp.asarray(r_delta, jnp.float32),  # eq. 4's R_δ × the (soft) flow gate, + the share
             "flow_gate": jnp.asarray(gate, jnp.float32),
             # ‖T_R − T_G‖² of eq. 4 before scaling (λ-weighted, gflow.flow_error2), and its two channels unweighted:
             # flow_err2 = flow_err2_tr + λ flow_err2_rot, so a trainer can recompute R_δ for a traced (swept) C and λ

@@ -20,7 +20,7 @@ from gfrl_jax.agent.rnd import RNDConfig
 from gfrl_jax.flow import DEFAULT_FLOW_SCALE, TIME_ALIGNMENTS
 
 SWEEPABLE = ("lr", "flow_scale", "rot_weight", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps",
-             "explore_std_max", "explore_noise_corr", "gate_floor")
+             "explore_std_max", "explore_noise_corr", "gate_floor", "subgoal_share")
 """Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program (`rnd_coef` is
 `rnd.coef`; `std_schedule_steps` is `agent.std_schedule_steps`, the env steps per member over which the
 exploration σ decays)."""
@@ -136,6 +136,11 @@ class TrainConfig:
     """A soft flow gate (ours; sweepable; `gfrl_jax.flow.soft_gate`): the share of eq. 5's flow term β R_δ kept
     where a grasping task's `flow_gate` ("lift" / "no_drag", `--env-overrides flow_gate=...`) is shut, in [0, 1].
     0 (default): the gate as set; 1: no gate (eq. 5 as published). Tasks without a gate ignore it."""
+    subgoal_share: float = 0.0
+    """The share of eq. 5's β paid for holding the subgoal itself (ours; sweepable; `gfrl_jax.flow.held_flow_term`),
+    in [0, 1]: while the subgoal holds the flow term is β (s + (1 − s) R_δ). 0 (default): eq. 5 as published, in
+    which the subgoal's α equals the approach term's best, so a grasp earns more than hovering at the object
+    only through R_δ, and a flow gate that shuts R_δ on the table leaves closing the gripper unpaid."""
     time_alignment: Literal["episode", "subgoal", "progress"] = "episode"
     """Which prior frame eq. 4 compares step t with (unpublished, ours; `gfrl_jax.flow.prior_frame`): `episode`,
     frame t of the demo's clock; `subgoal`, the prior replayed from the demo's first subgoal frame (else its motion
@@ -155,10 +160,11 @@ class TrainConfig:
     Newton at 5)."""
     sweep: str = ""
     """`NAME=v1,v2,...`: vmap over a scalar hyperparameter (one of lr, flow_scale, rot_weight, alpha, beta, tau,
-    rnd_coef, std_schedule_steps, explore_std_max, explore_noise_corr, gate_floor), each value trained with every
-    seed. Several names joined by `;` are zipped, not crossed: `"beta=0.75,0,0;rnd_coef=0,0,0.1"` is three settings
-    (GenFlowRL, PSR, RND), so every baseline of the paper trains in one program. A program with any rnd_coef > 0
-    carries the RND network for every member; members with rnd_coef = 0 get no bonus from it."""
+    rnd_coef, std_schedule_steps, explore_std_max, explore_noise_corr, gate_floor, subgoal_share), each value
+    trained with every seed. Several names joined by `;` are zipped, not crossed:
+    `"beta=0.75,0,0;rnd_coef=0,0,0.1"` is three settings (GenFlowRL, PSR, RND), so every baseline of the paper
+    trains in one program. A program with any rnd_coef > 0 carries the RND network for every member; members with
+    rnd_coef = 0 get no bonus from it."""
     agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
     """DrQv2 agent hyperparameters (batch_size here overrides agent.batch_size)."""
     demos: DemoConfig = dataclasses.field(default_factory=DemoConfig)
@@ -216,13 +222,14 @@ class TrainConfig:
             "explore_std_max": self.explore_std_max >= 0.0,
             "explore_noise_corr": 0.0 <= self.explore_noise_corr < 1.0,
             "gate_floor": 0.0 <= self.gate_floor <= 1.0,
+            "subgoal_share": 0.0 <= self.subgoal_share <= 1.0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(
                 f"invalid TrainConfig values: {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)} "
                 "(counts must be >= 1, lr/flow_scale/tau > 0, rot_weight/alpha/beta/explore_std_max >= 0, "
-                "stop_at_success and gate_floor in [0, 1], explore_noise_corr in [0, 1))"
+                "stop_at_success, gate_floor and subgoal_share in [0, 1], explore_noise_corr in [0, 1))"
             )
         if self.num_keypoints not in (32, 64, 128):
             raise ValueError(f"num_keypoints must be one of 32, 64, 128, got {self.num_keypoints}")
@@ -253,11 +260,11 @@ class TrainConfig:
 
 
 _SWEEP_MIN = {"rnd_coef": 0.0, "explore_std_max": 0.0, "std_schedule_steps": 1.0, "explore_noise_corr": 0.0,
-              "rot_weight": 0.0, "gate_floor": 0.0}
+              "rot_weight": 0.0, "gate_floor": 0.0, "subgoal_share": 0.0}
 """The smallest valid value of a swept name, where there is one."""
 _SWEEP_BELOW = {"explore_noise_corr": 1.0}
 """A bound every swept value of the name must stay below."""
-_SWEEP_MAX = {"gate_floor": 1.0}
+_SWEEP_MAX = {"gate_floor": 1.0, "subgoal_share": 1.0}
 """The largest valid value of a swept name, where there is one."""
 
 

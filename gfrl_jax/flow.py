@@ -157,6 +157,15 @@ def soft_gate(gate: jax.Array, floor: jax.Array | float) -> jax.Array:
     return gate + (1.0 - gate) * floor
 
 
+def held_flow_term(r_delta: jax.Array, share: jax.Array | float) -> jax.Array:
+    """What eq. 5's β multiplies while the subgoal holds, with a share of it paid for the hold itself (ours):
+    ``share + (1 − share) · r_delta``, in [0, 1] for ``r_delta`` (eq. 4's R_δ, gated) and ``share`` in [0, 1]
+    (may be traced). 0: the paper's eq. 5, where the subgoal pays α, no more than the approach term's
+    supremum α(1 − tanh(τ · 0)), so a grasp is paid only through R_δ; ``share > 0`` pays holding it β · share
+    more than hovering at the object, whatever the flow gate says."""
+    return share + (1.0 - share) * jnp.asarray(r_delta)
+
+
 DEFAULT_FLOW_SCALE = 2500.0
 """C of eq. 4 in px² at 480 × 480 (unpublished; ours: a δ-flow 50 px off scores 0), the default everywhere."""
 

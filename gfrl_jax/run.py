@@ -60,6 +60,7 @@ def env_overrides(cfg: TrainConfig) -> dict[str, Any]:
         num_keypoints=cfg.num_keypoints,
         time_alignment=cfg.time_alignment,
         gate_floor=cfg.gate_floor,
+        subgoal_share=cfg.subgoal_share,
     )
     ov.update(parse_overrides(cfg.env_overrides))
     return ov

@@ -24,10 +24,10 @@ would turn into computing both branches. An env whose physics produced a NaN (`m
 its own start state of that episode; its transition is stored as terminal with reward 0 and counted.
 
 The reward stored in the replay is recomputed here from the env's signals, eq. 5 with R_δ of eq. 4:
-`hybrid_reward(d_grip, subgoal, success, g · (1 − clip((flow_err2_tr + λ flow_err2_rot) / C, 0, 1)), α, β, τ)`
-(g = flow_gate + (1 − flow_gate) · gate_floor; `flow_gate`: the env's 0/1, 1 unless a grasping task's `flow_gate`
-is "lift" or "no_drag"), so that C, λ, gate_floor, α, β, τ are traced per member (a sweep is a vmap). With the
-member's values equal to the env's config this is exactly the env's own `reward`.
+`hybrid_reward(d_grip, subgoal, success, s + (1 − s) g (1 − clip((flow_err2_tr + λ flow_err2_rot) / C, 0, 1)), α, β, τ)`
+(g = flow_gate + (1 − flow_gate) · gate_floor, `flow_gate` the env's 0/1, 1 unless a grasping task's `flow_gate`
+is "lift" or "no_drag"; s = subgoal_share, 0: eq. 5), so that C, λ, gate_floor, s, α, β, τ are traced per member
+(a sweep is a vmap). With the member's values equal to the env's config this is exactly the env's own `reward`.
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ class HParams:
     explore_std_max: jax.Array  # mixed exploration: env i of E keeps σ >= explore_std_max · i / (E − 1)
     explore_noise_corr: jax.Array  # ρ of the AR(1) exploration noise (drqv2.correlated_noise); 0: i.i.d., DrQv2
     gate_floor: jax.Array  # share of the flow term kept where the env's flow gate is shut (flow.soft_gate)
+    subgoal_share: jax.Array  # share of β paid for holding the subgoal whatever R_δ (flow.held_flow_term)
 
     @staticmethod
     def values(cfg: TrainConfig, **swept: float) -> dict[str, float]:
@@ -100,7 +101,7 @@ def task_reward(metrics: dict[str, jax.Array], hp: HParams) -> jax.Array:
     """Eq. 5 (hybrid reward) with eq. 4's R_δ, from the env's signals and the member's hyperparameters. `[E]`."""
     err2 = metrics["flow_err2_tr"] + hp.rot_weight * metrics["flow_err2_rot"]  # eq. 4's numerator, λ-weighted
     gate = flow.soft_gate(metrics["flow_gate"], hp.gate_floor)  # the env's flow gate (0/1), softened
-    r_delta = gate * (1.0 - jnp.clip(err2 / hp.flow_scale, 0.0, 1.0))
+    r_delta = flow.held_flow_term(gate * (1.0 - jnp.clip(err2 / hp.flow_scale, 0.0, 1.0)), hp.subgoal_share)
     return flow.hybrid_reward(
         metrics["d_grip"], metrics["subgoal"], metrics["success"], r_delta, hp.alpha, hp.beta, hp.tau
     )

@@ -28,7 +28,8 @@ def test_unknown_preset_lists_valid():
     [("flow_scale", -1.0, "flow_scale"), ("num_envs", 0, "num_envs"), ("lr", 0.0, "lr"),
      ("num_keypoints", 100, "32, 64, 128"), ("stop_at_success", 1.5, "stop_at_success"),
      ("explore_noise_corr", 1.0, r"explore_noise_corr=1.0.*in \[0, 1\)"), ("explore_std_max", -0.5, "explore_std_max"),
-     ("rot_weight", -0.1, "rot_weight=-0.1"), ("gate_floor", 1.5, r"gate_floor=1.5.*gate_floor in \[0, 1\]")],
+     ("rot_weight", -0.1, "rot_weight=-0.1"), ("gate_floor", 1.5, r"gate_floor=1.5.*gate_floor"),
+     ("subgoal_share", -0.1, r"subgoal_share=-0.1.*subgoal_share in \[0, 1\]")],
 )
 def test_invalid_values_raise(field, value, needle):
     with pytest.raises(ValueError, match=needle):
@@ -59,6 +60,7 @@ def test_parse_sweep():
     ("rot_weight=1,-0.01", "rot_weight values must be >= 0"),
     ("gate_floor=0,1.2", "gate_floor values must be <= 1"),
     ("gate_floor=-0.1", "gate_floor values must be >= 0"),
+    ("subgoal_share=0.5,2", "subgoal_share values must be <= 1"),
 ])
 def test_parse_sweep_refuses(sweep, match):
     with pytest.raises(ValueError, match=match):

@@ -278,6 +278,13 @@ def test_trainer_reward_matches_env_reward(env, expert_run):
             c.alpha * (1.0 - np.tanh(c.tau * met["d_grip"]))))
         got = task_reward({**state.metrics, "flow_gate": jnp.asarray(gate)}, hp3.replace(gate_floor=jnp.float32(floor)))
         np.testing.assert_allclose(np.asarray(got), want_f, rtol=1e-5, atol=1e-6)
+    # the held share (subgoal_share): while the subgoal holds β pays s + (1 − s) × the gated R_δ
+    share = 0.2
+    want_s = np.where(met["success"] > 0.5, 1.0, np.where(
+        met["subgoal"] > 0.5, c.alpha + c.beta * (share + (1.0 - share) * gate * r3),
+        c.alpha * (1.0 - np.tanh(c.tau * met["d_grip"]))))
+    got = task_reward({**state.metrics, "flow_gate": jnp.asarray(gate)}, hp3.replace(subgoal_share=jnp.float32(share)))
+    np.testing.assert_allclose(np.asarray(got), want_s, rtol=1e-5, atol=1e-6)
 
 
 def test_rotation_weight_reweights_eq4_in_the_env(expert_run):

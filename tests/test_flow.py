@@ -12,11 +12,13 @@ from gfrl_jax.flow import (
     delta_flow,
     flow_matching_reward,
     frame_match,
+    held_flow_term,
     hybrid_reward,
     motion_onset,
     prior_frame,
     progress_candidates,
     reward_terms,
+    soft_gate,
 )
 
 RTOL = 1e-5
@@ -272,6 +274,28 @@ def test_hybrid_defaults_are_paper_values():
     assert float(hybrid_reward(0.1, True, False, 0.3)) == pytest.approx(0.25 + 0.75 * 0.3)
     assert float(hybrid_reward(0.1, True, True, 0.3)) == pytest.approx(1.0)
     assert float(hybrid_reward(0.1, 0.0, 1.0, 0.3)) == pytest.approx(1.0)
+
+
+def test_gate_and_held_share_match_reference(reward_inputs):
+    """The flow term's two knobs (ours) against their definitions, looped in NumPy: the soft gate is 1 where the
+    0/1 gate is open and the floor where it is shut; the held share maps R_δ ∈ [0, 1] onto [s, 1], so that the
+    subgoal's reward α + β (s + (1 − s) R_δ) lies between α + β s and α + β, and s = 0 / floor = 1 change nothing."""
+    d, sub, suc, r = reward_inputs
+    gate = (np.arange(r.size).reshape(r.shape) % 3 == 0).astype(np.float32)
+    for floor in (0.0, 0.2, 1.0):
+        want = np.array([1.0 if g > 0.5 else floor for g in gate.ravel()], np.float32).reshape(gate.shape)
+        np.testing.assert_allclose(soft_gate(jnp.asarray(gate), floor), want, rtol=1e-6)
+    for share in (0.0, 0.2, 1.0):
+        got = np.asarray(held_flow_term(jnp.asarray(r), share))
+        np.testing.assert_allclose(got, share + (1 - share) * r, rtol=1e-6, atol=1e-7)
+        assert np.all(got >= share - 1e-6) and np.all(got <= 1.0 + 1e-6)
+        total = np.asarray(hybrid_reward(d, sub, suc, got))
+        ref = _ref_hybrid(d, sub, suc, share + (1 - share) * r, 0.25, 0.75, 10.0)["total"]
+        np.testing.assert_allclose(total, ref, rtol=RTOL, atol=1e-6)
+        held = sub & ~suc
+        assert np.all(total[held] >= 0.25 + 0.75 * share - 1e-6) and np.all(total <= 1.0 + 1e-6)
+    np.testing.assert_allclose(held_flow_term(jnp.asarray(r), 0.0), r, rtol=1e-6)
+    np.testing.assert_allclose(soft_gate(jnp.asarray(gate), 1.0), np.ones_like(gate))
 
 
 def test_rewards_jit_vmap_traced_hyperparameters(reward_inputs):

@@ -30,6 +30,8 @@ def test_config_validation(cls):
         cls(drag_distance=0.0)
     with pytest.raises(ValueError, match=r"gate_floor must be in \[0, 1\]"):
         cls(gate_floor=1.5)
+    with pytest.raises(ValueError, match=r"subgoal_share must be in \[0, 1\]"):
+        cls(subgoal_share=-0.5)
     for name in ("lift_height", "grasp_radius", "contact_distance"):
         with pytest.raises(ValueError, match=name):
             cls(**{name: 0.0})
