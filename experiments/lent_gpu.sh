@@ -6,6 +6,9 @@
 # so a second call with `--resume` (and the same other arguments) continues the runs of the first.
 #
 #   device command: bash experiments/lent_gpu.sh COMMIT TIMEOUT_S [demo_conditioned args ...]   (carry .whl)
+#   COMMIT is recorded in commit.txt: write the hash out, as `git rev-parse --short HEAD` gives it here. Not
+#   `$(git rev-parse ...)` in the device command: that runs on the device's copy, whose .git can be older than
+#   the working tree it runs (seen 2026-12-23: it named 41ac7cc for a tree at 550cab9).
 #   bash experiments/lent_gpu.sh COMMIT TIMEOUT_S -- CMD ARGS ...  # any other command (give it a run folder
 #       under /tmp/r, e.g. `-- python3 -m gfrl_jax.cli train ... --run-dir /tmp/r/NAME`)
 #   JAX's compile cache is kept in /tmp/xla (CACHE=off: none), so a later call on the same warm machine (a
