@@ -36,6 +36,7 @@ import tyro
 
 # name -> (β of eq. 5, RND coefficient): GenFlowRL, the pure sparse reward, and sparse reward + RND novelty
 BASELINES = {"genflowrl": (0.75, 0.0), "psr": (0.0, 0.0), "rnd": (0.0, 0.1)}
+LABELS = {"genflowrl": "GenFlowRL", "psr": "PSR", "rnd": "RND"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,11 +207,15 @@ def main(a: Args) -> list[dict]:
     for task in a.tasks:
         if a.together:  # one program: the baselines are members of a zipped (β, rnd_coef) sweep
             s = train(together(task))
+            groups = {}
             for name in a.baselines:
                 beta, rnd_coef = BASELINES[name]
                 members = [i for i, m in enumerate(s["members"])
                            if abs(m["beta"] - beta) < 1e-6 and abs(m["rnd_coef"] - rnd_coef) < 1e-6]
                 report(task, name, s, members)
+                groups[LABELS[name]] = members
+            path = baseline_curves(s["run_dir"], groups, title=f"{task}: held-out success, mean ± std over seeds")
+            print(f"[demo_conditioned] {task}: learning curves of {', '.join(groups)} in {path}", flush=True)
             continue
         for name in a.baselines:
             s = train(config(task, name))
@@ -219,6 +224,28 @@ def main(a: Args) -> list[dict]:
     with open(os.path.join(a.out_dir, "results.json"), "w") as f:
         json.dump(rows, f, indent=2, default=str)
     return rows
+
+
+def baseline_curves(run_dir: str, groups: dict[str, list[int]], metric: str = "eval/success", title: str = ""
+                    ) -> str:
+    """One PNG of a `--together` run's learning curves, one per baseline (``groups``: label -> its members), the
+    mean over the group's members (seeds) of ``metric`` in metrics.csv against env steps, shaded ± one standard
+    deviation; written as ``run_dir/baselines.png``. Returns its path."""
+    import csv
+
+    from gfrl_jax.run import plot_curves
+
+    with open(os.path.join(run_dir, "metrics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    curves: dict[str, dict[int, np.ndarray]] = {}
+    for label, members in groups.items():
+        by_step: dict[int, list[float]] = {}
+        for r in rows:
+            if int(r["member"]) in members and r.get(metric, "") not in ("", "nan"):
+                by_step.setdefault(int(float(r["env_steps"])), []).append(float(r[metric]))
+        curves[label] = {k: np.asarray(v) for k, v in sorted(by_step.items()) if len(v) == len(members)}
+    return plot_curves(curves, os.path.join(run_dir, "baselines.png"), ylabel=f"{metric} (%)", xscale=1e-6,
+                       xlabel="env steps per seed (M)", yscale=100.0, ylim=(-2.0, 102.0), title=title)
 
 
 def demos_path(task: str, embodiment: str, env_overrides: tuple[str, ...]) -> str:

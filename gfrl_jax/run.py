@@ -273,11 +273,12 @@ def plot_curves(curves: dict[str, dict[int, np.ndarray]], path: str, ylabel: str
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for label, c in curves.items():
+    for i, (label, c) in enumerate(curves.items()):
         xs = sorted(c)
         mean = np.array([c[x].mean() for x in xs]) * yscale
         std = np.array([c[x].std() for x in xs]) * yscale
-        ax.plot(np.asarray(xs) * xscale, mean, label=label)
+        # line styles cycle with the colours, so that curves lying on each other stay visible
+        ax.plot(np.asarray(xs) * xscale, mean, label=label, linestyle=("-", "--", ":", "-.")[i % 4], linewidth=1.8)
         ax.fill_between(np.asarray(xs) * xscale, mean - std, mean + std, alpha=0.25)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)

@@ -268,3 +268,33 @@ def test_rollout_pose_reads_a_saved_rollout():
     assert [r["step"] for r in rows] == [0, 20, 100]  # clipped to the 100-step rollout
     np.testing.assert_allclose(rows[0]["tool_axis"], [0.0, 0.0, -1.0], atol=0.01)
     np.testing.assert_allclose(rows[0]["fingers_cm"], [6.0, 6.0], atol=0.05)
+
+
+def test_demo_conditioned_baseline_curves_group_members(tmp_path, monkeypatch):
+    """`--together`'s one PNG: each baseline's curve is the mean of its own members' metric at each env step (a
+    chunk some member did not evaluate is left out), against hand-written metrics.csv rows."""
+    dc = _load("demo_conditioned")
+    rows = ["chunk,env_steps,member,seed,eval/success"]
+    vals = {0: [0.0, 1.0], 1: [1.0, 1.0], 2: [0.0, 0.0], 3: [0.5, 1.0]}  # member -> its value at chunks 1, 2
+    for c, steps in ((1, 1000), (2, 2000)):
+        rows += [f"{c},{steps},{m},{m % 2},{v[c - 1]}" for m, v in vals.items()]
+    rows.append("3,3000,0,0,1.0")  # member 1 not evaluated at chunk 3
+    (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
+    import gfrl_jax.run as grun
+
+    captured = {}
+    real_plot = grun.plot_curves
+
+    def spy(curves, path, **kw):
+        captured.update(curves)
+        return real_plot(curves, path, **kw)
+
+    monkeypatch.setattr(grun, "plot_curves", spy)
+    path = dc.baseline_curves(str(tmp_path), {"GenFlowRL": [0, 1], "PSR": [2, 3]}, title="t")
+    assert path == str(tmp_path / "baselines.png") and os.path.getsize(path) > 1000
+    assert sorted(captured) == ["GenFlowRL", "PSR"]
+    assert sorted(captured["GenFlowRL"]) == [1000, 2000]  # chunk 3 has one member of two
+    np.testing.assert_allclose(captured["GenFlowRL"][1000], [0.0, 1.0])
+    np.testing.assert_allclose(captured["GenFlowRL"][2000], [1.0, 1.0])
+    np.testing.assert_allclose(captured["PSR"][1000], [0.0, 0.5])
+    np.testing.assert_allclose(captured["PSR"][2000], [0.0, 1.0])
