@@ -497,9 +497,10 @@ class FlowTaskEnv(Env):
             frame = self._prior_frame(info, t, subgoal_t)
             generated = self._prior_at(info, jnp.reshape(frame, (1,)), vis)[1][0]
         gate = self.flow_gate(d, info)  # 1 unless the task gates the flow term (flow_gate="lift" / "no_drag")
-        r_delta = gflow.held_flow_term(gflow.soft_gate(gate, cfg.gate_floor) * gflow.flow_matching_reward(
-            observed_vec, generated, cfg.flow_scale, cfg.rot_weight), cfg.subgoal_share)
-        terms = gflow.reward_terms(d_grip, subgoal, success, r_delta, cfg.alpha, cfg.beta, cfg.tau)
+        r_delta = gflow.soft_gate(gate, cfg.gate_floor) * gflow.flow_matching_reward(
+            observed_vec, generated, cfg.flow_scale, cfg.rot_weight)
+        terms = gflow.reward_terms(d_grip, subgoal, success, gflow.held_flow_term(r_delta, cfg.subgoal_share),
+                                   cfg.alpha, cfg.beta, cfg.tau)
         # where along the prior the object is while eq. 5's flow term acts (the time-alignment diagnostic; against
         # the all-point prior, also where a generated prior is scored on the observed points)
         carry = ((jnp.asarray(subgoal) != 0) & (jnp.asarray(success) == 0) & (gate > 0.5)).astype(jnp.float32)
@@ -510,7 +511,7 @@ class FlowTaskEnv(Env):
             "success": jnp.asarray(success, jnp.float32),
             "subgoal": jnp.asarray(subgoal, jnp.float32),
             "d_grip": jnp.asarray(d_grip, jnp.float32),
-            "reward/delta": jnp.asarray(r_delta, jnp.float32),  # eq. 4's R_δ × the (soft) flow gate, + the share
+            "reward/delta": jnp.asarray(r_delta, jnp.float32),  # eq. 4's R_δ × the (soft) flow gate (no share)
             "flow_gate": jnp.asarray(gate, jnp.float32),
             # ‖T_R − T_G‖² of eq. 4 before scaling (λ-weighted, gflow.flow_error2), and its two channels unweighted:
             # flow_err2 = flow_err2_tr + λ flow_err2_rot, so a trainer can recompute R_δ for a traced (swept) C and λ
