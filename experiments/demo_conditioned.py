@@ -233,17 +233,15 @@ def baseline_curves(run_dir: str, groups: dict[str, list[int]], metric: str = "e
     deviation; written as ``run_dir/baselines.png``. Returns its path."""
     import csv
 
-    from gfrl_jax.run import plot_curves
+    from gfrl_jax.run import group_curves, plot_curves
 
     with open(os.path.join(run_dir, "metrics.csv")) as f:
         rows = list(csv.DictReader(f))
-    curves: dict[str, dict[int, np.ndarray]] = {}
-    for label, members in groups.items():
-        by_step: dict[int, list[float]] = {}
-        for r in rows:
-            if int(r["member"]) in members and r.get(metric, "") not in ("", "nan"):
-                by_step.setdefault(int(float(r["env_steps"])), []).append(float(r[metric]))
-        curves[label] = {k: np.asarray(v) for k, v in sorted(by_step.items()) if len(v) == len(members)}
+    label_of = {m: label for label, members in groups.items() for m in members}
+    curves = group_curves(rows, metric, lambda r: label_of.get(int(r["member"])))
+    # only the env steps at which every member of the group was evaluated
+    curves = {label: {x: v for x, v in curves.get(label, {}).items() if len(v) == len(groups[label])}
+              for label in groups}
     return plot_curves(curves, os.path.join(run_dir, "baselines.png"), ylabel=f"{metric} (%)", xscale=1e-6,
                        xlabel="env steps per seed (M)", yscale=100.0, ylim=(-2.0, 102.0), title=title)
 

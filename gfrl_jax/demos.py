@@ -187,7 +187,8 @@ REWARD_ONLY_OVERRIDES = frozenset({"flow_scale", "rot_weight", "alpha", "beta", 
                                    "subgoal_share", "time_alignment", "onset_px", "progress_window", "lookahead_k"})
 """Env settings that change only the reward or the observation's look-ahead, never the scripted expert's motion,
 its success, the recorded flow or the recorded subgoal frames: a dataset neither records them nor is refused
-over them (eqs. 4–5's C, λ, α, β, τ, the flow gate and its floor, the time alignment and its knobs, k)."""
+over them (eqs. 4–5's C, λ, α, β, τ, the flow gate, its floor and the held share, the time alignment and its
+knobs, k)."""
 
 
 def recorded_overrides(env_overrides: dict) -> dict:

@@ -21,6 +21,7 @@ import functools
 import json
 import os
 import time
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -247,18 +248,27 @@ class RunLogger:
             self.tb.flush()
 
     def plot(self, metric: str = "eval/success") -> str:
-        rows = [r for r in self.rows if r.get(metric) not in (None, "", "nan")]
         path = os.path.join(self.run_dir, "curve.png")
         if not self.write:
             return path
-        groups: dict[str, dict[int, list[float]]] = {}
-        for r in rows:
-            g = groups.setdefault(str(r["sweep_value"]), {})
-            g.setdefault(int(float(r["env_steps"])), []).append(float(r[metric]))
-        curves = {(label if label != "None" else "mean over seeds"): {x: np.asarray(v) for x, v in g.items()}
-                  for label, g in groups.items()}
+        curves = group_curves(self.rows, metric, lambda r: str(r["sweep_value"]))
+        curves = {(label if label != "None" else "mean over seeds"): c for label, c in curves.items()}
         plot_curves(curves, path, ylabel=metric, ylim=(-0.02, 1.02))
         return path
+
+
+def group_curves(rows: list[dict[str, Any]], metric: str, group_of: Callable[[dict[str, Any]], str | None]
+                 ) -> dict[str, dict[int, np.ndarray]]:
+    """Learning curves from metrics.csv rows (dicts, values as logged or as read back as strings): per label
+    ``group_of(row)`` (None: the row is left out), ``{env_steps: metric values [members]}`` over the rows that
+    logged ``metric`` (not empty, not NaN), for :func:`plot_curves`."""
+    groups: dict[str, dict[int, list[float]]] = {}
+    for r in rows:
+        label = group_of(r)
+        if label is None or str(r.get(metric, "")).lower() in ("", "nan", "none"):
+            continue
+        groups.setdefault(label, {}).setdefault(int(float(r["env_steps"])), []).append(float(r[metric]))
+    return {label: {x: np.asarray(v) for x, v in sorted(g.items())} for label, g in groups.items()}
 
 
 def plot_curves(curves: dict[str, dict[int, np.ndarray]], path: str, ylabel: str, xscale: float = 1.0,

@@ -309,7 +309,7 @@ def test_rotation_weight_reweights_eq4_in_the_env(expert_run):
         envs.make("pick_place", num_keypoints=N, rot_weight=-1.0)
 
 
-def test_env_reward_with_gate_floor_and_held_share(expert_run):
+def test_env_reward_with_gate_floor_and_held_share(env, expert_run):
     """The env's own reward under the flow term's two knobs (ours), eagerly on one expert end state: the flow gate
     shut (``flow_gate="lift"`` with the mug at rest), `gate_floor` g and `subgoal_share` s give α + β (s + (1 − s)
     g R_δ) where the subgoal holds, the same as the trainer's recomputed reward; `reward/delta` logs g R_δ."""
@@ -321,18 +321,16 @@ def test_env_reward_with_gate_floor_and_held_share(expert_run):
     d = one.pipeline_state
     qpos = np.asarray(d.qpos).copy()
     qpos[-7:] = [0.6, -0.05, 0.045, 1.0, 0.0, 0.0, 0.0]  # the mug resting on the table: the lift gate is shut
-    d = d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype))
+    d_f = mjx.kinematics(env.mjx_model, d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype)))  # one scene for all
     horizon = one.info["prior"].rotation.shape[-1]
     prior = gflow.DeltaFlow(centroid=jnp.zeros((horizon, 2)), translation=jnp.zeros((horizon, 2)),
                             rotation=jnp.zeros((horizon,)))
     observed = gflow.DeltaFlow(centroid=jnp.zeros(2), translation=jnp.asarray([30.0, 40.0]), rotation=jnp.asarray(0.0))
     info = {**one.info, "prior": prior}
     r_delta = 1.0 - 2500.0 / 10000.0  # a 50 px δ-flow error at C = 10 000
-    d_f = None
     for floor, share in ((0.0, 0.0), (0.2, 0.0), (0.0, 0.25), (0.2, 0.25)):
         wenv = envs.make("pick_place", num_keypoints=N, flow_scale=10000.0, subgoal="lift", flow_gate="lift",
                          gate_floor=floor, subgoal_share=share)
-        d_f = mjx.kinematics(wenv.mjx_model, d) if d_f is None else d_f  # the same scene for every setting
         r, m = wenv._reward(d_f, info, observed, one.info["kp_vis0"], jnp.int32(50))
         assert float(m["flow_gate"]) == 0.0
         np.testing.assert_allclose(float(m["reward/delta"]), floor * r_delta, rtol=1e-6, atol=1e-7)
