@@ -99,8 +99,21 @@ class Args:
     ``rot_weight=0.001,0.02``: every seed × setting is a member of the run's one program; the table row then lists
     success per member in the sweep's order (setting-major), and results.json each member's values."""
     rollout: bool = False
-    """After each run, roll out the first member of each baseline on a held-out demo and save it to
-    <run_dir>/rollout_<baseline>.npz (`gfrl render --rollout FILE` makes the video where OpenGL exists)."""
+    """After each run, roll out each baseline's best member (the highest held-out success; the first on a tie) on a
+    held-out demo and save it to <run_dir>/rollout_<baseline>.npz (with `--sweep`, one per setting:
+    rollout_<baseline>_m<member>.npz). `gfrl render --rollout FILE` makes the video where OpenGL exists."""
+
+
+def rollout_members(summary: dict, members: list[int]) -> list[int]:
+    """`--rollout`'s members: of each swept setting (the whole group without a sweep) the one with the highest
+    held-out success, the first of them on a tie, so that a saved rollout shows what the best seed learned (a
+    setting whose first seed learned nothing would otherwise show nothing)."""
+    best: dict = {}
+    for i in members:
+        v = summary["members"][i].get("value")
+        if v not in best or summary["eval_success"][i] > summary["eval_success"][best[v]]:
+            best[v] = i
+    return list(best.values())
 
 
 def main(a: Args) -> list[dict]:
@@ -165,12 +178,9 @@ def main(a: Args) -> list[dict]:
         if a.rollout:
             from gfrl_jax.render import rollout_run, save_rollout
 
-            # the first member of each swept setting (one without a sweep); a setting's file is named by its member
-            firsts = {}
-            for i in members:
-                firsts.setdefault(s["members"][i].get("value"), i)
-            for i in firsts.values():
-                fname = f"rollout_{name}_m{i}.npz" if len(firsts) > 1 else f"rollout_{name}.npz"
+            best = rollout_members(s, members)
+            for i in best:
+                fname = f"rollout_{name}_m{i}.npz" if len(best) > 1 else f"rollout_{name}.npz"
                 path = save_rollout(os.path.join(s["run_dir"], fname), rollout_run(s["run_dir"], i))
                 print(f"[demo_conditioned] {task} {name}: rollout of member {i} in {path}", flush=True)
         print(f"| {task} | {name} | {source} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "

@@ -268,6 +268,18 @@ def test_rollout_pose_reads_a_saved_rollout():
     assert [r["step"] for r in rows] == [0, 20, 100]  # clipped to the 100-step rollout
     np.testing.assert_allclose(rows[0]["tool_axis"], [0.0, 0.0, -1.0], atol=0.01)
     np.testing.assert_allclose(rows[0]["fingers_cm"], [6.0, 6.0], atol=0.05)
+    assert rows[0]["object_lift_cm"] == 0.0 and rows[0]["object_tilt_deg"] < 1.0  # the mug stands on the table
+    assert all(0.0 <= r["object_tilt_deg"] <= 180.0 for r in rows)
+
+
+def test_demo_conditioned_rollout_members_take_each_settings_best():
+    """`--rollout` rolls out the best held-out member of each swept setting, the first one on a tie."""
+    dc = _load("demo_conditioned")
+    s = {"members": [{"value": 0.1}, {"value": 0.1}, {"value": 0.25}, {"value": 0.25}, {}],
+         "eval_success": [0.0, 0.52, 0.04, 0.04, 0.0]}
+    assert dc.rollout_members(s, [0, 1, 2, 3]) == [1, 2]
+    assert dc.rollout_members(s, [0, 2]) == [0, 2]
+    assert dc.rollout_members(s, [4]) == [4]
 
 
 def test_demo_conditioned_baseline_curves_group_members(tmp_path, monkeypatch):
