@@ -82,6 +82,14 @@ class Args:
     rot_weight: float | None = None
     """λ on eq. 4's rotation channel (`gfrl train --rot-weight`); None: the preset's (1, the paper's). PickNPlace's
     GPU runs used 0.001."""
+    subgoal_share: float | None = None
+    """The held share s in [0, 1] (`gfrl train --subgoal-share`, `gfrl_jax.flow.held_flow_term`): while the subgoal
+    holds, eq. 5's flow term is β (s + (1 − s) R_δ). None: the preset's (0, eq. 5 as published). Pouring's GPU runs
+    with `flow_gate=lift` used 0.1 and 0.25 (RESULTS.md issue 3). Also for `--together`, whose members are the
+    baselines (so no `--sweep`)."""
+    gate_floor: float | None = None
+    """The flow gate's floor in [0, 1] (`gfrl train --gate-floor`, `gfrl_jax.flow.soft_gate`); None: the preset's
+    (0, a hard gate)."""
     env_overrides: tuple[str, ...] = ()
     """`envs.make` overrides for every run, ``field=value`` (`gfrl train --env-overrides`), e.g. ``subgoal=grasp``
     (the grasp-before-lift subgoal, envs/arm_env.py `GraspTaskConfig`). The demos are built with them too, into a
@@ -149,6 +157,11 @@ def main(a: Args) -> list[dict]:
         if a.rot_weight < 0:
             raise ValueError(f"--rot-weight must be >= 0, got {a.rot_weight}")
         over["rot_weight"] = a.rot_weight
+    for flag, value in (("subgoal-share", a.subgoal_share), ("gate-floor", a.gate_floor)):
+        if value is not None:
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"--{flag} must be in [0, 1], got {value}")
+            over[flag.replace("-", "_")] = value
     if a.flow_scale is not None:
         if not a.flow_scale > 0:
             raise ValueError(f"--flow-scale must be > 0 (px²), got {a.flow_scale}")

@@ -181,6 +181,10 @@ def test_demo_conditioned_refuses_bad_input_before_training():
         dc.main(dc.Args(tasks=("pouring", "opening"), num_envs=-4, together=True))
     with pytest.raises(ValueError, match="flow-scale must be > 0"):
         dc.main(dc.Args(flow_scale=0.0))
+    with pytest.raises(ValueError, match=r"--subgoal-share must be in \[0, 1\]"):
+        dc.main(dc.Args(subgoal_share=1.5, together=True))
+    with pytest.raises(ValueError, match=r"--gate-floor must be in \[0, 1\]"):
+        dc.main(dc.Args(gate_floor=-0.1))
     with pytest.raises(ValueError, match="updates_per_step"):
         dc.main(dc.Args(tasks=("folding",), updates_per_step=-2))
     with pytest.raises(ValueError, match="--sweep and --together"):
