@@ -108,8 +108,14 @@ class Args:
     success per member in the sweep's order (setting-major), and results.json each member's values."""
     rollout: bool = False
     """After each run, roll out each baseline's best member (the highest held-out success; the first on a tie) on a
-    held-out demo and save it to <run_dir>/rollout_<baseline>.npz (with `--sweep`, one per setting:
-    rollout_<baseline>_m<member>.npz). `gfrl render --rollout FILE` makes the video where OpenGL exists."""
+    held-out demo (the first successful of `ROLLOUT_TRIES` held-out episodes, if any succeeds) and save it to
+    <run_dir>/rollout_<baseline>.npz (with `--sweep`, one per setting: rollout_<baseline>_m<member>.npz).
+    `gfrl render --rollout FILE` makes the video where OpenGL exists."""
+
+
+ROLLOUT_TRIES = 16
+"""`--rollout` rolls out this many held-out episodes of a member side by side and saves the first successful one
+(`gfrl_jax.render.rollout`), so that a seed at 50 % shows a success rather than, half the time, a failure."""
 
 
 def rollout_members(summary: dict, members: list[int]) -> list[int]:
@@ -194,8 +200,10 @@ def main(a: Args) -> list[dict]:
             best = rollout_members(s, members)
             for i in best:
                 fname = f"rollout_{name}_m{i}.npz" if len(best) > 1 else f"rollout_{name}.npz"
-                path = save_rollout(os.path.join(s["run_dir"], fname), rollout_run(s["run_dir"], i))
-                print(f"[demo_conditioned] {task} {name}: rollout of member {i} in {path}", flush=True)
+                r = rollout_run(s["run_dir"], i, tries=ROLLOUT_TRIES)
+                path = save_rollout(os.path.join(s["run_dir"], fname), r)
+                print(f"[demo_conditioned] {task} {name}: rollout of member {i} in {path} (success: {r['success']}; "
+                      f"{100 * r['success_rate']:.0f} % of {ROLLOUT_TRIES} held-out episodes)", flush=True)
         print(f"| {task} | {name} | {source} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "
               f"{' / '.join(f'{100 * x:.1f}' for x in succ)} | {100 * succ.mean():.1f} | {100 * sub.mean():.1f} | "
               f"{s['env_steps_per_member']:.3g} | {s['wall_s']:.0f} | {json.dumps(s['time_to'])} |", flush=True)

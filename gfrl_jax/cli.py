@@ -83,6 +83,9 @@ class RenderArgs:
     """Write the rollout (scene poses, keypoints, prior flow; .npz) here instead of rendering a video."""
     rollout: str = ""
     """Render this saved rollout (.npz from --rollout-out) instead of rolling out a run."""
+    tries: int = 1
+    """Roll out this many held-out episodes side by side and keep the first that succeeds (the first if none does;
+    the share that succeeded is printed): a video of what a policy that succeeds in some episodes does."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -292,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
             if a.rollout:
                 render_saved(a.rollout, a.out)
             else:
-                render_run(a.run_dir, a.out, a.member, a.seed, a.expert, a.rollout_out)
+                render_run(a.run_dir, a.out, a.member, a.seed, a.expert, a.rollout_out, a.tries)
     except (ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"gfrl {cmd}: error: {e}", file=sys.stderr)
         return 2

@@ -18,10 +18,18 @@ import numpy as np
 from gfrl_jax.rollout import episode
 
 
-def rollout(env, policy, key: jax.Array):
+def rollout(env, policy, key: jax.Array, tries: int = 1):
     """One episode on device. `policy(state, key) -> action`. Returns the scene pose per frame (a dict of qpos
     [T+1, nq], mocap_pos [T+1, nmocap, 3], mocap_quat [T+1, nmocap, 4]: per-env objects such as the plate, bowl,
-    wall and cabinets are mocap bodies), keypoints [T+1, N, 3], the final state's success and the demo index."""
+    wall and cabinets are mocap bodies), keypoints [T+1, N, 3], the final state's success, the demo index, and
+    ``(try_index, success_rate)``.
+
+    With ``tries`` > 1, rolls ``tries`` episodes side by side (``jax.random.split(key, tries)``: other resets and
+    held-out demos) and returns the first that succeeds at its last step (the first of them if none does), so that
+    a video can show what a policy that succeeds in some episodes does; ``success_rate`` is the share of the
+    ``tries`` that succeeded. ``tries`` = 1 is the episode of ``key`` itself."""
+    if not (isinstance(tries, int) and tries >= 1):
+        raise ValueError(f"tries must be an int >= 1, got {tries!r}")
 
     def pose(s):
         d = s.pipeline_state
@@ -31,7 +39,18 @@ def rollout(env, policy, key: jax.Array):
         state, (poses, kp) = episode(env, policy, key, lambda s: (pose(s), env.keypoints(s)))
         return poses, kp, state.metrics["episode_success"], state.info["demo_index"]
 
-    return jax.device_get(jax.jit(run)(key))
+    keys = key[None] if tries == 1 else jax.random.split(key, tries)
+    out = jax.device_get(jax.jit(jax.vmap(run))(keys))
+    success = np.asarray(out[2]) > 0.5
+    i = first_success(success)
+    poses, kp, succ, demo_index = jax.tree_util.tree_map(lambda a: a[i], out)
+    return poses, kp, succ, demo_index, (i, float(success.mean()))
+
+
+def first_success(success: np.ndarray) -> int:
+    """The index of the first True of a ``[tries]`` bool array, 0 if none is."""
+    success = np.asarray(success, bool)
+    return int(np.argmax(success)) if success.any() else 0
 
 
 def _disc(img: np.ndarray, u: float, v: float, r: int, color) -> None:
@@ -124,11 +143,15 @@ def render_video(env, poses: dict[str, np.ndarray] | np.ndarray, keypoints: np.n
     return out_path
 
 
-def rollout_run(run_dir: str, member: int = 0, seed: int = 0, expert: bool = False) -> dict:
+def rollout_run(run_dir: str, member: int = 0, seed: int = 0, expert: bool = False, tries: int = 1) -> dict:
     """Roll out member `member` of a trained run (or the scripted expert) on a held-out demo, on device; no
     rendering. Returns what :func:`render_video` draws (``poses``, ``keypoints``, ``prior``: the demo's flow
     ``[T+1, N, 3]`` or None), the env it ran in (``env``), what rebuilds its scene elsewhere (``task``,
-    ``env_overrides``), ``success`` (at the last step), ``demo_index``, ``member`` and ``expert``."""
+    ``env_overrides``), ``success`` (at the last step), ``demo_index``, ``member`` and ``expert``; with ``tries``
+    > 1 the first successful of that many episodes (:func:`rollout`), and ``tries``, ``try_index`` and
+    ``success_rate`` (the share of the tries that succeeded)."""
+    if not (isinstance(tries, int) and tries >= 1):  # before the restore, which takes a while
+        raise ValueError(f"tries must be an int >= 1, got {tries!r}")
     import envs
     from gfrl_jax import demos as gdemos
     from gfrl_jax import run as grun
@@ -146,14 +169,14 @@ def rollout_run(run_dir: str, member: int = 0, seed: int = 0, expert: bool = Fal
         def policy(state, k):
             return prog.trainer.agent.act(params, state.obs, k, jnp.zeros(()), True)
 
-    poses, kp, success, demo_index = rollout(eval_env, policy, jax.random.PRNGKey(seed))
+    poses, kp, success, demo_index, (try_index, rate) = rollout(eval_env, policy, jax.random.PRNGKey(seed), tries)
     prior = None
     if demo_path and int(demo_index) >= 0:
         data, _ = gdemos.load_demos(demo_path)
         prior = data["flow"][data["split"] == 1][int(demo_index)].astype(np.float32)
     return {"env": eval_env, "task": cfg.task, "env_overrides": grun.env_overrides(cfg), "poses": poses,
             "keypoints": kp, "prior": prior, "success": bool(np.asarray(success) > 0.5), "demo_index": int(demo_index),
-            "member": member, "expert": expert}
+            "member": member, "expert": expert, "tries": tries, "try_index": try_index, "success_rate": rate}
 
 
 def save_rollout(path: str, r: dict) -> str:
@@ -161,7 +184,8 @@ def save_rollout(path: str, r: dict) -> str:
     (the GPU machine may have no OpenGL: roll out there, render here with :func:`render_saved`)."""
     if not path.endswith(".npz"):
         raise ValueError(f"a rollout file ends in .npz, got {path!r}")
-    meta = {k: r[k] for k in ("task", "env_overrides", "success", "demo_index", "member", "expert")}
+    meta = {k: r[k] for k in ("task", "env_overrides", "success", "demo_index", "member", "expert", "tries",
+                              "try_index", "success_rate") if k in r}
     arrays = {f"pose_{k}": np.asarray(v) for k, v in r["poses"].items()}
     arrays["keypoints"] = np.asarray(r["keypoints"])
     if r["prior"] is not None:
@@ -201,12 +225,15 @@ def _render(env, r: dict, out: str) -> str:
 
 
 def render_run(run_dir: str, out: str = "", member: int = 0, seed: int = 0, expert: bool = False,
-               rollout_out: str = "") -> str:
+               rollout_out: str = "", tries: int = 1) -> str:
     """Roll out member `member` of a trained run (or the scripted expert) on a held-out demo and render it; with
-    `rollout_out`, write the rollout to that ``.npz`` instead of rendering (see :func:`save_rollout`)."""
+    `rollout_out`, write the rollout to that ``.npz`` instead of rendering (see :func:`save_rollout`); with
+    `tries` > 1, the first successful of that many episodes (:func:`rollout`)."""
     if rollout_out and not rollout_out.endswith(".npz"):  # before the restore and rollout, which take a while
         raise ValueError(f"--rollout-out must end in .npz, got {rollout_out!r}")
-    r = rollout_run(run_dir, member, seed, expert)
+    r = rollout_run(run_dir, member, seed, expert, tries)
+    if tries > 1:
+        print(f"[gfrl] {tries} episodes, {100 * r['success_rate']:.0f} % succeeded; kept episode {r['try_index']}")
     if rollout_out:
         path = save_rollout(rollout_out, r)
         print(f"[gfrl] wrote {path} (success at the last step: {r['success']}); render it with "

@@ -278,14 +278,18 @@ def test_eval_and_render(first_run, tiny_cfg):
     assert all(0.0 <= m["eval/grip_closing"] <= 1.0 for m in out["members"])
     from gfrl_jax.render import load_rollout, render_saved, rollout_run, save_rollout
 
-    # the two-stage path of a machine without OpenGL: roll out (and save) there, render elsewhere
-    r = rollout_run(tiny_cfg.run_dir, member=1, seed=3)
+    # the two-stage path of a machine without OpenGL: roll out (and save) there, render elsewhere; three episodes
+    # side by side, the first successful one kept
+    r = rollout_run(tiny_cfg.run_dir, member=1, seed=3, tries=3)
+    assert r["tries"] == 3 and 0 <= r["try_index"] < 3 and r["success_rate"] in (0.0, 1 / 3, 2 / 3, 1.0)
+    assert r["success"] == (r["success_rate"] > 0) and (r["success"] or r["try_index"] == 0)
     T = r["keypoints"].shape[0]
     assert r["keypoints"].shape == (T, tiny_cfg.num_keypoints, 3) and r["poses"]["qpos"].shape[0] == T
     assert r["prior"] is not None and r["prior"].ndim == 3 and r["prior"].shape[-1] == 3  # the demo set's [T, N, 3]
     path = save_rollout(os.path.join(tiny_cfg.run_dir, "roll.npz"), r)
     back = load_rollout(path)
     assert back["task"] == "pick_place" and back["member"] == 1 and back["success"] == r["success"]
+    assert (back["tries"], back["try_index"], back["success_rate"]) == (3, r["try_index"], r["success_rate"])
     for k, v in r["poses"].items():
         np.testing.assert_array_equal(back["poses"][k], v)
     np.testing.assert_array_equal(back["keypoints"], r["keypoints"])
@@ -312,6 +316,16 @@ def test_render_args_checked(tmp_path, capsys):
     assert main(["render", "--run-dir", str(tmp_path), "--rollout", "x.npz"]) == 2
     assert main(["render", "--rollout", str(tmp_path / "missing.npz")]) == 2
     assert "no rollout file" in capsys.readouterr().err
+    assert main(["render", "--run-dir", str(tmp_path), "--tries", "0"]) == 2  # stopped before the run's restore
+    assert "tries must be an int >= 1" in capsys.readouterr().err
+
+
+def test_rollout_keeps_the_first_successful_try():
+    from gfrl_jax.render import first_success
+
+    assert first_success(np.array([False, False, True, True])) == 2
+    assert first_success(np.array([True, False])) == 0
+    assert first_success(np.zeros(5, bool)) == 0  # none: the first episode
 
 
 def test_tied_carries_keep_values_and_are_batched_per_member():
