@@ -314,3 +314,15 @@ def test_demo_conditioned_baseline_curves_group_members(tmp_path, monkeypatch):
     np.testing.assert_allclose(captured["GenFlowRL"][2000], [1.0, 1.0])
     np.testing.assert_allclose(captured["PSR"][1000], [0.0, 0.5])
     np.testing.assert_allclose(captured["PSR"][2000], [0.0, 1.0])
+
+
+def test_generator_gpu_script_refuses_bad_input():
+    """experiments/generator_gpu.sh stops before any build or training on a bad argument or dataset entry."""
+    import subprocess
+
+    script = os.path.join(_EXP, "generator_gpu.sh")
+    r = subprocess.run(["bash", script, "--bogus"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "the only argument is --resume" in r.stderr
+    r = subprocess.run(["bash", script], capture_output=True, text=True, timeout=60,
+                       env={**os.environ, "DATASETS": "pick_place", "OUT": "/tmp/gfrl_gen_gpu_test"})
+    assert r.returncode == 2 and "task:embodiment" in r.stderr
