@@ -4,7 +4,8 @@
     python experiments/run_table.py RUN_DIR --metric eval/subgoal --scale 1
 
 Reads `metrics.csv` of a `gfrl train` run folder (written after every chunk, so it works on a run still going).
-A member is one (sweep value, seed) pair; its column is headed `value/seed` when the run swept a hyperparameter.
+A member is one (sweep value, seed) pair; its column is headed `value/seed` when the run swept a hyperparameter,
+and `Baseline/seed` (e.g. `GenFlowRL/0`) for a `demo_conditioned.py --together` run, whose members are baselines.
 The last line gives, per member, the first wall-clock time (s, compilation included) its metric reached
 `--target` (or `-` if it never did).
 """
@@ -15,6 +16,7 @@ import csv
 import dataclasses
 import math
 import os
+import sys
 
 import tyro
 
@@ -43,6 +45,28 @@ def read_rows(run_dir: str, metric: str = "") -> list[dict[str, str]]:
     return rows
 
 
+def baseline_label(sweep_value: str) -> str:
+    """A `--together` member's zipped sweep value (``beta=0.75;rnd_coef=0``) → its baseline's name (``GenFlowRL``,
+    `demo_conditioned.BASELINES`); any other value unchanged."""
+    import importlib.util
+
+    try:
+        kv = dict(part.split("=", 1) for part in sweep_value.split(";"))
+        key = (float(kv.pop("beta")), float(kv.pop("rnd_coef")))
+    except (ValueError, KeyError):
+        return sweep_value
+    if kv:  # other names swept too: not a baseline alone
+        return sweep_value
+    dc = sys.modules.get("demo_conditioned")
+    if dc is None:  # the sibling script, loaded once (registered first: its dataclasses look their module up)
+        spec = importlib.util.spec_from_file_location(
+            "demo_conditioned", os.path.join(os.path.dirname(os.path.abspath(__file__)), "demo_conditioned.py"))
+        dc = sys.modules["demo_conditioned"] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(dc)
+    names = [n for n, v in dc.BASELINES.items() if v == key]
+    return dc.LABELS[names[0]] if names else sweep_value
+
+
 def load(run_dir: str, metric: str) -> tuple[list[str], list[tuple[int, int, float]], dict]:
     """Return (member labels, [(chunk, env_steps, wall_s)], {(chunk, member): value}) for evaluated chunks."""
     rows = read_rows(run_dir, metric)
@@ -55,7 +79,8 @@ def load(run_dir: str, metric: str) -> tuple[list[str], list[tuple[int, int, flo
             continue
         m, c = int(r["member"]), int(r["chunk"])
         sv = r.get("sweep_value", "")
-        labels[m] = f"{sv}/{r['seed']}" if sv not in ("", None) else f"seed {r['seed']}"
+        if m not in labels:
+            labels[m] = f"{baseline_label(sv)}/{r['seed']}" if sv not in ("", None) else f"seed {r['seed']}"
         values[(c, m)] = float(v)
         chunks[c] = (c, int(float(r["env_steps"])), float(r["wall_s"]))
     return [labels[m] for m in sorted(labels)], [chunks[c] for c in sorted(chunks)], values

@@ -326,3 +326,23 @@ def test_generator_gpu_script_refuses_bad_input():
     r = subprocess.run(["bash", script], capture_output=True, text=True, timeout=60,
                        env={**os.environ, "DATASETS": "pick_place", "OUT": "/tmp/gfrl_gen_gpu_test"})
     assert r.returncode == 2 and "task:embodiment" in r.stderr
+
+
+def test_run_table_names_baselines_and_first_target_times(tmp_path):
+    """run_table.py on hand-written metrics.csv rows: a `--together` run's columns are named by baseline, a plain
+    sweep's by value, and each member's first wall-clock at the target is the first chunk it reached it."""
+    rt = _load("run_table")
+    assert rt.baseline_label("beta=0.75;rnd_coef=0") == "GenFlowRL"
+    assert rt.baseline_label("beta=0;rnd_coef=0.1") == "RND"
+    assert rt.baseline_label("beta=0.5;rnd_coef=0") == "beta=0.5;rnd_coef=0"  # not one of the baselines
+    assert rt.baseline_label("0.25") == "0.25"
+    rows = ["chunk,env_steps,wall_s,member,seed,sweep_value,eval/success"]
+    vals = {0: (0.5, 0.97, 1.0), 1: ("", 0.2, 0.96)}  # member 1 not evaluated at chunk 1
+    for c in range(3):
+        rows += [f"{c + 1},{(c + 1) * 1000},{10.0 * (c + 1)},{m},{m},{sv},{vals[m][c]}"
+                 for m, sv in ((0, "beta=0.75;rnd_coef=0"), (1, "beta=0;rnd_coef=0"))]
+    (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
+    out = rt.main(rt.Args(run_dir=str(tmp_path), target=0.95)).splitlines()
+    assert out[0] == "| chunk | env steps / member | wall (s) | GenFlowRL/0 | PSR/1 |"
+    assert out[2] == "| 1 | 0.00M | 10 | 50.0 | - |"
+    assert out[-1].endswith("GenFlowRL/0: 20, PSR/1: 30")
