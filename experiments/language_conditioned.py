@@ -61,6 +61,19 @@ class Args:
     """0: the preset's."""
     time_alignment: str = ""
     """episode, subgoal or progress; "": the preset's (use the demo-conditioned row's)."""
+    rot_weight: float | None = None
+    """λ on eq. 4's rotation channel; None: the preset's (as `demo_conditioned.py --rot-weight`)."""
+    flow_scale: float | None = None
+    """C of eq. 4 in px²; None: the preset's."""
+    subgoal_share: float | None = None
+    """The held share s in [0, 1]; None: the preset's (as `demo_conditioned.py --subgoal-share`)."""
+    gate_floor: float | None = None
+    """The flow gate's floor in [0, 1]; None: the preset's."""
+    env_overrides: tuple[str, ...] = ()
+    """`envs.make` overrides for every run (e.g. Pouring's ``subgoal=grasp flow_gate=lift``): give the
+    demo-conditioned row's, so that the two rows differ only in the prior."""
+    resume: bool = False
+    """Continue runs of an earlier call cut by `--max-wall-s` (same arguments), as `demo_conditioned.py --resume`."""
 
 
 def generator_tasks(generator_dir: str) -> tuple[str, ...] | None:
@@ -146,7 +159,9 @@ def main(a: Args) -> list[dict]:
             demo_rows = json.load(f)
     common = dict(tasks=tasks, preset=a.preset, num_seeds=a.num_seeds, total_env_steps=a.total_env_steps,
                   stop_at=a.stop_at, max_wall_s=a.max_wall_s, baselines=("genflowrl",), num_envs=a.num_envs,
-                  time_alignment=a.time_alignment, prior="generator", generator_dir=a.generator_dir)
+                  time_alignment=a.time_alignment, prior="generator", generator_dir=a.generator_dir,
+                  rot_weight=a.rot_weight, flow_scale=a.flow_scale, subgoal_share=a.subgoal_share,
+                  gate_floor=a.gate_floor, env_overrides=tuple(a.env_overrides), resume=a.resume)
     lang_rows = dc.main(dc.Args(out_dir=os.path.join(a.out_dir, "generated"), **common))
     if a.paraphrase:
         lang_rows += dc.main(dc.Args(out_dir=os.path.join(a.out_dir, "paraphrased"), generator_paraphrase=True,

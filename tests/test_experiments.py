@@ -346,3 +346,19 @@ def test_run_table_names_baselines_and_first_target_times(tmp_path):
     assert out[0] == "| chunk | env steps / member | wall (s) | GenFlowRL/0 | PSR/1 |"
     assert out[2] == "| 1 | 0.00M | 10 | 50.0 | - |"
     assert out[-1].endswith("GenFlowRL/0: 20, PSR/1: 30")
+
+
+def test_language_conditioned_passes_the_run_settings_on(tmp_path, monkeypatch):
+    """The language-conditioned row runs `demo_conditioned.main` with the generator prior and the reward / env
+    settings it was given (so the two rows differ only in the prior), once more with the paraphrases."""
+    dc = _load("demo_conditioned")
+    (tmp_path / "config.json").write_text(json.dumps({"data": {"tasks": ["pouring"]}}))
+    seen = []
+    monkeypatch.setattr(dc, "main", lambda args: seen.append(args) or [])
+    lc.main(lc.Args(generator_dir=str(tmp_path), out_dir=str(tmp_path / "out"), paraphrase=True, rot_weight=0.3,
+                    subgoal_share=0.1, env_overrides=("subgoal=grasp", "flow_gate=lift"), resume=True))
+    assert len(seen) == 2 and [a.generator_paraphrase for a in seen] == [False, True]
+    for a in seen:
+        assert (a.prior, a.generator_dir, a.tasks) == ("generator", str(tmp_path), ("pouring",))
+        assert (a.rot_weight, a.subgoal_share, a.gate_floor, a.resume) == (0.3, 0.1, None, True)
+        assert a.env_overrides == ("subgoal=grasp", "flow_gate=lift")
