@@ -34,9 +34,8 @@ import os
 import numpy as np
 import tyro
 
-# name -> (β of eq. 5, RND coefficient): GenFlowRL, the pure sparse reward, and sparse reward + RND novelty
-BASELINES = {"genflowrl": (0.75, 0.0), "psr": (0.0, 0.0), "rnd": (0.0, 0.1)}
-LABELS = {"genflowrl": "GenFlowRL", "psr": "PSR", "rnd": "RND"}
+from gfrl_jax.config import BASELINE_LABELS as LABELS
+from gfrl_jax.config import BASELINES  # name -> (β of eq. 5, RND coefficient)
 
 
 @dataclasses.dataclass(frozen=True)

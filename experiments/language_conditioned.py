@@ -161,7 +161,7 @@ def main(a: Args) -> list[dict]:
                   stop_at=a.stop_at, max_wall_s=a.max_wall_s, baselines=("genflowrl",), num_envs=a.num_envs,
                   time_alignment=a.time_alignment, prior="generator", generator_dir=a.generator_dir,
                   rot_weight=a.rot_weight, flow_scale=a.flow_scale, subgoal_share=a.subgoal_share,
-                  gate_floor=a.gate_floor, env_overrides=tuple(a.env_overrides), resume=a.resume)
+                  gate_floor=a.gate_floor, env_overrides=a.env_overrides, resume=a.resume)
     lang_rows = dc.main(dc.Args(out_dir=os.path.join(a.out_dir, "generated"), **common))
     if a.paraphrase:
         lang_rows += dc.main(dc.Args(out_dir=os.path.join(a.out_dir, "paraphrased"), generator_paraphrase=True,

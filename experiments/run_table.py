@@ -16,7 +16,6 @@ import csv
 import dataclasses
 import math
 import os
-import sys
 
 import tyro
 
@@ -47,24 +46,18 @@ def read_rows(run_dir: str, metric: str = "") -> list[dict[str, str]]:
 
 def baseline_label(sweep_value: str) -> str:
     """A `--together` member's zipped sweep value (``beta=0.75;rnd_coef=0``) → its baseline's name (``GenFlowRL``,
-    `demo_conditioned.BASELINES`); any other value unchanged."""
-    import importlib.util
+    `gfrl_jax.config.BASELINES`); any other value unchanged."""
+    from gfrl_jax.config import BASELINE_LABELS, BASELINES, parse_sweep
 
     try:
-        kv = dict(part.split("=", 1) for part in sweep_value.split(";"))
-        key = (float(kv.pop("beta")), float(kv.pop("rnd_coef")))
-    except (ValueError, KeyError):
+        kv = parse_sweep(sweep_value)
+    except ValueError:  # a plain value ("0.25")
         return sweep_value
-    if kv:  # other names swept too: not a baseline alone
+    if set(kv) != {"beta", "rnd_coef"}:  # other names swept: not a baseline alone
         return sweep_value
-    dc = sys.modules.get("demo_conditioned")
-    if dc is None:  # the sibling script, loaded once (registered first: its dataclasses look their module up)
-        spec = importlib.util.spec_from_file_location(
-            "demo_conditioned", os.path.join(os.path.dirname(os.path.abspath(__file__)), "demo_conditioned.py"))
-        dc = sys.modules["demo_conditioned"] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(dc)
-    names = [n for n, v in dc.BASELINES.items() if v == key]
-    return dc.LABELS[names[0]] if names else sweep_value
+    key = (kv["beta"][0], kv["rnd_coef"][0])
+    names = [n for n, v in BASELINES.items() if v == key]
+    return BASELINE_LABELS[names[0]] if names else sweep_value
 
 
 def load(run_dir: str, metric: str) -> tuple[list[str], list[tuple[int, int, float]], dict]:

@@ -19,6 +19,12 @@ from gfrl_jax.agent.drqv2 import AgentConfig
 from gfrl_jax.agent.rnd import RNDConfig
 from gfrl_jax.flow import DEFAULT_FLOW_SCALE, TIME_ALIGNMENTS
 
+BASELINES = {"genflowrl": (0.75, 0.0), "psr": (0.0, 0.0), "rnd": (0.0, 0.1)}
+"""The paper's compared methods as (β of eq. 5, `rnd.coef`): GenFlowRL, the pure sparse reward (PSR) and sparse
+reward + RND novelty; a `--sweep "beta=...;rnd_coef=..."` over them trains every baseline in one program."""
+BASELINE_LABELS = {"genflowrl": "GenFlowRL", "psr": "PSR", "rnd": "RND"}
+"""Display names of :data:`BASELINES` (tables and plots)."""
+
 SWEEPABLE = ("lr", "flow_scale", "rot_weight", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps",
              "explore_std_max", "explore_noise_corr", "gate_floor", "subgoal_share")
 """Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program (`rnd_coef` is

@@ -28,8 +28,7 @@ def rollout(env, policy, key: jax.Array, tries: int = 1):
     held-out demos) and returns the first that succeeds at its last step (the first of them if none does), so that
     a video can show what a policy that succeeds in some episodes does; ``success_rate`` is the share of the
     ``tries`` that succeeded. ``tries`` = 1 is the episode of ``key`` itself."""
-    if not (isinstance(tries, int) and tries >= 1):
-        raise ValueError(f"tries must be an int >= 1, got {tries!r}")
+    _check_tries(tries)
 
     def pose(s):
         d = s.pipeline_state
@@ -45,6 +44,11 @@ def rollout(env, policy, key: jax.Array, tries: int = 1):
     i = first_success(success)
     poses, kp, succ, demo_index = jax.tree_util.tree_map(lambda a: a[i], out)
     return poses, kp, succ, demo_index, (i, float(success.mean()))
+
+
+def _check_tries(tries) -> None:
+    if not (isinstance(tries, int) and tries >= 1):
+        raise ValueError(f"tries must be an int >= 1, got {tries!r}")
 
 
 def first_success(success: np.ndarray) -> int:
@@ -150,8 +154,7 @@ def rollout_run(run_dir: str, member: int = 0, seed: int = 0, expert: bool = Fal
     ``env_overrides``), ``success`` (at the last step), ``demo_index``, ``member`` and ``expert``; with ``tries``
     > 1 the first successful of that many episodes (:func:`rollout`), and ``tries``, ``try_index`` and
     ``success_rate`` (the share of the tries that succeeded)."""
-    if not (isinstance(tries, int) and tries >= 1):  # before the restore, which takes a while
-        raise ValueError(f"tries must be an int >= 1, got {tries!r}")
+    _check_tries(tries)  # before the restore, which takes a while
     import envs
     from gfrl_jax import demos as gdemos
     from gfrl_jax import run as grun
