@@ -215,6 +215,16 @@ def table_row(res: dict) -> str:
             f"{t['compile_chunk_s']:.1f} |")
 
 
+def bench_demos_path(task: str, embodiment: str, num_demos: int) -> str:
+    """The run's default dataset where one exists; else a small one of the benchmark's own
+    (``data/<task>_<embodiment>_bench<N>.npz``), so that a later run does not take the benchmark's few demos for
+    its default dataset (seen 2026-12-23: an Assembly run trained on the benchmark's 128)."""
+    from gfrl_jax.demos import default_path
+
+    path = default_path(task, embodiment)
+    return path if os.path.exists(path) else path[:-len(".npz")] + f"_bench{num_demos}.npz"
+
+
 def bench_task(a: Args, task: str) -> dict:
     import envs
     from gfrl_jax.config import preset
@@ -222,7 +232,9 @@ def bench_task(a: Args, task: str) -> dict:
 
     base = preset(a.preset)
     cfg = dataclasses.replace(base, task=task, num_envs=a.num_envs, num_seeds=a.num_seeds,
-                              demos=dataclasses.replace(base.demos, num_demos=a.num_demos),
+                              demos=dataclasses.replace(base.demos, num_demos=a.num_demos,
+                                                        path=bench_demos_path(task, base.demos.embodiment,
+                                                                              a.num_demos)),
                               replay_capacity=max(base.replay_capacity, a.num_envs * 200),
                               env_overrides=a.env_overrides)
     if a.compute_dtype:

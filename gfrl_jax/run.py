@@ -93,8 +93,14 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
         raise ValueError(f"{path} was built with env overrides {built}, this run has {overrides}: the demos' "
                          "subgoal frames may not match this env. Pass --demos.path NEW.npz (built on first use) "
                          "or remove the file")
+    attempted = meta.get("attempted")
     if progress:
-        print(f"[gfrl] demos: {path} (built {meta.get('created', '?')} on {meta.get('device', '?')})")
+        print(f"[gfrl] demos: {path} ({attempted if attempted is not None else '?'} expert resets, built "
+              f"{meta.get('created', '?')} on {meta.get('device', '?')})")
+        if attempted is not None and attempted != cfg.demos.num_demos:
+            print(f"[gfrl] warning: {path} was built from {attempted} expert resets, the config asks for "
+                  f"{cfg.demos.num_demos} (demos.num_demos only sizes a dataset built on first use): this run uses "
+                  f"the file's. Remove it or pass --demos.path NEW.npz to build {cfg.demos.num_demos}")
     return path
 
 

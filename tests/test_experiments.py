@@ -217,6 +217,17 @@ def test_demo_conditioned_env_overrides_get_a_dataset_of_their_own():
     assert dc.demos_path("pouring", "arm", ("flow_gate=lift",)) == ""
 
 
+def test_benchmark_builds_its_few_demos_beside_the_default_dataset(tmp_path, monkeypatch):
+    """The benchmark's small dataset must not become a later run's default one (an Assembly run once trained on
+    the benchmark's 128 demos): it uses the default dataset where one exists, else one of its own."""
+    bench = _load("benchmark")
+    monkeypatch.chdir(tmp_path)
+    assert bench.bench_demos_path("stick_pull", "arm", 128) == os.path.join("data", "stick_pull_arm_bench128.npz")
+    os.makedirs("data")
+    open(os.path.join("data", "stick_pull_arm.npz"), "w").close()
+    assert bench.bench_demos_path("stick_pull", "arm", 128) == os.path.join("data", "stick_pull_arm.npz")
+
+
 def test_subgoal_events_refuses_bad_input():
     se = _load("subgoal_events")
     with pytest.raises(ValueError, match="valid tasks"):

@@ -124,6 +124,23 @@ def test_demos_built_under_other_env_overrides_are_refused(demo_path, tiny_cfg, 
     assert ensure_demos(same, progress=False) == demo_path
 
 
+def test_a_dataset_of_another_size_is_named(demo_path, tiny_cfg, capsys):
+    """A run that finds a dataset built from another number of expert resets than its demos.num_demos uses it and
+    says so (a benchmark's 128 demos once stood in for a run's 2048 unnoticed)."""
+    from gfrl_jax.run import ensure_demos
+
+    attempted = gdemos.read_meta(demo_path)["attempted"]
+    same = dataclasses.replace(tiny_cfg, demos=dataclasses.replace(tiny_cfg.demos, num_demos=attempted))
+    assert ensure_demos(same) == demo_path
+    out = capsys.readouterr().out
+    assert f"({attempted} expert resets" in out and "warning" not in out
+    more = dataclasses.replace(tiny_cfg, demos=dataclasses.replace(tiny_cfg.demos, num_demos=attempted + 1))
+    assert ensure_demos(more) == demo_path
+    out = capsys.readouterr().out
+    assert f"built from {attempted} expert resets, the config asks for {attempted + 1}" in out
+    assert "--demos.path NEW.npz" in out
+
+
 def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
     run_dir = tiny_cfg.run_dir
     for name in ("config.json", "metrics.csv", "curve.png", "summary.json"):
