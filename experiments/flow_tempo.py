@@ -38,6 +38,15 @@ mean height there (4.5 cm: resting on the table).
 
 A C under which R_δ falls from ~1 at d = 0 to ~0 within a few steps asks the agent to match the demo's tempo
 closely; a C under which it stays high at every delay rewards any motion alike.
+
+The MetaWorld suite's experts are MetaWorld's stateless phase logic (no phase clock: `--delays` only, speed 1).
+For them `--stall-after k` stops the hand k steps after the expert first reaches the subgoal (a zero
+displacement, the expert's own grip: the object held where it is), the plateau a learning run can sit on; the
+`return` columns (eq. 5's episode return at the paper's α, β, τ: success pays 1 a step, the flow term α + β R_δ)
+then say by how much eq. 5 pays the expert more than the held-still agent:
+
+    python experiments/flow_tempo.py --task assembly --delays 0 --stall-after -1 0 10 20 \
+        --time-alignment subgoal --rot-weight 1 --scales 10000     # -1: no stall (the expert)
 """
 
 from __future__ import annotations
@@ -75,6 +84,9 @@ class Args:
     grasp_yaws: tuple[float, ...] = ()
     """PickNPlace only: degrees by which the expert's fingers are turned off the mug's faces before they close
     (`envs.experts.pick_place.expert`'s `grasp_yaw`), so that the grasp turns the mug in the hand. Empty: 0."""
+    stall_after: tuple[int, ...] = ()
+    """MetaWorld tasks only: agent steps after the expert's first subgoal step at which its hand stops (zero
+    displacement, the expert's grip kept) for the rest of the episode; -1: never (the expert). Empty: -1."""
     pour_tilts: tuple[float, ...] = ()
     """Pouring only: the tool tilt of the expert's pour in degrees (`envs.experts.pouring.expert`'s `tilt`; the
     demos' 80). Success needs the mug tilted > 60°. Empty: 80."""
@@ -120,10 +132,20 @@ def expert_replay_bank(task: str, demos: str, env_overrides: tuple[str, ...]
 
 def main(a: Args) -> list[dict]:
     import envs
+    from gfrl_jax import flow as gflow
 
-    if a.task not in envs.SUITES["im2flow2act"]:
-        valid = ", ".join(envs.SUITES["im2flow2act"])
-        raise ValueError(f"--task must be an arm task with a phase-timed expert: {valid}; got {a.task!r}")
+    metaworld = a.task in envs.SUITES["metaworld"]
+    if a.task not in envs.SUITES["im2flow2act"] and not metaworld:
+        valid = ", ".join(envs.SUITES["im2flow2act"] + envs.SUITES["metaworld"])
+        raise ValueError(f"--task must be one of {valid}; got {a.task!r}")
+    if metaworld and any(v != 1.0 for v in a.speeds):
+        raise ValueError(f"--speeds is for the Im2Flow2Act suite's phase-timed experts; {a.task}'s expert has no "
+                         f"phase clock (speed 1 only), got {a.speeds}")
+    if a.stall_after and not metaworld:
+        raise ValueError(f"--stall-after is for the MetaWorld suite ({', '.join(envs.SUITES['metaworld'])}), "
+                         f"got --task {a.task}")
+    if any(k < -1 for k in a.stall_after):
+        raise ValueError(f"--stall-after must be >= 0 steps, or -1 for no stall; got {a.stall_after}")
     if any(d < 0 for d in a.delays) or any(c <= 0 for c in a.scales) or a.rot_weight < 0:
         raise ValueError("--delays and --rot-weight must be >= 0 and --scales > 0")
     if any(v <= 0 for v in a.speeds):
@@ -152,6 +174,8 @@ def main(a: Args) -> list[dict]:
     heights = a.carry_heights or (pp_expert.HOVER_Z,)
     yaws = a.grasp_yaws or (0.0,)
     tilts = a.pour_tilts or (float(np.rad2deg(pour_expert.TILT_GOAL)),)
+    stalls = a.stall_after or (-1,)
+    never = horizon + 1  # a first-subgoal step that never comes
 
     pp, pour = a.task == "pick_place", a.task == "pouring"  # the expert knobs of the task (others: None)
 
@@ -168,7 +192,7 @@ def main(a: Args) -> list[dict]:
         return jnp.arccos(jnp.clip(0.5 * (jnp.trace(mug_rot(s) @ rot0.T) - 1.0), -1.0, 1.0))
 
     @jax.jit
-    def rollout(keys, delay, speed, height, yaw, tilt):
+    def rollout(keys, delay, speed, height, yaw, tilt, stall):
         if pp:
             policy = pp_expert.expert(env, carry_z=height, grasp_yaw=jnp.deg2rad(yaw))
         elif pour:
@@ -181,37 +205,48 @@ def main(a: Args) -> list[dict]:
             state = env.reset(k_reset)
             rot0 = mug_rot(state)
 
-            def body(s, k):
+            def body(carry, k):
+                s, t_sub = carry
                 clock = jnp.floor((s.info["step"] - delay) * speed).astype(jnp.int32)
                 late = s.replace(info={**s.info, "step": clock})
                 act = jnp.where(s.info["step"] >= delay, policy(late, k), 0.0)
+                if metaworld:  # [dx, dy, dz, grip]: a stalled hand keeps its place and the expert's grip
+                    still = (stall >= 0) & (s.info["step"] >= t_sub + jnp.maximum(stall, 0))
+                    act = jnp.where(still, act.at[:3].set(0.0), act)
                 s = env.step(s, act)
                 m = s.metrics
+                t_sub = jnp.where((m["subgoal"] > 0.5) & (t_sub == never), s.info["step"], t_sub)
                 turn = mug_turn(s, rot0)
                 diag = jnp.stack([m["flow/carry_err_aligned"], m["flow/carry_err_best"], m["flow/carry_offset"],
                                   m["flow/carry_err_tr"], m["flow/carry_err_rot"], jnp.rad2deg(turn),
                                   100.0 * mug_z(s)])
-                return s, (m["subgoal"] * (1.0 - m["success"]), m["flow_err2"], m["flow_gate"], diag)
+                stage = jnp.stack([m["d_grip"], m["subgoal"], m["success"]])
+                return (s, t_sub), (m["subgoal"] * (1.0 - m["success"]), m["flow_err2"], m["flow_gate"], diag, stage)
 
-            state, (active, err2, gate, diag) = jax.lax.scan(body, state, jax.random.split(k_act, horizon))
-            return state.metrics["episode_success"], active, err2, gate, diag
+            (state, _), (active, err2, gate, diag, stage) = jax.lax.scan(body, (state, jnp.int32(never)),
+                                                                         jax.random.split(k_act, horizon))
+            return state.metrics["episode_success"], active, err2, gate, diag, stage
 
         return jax.vmap(one)(keys)
 
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.episodes)
     rows = []
     t0 = time.time()
-    for h, y, p, d, v in itertools.product(heights, yaws, tilts, a.delays, a.speeds):
-        success, active, err2, gate, diag = (np.asarray(x) for x in rollout(
-            keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y), jnp.float32(p)))
+    for h, y, p, k, d, v in itertools.product(heights, yaws, tilts, stalls, a.delays, a.speeds):
+        success, active, err2, gate, diag, stage = (np.asarray(x) for x in rollout(
+            keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y), jnp.float32(p), jnp.int32(k)))
         on = active > 0.5
         row = {"carry_height": float(h) if pp or pour else None, "grasp_yaw": float(y) if pp else None,
-               "pour_tilt": float(p) if pour else None, "delay": int(d), "speed": float(v),
+               "pour_tilt": float(p) if pour else None, "stall_after": int(k) if metaworld else None,
+               "delay": int(d), "speed": float(v),
                "success": float(success.mean()), "active_steps": float(on.mean()),
                "gate_open": float(gate[on].mean()) if on.any() else float("nan")}
         for c in a.scales:
             r = gate * (1.0 - np.clip(err2 / c, 0.0, 1.0))  # eq. 4's R_δ where the task's flow gate is open, else 0
             row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
+            # eq. 5 summed over the episode (undiscounted), the paper's α, β, τ
+            reward = gflow.hybrid_reward(stage[..., 0], stage[..., 1] > 0.5, stage[..., 2] > 0.5, r)
+            row[f"return_C{c:g}"] = float(np.asarray(reward).sum(axis=1).mean())
         # each logged × carry (the env's carry: the flow term acting, gate open; the turn is not logged so, but is
         # read on the same steps): read on the carry steps
         carry = on & (gate > 0.5)
@@ -219,22 +254,23 @@ def main(a: Args) -> list[dict]:
                                   "mug_z_cm")):
             row[name] = float(diag[..., i][carry].mean()) if carry.any() else float("nan")
         rows.append(row)
-    head = ("| carry height (m) | grasp yaw (°) | pour tilt (°) | delay (steps) | speed | expert success % "
-            "| flow term active, % of steps | flow gate open, % of those | ") + (
-        " | ".join(f"mean R_δ, C = {c:g} px²" for c in a.scales))
+    head = ("| carry height (m) | grasp yaw (°) | pour tilt (°) | stall after (steps) | delay (steps) | speed "
+            "| expert success % | flow term active, % of steps | flow gate open, % of those | ") + (
+        " | ".join(f"mean R_δ / eq. 5 return, C = {c:g} px²" for c in a.scales))
     head += (" | error at aligned frame | at best frame | best frame ahead by | aligned error: translation (px)"
              " | rotation (px²) | mug turn (°) | mug height (cm) |")
     window = f" (window {a.progress_window})" if a.time_alignment == "progress" else ""
     print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, λ = {a.rot_weight:g}, "
           f"{jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
     print(head)
-    print("|---|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 7))
+    print("|---|---|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 7))
     for r in rows:
-        knobs = " | ".join("–" if r[k] is None else f"{r[k]:{f}}"
-                           for k, f in (("carry_height", ".3g"), ("grasp_yaw", "g"), ("pour_tilt", "g")))
+        knobs = " | ".join("–" if r[k] is None else ("none" if k == "stall_after" and r[k] < 0 else f"{r[k]:{f}}")
+                           for k, f in (("carry_height", ".3g"), ("grasp_yaw", "g"), ("pour_tilt", "g"),
+                                        ("stall_after", "d")))
         print(f"| {knobs} | {r['delay']} | {r['speed']:g} | {100 * r['success']:.1f} | "
               f"{100 * r['active_steps']:.1f} | {100 * r['gate_open']:.1f} | "
-              + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f}" for c in a.scales)
+              + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f} / {r[f'return_C{c:g}']:.1f}" for c in a.scales)
               + f" | {r['err_aligned']:.1f} | {r['err_best']:.1f} | {r['offset']:+.1f} | {r['err_tr']:.1f}"
               f" | {r['err_rot']:.1f} | {r['mug_turn_deg']:.1f} | {r['mug_z_cm']:.1f} |")
     if a.out:

@@ -118,6 +118,10 @@ def test_grasp_yaw_offset_turns_the_fingers_before_the_close():
     ({"task": "opening", "carry_heights": (0.1,)}, "for --task pick_place or pouring"),
     ({"task": "pouring", "carry_heights": (0.03,)}, r"\[0.045, 0.3\] m"),
     ({"task": "pouring", "env_overrides": ("subgoal=pinch",)}, "subgoal must be"),
+    ({"task": "sweeping"}, "--task must be one of pick_place, .*stick_pull"),
+    ({"task": "assembly", "speeds": (2.0,)}, "no phase clock"),
+    ({"task": "pick_place", "stall_after": (5,)}, "for the MetaWorld suite"),
+    ({"task": "assembly", "stall_after": (-2,)}, r">= 0 steps, or -1"),
 ])
 def test_flow_tempo_refuses_bad_knobs(kw, match):
     """`experiments/flow_tempo.py` stops at once on an expert knob its task has not, or a value out of range."""
