@@ -143,8 +143,17 @@ def render_video(env, poses: dict[str, np.ndarray] | np.ndarray, keypoints: np.n
         except Exception as e:  # no ffmpeg backend: fall back to a GIF beside it
             print(f"[gfrl] mp4 writer unavailable ({type(e).__name__}: {e}); writing a GIF instead")
             out_path = out_path[:-4] + ".gif"
-    imageio.mimwrite(out_path, frames, duration=1.0 / fps, loop=0)
+    write_gif(out_path, frames, fps)
     return out_path
+
+
+def write_gif(path: str, frames: list[np.ndarray], fps: float) -> None:
+    """A looping GIF of ``frames [H, W, 3] uint8`` at ``fps``. Pillow's writer takes each frame's duration in
+    milliseconds (imageio's ``duration=1 / fps`` in seconds became 0 ms with Pillow ≥ 10, so viewers picked their
+    own rate)."""
+    import imageio.v3 as iio
+
+    iio.imwrite(path, np.stack(frames), plugin="pillow", duration=int(round(1000.0 / fps)), loop=0)
 
 
 def rollout_run(run_dir: str, member: int = 0, seed: int = 0, expert: bool = False, tries: int = 1) -> dict:

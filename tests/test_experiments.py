@@ -377,3 +377,20 @@ def test_language_conditioned_passes_the_run_settings_on(tmp_path, monkeypatch):
         assert (a.prior, a.generator_dir, a.tasks) == ("generator", str(tmp_path), ("pouring",))
         assert (a.rot_weight, a.subgoal_share, a.gate_floor, a.resume) == (0.3, 0.1, None, True)
         assert a.env_overrides == ("subgoal=grasp", "flow_gate=lift")
+
+
+def test_gif_to_mp4_reads_frames_and_rate_and_refuses_non_gifs(tmp_path):
+    from gfrl_jax.render import write_gif
+
+    g2m = _load("gif_to_mp4")
+    frames = [np.full((32, 32, 3), v, np.uint8) for v in (0, 128, 255)]
+    path = str(tmp_path / "roll.gif")
+    write_gif(path, frames, fps=20)  # `gfrl render`'s GIF writer: the rate must survive the file
+    got, fps = g2m.read_gif(path)
+    assert len(got) == 3 and fps == pytest.approx(20.0)
+    np.testing.assert_array_equal(got[1], frames[1])
+    with pytest.raises(ValueError, match="not GIF files"):
+        g2m.main(g2m.Args(paths=(str(tmp_path / "roll.mp4"),)))
+    pytest.importorskip("imageio_ffmpeg")  # the conversion itself needs the `video` extra
+    out = g2m.convert(path, remove=True)
+    assert out.endswith("roll.mp4") and os.path.getsize(out) > 0 and not os.path.exists(path)
