@@ -87,6 +87,9 @@ class Args:
     stall_after: tuple[int, ...] = ()
     """MetaWorld tasks only: agent steps after the expert's first subgoal step at which its hand stops (zero
     displacement, the expert's grip kept) for the rest of the episode; -1: never (the expert). Empty: -1."""
+    peg_offsets: tuple[float, ...] = ()
+    """Assembly only: cm by which the expert's drop point is moved along world y off the peg
+    (`envs.experts.assembly.expert`'s `peg_offset`): the ring set down beside the peg, a near miss. Empty: 0."""
     pour_tilts: tuple[float, ...] = ()
     """Pouring only: the tool tilt of the expert's pour in degrees (`envs.experts.pouring.expert`'s `tilt`; the
     demos' 80). Success needs the mug tilted > 60°. Empty: 80."""
@@ -144,6 +147,10 @@ def main(a: Args) -> list[dict]:
     if a.stall_after and not metaworld:
         raise ValueError(f"--stall-after is for the MetaWorld suite ({', '.join(envs.SUITES['metaworld'])}), "
                          f"got --task {a.task}")
+    if a.peg_offsets and a.task != "assembly":
+        raise ValueError(f"--peg-offsets is for --task assembly only, got --task {a.task}")
+    if any(not -10.0 <= o <= 10.0 for o in a.peg_offsets):
+        raise ValueError(f"--peg-offsets must be in [-10, 10] cm, got {a.peg_offsets}")
     if any(k < -1 for k in a.stall_after):
         raise ValueError(f"--stall-after must be >= 0 steps, or -1 for no stall; got {a.stall_after}")
     if any(d < 0 for d in a.delays) or any(c <= 0 for c in a.scales) or a.rot_weight < 0:
@@ -175,6 +182,8 @@ def main(a: Args) -> list[dict]:
     yaws = a.grasp_yaws or (0.0,)
     tilts = a.pour_tilts or (float(np.rad2deg(pour_expert.TILT_GOAL)),)
     stalls = a.stall_after or (-1,)
+    offsets = a.peg_offsets or (0.0,)
+    asm = a.task == "assembly"
     never = horizon + 1  # a first-subgoal step that never comes
 
     pp, pour = a.task == "pick_place", a.task == "pouring"  # the expert knobs of the task (others: None)
@@ -192,11 +201,15 @@ def main(a: Args) -> list[dict]:
         return jnp.arccos(jnp.clip(0.5 * (jnp.trace(mug_rot(s) @ rot0.T) - 1.0), -1.0, 1.0))
 
     @jax.jit
-    def rollout(keys, delay, speed, height, yaw, tilt, stall):
+    def rollout(keys, delay, speed, height, yaw, tilt, stall, offset):
         if pp:
             policy = pp_expert.expert(env, carry_z=height, grasp_yaw=jnp.deg2rad(yaw))
         elif pour:
             policy = pour_expert.expert(env, tilt=jnp.deg2rad(tilt), carry_z=height)
+        elif asm:
+            from envs.experts import assembly as asm_expert
+
+            policy = asm_expert.expert(env, peg_offset=offset / 100.0)
         else:
             policy = envs.scripted_expert(env)
 
@@ -232,12 +245,14 @@ def main(a: Args) -> list[dict]:
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.episodes)
     rows = []
     t0 = time.time()
-    for h, y, p, k, d, v in itertools.product(heights, yaws, tilts, stalls, a.delays, a.speeds):
+    for h, y, p, o, k, d, v in itertools.product(heights, yaws, tilts, offsets, stalls, a.delays, a.speeds):
         success, active, err2, gate, diag, stage = (np.asarray(x) for x in rollout(
-            keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y), jnp.float32(p), jnp.int32(k)))
+            keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y), jnp.float32(p), jnp.int32(k),
+            jnp.float32(o)))
         on = active > 0.5
         row = {"carry_height": float(h) if pp or pour else None, "grasp_yaw": float(y) if pp else None,
                "pour_tilt": float(p) if pour else None, "stall_after": int(k) if metaworld else None,
+               "peg_offset": float(o) if asm else None,
                "delay": int(d), "speed": float(v),
                "success": float(success.mean()), "active_steps": float(on.mean()),
                "gate_open": float(gate[on].mean()) if on.any() else float("nan")}
@@ -254,7 +269,8 @@ def main(a: Args) -> list[dict]:
                                   "mug_z_cm")):
             row[name] = float(diag[..., i][carry].mean()) if carry.any() else float("nan")
         rows.append(row)
-    head = ("| carry height (m) | grasp yaw (°) | pour tilt (°) | stall after (steps) | delay (steps) | speed "
+    head = ("| carry height (m) | grasp yaw (°) | pour tilt (°) | peg offset (cm) | stall after (steps) "
+            "| delay (steps) | speed "
             "| expert success % | flow term active, % of steps | flow gate open, % of those | ") + (
         " | ".join(f"mean R_δ / eq. 5 return, C = {c:g} px²" for c in a.scales))
     head += (" | error at aligned frame | at best frame | best frame ahead by | aligned error: translation (px)"
@@ -263,11 +279,11 @@ def main(a: Args) -> list[dict]:
     print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, λ = {a.rot_weight:g}, "
           f"{jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
     print(head)
-    print("|---|---|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 7))
+    print("|---|---|---|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 7))
     for r in rows:
         knobs = " | ".join("–" if r[k] is None else ("none" if k == "stall_after" and r[k] < 0 else f"{r[k]:{f}}")
                            for k, f in (("carry_height", ".3g"), ("grasp_yaw", "g"), ("pour_tilt", "g"),
-                                        ("stall_after", "d")))
+                                        ("peg_offset", "g"), ("stall_after", "d")))
         print(f"| {knobs} | {r['delay']} | {r['speed']:g} | {100 * r['success']:.1f} | "
               f"{100 * r['active_steps']:.1f} | {100 * r['gate_open']:.1f} | "
               + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f} / {r[f'return_C{c:g}']:.1f}" for c in a.scales)

@@ -24,7 +24,7 @@ CLOSE_Z_TOL = 0.01  # ours: close only once the hand is this close to its grasp 
 CLOSED = 0.45  # ours: gripper distance (obs[3]) below which the fingers hold the handle (0.5 = pads on its faces)
 
 
-def expert(env: Assembly, noise: float = 0.0) -> Policy:
+def expert(env: Assembly, noise: float = 0.0, peg_offset: float | jax.Array = 0.0) -> Policy:
     """Assembly demonstrator, MetaWorld's stateless phase logic (first match wins) on ``env.metaworld_obs``, with
     the grasp test tuned to our hand (ours: MetaWorld closes and lifts on height alone; our pads then pinch only
     the top of the handle and the nut twists out):
@@ -37,9 +37,12 @@ def expert(env: Assembly, noise: float = 0.0) -> Policy:
     5. otherwise → go to P.
 
     Action ``GAIN · (to − hand)`` (the env clips it), plus N(0, noise²), clipped to [−1, 1].
+
+    ``peg_offset`` (m, may be traced) moves P along world y, so that the ring comes down beside the peg instead of
+    over it (`experiments/flow_tempo.py --peg-offsets`: what eq. 4 pays a near miss); 0 is MetaWorld's policy.
     """
     shift = jnp.asarray(GRASP_SHIFT)
-    above = jnp.asarray(ABOVE_PEG)
+    above = jnp.asarray(ABOVE_PEG) + jnp.asarray(peg_offset, jnp.float32) * jnp.array([0.0, 1.0, 0.0])
     up = jnp.array([0.0, 0.0, 1.0])
 
     def policy(state: State, key: jax.Array) -> jax.Array:
