@@ -122,6 +122,10 @@ class FlowTaskConfig:
       subgoal_share: the share of eq. 5's β paid for holding the subgoal itself, whatever R_δ (ours;
         :func:`gfrl_jax.flow.held_flow_term`): 0 (default), the paper's eq. 5; the flow term is then
         β (share + (1 − share) R_δ).
+      motion_threshold_px: the moving filter of a demo's flow (`gfrl_jax.keypoints.motion_filter`, applied by
+        `gfrl build-demos`): a keypoint counts only if it moves at least this far from its first frame (px; the
+        paper's 50 at 480 × 480, for Im2Flow2Act's camera). A task whose object moves less in its camera sets a
+        lower one (CoffeePush), or no keypoint survives and eq. 4 pays R_δ = 1 whatever the agent does.
     """
 
     episode_length: int = 100
@@ -143,6 +147,7 @@ class FlowTaskConfig:
     progress_window: int = 4
     gate_floor: float = 0.0
     subgoal_share: float = 0.0
+    motion_threshold_px: float = 50.0
 
     def __post_init__(self) -> None:
         if self.time_alignment not in gflow.TIME_ALIGNMENTS:
@@ -152,7 +157,7 @@ class FlowTaskConfig:
                         "int")
         if self.num_keypoints not in VALID_NUM_KEYPOINTS:
             raise ValueError(f"num_keypoints must be one of {VALID_NUM_KEYPOINTS}, got {self.num_keypoints!r}")
-        positive_fields(self, ("flow_scale", "rot_obs_scale", "onset_px"))
+        positive_fields(self, ("flow_scale", "rot_obs_scale", "onset_px", "motion_threshold_px"))
         for name in ("alpha", "beta", "tau", "rot_weight"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")

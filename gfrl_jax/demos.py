@@ -43,7 +43,15 @@ from gfrl_jax.rollout import episode
 
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
-MOTION_THRESHOLD_PX = 50.0
+
+
+def moving_keypoints(flow: np.ndarray, threshold_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's moving filter on demo flows ``[D, T, N, 3]`` (u, v, visible): ``(moving [D, N]`` bool, the
+    keypoints that move at least ``threshold_px`` from their first frame; ``still [D]`` bool, the demos left
+    with no keypoint both moving and visible in the first frame, whose flow term would pay R_δ = 1 to any motion)."""
+    moving = np.asarray(gkp.motion_filter(jnp.asarray(flow[..., :2], jnp.float32), threshold_px))
+    still = ~(moving & (np.asarray(flow[:, 0, :, 2]) > 0.5)).any(axis=1)
+    return moving, still
 
 
 def default_path(task: str, embodiment: str = "arm") -> str:
@@ -133,7 +141,12 @@ def build_demos(
         raise RuntimeError(f"the scripted expert solved only {int(keep.sum())} of {num_demos} resets of {task}")
     init, flow, subgoal_t = init[keep], flow[keep], subgoal_t[keep]
     kp_local, kp_body, kp_valid = kp_local[keep], kp_body[keep], kp_valid[keep]
-    moving = np.asarray(gkp.motion_filter(jnp.asarray(flow[..., :2], jnp.float32), MOTION_THRESHOLD_PX))
+    threshold = float(env.config.motion_threshold_px)
+    moving, still = moving_keypoints(flow, threshold)
+    if still.any():
+        print(f"[gfrl] warning: {int(still.sum())} of {len(still)} {task} demos have no keypoint that moves "
+              f"{threshold:g} px (motion_threshold_px): eq. 4 pays R_δ = 1 on them whatever the agent does; give "
+              "the task a lower motion_threshold_px")
     flow[..., 2] = flow[..., 2] * moving[:, None, :]
     kp_valid = kp_valid & moving
     d = len(init)
@@ -151,7 +164,8 @@ def build_demos(
         "seed": seed,
         "attempted": int(num_demos),
         "expert_success_rate": float(success.mean()),
-        "motion_threshold_px": MOTION_THRESHOLD_PX,
+        "motion_threshold_px": threshold,
+        "demos_without_motion": int(still.sum()),
         # what the env was built with beyond its defaults (the subgoal test sets `subgoal_t`): a run checks it
         "env_overrides": recorded_overrides(env_overrides or {}),
         "build_seconds": round(time.time() - t0, 1),

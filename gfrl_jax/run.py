@@ -93,6 +93,14 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
         raise ValueError(f"{path} was built with env overrides {built}, this run has {overrides}: the demos' "
                          "subgoal frames may not match this env. Pass --demos.path NEW.npz (built on first use) "
                          "or remove the file")
+    import envs
+
+    want = float(envs.config(cfg.task, **parse_overrides(cfg.env_overrides)).motion_threshold_px)
+    have = meta.get("motion_threshold_px", 50.0)  # datasets written before it was per task: the paper's 50 px
+    if float(have) != want:
+        raise ValueError(f"{path} was built with a {have:g} px moving filter, {cfg.task}'s is {want:g} px "
+                         "(FlowTaskConfig.motion_threshold_px): its flows keep other keypoints. Remove the file "
+                         "(it is rebuilt on first use) or pass --demos.path NEW.npz")
     attempted = meta.get("attempted")
     if progress:
         print(f"[gfrl] demos: {path} ({attempted if attempted is not None else '?'} expert resets, built "

@@ -331,6 +331,24 @@ def test_motion_filter_matches_reference():
     np.testing.assert_array_equal(swept[0], _ref_motion_filter(uv, 10.0))
 
 
+def test_demo_moving_keypoints_name_the_demos_left_without_motion():
+    """`gfrl_jax.demos.moving_keypoints`: the moving filter per demo, and which demos keep no keypoint that both
+    moves and is seen in the first frame (the flow term of such a demo pays R_δ = 1 whatever the agent does)."""
+    from gfrl_jax.demos import moving_keypoints
+
+    flow = np.zeros((3, 5, 4, 3), np.float32)
+    flow[..., 2] = 1.0
+    flow[0, 3:, 1, 0] = 60.0  # demo 0: keypoint 1 moves 60 px
+    flow[1, 2:, 2, 1] = 30.0  # demo 1: only 30 px
+    flow[2, 4, 0, 0] = 80.0  # demo 2: keypoint 0 moves, but is not seen in the first frame
+    flow[2, 0, 0, 2] = 0.0
+    moving, still = moving_keypoints(flow, 50.0)
+    np.testing.assert_array_equal(moving, _ref_motion_filter(flow[..., :2], 50.0))
+    np.testing.assert_array_equal(still, [False, True, True])
+    _, still = moving_keypoints(flow, 20.0)
+    np.testing.assert_array_equal(still, [False, False, True])
+
+
 TWO_BODY_XML = f"""
 <mujoco>
   <worldbody>

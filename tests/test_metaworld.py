@@ -35,6 +35,7 @@ def task(request):
         "step": jax.jit(jax.vmap(env.step)),
         "policy": jax.jit(jax.vmap(policy)),
         "mw_obs": jax.jit(jax.vmap(lambda s: env.metaworld_obs(s.pipeline_state, s.info))),
+        "keypoints": jax.jit(jax.vmap(env.keypoints)),
     }
     state0 = fns["reset"](jax.random.split(jax.random.PRNGKey(0), B))
     state, rewards, mw = state0, [], [np.asarray(fns["mw_obs"](state0))]
@@ -122,6 +123,19 @@ def test_nan_marks_done(task):
     s = task["fns"]["step"](bad, jnp.zeros((B, 4)))
     assert np.asarray(s.metrics["nan"])[0] == 1 and np.asarray(s.done)[0] == 1
     assert np.all(np.isfinite(np.asarray(s.obs)))
+
+
+def test_expert_moves_its_keypoints_past_the_motion_filter(task):
+    """The demos' moving filter (`FlowTaskConfig.motion_threshold_px`) must leave keypoints in a demo: in every
+    expert episode that succeeds, some keypoint seen at reset ends at least the task's threshold from where it
+    started (a lower bound on the filter's largest displacement). CoffeePush's mug moves 25-42 px in MetaWorld's
+    view, so the paper's 50 px left its demos without a keypoint and eq. 4 paid R_δ = 1 to any agent."""
+    fns, env = task["fns"], task["env"]
+    start, end = np.asarray(fns["keypoints"](task["state0"])), np.asarray(fns["keypoints"](task["final"]))
+    moved = np.linalg.norm(end[..., :2] - start[..., :2], axis=-1) * (start[..., 2] > 0.5)  # [B, N] px
+    won = np.asarray(task["final"].metrics["episode_success"]) > 0.5
+    threshold = env.config.motion_threshold_px
+    assert np.all(moved.max(axis=1)[won] >= threshold), (moved.max(axis=1), threshold)
 
 
 def test_expert_episode(task):

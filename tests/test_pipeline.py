@@ -124,6 +124,26 @@ def test_demos_built_under_other_env_overrides_are_refused(demo_path, tiny_cfg, 
     assert ensure_demos(same, progress=False) == demo_path
 
 
+def test_a_dataset_of_another_moving_filter_is_refused(demo_path, tiny_cfg, tmp_path):
+    """A dataset built under another moving filter than its task's (CoffeePush's demos were built at 50 px before
+    its 15 px) keeps other keypoints: a run refuses it, naming both thresholds and the way out."""
+    import json
+
+    from gfrl_jax.run import ensure_demos
+
+    with np.load(demo_path) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["meta"]))
+    assert meta["motion_threshold_px"] == 50.0 and "demos_without_motion" in meta
+    meta["motion_threshold_px"] = 20.0
+    arrays["meta"] = np.array(json.dumps(meta))
+    other = str(tmp_path / "filter20.npz")
+    np.savez(other, **arrays)
+    cfg = dataclasses.replace(tiny_cfg, demos=dataclasses.replace(tiny_cfg.demos, path=other))
+    with pytest.raises(ValueError, match=r"built with a 20 px moving filter, pick_place's is 50 px.*--demos.path"):
+        ensure_demos(cfg, progress=False)
+
+
 def test_a_dataset_of_another_size_is_named(demo_path, tiny_cfg, capsys):
     """A run that finds a dataset built from another number of expert resets than its demos.num_demos uses it and
     says so (a benchmark's 128 demos once stood in for a run's 2048 unnoticed)."""

@@ -107,6 +107,9 @@ class CoffeePushConfig(MetaWorldTaskConfig):
     Attributes:
       success_radius: mug–goal distance for success (m; MetaWorld's 0.07).
       contact_tolerance: pad–mug surface distance that counts as touching (m; ours: 0.004).
+      motion_threshold_px: the demos' moving filter (ours: 15 px, not the paper's 50). In MetaWorld's corner2 view
+        the pushed mug's keypoints move 25–42 px (10th–90th percentile of their largest displacement, 64 expert
+        demos, 2026-12-23), so at 50 px none survived and the flow term paid R_δ = 1 to any agent at the mug.
     """
 
     hand_low: tuple[float, float, float] = (-0.5, 0.40, 0.05)
@@ -116,6 +119,7 @@ class CoffeePushConfig(MetaWorldTaskConfig):
     camera: str = "corner2"
     success_radius: float = 0.07
     contact_tolerance: float = 0.004
+    motion_threshold_px: float = 15.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
