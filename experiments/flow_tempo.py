@@ -175,6 +175,7 @@ def main(a: Args) -> list[dict]:
     env = envs.make(a.task, time_alignment=a.time_alignment, progress_window=a.progress_window,
                     rot_weight=a.rot_weight, **overrides).with_bank(bank)
     horizon = env.episode_length
+    from envs.experts import assembly as asm_expert
     from envs.experts import pick_place as pp_expert
     from envs.experts import pouring as pour_expert
 
@@ -207,8 +208,6 @@ def main(a: Args) -> list[dict]:
         elif pour:
             policy = pour_expert.expert(env, tilt=jnp.deg2rad(tilt), carry_z=height)
         elif asm:
-            from envs.experts import assembly as asm_expert
-
             policy = asm_expert.expert(env, peg_offset=offset / 100.0)
         else:
             policy = envs.scripted_expert(env)
@@ -257,7 +256,7 @@ def main(a: Args) -> list[dict]:
                "success": float(success.mean()), "active_steps": float(on.mean()),
                "gate_open": float(gate[on].mean()) if on.any() else float("nan")}
         for c in a.scales:
-            r = gate * (1.0 - np.clip(err2 / c, 0.0, 1.0))  # eq. 4's R_δ where the task's flow gate is open, else 0
+            r = gate * np.asarray(gflow.reward_from_error2(err2, c))  # eq. 4's R_δ where the gate is open, else 0
             row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
             # eq. 5 summed over the episode (undiscounted), the paper's α, β, τ
             reward = gflow.hybrid_reward(stage[..., 0], stage[..., 1] > 0.5, stage[..., 2] > 0.5, r)

@@ -26,15 +26,11 @@ class Args:
 
 def read_gif(path: str) -> tuple[list[np.ndarray], float]:
     """``(frames [H, W, 3] uint8, frames per second)`` of a GIF (its first frame's duration sets the rate)."""
-    from PIL import Image
+    import imageio.v3 as iio
 
-    with Image.open(path) as im:
-        duration_ms = im.info.get("duration") or 100
-        frames = []
-        for i in range(im.n_frames):
-            im.seek(i)
-            frames.append(np.asarray(im.convert("RGB")))
-    return frames, 1000.0 / duration_ms
+    frames = iio.imread(path, plugin="pillow", mode="RGB")  # [T, H, W, 3]
+    duration_ms = iio.immeta(path, plugin="pillow").get("duration") or 100
+    return list(frames), 1000.0 / duration_ms
 
 
 def convert(path: str, remove: bool = False) -> str:

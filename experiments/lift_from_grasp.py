@@ -37,6 +37,8 @@ import numpy as np
 import tyro
 from flow_tempo import expert_replay_bank  # a sibling script: the demos an expert replay runs on
 
+from gfrl_jax import flow as gflow
+
 LIFTS_CM = (2.0, 5.0, 10.0)
 """Lift thresholds reported (cm above the mug's resting height)."""
 PACE_STEPS = (5, 10, 15, 20, 30)
@@ -147,7 +149,7 @@ def main(a: Args) -> list[dict]:
             row[f"lifted_{h:g}cm"] = float((lifted_cm >= h).mean())
         up = on & (100.0 * lift >= 5.0)
         for c in a.scales:
-            r = gate * (1.0 - np.clip(err2 / c, 0.0, 1.0))  # 0 where the task's flow gate is closed (flow_gate=lift)
+            r = gate * np.asarray(gflow.reward_from_error2(err2, c))  # 0 where the flow gate is closed (flow_gate=lift)
             row[f"r_delta_C{c:g}"] = float(r[on].mean()) if on.any() else float("nan")
             row[f"r_delta_C{c:g}_up5cm"] = float(r[up].mean()) if up.any() else float("nan")
         rows.append(row)

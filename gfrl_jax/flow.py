@@ -146,7 +146,13 @@ def flow_matching_reward(
     Returns:
       ``[...]`` reward in ``[0, 1]``; 1 for a perfect match.
     """
-    return 1.0 - jnp.clip(flow_error2(observed, generated, rot_weight) / scale, 0.0, 1.0)
+    return reward_from_error2(flow_error2(observed, generated, rot_weight), scale)
+
+
+def reward_from_error2(err2: jax.Array, scale: jax.Array | float) -> jax.Array:
+    """Eq. 4 from its numerator: ``1 − clip(err2 / C, 0, 1)`` for a squared δ-flow error ``err2 [...]`` (px², as
+    :func:`flow_error2` gives it) and ``C > 0`` (may be traced). NumPy arrays in give the same values."""
+    return 1.0 - jnp.clip(jnp.asarray(err2) / scale, 0.0, 1.0)
 
 
 def soft_gate(gate: jax.Array, floor: jax.Array | float) -> jax.Array:

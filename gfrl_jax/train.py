@@ -101,7 +101,7 @@ def task_reward(metrics: dict[str, jax.Array], hp: HParams) -> jax.Array:
     """Eq. 5 (hybrid reward) with eq. 4's R_δ, from the env's signals and the member's hyperparameters. `[E]`."""
     err2 = metrics["flow_err2_tr"] + hp.rot_weight * metrics["flow_err2_rot"]  # eq. 4's numerator, λ-weighted
     gate = flow.soft_gate(metrics["flow_gate"], hp.gate_floor)  # the env's flow gate (0/1), softened
-    flow_term = flow.held_flow_term(gate * (1.0 - jnp.clip(err2 / hp.flow_scale, 0.0, 1.0)), hp.subgoal_share)
+    flow_term = flow.held_flow_term(gate * flow.reward_from_error2(err2, hp.flow_scale), hp.subgoal_share)
     return flow.hybrid_reward(
         metrics["d_grip"], metrics["subgoal"], metrics["success"], flow_term, hp.alpha, hp.beta, hp.tau
     )
