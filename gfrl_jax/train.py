@@ -97,14 +97,26 @@ class Trainer(NamedTuple):
     agent: drqv2.Agent
 
 
-def task_reward(metrics: dict[str, jax.Array], hp: HParams) -> jax.Array:
-    """Eq. 5 (hybrid reward) with eq. 4's R_δ, from the env's signals and the member's hyperparameters. `[E]`."""
+def task_reward_terms(metrics: dict[str, jax.Array], hp: HParams) -> dict[str, jax.Array]:
+    """Eq. 5's terms (:func:`gfrl_jax.flow.reward_terms`: ``reward/approach``, ``reward/subgoal``,
+    ``reward/flow``, ``reward/success``, ``reward/total``) and eq. 4's gated ``reward/delta``, each `[E]`, from the
+    env's signals and the member's hyperparameters (C, λ, α, β, τ, gate floor, subgoal share).
+
+    The env reports the same keys under its own config; in a run of several members (a sweep, or ``--together``
+    baselines, whose env carries the sweep's base β) those are not any member's, so the trainer logs these."""
     err2 = metrics["flow_err2_tr"] + hp.rot_weight * metrics["flow_err2_rot"]  # eq. 4's numerator, λ-weighted
     gate = flow.soft_gate(metrics["flow_gate"], hp.gate_floor)  # the env's flow gate (0/1), softened
-    flow_term = flow.held_flow_term(gate * flow.reward_from_error2(err2, hp.flow_scale), hp.subgoal_share)
-    return flow.hybrid_reward(
-        metrics["d_grip"], metrics["subgoal"], metrics["success"], flow_term, hp.alpha, hp.beta, hp.tau
+    r_delta = gate * flow.reward_from_error2(err2, hp.flow_scale)
+    terms = flow.reward_terms(
+        metrics["d_grip"], metrics["subgoal"], metrics["success"], flow.held_flow_term(r_delta, hp.subgoal_share),
+        hp.alpha, hp.beta, hp.tau,
     )
+    return {**terms, "reward/delta": r_delta}
+
+
+def task_reward(metrics: dict[str, jax.Array], hp: HParams) -> jax.Array:
+    """Eq. 5 (hybrid reward) with eq. 4's R_δ, from the env's signals and the member's hyperparameters. `[E]`."""
+    return task_reward_terms(metrics, hp)["reward/total"]
 
 
 def carry_means(metrics: Metrics) -> Metrics:
@@ -210,7 +222,8 @@ def make_trainer(
             action = jnp.where(learning, action, uniform)
             nxt = v_step(env_state, action)
             nan = nxt.metrics["nan"] > 0
-            task_r = jnp.where(nan, 0.0, task_reward(nxt.metrics, hp))
+            terms = task_reward_terms(nxt.metrics, hp)  # the member's eq. 5, [E] each
+            task_r = jnp.where(nan, 0.0, terms["reward/total"])
             reward, rnd_state, rnd_metrics = task_r, runner.rnd, {}
             if rnd is not None:  # RND baseline: the novelty of s' under the current predictor, then one step on it
                 bonus = rnd.bonus(runner.rnd, nxt.obs)
@@ -245,8 +258,13 @@ def make_trainer(
                     lambda new, old: jnp.where(learning, new, old), new_state, agent_state
                 )
                 upd_metrics = jax.tree_util.tree_map(jnp.mean, upd_metrics)
+            # the env's flow diagnostics, its eq. 5 terms replaced by the member's (the env's are under its own
+            # config: in a sweep or a --together run not any member's), R_δ at the carry steps with them
+            member_terms = dict(terms)
+            if "flow/carry" in nxt.metrics:
+                member_terms["flow/carry_r_delta"] = terms["reward/delta"] * nxt.metrics["flow/carry"]
             step_metrics = {
-                k: jnp.mean(v) for k, v in nxt.metrics.items()
+                k: jnp.mean(member_terms.get(k, v)) for k, v in nxt.metrics.items()
                 if k.startswith(("reward/", "flow/")) or k == "subgoal"
             }
             step_metrics["train/reward"] = jnp.mean(task_r)  # the task's reward (eq. 5), without any RND bonus

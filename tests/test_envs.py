@@ -239,16 +239,28 @@ def test_brax_training_wrapper(env):
     assert np.all(np.asarray(s.info["steps"]) == 1)
 
 
-def test_trainer_reward_matches_env_reward(env, expert_run):
+def test_trainer_reward_matches_env_reward(env, expert_run, expert_steps):
     """The trainer recomputes eq. 5 from the env's signals (so C, α, β, τ can be swept); at the env's own
     hyperparameters it must equal the env's reward, and flow_err2 must reproduce eq. 4's R_δ."""
     from gfrl_jax.config import TrainConfig
-    from gfrl_jax.train import HParams, task_reward
+    from gfrl_jax.train import HParams, task_reward, task_reward_terms
 
     state, _, _ = expert_run
     c = env.config
     hp = HParams.from_config(TrainConfig(), flow_scale=c.flow_scale, alpha=c.alpha, beta=c.beta, tau=c.tau)
     np.testing.assert_allclose(np.asarray(task_reward(state.metrics, hp)), np.asarray(state.reward), atol=1e-6)
+    # the terms the trainer logs, over the whole episode ([L, B]): the env's own at the env's hyperparameters,
+    # the member's at another β (a PSR member of a --together run, whose env carries the sweep's base β)
+    _, rewards, steps = expert_steps
+    steps = {k: v[1:] for k, v in steps.items()}
+    terms = task_reward_terms(steps, hp)
+    for k in ("reward/approach", "reward/subgoal", "reward/flow", "reward/success", "reward/total", "reward/delta"):
+        np.testing.assert_allclose(np.asarray(terms[k]), steps[k], atol=1e-6, err_msg=k)
+    carry = steps["subgoal"] * (1 - steps["success"])
+    assert carry.sum() > 0 and steps["reward/flow"][carry > 0].max() > 0.1
+    psr = task_reward_terms(steps, hp.replace(beta=jax.numpy.float32(0.0)))
+    np.testing.assert_array_equal(np.asarray(psr["reward/flow"]), 0.0)
+    np.testing.assert_allclose(np.asarray(psr["reward/total"]), rewards - steps["reward/flow"], atol=1e-6)
     r_delta = 1.0 - np.clip(np.asarray(state.metrics["flow_err2"]) / c.flow_scale, 0.0, 1.0)
     np.testing.assert_allclose(r_delta, np.asarray(state.metrics["reward/delta"]), atol=1e-6)
     # a different C changes the flow term only where the subgoal holds without success

@@ -184,6 +184,10 @@ def test_run_folder_and_seeds_differ(first_run, tiny_cfg):
             assert learned == pytest.approx(task_r, abs=1e-6)
         else:  # the RND baseline learns from eq. 5 (β = 0) plus 0.1 × the bonus
             assert learned == pytest.approx(task_r + 0.1 * float(r["train/rnd_bonus"]), rel=1e-4)
+        # the logged eq. 5 terms are the member's (its β, λ), not the env's: they sum to the reward it learns from
+        assert float(r["reward/total"]) == pytest.approx(task_r, abs=1e-5)
+        if r["member"] in ("2", "3"):  # β = 0
+            assert float(r["reward/flow"]) == 0.0
     # σ follows each member's own linear(1.0 → 0.1) schedule (the mean over each chunk's vector steps); the acting
     # σ of env i is max(σ, explore_std_max · i / (E − 1))
     for r in rows:
