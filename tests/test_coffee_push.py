@@ -161,7 +161,10 @@ def test_subgoal_pad_contact_against_mujoco(env, metrics_fn):
     # finger positions (r_close, l_close): open; closed onto the mug (pressed in by 1 mm); one pad only; offset hand
     cases = [((0.0, 0.0), hand), ((0.017, -0.017), hand), ((0.017, 0.0), hand), ((0.010, -0.010), hand),
              ((0.017, -0.017), hand + [0.03, 0.0, 0.0])]
-    seen = []
+    # subgoal="contact" (either pad on the mug) in an env of the same scene
+    contact_env = envs.make("coffee_push", num_keypoints=32, subgoal="contact")
+    contact_fn = jax.jit(lambda d, init: contact_env.task_metrics(d, {"init": init})[1])
+    seen, seen_contact = [], []
     for fingers, h in cases:
         data = _host_data(env, init, hand=h, fingers=fingers)
         _, sub, _, gaps, _, _ = metrics_fn(mjx.put_data(m, data), jnp.asarray(init, jnp.float32))
@@ -169,7 +172,13 @@ def test_subgoal_pad_contact_against_mujoco(env, metrics_fn):
         np.testing.assert_allclose(np.asarray(gaps), want, atol=2e-4)
         assert float(sub) == float(np.all(want <= env.config.contact_tolerance)), fingers
         seen.append(float(sub))
+        sub_contact = float(contact_fn(mjx.put_data(m, data), jnp.asarray(init, jnp.float32)))
+        assert sub_contact == float(np.any(want <= env.config.contact_tolerance)), fingers
+        seen_contact.append(sub_contact)
     assert seen == [0.0, 1.0, 0.0, 0.0, 0.0]
+    assert seen_contact[:3] == [0.0, 1.0, 1.0]  # one pad on the mug: contact, not a grasp
+    with pytest.raises(ValueError, match="grasp.*contact"):
+        envs.make("coffee_push", subgoal="push")
 
 
 def _project(m: mujoco.MjModel, data: mujoco.MjData, cam: int, pts: np.ndarray) -> np.ndarray:

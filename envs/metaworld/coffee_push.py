@@ -43,8 +43,10 @@ above its frame origin as in MetaWorld, so it drops 1–3 mm onto the table.
 
 Metrics (eq. 5):
   * ``success``: ‖mug − goal‖ ≤ ``success_radius`` (MetaWorld's test);
-  * ``subgoal`` (ours: the mug is held between the fingers): both finger pads within ``contact_tolerance`` of
-    the mug body's surface (capsule–capsule surface distance; ≤ 0 when pressed in);
+  * ``subgoal`` (ours; ``CoffeePushConfig.subgoal``): ``"grasp"`` (default), the mug is held between the
+    fingers: both finger pads within ``contact_tolerance`` of the mug body's surface (capsule–capsule surface
+    distance; ≤ 0 when pressed in); ``"contact"``: either pad within it (the pads are the hand's only geoms that
+    collide with the mug, so this is the hand touching it);
   * ``d_grip``: distance from the tcp to the grasp point ``GRASP_HEIGHT`` above the mug base (m; ours, the
     point between the pads when they straddle the mug low, as MetaWorld's policy grasps it).
 
@@ -57,7 +59,7 @@ keypoints stay visible (``corner``: 68 %, ``corner3``: 86 %; the hand hides the 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -78,6 +80,7 @@ GOAL_LOW = (-0.05, 0.7, -0.001)
 GOAL_HIGH = (0.05, 0.75, 0.001)
 MIN_SEPARATION = 0.15  # ‖mug_xy − goal_xy‖ of a kept draw (m)
 MACHINE_OFFSET = (0.0, 0.22, 0.0)  # coffee machine body − goal
+SUBGOALS = ("grasp", "contact")  # CoffeePushConfig.subgoal
 CANDIDATES = 32
 
 # Mug geometry (m): MetaWorld's cylinder radius 0.028 over z 0.002 … 0.068 above the body origin.
@@ -110,6 +113,10 @@ class CoffeePushConfig(MetaWorldTaskConfig):
       motion_threshold_px: the demos' moving filter (ours: 15 px, not the paper's 50). In MetaWorld's corner2 view
         the pushed mug's keypoints move 25–42 px (10th–90th percentile of their largest displacement, 64 expert
         demos, 2026-12-23), so at 50 px none survived and the flow term paid R_δ = 1 to any agent at the mug.
+      subgoal: eq. 5's subgoal (ours): ``"grasp"`` (default: both pads on the mug, how MetaWorld's policy holds
+        it) or ``"contact"`` (either pad on it: the mug is being pushed). Learned policies push the mug with
+        one pad rather than hold it (RESULTS.md, issue 4: the grasp subgoal held in ≤ 1.2 % of their steps), so
+        under ``"grasp"`` eq. 5's flow term seldom acts on them; ``"contact"`` lets δ-flow shape the push.
     """
 
     hand_low: tuple[float, float, float] = (-0.5, 0.40, 0.05)
@@ -120,10 +127,13 @@ class CoffeePushConfig(MetaWorldTaskConfig):
     success_radius: float = 0.07
     contact_tolerance: float = 0.004
     motion_threshold_px: float = 15.0
+    subgoal: Literal["grasp", "contact"] = "grasp"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         positive_fields(self, ("success_radius", "contact_tolerance"))
+        if self.subgoal not in SUBGOALS:
+            raise ValueError(f"subgoal must be one of {SUBGOALS}, got {self.subgoal!r}")
 
 
 def default_config() -> CoffeePushConfig:
@@ -251,7 +261,8 @@ class CoffeePush(MetaWorldEnv):
         cfg: CoffeePushConfig = self._config  # type: ignore[assignment]
         mug = self.mug_pos(d)
         success = jnp.linalg.norm(mug - self.goal(info)) <= cfg.success_radius
-        subgoal = jnp.all(self.pad_gaps(d) <= cfg.contact_tolerance)
+        touching = self.pad_gaps(d) <= cfg.contact_tolerance
+        subgoal = jnp.all(touching) if cfg.subgoal == "grasp" else jnp.any(touching)
         grasp_point = mug + jnp.array([0.0, 0.0, GRASP_HEIGHT])
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - grasp_point)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip
