@@ -117,6 +117,19 @@ ROLLOUT_TRIES = 16
 (`gfrl_jax.render.rollout`), so that a seed at 50 % shows a success rather than, half the time, a failure."""
 
 
+def baseline_time_to(run_dir: str, members: list[int]) -> dict[str, dict]:
+    """``time_to`` (summary.json's format: ``{"0.95": {"env_steps", "wall_s"}}``) of ``members`` of a run, from
+    its metrics.csv: a run's own summary counts all its members, so in a ``--together`` run one baseline's stuck
+    seed would hide another's time."""
+    import csv
+
+    from gfrl_jax.run import thresholds_met
+
+    with open(os.path.join(run_dir, "metrics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    return {str(k): v for k, v in thresholds_met(rows, members).items()}
+
+
 def rollout_members(summary: dict, members: list[int]) -> list[int]:
     """`--rollout`'s members: of each swept setting (the whole group without a sweep) the one with the highest
     held-out success, the first of them on a tie, so that a saved rollout shows what the best seed learned (a
@@ -190,6 +203,8 @@ def main(a: Args) -> list[dict]:
             raise RuntimeError(f"no member of the {task} run has {name}'s β = {beta}, rnd_coef = {rnd_coef}")
         pick = {k: [s[k][i] for i in members] for k in ("members", "eval_success", "eval_success_any",
                                                          "eval_subgoal_any")}
+        if len(members) < len(s["members"]):  # one baseline of a --together run: the time to of its members only
+            pick["time_to"] = baseline_time_to(s["run_dir"], members)
         succ, sub = np.array(pick["eval_success"]), np.array(pick["eval_subgoal_any"])
         rows.append({"task": task, "run": name, "beta": beta, "rnd_coef": rnd_coef, "embodiment": a.embodiment,
                      "prior": source, **s, **pick})

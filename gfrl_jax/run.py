@@ -193,6 +193,10 @@ def members(cfg: TrainConfig) -> tuple[list[dict[str, Any]], HParams, jax.Array]
     return desc, stacked, jnp.stack(keys)
 
 
+SUCCESS_THRESHOLDS = (0.9, 0.95)
+"""Held-out success levels whose first crossing (every member at or above it) a run records as ``time_to``."""
+
+
 def mark_thresholds(hit: dict[float, dict[str, Any]], lowest: float, thresholds: tuple[float, ...], env_steps: int,
                     wall_s: float) -> None:
     """Records in ``hit`` (``{threshold: {"env_steps", "wall_s"}}``) each of ``thresholds`` not yet in it that the
@@ -201,6 +205,28 @@ def mark_thresholds(hit: dict[float, dict[str, Any]], lowest: float, thresholds:
     for thr in thresholds:
         if thr not in hit and lowest >= thr:
             hit[thr] = {"env_steps": env_steps, "wall_s": wall_s}
+
+
+def thresholds_met(rows: list[dict[str, Any]], members: Any, thresholds: tuple[float, ...] = SUCCESS_THRESHOLDS
+                   ) -> dict[float, dict[str, Any]]:
+    """The "time to" of ``members`` (member indices) from a run's ``metrics.csv`` rows: ``{threshold: {"env_steps",
+    "wall_s"}}`` of the first evaluated chunk where every one of them has ``eval/success`` ≥ the threshold (the
+    rule of :func:`mark_thresholds`). A run's ``summary.json`` records it for all its members; a subset (one
+    baseline of a ``--together`` run) has its own."""
+    want = {str(int(m)) for m in members}
+    by_chunk: dict[int, list[dict[str, Any]]] = {}
+    for r in rows:
+        if str(r["member"]) in want:
+            by_chunk.setdefault(int(float(r["chunk"])), []).append(r)
+    hit: dict[float, dict[str, Any]] = {}
+    for c in sorted(by_chunk):
+        chunk_rows = by_chunk[c]
+        vals = [r.get("eval/success") for r in chunk_rows]
+        if len(chunk_rows) < len(want) or any(v in (None, "", "nan") for v in vals):
+            continue
+        mark_thresholds(hit, min(float(v) for v in vals), thresholds, int(float(chunk_rows[0]["env_steps"])),
+                        float(chunk_rows[0]["wall_s"]))
+    return hit
 
 
 class RunLogger:
@@ -227,18 +253,8 @@ class RunLogger:
         ``eval/success`` was at least the threshold)."""
         self.rows = [r for r in self.rows if int(float(r["chunk"])) <= chunk]
         wall = max((float(r["wall_s"]) for r in self.rows), default=0.0)
-        by_chunk: dict[int, list[dict[str, Any]]] = {}
-        for r in self.rows:
-            by_chunk.setdefault(int(float(r["chunk"])), []).append(r)
-        hit: dict[float, dict[str, Any]] = {}
-        for c in sorted(by_chunk):
-            rows = by_chunk[c]
-            vals = [r.get("eval/success") for r in rows]
-            if len(rows) < len(self.members) or any(v in (None, "", "nan") for v in vals):
-                continue
-            mark_thresholds(hit, min(float(v) for v in vals), thresholds, int(float(rows[0]["env_steps"])),
-                            float(rows[0]["wall_s"]))
-        return wall, hit
+        return wall, thresholds_met(self.rows, range(len(self.members)), thresholds)
+
 
     def log(self, chunk: int, env_steps: int, wall: float, metrics: dict[str, np.ndarray]) -> None:
         for m, d in enumerate(self.members):
@@ -351,10 +367,6 @@ def restore_checkpoint(run_dir: str, template: Any, keep_replay: bool) -> tuple[
     if not keep_replay:  # the replay was not saved: continue with the fresh (empty) one
         restored = restored.replace(replay=template.replay)
     return step, restored
-
-
-SUCCESS_THRESHOLDS = (0.9, 0.95)
-"""Held-out success levels whose first crossing (every member at or above it) a run records as ``time_to``."""
 
 
 EVAL_GPU_COMPILER_OPTIONS = {"xla_gpu_autotune_level": 0}

@@ -333,6 +333,23 @@ def test_demo_conditioned_baseline_curves_group_members(tmp_path, monkeypatch):
     np.testing.assert_allclose(captured["PSR"][2000], [0.0, 1.0])
 
 
+def test_demo_conditioned_time_to_is_each_baselines_own(tmp_path):
+    """A --together run's summary records the time to a success level for all its members; each baseline's row
+    takes its own members' (one stuck PSR seed must not hide GenFlowRL's time), against hand-written rows."""
+    dc = _load("demo_conditioned")
+    rows = ["chunk,env_steps,wall_s,member,seed,eval/success"]
+    vals = {0: [0.5, 0.92, 0.97], 1: [0.96, 0.91, 0.99], 2: [0.0, 0.0, 0.0], 3: [0.9, 0.95, 0.99]}
+    for c in (1, 2, 3):
+        rows += [f"{c},{1000 * c},{10.0 * c},{m},{m},{v[c - 1]}" for m, v in vals.items()]
+    rows.append("4,4000,40.0,0,0,")  # an unevaluated chunk counts for nobody
+    (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
+    assert dc.baseline_time_to(str(tmp_path), [0, 1]) == {"0.9": {"env_steps": 2000, "wall_s": 20.0},
+                                                          "0.95": {"env_steps": 3000, "wall_s": 30.0}}
+    assert dc.baseline_time_to(str(tmp_path), [2, 3]) == {}
+    assert dc.baseline_time_to(str(tmp_path), [3]) == {"0.9": {"env_steps": 1000, "wall_s": 10.0},
+                                                       "0.95": {"env_steps": 2000, "wall_s": 20.0}}
+
+
 def test_generator_gpu_script_refuses_bad_input():
     """experiments/generator_gpu.sh stops before any build or training on a bad argument or dataset entry."""
     import subprocess
