@@ -47,6 +47,8 @@ then say by how much eq. 5 pays the expert more than the held-still agent:
 
     python experiments/flow_tempo.py --task assembly --delays 0 --stall-after -1 0 10 20 \
         --time-alignment subgoal --rot-weight 1 --scales 10000     # -1: no stall (the expert)
+    python experiments/flow_tempo.py --task assembly --delays 0 --ring-hovers 0 2 5 10 \
+        --time-alignment subgoal --rot-weight 1     # the ring carried to the peg and held over it, never dropped
 """
 
 from __future__ import annotations
@@ -90,6 +92,9 @@ class Args:
     peg_offsets: tuple[float, ...] = ()
     """Assembly only: cm by which the expert's drop point is moved along world y off the peg
     (`envs.experts.assembly.expert`'s `peg_offset`): the ring set down beside the peg, a near miss. Empty: 0."""
+    ring_hovers: tuple[float, ...] = ()
+    """Assembly only: cm above the peg top at which the expert holds the ring instead of setting it on the peg
+    (`envs.experts.assembly.expert`'s `ring_hover`): a ring carried to the peg and never dropped. Empty: the drop."""
     pour_tilts: tuple[float, ...] = ()
     """Pouring only: the tool tilt of the expert's pour in degrees (`envs.experts.pouring.expert`'s `tilt`; the
     demos' 80). Success needs the mug tilted > 60°. Empty: 80."""
@@ -151,6 +156,10 @@ def main(a: Args) -> list[dict]:
         raise ValueError(f"--peg-offsets is for --task assembly only, got --task {a.task}")
     if any(not -10.0 <= o <= 10.0 for o in a.peg_offsets):
         raise ValueError(f"--peg-offsets must be in [-10, 10] cm, got {a.peg_offsets}")
+    if a.ring_hovers and a.task != "assembly":
+        raise ValueError(f"--ring-hovers is for --task assembly only, got --task {a.task}")
+    if any(not 0.0 <= r <= 20.0 for r in a.ring_hovers):
+        raise ValueError(f"--ring-hovers must be in [0, 20] cm, got {a.ring_hovers}")
     if any(k < -1 for k in a.stall_after):
         raise ValueError(f"--stall-after must be >= 0 steps, or -1 for no stall; got {a.stall_after}")
     if any(d < 0 for d in a.delays) or any(c <= 0 for c in a.scales) or a.rot_weight < 0:
@@ -184,6 +193,7 @@ def main(a: Args) -> list[dict]:
     tilts = a.pour_tilts or (float(np.rad2deg(pour_expert.TILT_GOAL)),)
     stalls = a.stall_after or (-1,)
     offsets = a.peg_offsets or (0.0,)
+    hovers = a.ring_hovers or (-1.0,)  # -1: no hover (the expert's drop)
     asm = a.task == "assembly"
     never = horizon + 1  # a first-subgoal step that never comes
 
@@ -194,7 +204,10 @@ def main(a: Args) -> list[dict]:
         return env.mug_pose(s.pipeline_state)[1] if pp or pour else jnp.eye(3)
 
     def mug_z(s):
-        """The mug centre's height (m; 0 for tasks without a mug). Resting on the table it is 0.045."""
+        """The mug centre's height (m; resting on the table it is 0.045); Assembly: the ring centre's height over
+        the peg top (negative once on the peg); 0 for the other tasks."""
+        if asm:
+            return env.ring_centre(s.pipeline_state)[2] - env.goal(s.info)[2]
         return env.mug_pose(s.pipeline_state)[0][2] if pp or pour else jnp.float32(0.0)
 
     def mug_turn(s, rot0):
@@ -202,13 +215,13 @@ def main(a: Args) -> list[dict]:
         return jnp.arccos(jnp.clip(0.5 * (jnp.trace(mug_rot(s) @ rot0.T) - 1.0), -1.0, 1.0))
 
     @jax.jit
-    def rollout(keys, delay, speed, height, yaw, tilt, stall, offset):
+    def rollout(keys, delay, speed, height, yaw, tilt, stall, offset, hover):
         if pp:
             policy = pp_expert.expert(env, carry_z=height, grasp_yaw=jnp.deg2rad(yaw))
         elif pour:
             policy = pour_expert.expert(env, tilt=jnp.deg2rad(tilt), carry_z=height)
         elif asm:
-            policy = asm_expert.expert(env, peg_offset=offset / 100.0)
+            policy = asm_expert.expert(env, peg_offset=offset / 100.0, ring_hover=hover / 100.0)
         else:
             policy = envs.scripted_expert(env)
 
@@ -244,14 +257,15 @@ def main(a: Args) -> list[dict]:
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.episodes)
     rows = []
     t0 = time.time()
-    for h, y, p, o, k, d, v in itertools.product(heights, yaws, tilts, offsets, stalls, a.delays, a.speeds):
+    for h, y, p, o, r_h, k, d, v in itertools.product(heights, yaws, tilts, offsets, hovers, stalls, a.delays,
+                                                      a.speeds):
         success, active, err2, gate, diag, stage = (np.asarray(x) for x in rollout(
             keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y), jnp.float32(p), jnp.int32(k),
-            jnp.float32(o)))
+            jnp.float32(o), jnp.float32(r_h)))
         on = active > 0.5
         row = {"carry_height": float(h) if pp or pour else None, "grasp_yaw": float(y) if pp else None,
                "pour_tilt": float(p) if pour else None, "stall_after": int(k) if metaworld else None,
-               "peg_offset": float(o) if asm else None,
+               "peg_offset": float(o) if asm else None, "ring_hover": float(r_h) if asm and r_h >= 0 else None,
                "delay": int(d), "speed": float(v),
                "success": float(success.mean()), "active_steps": float(on.mean()),
                "gate_open": float(gate[on].mean()) if on.any() else float("nan")}
@@ -268,21 +282,22 @@ def main(a: Args) -> list[dict]:
                                   "mug_z_cm")):
             row[name] = float(diag[..., i][carry].mean()) if carry.any() else float("nan")
         rows.append(row)
-    head = ("| carry height (m) | grasp yaw (°) | pour tilt (°) | peg offset (cm) | stall after (steps) "
+    head = ("| carry height (m) | grasp yaw (°) | pour tilt (°) | peg offset (cm) | ring hover (cm) "
+            "| stall after (steps) "
             "| delay (steps) | speed "
             "| expert success % | flow term active, % of steps | flow gate open, % of those | ") + (
         " | ".join(f"mean R_δ / eq. 5 return, C = {c:g} px²" for c in a.scales))
     head += (" | error at aligned frame | at best frame | best frame ahead by | aligned error: translation (px)"
-             " | rotation (px²) | mug turn (°) | mug height (cm) |")
+             " | rotation (px²) | mug turn (°) | mug height (cm; Assembly: ring over the peg top) |")
     window = f" (window {a.progress_window})" if a.time_alignment == "progress" else ""
     print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, λ = {a.rot_weight:g}, "
           f"{jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
     print(head)
-    print("|---|---|---|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 7))
+    print("|---|---|---|---|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 7))
     for r in rows:
         knobs = " | ".join("–" if r[k] is None else ("none" if k == "stall_after" and r[k] < 0 else f"{r[k]:{f}}")
                            for k, f in (("carry_height", ".3g"), ("grasp_yaw", "g"), ("pour_tilt", "g"),
-                                        ("peg_offset", "g"), ("stall_after", "d")))
+                                        ("peg_offset", "g"), ("ring_hover", "g"), ("stall_after", "d")))
         print(f"| {knobs} | {r['delay']} | {r['speed']:g} | {100 * r['success']:.1f} | "
               f"{100 * r['active_steps']:.1f} | {100 * r['gate_open']:.1f} | "
               + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f} / {r[f'return_C{c:g}']:.1f}" for c in a.scales)

@@ -24,7 +24,8 @@ CLOSE_Z_TOL = 0.01  # ours: close only once the hand is this close to its grasp 
 CLOSED = 0.45  # ours: gripper distance (obs[3]) below which the fingers hold the handle (0.5 = pads on its faces)
 
 
-def expert(env: Assembly, noise: float = 0.0, peg_offset: float | jax.Array = 0.0) -> Policy:
+def expert(env: Assembly, noise: float = 0.0, peg_offset: float | jax.Array = 0.0,
+           ring_hover: float | jax.Array = -1.0) -> Policy:
     """Assembly demonstrator, MetaWorld's stateless phase logic (first match wins) on ``env.metaworld_obs``, with
     the grasp test tuned to our hand (ours: MetaWorld closes and lifts on height alone; our pads then pinch only
     the top of the handle and the nut twists out):
@@ -40,6 +41,10 @@ def expert(env: Assembly, noise: float = 0.0, peg_offset: float | jax.Array = 0.
 
     ``peg_offset`` (m, may be traced) moves P along world y, so that the ring comes down beside the peg instead of
     over it (`experiments/flow_tempo.py --peg-offsets`: what eq. 4 pays a near miss); 0 is MetaWorld's policy.
+    ``ring_hover`` (m, may be traced; < 0: off, MetaWorld's policy) stops phase 2's descent with the hand
+    ``GRASP_HEIGHT + ring_hover`` above the peg top, so that the ring, hanging about ``GRASP_HEIGHT`` below the
+    hand, is held about ``ring_hover`` over the peg instead of set on it (`flow_tempo.py --ring-hovers`: what
+    eq. 4 pays a ring held over the peg).
     """
     shift = jnp.asarray(GRASP_SHIFT)
     above = jnp.asarray(ABOVE_PEG) + jnp.asarray(peg_offset, jnp.float32) * jnp.array([0.0, 1.0, 0.0])
@@ -55,8 +60,11 @@ def expert(env: Assembly, noise: float = 0.0, peg_offset: float | jax.Array = 0.
         at_p = held & (jnp.linalg.norm(hand[:2] - p[:2]) <= XY_TOL)
         low_p = jnp.abs(hand[2] - p[2]) > LIFT_Z_TOL
         grasp = w + GRASP_HEIGHT * up
+        drop = p - DROP * up
+        hover_z = jnp.maximum(drop[2], goal[2] + GRASP_HEIGHT + ring_hover)
+        drop = jnp.where(jnp.asarray(ring_hover) >= 0.0, drop.at[2].set(hover_z), drop)
         to = jnp.where(far_w, w + HOVER * up,
-                       jnp.where(at_p, p - DROP * up,
+                       jnp.where(at_p, drop,
                                  jnp.where(~held, grasp,
                                            jnp.where(low_p, jnp.stack([hand[0], hand[1], p[2]]), p))))
         closing = held | (~far_w & (jnp.abs(hand[2] - grasp[2]) < CLOSE_Z_TOL))
