@@ -255,7 +255,6 @@ class RunLogger:
         wall = max((float(r["wall_s"]) for r in self.rows), default=0.0)
         return wall, thresholds_met(self.rows, range(len(self.members)), thresholds)
 
-
     def log(self, chunk: int, env_steps: int, wall: float, metrics: dict[str, np.ndarray]) -> None:
         for m, d in enumerate(self.members):
             row = {"chunk": chunk, "env_steps": env_steps, "wall_s": round(wall, 2), "member": m,
