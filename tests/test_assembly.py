@@ -195,3 +195,34 @@ def test_nut_in_view(env):
                 pts.append((c + signs * h) @ data.geom_xmat[g].reshape(3, 3).T + data.geom_xpos[g])
             uv = _project(data, cam, float(m.cam_fovy[cam]), np.concatenate(pts))
             assert np.all((uv > 0) & (uv < IMAGE)), (gx, gy, nut, uv.min(0), uv.max(0))
+
+
+def test_expert_ring_hover_stops_the_descent_over_the_peg():
+    """`ring_hover` (flow_tempo's --ring-hovers) changes only phase 2's target: the descent over the peg stops
+    with the hand GRASP_HEIGHT + ring_hover above the peg top; off (< 0) it is MetaWorld's drop to P − DROP. The
+    policy reads only MetaWorld's observation, so a hand-made one checks it without physics."""
+    from types import SimpleNamespace
+
+    from envs.experts import assembly as asm_expert
+
+    goal = np.array([0.0, 0.8, 0.1], np.float32)
+    p = goal + np.asarray(asm_expert.ABOVE_PEG, np.float32)
+
+    def action(hand_z, ring_hover):
+        hand = np.array([p[0], p[1], hand_z], np.float32)  # over the peg, holding: the handle under the hand
+        handle = hand - np.asarray(asm_expert.GRASP_SHIFT, np.float32) - [0.0, 0.0, 0.01]
+        obs = np.zeros(39, np.float32)
+        obs[0:3], obs[3], obs[4:7], obs[36:39] = hand, 0.3, handle, goal
+        fake_env = SimpleNamespace(metaworld_obs=lambda d, info: jnp.asarray(obs))
+        policy = asm_expert.expert(fake_env, ring_hover=ring_hover)
+        return np.asarray(policy(SimpleNamespace(pipeline_state=None, info=None), jax.random.PRNGKey(0)))
+
+    stop = goal[2] + asm_expert.GRASP_HEIGHT + 0.05
+    drop = p[2] - asm_expert.DROP
+    for z in (p[2], stop + 0.02):
+        np.testing.assert_allclose(action(z, -1.0)[:3], np.clip([0, 0, asm_expert.GAIN * (drop - z)], -1, 1),
+                                   atol=1e-5)  # MetaWorld's drop
+        np.testing.assert_allclose(action(z, 0.05)[:3], np.clip([0, 0, asm_expert.GAIN * (stop - z)], -1, 1),
+                                   atol=1e-5)
+    np.testing.assert_allclose(action(stop, 0.05)[:3], 0.0, atol=1e-5)  # held there
+    assert action(stop, 0.05)[3] == pytest.approx(asm_expert.GRIP)  # still gripping
