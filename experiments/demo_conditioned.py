@@ -121,13 +121,9 @@ def baseline_time_to(run_dir: str, members: list[int]) -> dict[str, dict]:
     """``time_to`` (summary.json's format: ``{"0.95": {"env_steps", "wall_s"}}``) of ``members`` of a run, from
     its metrics.csv: a run's own summary counts all its members, so in a ``--together`` run one baseline's stuck
     seed would hide another's time."""
-    import csv
+    from gfrl_jax.run import read_metrics, thresholds_met
 
-    from gfrl_jax.run import thresholds_met
-
-    with open(os.path.join(run_dir, "metrics.csv")) as f:
-        rows = list(csv.DictReader(f))
-    return {str(k): v for k, v in thresholds_met(rows, members).items()}
+    return {str(k): v for k, v in thresholds_met(read_metrics(run_dir), members).items()}
 
 
 def rollout_members(summary: dict, members: list[int]) -> list[int]:
@@ -276,12 +272,9 @@ def baseline_curves(run_dir: str, groups: dict[str, list[int]], metric: str = "e
     """One PNG of a `--together` run's learning curves, one per baseline (``groups``: label -> its members), the
     mean over the group's members (seeds) of ``metric`` in metrics.csv against env steps, shaded ± one standard
     deviation; written as ``run_dir/baselines.png``. Returns its path."""
-    import csv
+    from gfrl_jax.run import group_curves, plot_curves, read_metrics
 
-    from gfrl_jax.run import group_curves, plot_curves
-
-    with open(os.path.join(run_dir, "metrics.csv")) as f:
-        rows = list(csv.DictReader(f))
+    rows = read_metrics(run_dir)
     label_of = {m: label for label, members in groups.items() for m in members}
     curves = group_curves(rows, metric, lambda r: label_of.get(int(r["member"])))
     # only the env steps at which every member of the group was evaluated

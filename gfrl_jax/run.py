@@ -229,16 +229,19 @@ def thresholds_met(rows: list[dict[str, Any]], members: Any, thresholds: tuple[f
     return hit
 
 
+def read_metrics(run_dir: str) -> list[dict[str, Any]]:
+    """The rows of a run folder's ``metrics.csv`` (values as strings)."""
+    with open(os.path.join(run_dir, "metrics.csv")) as f:
+        return list(csv.DictReader(f))
+
+
 class RunLogger:
     """CSV + TensorBoard + learning-curve PNG of one run folder."""
 
     def __init__(self, run_dir: str, member_desc: list[dict[str, Any]], write: bool = True):
         self.run_dir, self.members, self.write = run_dir, member_desc, write
         self.csv_path = os.path.join(run_dir, "metrics.csv")
-        self.rows: list[dict[str, Any]] = []
-        if os.path.exists(self.csv_path):
-            with open(self.csv_path) as f:
-                self.rows = list(csv.DictReader(f))
+        self.rows: list[dict[str, Any]] = read_metrics(run_dir) if os.path.exists(self.csv_path) else []
         self.tb = None
         if write:  # only one process of a multi-host run writes the run folder's logs
             from tensorboardX import SummaryWriter
