@@ -230,8 +230,8 @@ def bench_task(a: Args, task: str) -> dict:
     from gfrl_jax.config import preset
     from gfrl_jax.run import parse_overrides
 
-    base = preset(a.preset)
-    cfg = dataclasses.replace(base, task=task, num_envs=a.num_envs, num_seeds=a.num_seeds,
+    base = preset(a.preset, task)  # the task's run (its reward choices; the same cost per step)
+    cfg = dataclasses.replace(base, num_envs=a.num_envs, num_seeds=a.num_seeds,
                               demos=dataclasses.replace(base.demos, num_demos=a.num_demos,
                                                         path=bench_demos_path(task, base.demos.embodiment,
                                                                               a.num_demos)),

@@ -79,8 +79,8 @@ class Args:
     generator_paraphrase: bool = False
     """With prior = generator: condition on each task's held-out paraphrases instead of its training instructions."""
     rot_weight: float | None = None
-    """λ on eq. 4's rotation channel (`gfrl train --rot-weight`); None: the preset's (1, the paper's). PickNPlace's
-    GPU runs used 0.001."""
+    """λ on eq. 4's rotation channel (`gfrl train --rot-weight`); None: the task's choice where it has one
+    (`gfrl_jax.config.TASK_CHOICES`: PickNPlace 0.001), else the preset's (1, the paper's)."""
     subgoal_share: float | None = None
     """The held share s in [0, 1] (`gfrl train --subgoal-share`, `gfrl_jax.flow.held_flow_term`): while the subgoal
     holds, eq. 5's flow term is β (s + (1 − s) R_δ). None: the preset's (0, eq. 5 as published). Pouring's GPU runs
@@ -94,7 +94,8 @@ class Args:
     (the grasp-before-lift subgoal, envs/arm_env.py `GraspTaskConfig`). The demos are built with them too, into a
     dataset of their own (e.g. `data/pouring_arm_subgoal-grasp.npz`)."""
     flow_scale: float | None = None
-    """C of eq. 4 in px² (`gfrl train --flow-scale`); None: the preset's (`h100`: 10 000, PickNPlace's timing
+    """C of eq. 4 in px² (`gfrl train --flow-scale`); None: the task's choice where it has one
+    (`gfrl_jax.config.TASK_CHOICES`: CoffeePush 625), else the preset's (`h100`: 10 000, PickNPlace's timing
     tolerance; the library default is 2500)."""
     resume: bool = False
     """Continue each run from its folder's last checkpoint (the same arguments as the call that started it, a
@@ -224,7 +225,7 @@ def main(a: Args) -> list[dict]:
         fields = {"task": task, "beta": beta, "run_dir": os.path.join(a.out_dir, f"{task}_{tag}_{name}"),
                   "rnd": dataclasses.replace(base.rnd, coef=rnd_coef),
                   "demos": dataclasses.replace(base.demos, embodiment=a.embodiment, path=path), **over, **extra}
-        return dataclasses.replace(base, **fields)
+        return dataclasses.replace(preset(a.preset, task), **fields)  # the task's reward choices under the flags
 
     sweep = ";".join(f"{k}=" + ",".join(f"{BASELINES[b][i]:g}" for b in a.baselines)
                      for i, k in enumerate(("beta", "rnd_coef")))

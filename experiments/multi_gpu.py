@@ -73,7 +73,7 @@ def main(a: Args) -> list[dict]:
     n = a.num_devices or len(jax.devices())
     if n < 2:
         raise SystemExit(f"multi_gpu.py needs at least 2 devices, JAX sees {jax.devices()}")
-    base = dataclasses.replace(preset(a.preset), task=a.task, eval_every=10**6, checkpoint_every=10**6,
+    base = dataclasses.replace(preset(a.preset, a.task), eval_every=10**6, checkpoint_every=10**6,
                                checkpoint_replay=False, num_devices=n)
     ensure_demos(base)
     horizon = envs.make(a.task).episode_length

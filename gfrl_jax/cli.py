@@ -21,7 +21,7 @@ import sys
 
 import tyro
 
-from gfrl_jax.config import PRESETS, preset
+from gfrl_jax.config import PRESETS, TASK_CHOICES, TrainConfig, preset
 from gfrl_jax.flow import DEFAULT_FLOW_SCALE
 from gfrl_jax.generator.model import GeneratorConfig
 from gfrl_jax.generator.text import DEFAULT_WORD_DROPOUT
@@ -182,6 +182,19 @@ def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
     return name, rest
 
 
+def train_config(argv: list[str]) -> TrainConfig:
+    """`gfrl train`'s config from its arguments: the preset (`--preset`, default "default") for the task, with the
+    task's measured reward choices (:data:`gfrl_jax.config.TASK_CHOICES`) over it, then every flag given."""
+    name, rest = _split_preset(argv)
+    base = preset(name)
+    cfg = tyro.cli(type(base), default=base, args=rest, prog="gfrl train")
+    if TASK_CHOICES.get(cfg.task):  # parse again over the task's preset: a flag given still wins
+        cfg = tyro.cli(type(base), default=preset(name, cfg.task), args=rest, prog="gfrl train")
+        print(f"[gfrl] {cfg.task}: its reward choices (gfrl_jax.config.TASK_CHOICES) over preset {name!r}: "
+              + ", ".join(f"{k}={getattr(cfg, k):g}" for k in TASK_CHOICES[cfg.task]) + " (a flag given wins)")
+    return cfg
+
+
 def _print_table(rows: list[dict], keys: list[str]) -> None:
     widths = [max(len(k), *(len(f"{r.get(k, '')}") for r in rows)) for k in keys]
     print("  ".join(k.ljust(w) for k, w in zip(keys, widths, strict=True)))
@@ -223,9 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {path}: {len(data['init'])} demos ({int((data['split'] == 1).sum())} held out), "
                   f"expert success {meta['expert_success_rate']:.3f}")
         elif cmd == "train":
-            name, rest = _split_preset(rest)
-            base = preset(name)
-            cfg = tyro.cli(type(base), default=base, args=rest, prog="gfrl train")
+            cfg = train_config(rest)
             from gfrl_jax.run import train
 
             s = train(cfg)

@@ -320,10 +320,25 @@ def num_chunks(cfg: TrainConfig, episode_length: int) -> int:
     return max(1, math.ceil(cfg.total_env_steps / steps_per_chunk(cfg, episode_length)))
 
 
-def preset(name: str) -> TrainConfig:
+TASK_CHOICES: dict[str, dict[str, float]] = {
+    # eq. 4's λ: at λ = 1 a 1° turn of the mug in the hand costs as much as an 18 px shift; with 0.001 all three
+    # seeds reached 95 % held-out success in 455 s on the H100 (RESULTS.md issue 2)
+    "pick_place": {"rot_weight": 0.001},
+    # eq. 4's C: the pushed mug moves few pixels, so at C = 10 000 a hand stopped at the mug earns 73.2 of the
+    # expert's 78.5; at 625, 30.6 (RESULTS.md issue 4, session 39); 99.6 / 98.4 % held out on the H200
+    "coffee_push": {"flow_scale": 625.0},
+}
+"""The reward hyperparameters measured per task (unpublished details of the paper, our choices): :func:`preset`
+applies them when it is given the task, and a flag given on the command line (`--rot-weight`, `--flow-scale`)
+still wins. Tasks not listed keep the preset's values; where a choice was tried without reaching the task's
+target (Assembly's C = 2500, Pouring's λ and held share) it is a flag in README's task table, not a default."""
+
+
+def preset(name: str, task: str | None = None) -> TrainConfig:
     """Named presets: `quick` (minutes on a 2-core CPU), `default` (the paper's and DrQv2's values), `h100` (the
     benchmarked GPU run: 3 seeds × 2048 envs, lr 3e-4, subgoal time alignment, C = 10 000 px², and PQL-style mixed
-    plus AR(1)-correlated exploration noise; README "Design choices")."""
+    plus AR(1)-correlated exploration noise; README "Design choices"). With ``task``, the preset is for that task,
+    with its measured reward choices (:data:`TASK_CHOICES`) over the preset's values."""
     presets = {
         "quick": TrainConfig(
             num_envs=16,
@@ -366,7 +381,9 @@ def preset(name: str) -> TrainConfig:
     }
     if name not in presets:
         raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(presets)}")
-    return presets[name]
+    if task is None:
+        return presets[name]
+    return dataclasses.replace(presets[name], task=task, **TASK_CHOICES.get(task, {}))
 
 
 PRESETS = ("quick", "default", "h100")

@@ -425,6 +425,33 @@ def past_budget(elapsed_s: float, chunk_s: float, max_wall_s: float) -> bool:
     return max_wall_s > 0 and elapsed_s + chunk_s >= max_wall_s
 
 
+RESUME_MAY_CHANGE = frozenset({"resume", "run_dir", "max_wall_s", "total_env_steps", "stop_at_success", "eval_every",
+                               "eval_in_background", "checkpoint_every", "distributed"})
+"""`TrainConfig` fields a `--resume` may give anew (budgets, bookkeeping, where to stop); any other field must
+equal the saved run's, or the resumed chunks would learn under another config than the first ones."""
+
+
+def resume_mismatch(saved: dict[str, Any], cfg: TrainConfig) -> list[str]:
+    """The fields (dotted for nested configs) where ``cfg`` differs from ``saved``, a run's `config.json`
+    "config", beyond :data:`RESUME_MAY_CHANGE`, as ``"name: saved -> given"``. A field the saved file lacks (a
+    run written by older code) is not compared."""
+    given = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+
+    def diff(a: dict[str, Any], b: dict[str, Any], prefix: str) -> list[str]:
+        out = []
+        for k in a.keys() & b.keys():
+            name = prefix + k
+            if not prefix and k in RESUME_MAY_CHANGE:
+                continue
+            if isinstance(a[k], dict) and isinstance(b[k], dict):
+                out += diff(a[k], b[k], name + ".")
+            elif a[k] != b[k]:
+                out.append(f"{name}: {a[k]!r} -> {b[k]!r}")
+        return sorted(out)
+
+    return diff(saved, given, "")
+
+
 def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) a training run; returns its summary (also written to `summary.json`)."""
     t_start = time.time()
@@ -435,6 +462,12 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     if cfg.resume:
         if not os.path.exists(cfg_path):
             raise FileNotFoundError(f"--resume: no run at {run_dir} (missing config.json)")
+        with open(cfg_path) as f:
+            changed = resume_mismatch(json.load(f)["config"], cfg)
+        if changed:
+            raise ValueError(f"--resume: {run_dir} was started with another config; give the arguments it was "
+                             f"started with (only {', '.join(sorted(RESUME_MAY_CHANGE - {'resume', 'run_dir'}))} "
+                             "may change). Differs: " + "; ".join(changed))
     elif os.path.exists(os.path.join(run_dir, "checkpoints")):
         raise FileExistsError(f"{run_dir} already holds a run; pass --resume to continue it or pick another --run-dir")
     os.makedirs(run_dir, exist_ok=True)

@@ -211,9 +211,32 @@ def test_h100_preset_is_the_measured_pick_place_run():
     run = os.path.join(os.path.dirname(__file__), os.pardir, "results",
                        "h100_2026-12-22_pick_place_c10000_subgoal_explore05_corr09_rotw0001")
     measured, _ = load_config(run)
-    ours = dataclasses.replace(preset("h100"), task="pick_place", rot_weight=0.001)
+    assert dataclasses.replace(preset("h100"), task="pick_place", rot_weight=0.001) == preset("h100", "pick_place")
+    ours = cli.train_config(["--preset", "h100", "--task", "pick_place"])  # the task's λ = 0.001 without the flag
     differ = {f.name for f in dataclasses.fields(TrainConfig) if getattr(measured, f.name) != getattr(ours, f.name)}
     assert differ == {"stop_at_success", "max_wall_s", "run_dir", "checkpoint_every"}
+
+
+def test_task_choices_apply_under_the_flags_given(capsys):
+    """A task's measured reward choices replace the preset's values; a flag on the command line still wins, and
+    tasks without choices get the preset unchanged."""
+    import envs
+    from gfrl_jax.config import TASK_CHOICES
+
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    for task, choices in TASK_CHOICES.items():
+        assert task in envs.TASKS and set(choices) <= fields, (task, choices)
+    assert TASK_CHOICES["coffee_push"] == {"flow_scale": 625.0}
+    for name in PRESETS:
+        assert preset(name, "coffee_push") == dataclasses.replace(preset(name), task="coffee_push", flow_scale=625.0)
+        assert preset(name, "opening") == dataclasses.replace(preset(name), task="opening")
+    cfg = cli.train_config(["--task", "coffee_push", "--preset", "quick", "--num-envs", "8"])
+    assert (cfg.flow_scale, cfg.num_envs, cfg.rot_weight) == (625.0, 8, 1.0)
+    assert "coffee_push: its reward choices" in capsys.readouterr().out
+    assert cli.train_config(["--task", "coffee_push", "--flow-scale", "2500"]).flow_scale == 2500.0
+    assert cli.train_config(["--task", "pick_place", "--rot-weight", "1"]).rot_weight == 1.0
+    assert cli.train_config(["--task", "assembly", "--preset", "h100"]) == preset("h100", "assembly")
+    assert preset("h100", "assembly").flow_scale == preset("h100").flow_scale == 10_000.0
 
 
 def test_wall_budget_stops_before_a_chunk_that_would_pass_it():
@@ -223,3 +246,21 @@ def test_wall_budget_stops_before_a_chunk_that_would_pass_it():
     assert past_budget(370.0, 60.0, 420.0)  # it would end at 430 s: stop now, inside the budget
     assert past_budget(360.0, 60.0, 420.0)  # ends exactly at the budget: stop
     assert not past_budget(1e6, 60.0, 0.0)  # 0: no budget
+
+
+def test_resume_mismatch_names_what_changed():
+    """`--resume` compares the given config with the run's saved one: budgets may change, learning settings may
+    not (named, dotted for nested configs), and a field the saved file lacks (older code) is skipped."""
+    import json
+
+    from gfrl_jax.run import resume_mismatch
+
+    cfg = preset("quick", "coffee_push")
+    saved = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+    assert resume_mismatch(saved, cfg) == []
+    later = dataclasses.replace(cfg, max_wall_s=400.0, total_env_steps=10**7, resume=True, eval_every=5)
+    assert resume_mismatch(saved, later) == []
+    other = dataclasses.replace(cfg, flow_scale=10_000.0, agent=dataclasses.replace(cfg.agent, hidden_dim=64))
+    assert resume_mismatch(saved, other) == ["agent.hidden_dim: 256 -> 64", "flow_scale: 625.0 -> 10000.0"]
+    del saved["flow_scale"]
+    assert resume_mismatch(saved, other) == ["agent.hidden_dim: 256 -> 64"]

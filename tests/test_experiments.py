@@ -225,6 +225,29 @@ def test_demo_conditioned_env_overrides_get_a_dataset_of_their_own():
     assert dc.demos_path("pouring", "arm", ("flow_gate=lift",)) == ""
 
 
+def test_demo_conditioned_runs_take_the_tasks_reward_choices(tmp_path, monkeypatch):
+    """Each task's run is its preset for that task (`config.TASK_CHOICES`: CoffeePush's C = 625), every baseline
+    of it, and a flag given wins."""
+    import gfrl_jax.run
+
+    dc = _load("demo_conditioned")
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_train(cfg):
+        seen.append(cfg)
+        raise Stop
+
+    monkeypatch.setattr(gfrl_jax.run, "train", fake_train)
+    for args, want in ((dict(tasks=("coffee_push",), together=True), 625.0), (dict(tasks=("door_close",)), 10_000.0),
+                       (dict(tasks=("coffee_push",), flow_scale=2500.0), 2500.0)):
+        with pytest.raises(Stop):
+            dc.main(dc.Args(out_dir=str(tmp_path), **args))
+        assert (seen[-1].task, seen[-1].flow_scale, seen[-1].rot_weight) == (args["tasks"][0], want, 1.0)
+
+
 def test_benchmark_builds_its_few_demos_beside_the_default_dataset(tmp_path, monkeypatch):
     """The benchmark's small dataset must not become a later run's default one (an Assembly run once trained on
     the benchmark's 128 demos): it uses the default dataset where one exists, else one of its own."""

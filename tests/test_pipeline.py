@@ -221,6 +221,8 @@ def test_resume_continues_from_checkpoint(first_run, tiny_cfg):
         w = csv.DictWriter(f, fieldnames=list(before[0]))
         w.writerows([{**r, "chunk": "3", "wall_s": "1e6"} for r in before if r["chunk"] == "2"])
     cfg = dataclasses.replace(tiny_cfg, total_env_steps=NUM_ENVS * HORIZON * 3, resume=True)
+    with pytest.raises(ValueError, match=r"another config.*Differs: flow_scale: .* -> 123\.0"):  # before any work
+        train(dataclasses.replace(cfg, flow_scale=123.0), progress=False)
     s = train(cfg, progress=False)
     assert s["env_steps_per_member"] == NUM_ENVS * HORIZON * 3
     with open(path) as f:
