@@ -21,8 +21,9 @@ from gfrl_jax.rollout import episode
 def rollout(env, policy, key: jax.Array, tries: int = 1):
     """One episode on device. `policy(state, key) -> action`. Returns the scene pose per frame (a dict of qpos
     [T+1, nq], mocap_pos [T+1, nmocap, 3], mocap_quat [T+1, nmocap, 4]: per-env objects such as the plate, bowl,
-    wall and cabinets are mocap bodies), keypoints [T+1, N, 3], the final state's success, the demo index, and
-    ``(try_index, success_rate)``.
+    wall and cabinets are mocap bodies), keypoints [T+1, N, 3], the final state's success, the demo index,
+    ``(try_index, success_rate)`` and the env's ``state.metrics`` per frame (a dict of [T+1] arrays: eq. 5's terms,
+    ``subgoal``, ``success``, ``flow/frame``, ...).
 
     With ``tries`` > 1, rolls ``tries`` episodes side by side (``jax.random.split(key, tries)``: other resets and
     held-out demos) and returns the first that succeeds at its last step (the first of them if none does), so that
@@ -35,15 +36,15 @@ def rollout(env, policy, key: jax.Array, tries: int = 1):
         return {"qpos": d.qpos, "mocap_pos": d.mocap_pos, "mocap_quat": d.mocap_quat}
 
     def run(key):
-        state, (poses, kp) = episode(env, policy, key, lambda s: (pose(s), env.keypoints(s)))
-        return poses, kp, state.metrics["episode_success"], state.info["demo_index"]
+        state, (poses, kp, metrics) = episode(env, policy, key, lambda s: (pose(s), env.keypoints(s), s.metrics))
+        return poses, kp, state.metrics["episode_success"], state.info["demo_index"], metrics
 
     keys = key[None] if tries == 1 else jax.random.split(key, tries)
     out = jax.device_get(jax.jit(jax.vmap(run))(keys))
     success = np.asarray(out[2]) > 0.5
     i = first_success(success)
-    poses, kp, succ, demo_index = jax.tree_util.tree_map(lambda a: a[i], out)
-    return poses, kp, succ, demo_index, (i, float(success.mean()))
+    poses, kp, succ, demo_index, metrics = jax.tree_util.tree_map(lambda a: a[i], out)
+    return poses, kp, succ, demo_index, (i, float(success.mean())), metrics
 
 
 def _check_tries(tries) -> None:
@@ -181,14 +182,16 @@ def rollout_run(run_dir: str, member: int = 0, seed: int = 0, expert: bool = Fal
         def policy(state, k):
             return prog.trainer.agent.act(params, state.obs, k, jnp.zeros(()), True)
 
-    poses, kp, success, demo_index, (try_index, rate) = rollout(eval_env, policy, jax.random.PRNGKey(seed), tries)
+    poses, kp, success, demo_index, (try_index, rate), metrics = rollout(eval_env, policy, jax.random.PRNGKey(seed),
+                                                                         tries)
     prior = None
     if demo_path and int(demo_index) >= 0:
         data, _ = gdemos.load_demos(demo_path)
         prior = data["flow"][data["split"] == 1][int(demo_index)].astype(np.float32)
     return {"env": eval_env, "task": cfg.task, "env_overrides": grun.env_overrides(cfg), "poses": poses,
             "keypoints": kp, "prior": prior, "success": bool(np.asarray(success) > 0.5), "demo_index": int(demo_index),
-            "member": member, "expert": expert, "tries": tries, "try_index": try_index, "success_rate": rate}
+            "member": member, "expert": expert, "tries": tries, "try_index": try_index, "success_rate": rate,
+            "metrics": {k: np.asarray(v, np.float32) for k, v in metrics.items()}}
 
 
 def save_rollout(path: str, r: dict) -> str:
@@ -200,6 +203,10 @@ def save_rollout(path: str, r: dict) -> str:
                               "try_index", "success_rate") if k in r}
     arrays = {f"pose_{k}": np.asarray(v) for k, v in r["poses"].items()}
     arrays["keypoints"] = np.asarray(r["keypoints"])
+    names = sorted(r.get("metrics") or {})
+    if names:  # one [T+1, M] array; the names (which hold "/") in the meta
+        meta["metric_names"] = names
+        arrays["metrics"] = np.stack([np.asarray(r["metrics"][k], np.float32) for k in names], axis=-1)
     if r["prior"] is not None:
         arrays["prior"] = np.asarray(r["prior"])
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -208,7 +215,8 @@ def save_rollout(path: str, r: dict) -> str:
 
 
 def load_rollout(path: str) -> dict:
-    """The dict :func:`save_rollout` wrote (``poses`` as a dict of arrays, ``prior`` None if none was saved)."""
+    """The dict :func:`save_rollout` wrote (``poses`` as a dict of arrays, ``prior`` None if none was saved,
+    ``metrics`` the per-frame env metrics, empty for files written before they were saved)."""
     if not os.path.exists(path):
         raise FileNotFoundError(f"no rollout file at {path!r}; write one with `gfrl render --rollout-out X.npz`")
     with np.load(path) as z:
@@ -218,6 +226,8 @@ def load_rollout(path: str) -> dict:
         r["poses"] = {k[len("pose_"):]: z[k] for k in z.files if k.startswith("pose_")}
         r["keypoints"] = z["keypoints"]
         r["prior"] = z["prior"] if "prior" in z.files else None
+        names = r.pop("metric_names", [])  # files written before 2026-12-23 (session 41) hold none
+        r["metrics"] = {k: z["metrics"][:, j] for j, k in enumerate(names)} if "metrics" in z.files else {}
     return r
 
 

@@ -318,6 +318,43 @@ def test_rollout_pose_reads_a_saved_rollout():
     assert all(0.0 <= r["object_tilt_deg"] <= 180.0 for r in rows)
 
 
+def test_rollout_metrics_compares_the_object_with_the_prior(tmp_path):
+    """Per step: the visible keypoints' centroid against the prior's at the recorded `flow/frame` and at its last
+    frame, beside the recorded metrics (checked on a hand-made rollout); an old file without metrics compares
+    with the prior's frame of the same index."""
+    from gfrl_jax.render import load_rollout, save_rollout
+
+    rm = _load("rollout_metrics")
+    T, N = 4, 3
+    rng = np.random.default_rng(0)
+    kp = np.concatenate([rng.uniform(0, 480, (T + 1, N, 2)), np.ones((T + 1, N, 1))], axis=-1)
+    kp[2, 0, 2] = 0.0  # one hidden keypoint at step 2: left out of its centroid
+    prior = np.concatenate([rng.uniform(0, 480, (T + 1, N, 2)), np.ones((T + 1, N, 1))], axis=-1)
+    frame = np.array([0, 0, 1, 3, 4], np.float32)
+    metrics = {"flow/frame": frame, "subgoal": np.array([0, 0, 1, 1, 1], np.float32),
+               "d_grip": np.full(T + 1, 0.0123, np.float32), "reward/total": np.linspace(0, 1, T + 1, dtype=np.float32)}
+    r = {"task": "pick_place", "env_overrides": {}, "success": False, "demo_index": 0, "member": 0, "expert": False,
+         "poses": {"qpos": np.zeros((T + 1, 2))}, "keypoints": kp, "prior": prior, "metrics": metrics}
+    back = load_rollout(save_rollout(str(tmp_path / "r.npz"), r))
+    assert sorted(back["metrics"]) == sorted(metrics)
+    rows = rm.step_rows(back, (0, 2, 99))
+    assert [row["step"] for row in rows] == [0, 2, 4]
+    for row in rows:
+        t = row["step"]
+        vis = kp[t, :, 2] > 0.5
+        c = kp[t, vis, :2].mean(0)
+        f = int(frame[t])
+        assert row["prior_frame"] == f
+        assert row["to_prior_px"] == pytest.approx(np.linalg.norm(c - prior[f, :, :2].mean(0)), abs=0.051)
+        assert row["to_prior_end_px"] == pytest.approx(np.linalg.norm(c - prior[-1, :, :2].mean(0)), abs=0.051)
+        assert row["d_grip"] == pytest.approx(1.2) and row["subgoal"] == metrics["subgoal"][t]
+        assert "reward/flow" not in row  # not recorded in this file
+    old = rm.step_rows({**back, "metrics": {}}, (2,))[0]
+    assert old["prior_frame"] == 2 and "subgoal" not in old
+    with pytest.raises(ValueError, match="non-negative steps"):
+        rm.step_rows(back, (-1,))
+
+
 def test_demo_conditioned_rollout_members_take_each_settings_best():
     """`--rollout` rolls out the best held-out member of each swept setting, the first one on a tie."""
     dc = _load("demo_conditioned")

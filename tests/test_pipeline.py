@@ -337,6 +337,12 @@ def test_eval_and_render(first_run, tiny_cfg):
         np.testing.assert_array_equal(back["poses"][k], v)
     np.testing.assert_array_equal(back["keypoints"], r["keypoints"])
     np.testing.assert_array_equal(back["prior"], r["prior"])
+    assert {"flow/frame", "subgoal", "success", "reward/total"} <= set(r["metrics"])  # per frame, as the env gave
+    assert sorted(back["metrics"]) == sorted(r["metrics"])
+    for k, v in r["metrics"].items():
+        assert v.shape == (T,)
+        np.testing.assert_array_equal(back["metrics"][k], v)
+    assert back["metrics"]["success"][-1] == float(r["success"])
     assert back["env_overrides"]["num_keypoints"] == tiny_cfg.num_keypoints
     with pytest.raises(ValueError, match="ends in .npz"):
         save_rollout(os.path.join(tiny_cfg.run_dir, "roll.mp4"), r)
