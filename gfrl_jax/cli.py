@@ -184,10 +184,23 @@ def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
 
 def train_config(argv: list[str]) -> TrainConfig:
     """`gfrl train`'s config from its arguments: the preset (`--preset`, default "default") for the task, with the
-    task's measured reward choices (:data:`gfrl_jax.config.TASK_CHOICES`) over it, then every flag given."""
+    task's measured reward choices (:data:`gfrl_jax.config.TASK_CHOICES`) over it, then every flag given. With
+    `--resume` and a `--run-dir` holding a run, the run's saved config (its `config.json`) is the base instead of
+    the preset, so `gfrl train --run-dir X --resume` continues X as it was started; flags given go over it, and
+    `gfrl_jax.run.train` refuses any that would change how it learns (`RESUME_MAY_CHANGE`)."""
+    import os
+
     name, rest = _split_preset(argv)
     base = preset(name)
     cfg = tyro.cli(type(base), default=base, args=rest, prog="gfrl train")
+    if cfg.resume and cfg.run_dir and os.path.exists(os.path.join(cfg.run_dir, "config.json")):
+        from gfrl_jax.evaluate import load_config
+
+        saved, _ = load_config(cfg.run_dir)
+        saved = dataclasses.replace(saved, resume=True, run_dir=cfg.run_dir)
+        print(f"[gfrl] resuming {cfg.run_dir} with the config it was started with (its config.json)"
+              + ("; --preset is not applied" if name != "default" else ""))
+        return tyro.cli(type(base), default=saved, args=rest, prog="gfrl train")
     if TASK_CHOICES.get(cfg.task):  # parse again over the task's preset: a flag given still wins
         cfg = tyro.cli(type(base), default=preset(name, cfg.task), args=rest, prog="gfrl train")
         print(f"[gfrl] {cfg.task}: its reward choices (gfrl_jax.config.TASK_CHOICES) over preset {name!r}: "

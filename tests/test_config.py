@@ -264,3 +264,24 @@ def test_resume_mismatch_names_what_changed():
     assert resume_mismatch(saved, other) == ["agent.hidden_dim: 256 -> 64", "flow_scale: 625.0 -> 10000.0"]
     del saved["flow_scale"]
     assert resume_mismatch(saved, other) == ["agent.hidden_dim: 256 -> 64"]
+
+
+def test_cli_resume_takes_the_runs_saved_config(tmp_path, capsys):
+    """`gfrl train --run-dir X --resume` continues X as it was started (its config.json is the base, not the
+    preset); a budget flag goes over it, and a flag that changes the learning is what `train` then refuses."""
+    import json
+
+    from gfrl_jax.run import resume_mismatch
+
+    started = dataclasses.replace(preset("quick", "coffee_push"), run_dir=str(tmp_path), num_seeds=2, beta=0.5,
+                                  env_overrides=("subgoal=contact",))
+    with open(tmp_path / "config.json", "w") as f:
+        json.dump({"config": dataclasses.asdict(started)}, f, default=str)
+    cfg = cli.train_config(["--run-dir", str(tmp_path), "--resume", "--max-wall-s", "60"])
+    assert cfg == dataclasses.replace(started, resume=True, max_wall_s=60.0)
+    assert "with the config it was started with" in capsys.readouterr().out
+    changed = cli.train_config(["--run-dir", str(tmp_path), "--resume", "--beta", "0.75"])
+    assert resume_mismatch(json.loads(json.dumps(dataclasses.asdict(started), default=str)), changed) == [
+        "beta: 0.5 -> 0.75"]
+    fresh = cli.train_config(["--run-dir", str(tmp_path / "new"), "--resume"])  # no run there: train() says so
+    assert fresh.task == "pick_place" and fresh.resume
