@@ -299,8 +299,10 @@ class FlowTaskEnv(Env):
             t = self._config.episode_length + 1
             if bank.has_keypoints:
                 n, n_bank = self._config.num_keypoints, bank.kp_local.shape[1]
-                if n_bank < n:
-                    raise ValueError(f"the bank's demos have {n_bank} keypoints; the env tracks num_keypoints = {n}")
+                if n_bank != n:  # its prior is the δ-flow of all its points: eq. 4 would compare two sets
+                    raise ValueError(f"the bank's demos have {n_bank} keypoints (its prior is their δ-flow); the env "
+                                     f"tracks num_keypoints = {n}: load it with gfrl_jax.demos.load_bank(path, "
+                                     f"split, num_keypoints={n})")
                 top = int(np.max(np.asarray(bank.kp_body))) if bank.size else 0
                 if top >= len(self._object_bodies):
                     raise ValueError(f"bank.kp_body indexes object body {top}; {type(self).__name__} has "

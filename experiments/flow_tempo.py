@@ -134,7 +134,7 @@ def expert_replay_bank(task: str, demos: str, env_overrides: tuple[str, ...]
     path = demos or demos_path(task, "arm", env_overrides) or os.path.join("data", f"{task}_arm.npz")
     if not os.path.exists(path):
         build_demos(task, 64, path, seed=0, batch=64, env_overrides=overrides)
-    bank, _ = load_bank(path, "all")
+    bank, _ = load_bank(path, "all", overrides.get("num_keypoints"))  # the points the env tracks (default: all)
     return bank, overrides, path
 
 

@@ -225,21 +225,31 @@ def prior_from_flow(flow: jax.Array) -> gflow.DeltaFlow:
     return gflow.delta_flow(flow[..., :2], flow[..., 2] > 0.5)
 
 
-def load_bank(path: str, split: str = "train"):
-    """The `envs.prior.PriorBank` of one split ("train", "heldout" or "all") of a demo dataset."""
+def load_bank(path: str, split: str = "train", num_keypoints: int | None = None):
+    """The `envs.prior.PriorBank` of one split ("train", "heldout" or "all") of a demo dataset.
+
+    ``num_keypoints`` n (None: all the dataset's, 128): the bank of the demos' first n keypoints, the points an env
+    with ``num_keypoints = n`` tracks at reset, and its prior the δ-flow of those n points' flow (eqs. 1–2), so
+    that eq. 4 compares the flow of one set of points; a bank of more points than the env tracks is refused by
+    the env (`envs.flow_env.FlowTaskEnv.with_bank`)."""
     from envs.prior import PriorBank
 
     if split not in ("train", "heldout", "all"):
         raise ValueError(f"split must be train, heldout or all; got {split!r}")
     data, meta = load_demos(path)
+    n_all = data["flow"].shape[2]
+    n = n_all if num_keypoints is None else int(num_keypoints)
+    if not 1 <= n <= n_all:
+        raise ValueError(f"num_keypoints must be in [1, {n_all}] for {path} ({n_all} keypoints a demo), got "
+                         f"{num_keypoints!r}")
     sel = np.ones(len(data["init"]), bool) if split == "all" else data["split"] == (split == "heldout")
     if not sel.any():
         raise ValueError(f"{path}: the {split!r} split is empty")
     subgoal_t = jnp.asarray(data["subgoal_t"][sel], jnp.int32) if "subgoal_t" in data else None
     kp = {}
     if "kp_local" in data:  # format 2: the demos' own keypoints, tracked again at reset
-        kp = {"kp_local": jnp.asarray(data["kp_local"][sel], jnp.float32),
-              "kp_body": jnp.asarray(data["kp_body"][sel], jnp.int32),
-              "kp_valid": jnp.asarray(data["kp_valid"][sel], bool)}
-    return PriorBank(init=jnp.asarray(data["init"][sel]), prior=prior_from_flow(data["flow"][sel]),
+        kp = {"kp_local": jnp.asarray(data["kp_local"][sel, :n], jnp.float32),
+              "kp_body": jnp.asarray(data["kp_body"][sel, :n], jnp.int32),
+              "kp_valid": jnp.asarray(data["kp_valid"][sel, :n], bool)}
+    return PriorBank(init=jnp.asarray(data["init"][sel]), prior=prior_from_flow(data["flow"][sel, :, :n]),
                      subgoal_t=subgoal_t, **kp), meta

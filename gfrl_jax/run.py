@@ -127,8 +127,8 @@ def make_envs(cfg: TrainConfig, demo_path: str):
                                       observed_mask=cfg.generator_observed_mask)
         env = envs.make(cfg.task, **ov).with_generator(gen)
         return env, env
-    train_bank, _ = gdemos.load_bank(demo_path, "train")
-    held_bank, _ = gdemos.load_bank(demo_path, "heldout")
+    train_bank, _ = gdemos.load_bank(demo_path, "train", cfg.num_keypoints)  # the points the env tracks
+    held_bank, _ = gdemos.load_bank(demo_path, "heldout", cfg.num_keypoints)
     return envs.make(cfg.task, bank=train_bank, **ov), envs.make(cfg.task, bank=held_bank, **ov)
 
 

@@ -92,7 +92,17 @@ def test_demo_keypoints_are_tracked_again_at_reset(demo_path):
     assert data["kp_local"].shape == (d, 128, 3) and data["kp_body"].shape == data["kp_valid"].shape == (d, 128)
     # the motion filter's mask is the flow's: a point counts in the flow at some frame only if it is kept
     assert not np.any((data["flow"][..., 2] > 0.5).any(axis=1) & ~data["kp_valid"])
-    bank, _ = gdemos.load_bank(demo_path, "all")
+    with pytest.raises(ValueError, match=r"128 keypoints .*num_keypoints = 32.*load_bank\(.*num_keypoints=32\)"):
+        envs.make("pick_place", episode_length=HORIZON, num_keypoints=32).with_bank(gdemos.load_bank(demo_path)[0])
+    bank, _ = gdemos.load_bank(demo_path, "all", num_keypoints=32)
+    # its prior is the δ-flow of the 32 tracked points' flow (eqs. 1–2 in NumPy): their centroid, not all 128's
+    vis = data["flow"][..., :32, 2] > 0.5
+    uv = data["flow"][..., :32, :2].astype(np.float64)
+    for i in range(min(d, 3)):
+        for t in (0, HORIZON // 2, HORIZON):
+            if vis[i, t].any():
+                np.testing.assert_allclose(np.asarray(bank.prior.centroid[i, t]), uv[i, t][vis[i, t]].mean(0),
+                                           atol=0.05)
     env = envs.make("pick_place", episode_length=HORIZON, num_keypoints=32).with_bank(bank)
     assert bank.has_keypoints and max(np.asarray(bank.kp_body).max(), 0) < len(env.object_body_ids)
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 6))
