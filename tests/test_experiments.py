@@ -355,6 +355,30 @@ def test_rollout_metrics_compares_the_object_with_the_prior(tmp_path):
         rm.step_rows(back, (-1,))
 
 
+def test_keypoint_subset_compares_a_subsets_delta_flow_with_the_whole(tmp_path):
+    """On a hand-made flow where only the first two of four points move, the subset's δ-flow differs from the
+    whole's by eqs. 1–2 computed in NumPy, and R_δ is eq. 4 of that difference."""
+    ks = _load("keypoint_subset")
+    p0 = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
+    p1 = p0 + np.array([[8.0, 0.0], [8.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    flow = np.concatenate([np.stack([p0, p1])[None], np.ones((1, 2, 4, 1))], axis=-1).astype(np.float32)
+
+    def delta(p):  # eqs. 1-2: centroid translation, mean cross product of the offsets (current x first)
+        c = p.mean(1)
+        a, b = p[1] - c[1], p[0] - c[0]
+        return c[1] - c[0], np.mean(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+
+    (tr_all, rot_all), (tr_sub, rot_sub) = delta(flow[0, :, :, :2]), delta(flow[0, :, :2, :2])
+    row = ks.compare(flow, 2, (100.0,))
+    d_tr, d_rot = np.linalg.norm(tr_all - tr_sub), abs(rot_all - rot_sub)
+    assert row["translation_px_max"] == pytest.approx(d_tr, abs=1e-4) and d_tr == pytest.approx(4.0)
+    assert row["translation_px_mean"] == pytest.approx(d_tr / 2, abs=1e-4)  # frame 0 differs by nothing
+    assert row["rotation_px2_mean"] == pytest.approx(d_rot / 2, abs=1e-3)
+    want = np.mean([1.0, 1.0 - min((d_tr ** 2 + d_rot ** 2) / 100.0, 1.0)])
+    assert row["r_delta"]["100"] == pytest.approx(want, abs=1e-5)
+    assert ks.compare(flow, 4, (100.0,))["r_delta"]["100"] == pytest.approx(1.0)  # the whole set: no difference
+
+
 def test_demo_conditioned_rollout_members_take_each_settings_best():
     """`--rollout` rolls out the best held-out member of each swept setting, the first one on a tie."""
     dc = _load("demo_conditioned")
