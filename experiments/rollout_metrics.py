@@ -73,13 +73,12 @@ def step_rows(r: dict, steps: tuple[int, ...]) -> list[dict]:
 
 
 def main(a: Args) -> list[dict]:
-    from gfrl_jax.render import load_rollout
+    from gfrl_jax.render import describe_rollout, load_rollout
 
     r = load_rollout(a.rollout)
     rows = step_rows(r, a.steps)
     shown = [k for k in METRICS if k in rows[0]]
-    print(f"{r['task']}, {'expert' if r['expert'] else 'member ' + str(r['member'])}, held-out demo "
-          f"{r['demo_index']}, success at the last step: {r['success']}"
+    print(describe_rollout(r)
           + ("" if shown else " (saved without per-step metrics: the prior frame is the step)") + "\n")
     head = ["step", "object centroid (px)", "prior frame", "to the prior's (px)", "to the prior's last (px)",
             *[("d_grip (cm)" if k == "d_grip" else k) for k in shown]]

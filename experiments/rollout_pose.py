@@ -39,7 +39,7 @@ def main(a: Args) -> list[dict]:
 
     import envs
     from envs import scene
-    from gfrl_jax.render import load_rollout
+    from gfrl_jax.render import describe_rollout, load_rollout
 
     r = load_rollout(a.rollout)
     env = envs.make(r["task"], **r["env_overrides"])
@@ -72,8 +72,7 @@ def main(a: Args) -> list[dict]:
                      "fingers_cm": fingers.round(1).tolist(),
                      "object_lift_cm": round(100 * (float(d.xpos[body][2]) - z0), 1),
                      "object_tilt_deg": round(tilt, 1)})
-    print(f"{r['task']}, {'expert' if r['expert'] else 'member ' + str(r['member'])}, held-out demo "
-          f"{r['demo_index']}, success at the last step: {r['success']}\n")
+    print(describe_rollout(r) + "\n")
     print("| step | tcp in the object's frame (cm) | closing axis (world) | tool axis (world) | finger slides (cm) "
           "| object lift (cm) | object tilt (°) |")
     print("|---|---|---|---|---|---|---|")

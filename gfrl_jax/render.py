@@ -231,6 +231,12 @@ def load_rollout(path: str) -> dict:
     return r
 
 
+def describe_rollout(r: dict) -> str:
+    """One line naming a rollout (:func:`load_rollout`): task, whose policy, the held-out demo, the outcome."""
+    who = "expert" if r["expert"] else f"member {r['member']}"
+    return f"{r['task']}, {who}, held-out demo {r['demo_index']}, success at the last step: {r['success']}"
+
+
 def render_saved(path: str, out: str = "") -> str:
     """Render a rollout file (:func:`save_rollout`) from its task camera; the scene is rebuilt with
     ``envs.make(task, **env_overrides)`` as the run made it. `out`: empty: beside the file, ``.mp4``."""
