@@ -49,6 +49,8 @@ then say by how much eq. 5 pays the expert more than the held-still agent:
         --time-alignment subgoal --rot-weight 1 --scales 10000     # -1: no stall (the expert)
     python experiments/flow_tempo.py --task assembly --delays 0 --ring-hovers 0 2 5 10 \
         --time-alignment subgoal --rot-weight 1     # the ring carried to the peg and held over it, never dropped
+    python experiments/flow_tempo.py --task assembly --delays 0 --carry-speeds 1 0.75 0.5 0.3 \
+        --time-alignment subgoal --rot-weight 1     # a slower carry from the grasp on (the hand's steps scaled)
 """
 
 from __future__ import annotations
@@ -92,6 +94,10 @@ class Args:
     peg_offsets: tuple[float, ...] = ()
     """Assembly only: cm by which the expert's drop point is moved along world y off the peg
     (`envs.experts.assembly.expert`'s `peg_offset`): the ring set down beside the peg, a near miss. Empty: 0."""
+    carry_speeds: tuple[float, ...] = ()
+    """MetaWorld tasks only: from the expert's first subgoal step on, its hand displacement (the action's xyz,
+    after the expert's clip) is scaled by this, in (0, 1]: a slower carry along the expert's path (the grip
+    kept). Empty: 1 (the expert)."""
     ring_hovers: tuple[float, ...] = ()
     """Assembly only: cm above the peg top at which the expert holds the ring instead of setting it on the peg
     (`envs.experts.assembly.expert`'s `ring_hover`): a ring carried to the peg and never dropped. Empty: the drop."""
@@ -152,6 +158,11 @@ def main(a: Args) -> list[dict]:
     if a.stall_after and not metaworld:
         raise ValueError(f"--stall-after is for the MetaWorld suite ({', '.join(envs.SUITES['metaworld'])}), "
                          f"got --task {a.task}")
+    if a.carry_speeds and not metaworld:
+        raise ValueError(f"--carry-speeds is for the MetaWorld suite ({', '.join(envs.SUITES['metaworld'])}), "
+                         f"got --task {a.task}")
+    if any(not 0.0 < v <= 1.0 for v in a.carry_speeds):
+        raise ValueError(f"--carry-speeds must be in (0, 1], got {a.carry_speeds}")
     if a.peg_offsets and a.task != "assembly":
         raise ValueError(f"--peg-offsets is for --task assembly only, got --task {a.task}")
     if any(not -10.0 <= o <= 10.0 for o in a.peg_offsets):
@@ -194,6 +205,7 @@ def main(a: Args) -> list[dict]:
     stalls = a.stall_after or (-1,)
     offsets = a.peg_offsets or (0.0,)
     hovers = a.ring_hovers or (-1.0,)  # -1: no hover (the expert's drop)
+    carries = a.carry_speeds or (1.0,)
     asm = a.task == "assembly"
     never = horizon + 1  # a first-subgoal step that never comes
 
@@ -215,7 +227,7 @@ def main(a: Args) -> list[dict]:
         return jnp.arccos(jnp.clip(0.5 * (jnp.trace(mug_rot(s) @ rot0.T) - 1.0), -1.0, 1.0))
 
     @jax.jit
-    def rollout(keys, delay, speed, height, yaw, tilt, stall, offset, hover):
+    def rollout(keys, delay, speed, height, yaw, tilt, stall, offset, hover, carry_speed):
         if pp:
             policy = pp_expert.expert(env, carry_z=height, grasp_yaw=jnp.deg2rad(yaw))
         elif pour:
@@ -237,6 +249,7 @@ def main(a: Args) -> list[dict]:
                 act = jnp.where(s.info["step"] >= delay, policy(late, k), 0.0)
                 if metaworld:  # [dx, dy, dz, grip]: a stalled hand keeps its place and the expert's grip
                     still = (stall >= 0) & (s.info["step"] >= t_sub + jnp.maximum(stall, 0))
+                    act = jnp.where(s.info["step"] >= t_sub, act.at[:3].multiply(carry_speed), act)
                     act = jnp.where(still, act.at[:3].set(0.0), act)
                 s = env.step(s, act)
                 m = s.metrics
@@ -257,15 +270,16 @@ def main(a: Args) -> list[dict]:
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.episodes)
     rows = []
     t0 = time.time()
-    for h, y, p, o, r_h, k, d, v in itertools.product(heights, yaws, tilts, offsets, hovers, stalls, a.delays,
-                                                      a.speeds):
+    for h, y, p, o, r_h, cs, k, d, v in itertools.product(heights, yaws, tilts, offsets, hovers, carries, stalls,
+                                                          a.delays, a.speeds):
         success, active, err2, gate, diag, stage = (np.asarray(x) for x in rollout(
             keys, jnp.int32(d), jnp.float32(v), jnp.float32(h), jnp.float32(y), jnp.float32(p), jnp.int32(k),
-            jnp.float32(o), jnp.float32(r_h)))
+            jnp.float32(o), jnp.float32(r_h), jnp.float32(cs)))
         on = active > 0.5
         row = {"carry_height": float(h) if pp or pour else None, "grasp_yaw": float(y) if pp else None,
                "pour_tilt": float(p) if pour else None, "stall_after": int(k) if metaworld else None,
                "peg_offset": float(o) if asm else None, "ring_hover": float(r_h) if asm and r_h >= 0 else None,
+               "carry_speed": float(cs) if metaworld else None,
                "delay": int(d), "speed": float(v),
                "success": float(success.mean()), "active_steps": float(on.mean()),
                "gate_open": float(gate[on].mean()) if on.any() else float("nan")}
@@ -283,7 +297,7 @@ def main(a: Args) -> list[dict]:
             row[name] = float(diag[..., i][carry].mean()) if carry.any() else float("nan")
         rows.append(row)
     head = ("| carry height (m) | grasp yaw (°) | pour tilt (°) | peg offset (cm) | ring hover (cm) "
-            "| stall after (steps) "
+            "| carry speed | stall after (steps) "
             "| delay (steps) | speed "
             "| expert success % | flow term active, % of steps | flow gate open, % of those | ") + (
         " | ".join(f"mean R_δ / eq. 5 return, C = {c:g} px²" for c in a.scales))
@@ -293,11 +307,12 @@ def main(a: Args) -> list[dict]:
     print(f"{a.task}, {a.episodes} episodes, time alignment {a.time_alignment}{window}, λ = {a.rot_weight:g}, "
           f"{jax.devices()[0].device_kind}, {time.time() - t0:.0f} s")
     print(head)
-    print("|---|---|---|---|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 7))
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|" + "---|" * (len(a.scales) + 7))
     for r in rows:
         knobs = " | ".join("–" if r[k] is None else ("none" if k == "stall_after" and r[k] < 0 else f"{r[k]:{f}}")
                            for k, f in (("carry_height", ".3g"), ("grasp_yaw", "g"), ("pour_tilt", "g"),
-                                        ("peg_offset", "g"), ("ring_hover", "g"), ("stall_after", "d")))
+                                        ("peg_offset", "g"), ("ring_hover", "g"), ("carry_speed", "g"),
+                                        ("stall_after", "d")))
         print(f"| {knobs} | {r['delay']} | {r['speed']:g} | {100 * r['success']:.1f} | "
               f"{100 * r['active_steps']:.1f} | {100 * r['gate_open']:.1f} | "
               + " | ".join(f"{r[f'r_delta_C{c:g}']:.3f} / {r[f'return_C{c:g}']:.1f}" for c in a.scales)

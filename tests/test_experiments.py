@@ -126,6 +126,8 @@ def test_grasp_yaw_offset_turns_the_fingers_before_the_close():
     ({"task": "assembly", "peg_offsets": (12.0,)}, r"\[-10, 10\] cm"),
     ({"task": "lever_pull", "ring_hovers": (2.0,)}, "for --task assembly only"),
     ({"task": "assembly", "ring_hovers": (-1.0,)}, r"\[0, 20\] cm"),
+    ({"task": "pouring", "carry_speeds": (0.5,)}, "--carry-speeds is for the MetaWorld suite"),
+    ({"task": "assembly", "carry_speeds": (0.0,)}, r"must be in \(0, 1\]"),
 ])
 def test_flow_tempo_refuses_bad_knobs(kw, match):
     """`experiments/flow_tempo.py` stops at once on an expert knob its task has not, or a value out of range."""
