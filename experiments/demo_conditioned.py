@@ -154,7 +154,7 @@ def main(a: Args) -> list[dict]:
         raise ValueError(f"--baselines names a baseline twice: {', '.join(a.baselines)}")
     if a.prior not in ("demos", "generator"):
         raise ValueError(f"--prior must be demos or generator, got {a.prior!r}")
-    base = preset(a.preset)
+    preset(a.preset)  # an unknown preset stops here, before anything else
     tag = {"demos": a.embodiment, "generator": "paraphrase" if a.generator_paraphrase else "generator"}[a.prior]
     over = {"num_seeds": a.num_seeds, "stop_at_success": a.stop_at, "max_wall_s": a.max_wall_s, "prior": a.prior,
             "generator_dir": a.generator_dir, "generator_paraphrase": a.generator_paraphrase}
@@ -221,11 +221,12 @@ def main(a: Args) -> list[dict]:
 
     def config(task: str, name: str, **extra):
         beta, rnd_coef = BASELINES[name]
+        base = preset(a.preset, task)  # the task's reward choices (config.TASK_CHOICES) under the flags
         path = demos_path(task, a.embodiment, a.env_overrides) or base.demos.path
-        fields = {"task": task, "beta": beta, "run_dir": os.path.join(a.out_dir, f"{task}_{tag}_{name}"),
+        fields = {"beta": beta, "run_dir": os.path.join(a.out_dir, f"{task}_{tag}_{name}"),
                   "rnd": dataclasses.replace(base.rnd, coef=rnd_coef),
                   "demos": dataclasses.replace(base.demos, embodiment=a.embodiment, path=path), **over, **extra}
-        return dataclasses.replace(preset(a.preset, task), **fields)  # the task's reward choices under the flags
+        return dataclasses.replace(base, **fields)
 
     sweep = ";".join(f"{k}=" + ",".join(f"{BASELINES[b][i]:g}" for b in a.baselines)
                      for i, k in enumerate(("beta", "rnd_coef")))

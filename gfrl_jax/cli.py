@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 
 import tyro
@@ -188,8 +189,6 @@ def train_config(argv: list[str]) -> TrainConfig:
     `--resume` and a `--run-dir` holding a run, the run's saved config (its `config.json`) is the base instead of
     the preset, so `gfrl train --run-dir X --resume` continues X as it was started; flags given go over it, and
     `gfrl_jax.run.train` refuses any that would change how it learns (`RESUME_MAY_CHANGE`)."""
-    import os
-
     name, rest = _split_preset(argv)
     base = preset(name)
     cfg = tyro.cli(type(base), default=base, args=rest, prog="gfrl train")
@@ -216,8 +215,6 @@ def _print_table(rows: list[dict], keys: list[str]) -> None:
 
 
 def _check_paths(paths: tuple[str, ...]) -> None:
-    import os
-
     missing = [p for p in paths if not os.path.exists(p)]
     if missing:
         raise FileNotFoundError(f"no demo dataset at {', '.join(missing)}; write one with "
@@ -283,8 +280,6 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(s, default=str))
         elif cmd == "eval-generator":
             a = tyro.cli(EvalGeneratorArgs, args=rest, prog="gfrl eval-generator")
-            import os
-
             from gfrl_jax.generator.data import build_dataset
             from gfrl_jax.generator.train import evaluate_generator, load_generator
 
@@ -303,8 +298,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"results: {os.path.join(a.run_dir, f'eval_{tag}.json')}; figure: {png}")
         elif cmd == "export-generator":
             a = tyro.cli(ExportGeneratorArgs, args=rest, prog="gfrl export-generator")
-            import os
-
             from gfrl_jax.generator.export import export_generator
 
             path = export_generator(a.run_dir, a.out)
