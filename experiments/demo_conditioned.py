@@ -115,7 +115,7 @@ class Args:
 
 ROLLOUT_TRIES = 16
 """`--rollout` rolls out this many held-out episodes of a member side by side and saves the first successful one
-(`gfrl_jax.render.rollout`), so that a seed at 50 % shows a success rather than, half the time, a failure."""
+(`gfrl_jax.render.make_rollout`), so that a seed at 50 % shows a success rather than, half the time, a failure."""
 
 
 def baseline_time_to(run_dir: str, members: list[int]) -> dict[str, dict]:
@@ -205,19 +205,31 @@ def main(a: Args) -> list[dict]:
         succ, sub = np.array(pick["eval_success"]), np.array(pick["eval_subgoal_any"])
         rows.append({"task": task, "run": name, "beta": beta, "rnd_coef": rnd_coef, "embodiment": a.embodiment,
                      "prior": source, **s, **pick})
-        if a.rollout:
-            from gfrl_jax.render import rollout_run, save_rollout
-
-            best = rollout_members(s, members)
-            for i in best:
-                fname = f"rollout_{name}_m{i}.npz" if len(best) > 1 else f"rollout_{name}.npz"
-                r = rollout_run(s["run_dir"], i, tries=ROLLOUT_TRIES)
-                path = save_rollout(os.path.join(s["run_dir"], fname), r)
-                print(f"[demo_conditioned] {task} {name}: rollout of member {i} in {path} (success: {r['success']}; "
-                      f"{100 * r['success_rate']:.0f} % of {ROLLOUT_TRIES} held-out episodes)", flush=True)
         print(f"| {task} | {name} | {source} | {s['device']} | {len(succ)} | {s['eval_episodes']} | "
               f"{' / '.join(f'{100 * x:.1f}' for x in succ)} | {100 * succ.mean():.1f} | {100 * sub.mean():.1f} | "
               f"{s['env_steps_per_member']:.3g} | {s['wall_s']:.0f} | {json.dumps(s['time_to'])} |", flush=True)
+        save_rows()
+
+    def save_rows() -> None:  # after each row, so that a call cut off later (its rollouts) keeps what it measured
+        os.makedirs(a.out_dir, exist_ok=True)
+        with open(os.path.join(a.out_dir, "results.json"), "w") as f:
+            json.dump(rows, f, indent=2, default=str)
+
+    def save_rollouts(task: str, s: dict, groups: dict[str, list[int]]) -> None:
+        """`--rollout`: each baseline's best members (`rollout_members`) of one run, restored once and rolled out
+        by one compiled program (`gfrl_jax.render.rollout_runs`)."""
+        from gfrl_jax.render import rollout_runs, save_rollout
+
+        best = {name: rollout_members(s, members) for name, members in groups.items()}
+        order = [i for members in best.values() for i in members]
+        done = dict(zip(order, rollout_runs(s["run_dir"], order, tries=ROLLOUT_TRIES), strict=True))
+        for name, members in best.items():
+            for i in members:
+                fname = f"rollout_{name}_m{i}.npz" if len(members) > 1 else f"rollout_{name}.npz"
+                r = done[i]
+                path = save_rollout(os.path.join(s["run_dir"], fname), r)
+                print(f"[demo_conditioned] {task} {name}: rollout of member {i} in {path} (success: {r['success']}; "
+                      f"{100 * r['success_rate']:.0f} % of {ROLLOUT_TRIES} held-out episodes)", flush=True)
 
     def config(task: str, name: str, **extra):
         beta, rnd_coef = BASELINES[name]
@@ -256,16 +268,21 @@ def main(a: Args) -> list[dict]:
                 members = [i for i, m in enumerate(s["members"])
                            if abs(m["beta"] - beta) < 1e-6 and abs(m["rnd_coef"] - rnd_coef) < 1e-6]
                 report(task, name, s, members)
-                groups[LABELS[name]] = members
-            path = baseline_curves(s["run_dir"], groups, title=f"{task}: held-out success, mean ± std over seeds")
-            print(f"[demo_conditioned] {task}: learning curves of {', '.join(groups)} in {path}", flush=True)
+                groups[name] = members
+            path = baseline_curves(s["run_dir"], {LABELS[n]: m for n, m in groups.items()},
+                                   title=f"{task}: held-out success, mean ± std over seeds")
+            print(f"[demo_conditioned] {task}: learning curves of {', '.join(LABELS[n] for n in groups)} in {path}",
+                  flush=True)
+            if a.rollout:
+                save_rollouts(task, s, groups)
             continue
         for name in a.baselines:
             s = train(config(task, name))
-            report(task, name, s, list(range(len(s["members"]))))
-    os.makedirs(a.out_dir, exist_ok=True)
-    with open(os.path.join(a.out_dir, "results.json"), "w") as f:
-        json.dump(rows, f, indent=2, default=str)
+            members = list(range(len(s["members"])))
+            report(task, name, s, members)
+            if a.rollout:
+                save_rollouts(task, s, {name: members})
+    save_rows()
     return rows
 
 

@@ -9,6 +9,10 @@
 #   COMMIT is recorded in commit.txt: write the hash out, as `git rev-parse --short HEAD` gives it here. Not
 #   `$(git rev-parse ...)` in the device command: that runs on the device's copy, whose .git can be older than
 #   the working tree it runs (seen 2026-12-23: it named 41ac7cc for a tree at 550cab9).
+#   TIMEOUT_S must leave room after the run's `--max-wall-s` (which bounds its training only) for the last
+#   evaluation, the rollouts and the packing: ~90 s on the H100 for an arm task (seen 2026-12-23: 560 s with
+#   `--max-wall-s 470`, a `--resume` of six Pouring members, ended in the second baseline's rollout; rows and
+#   results.json are written before the rollouts, and a run's baselines now share one restore for them).
 #   bash experiments/lent_gpu.sh COMMIT TIMEOUT_S -- CMD ARGS ...  # any other command (give it a run folder
 #       under /tmp/r, e.g. `-- python3 -m gfrl_jax.cli train ... --run-dir /tmp/r/NAME`)
 #   JAX's compile cache is kept in /tmp/xla (CACHE=off: none), so a later call on the same warm machine (a

@@ -183,6 +183,17 @@ def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
     return name, rest
 
 
+def _task_arg(argv: list[str]) -> str | None:
+    """The value of `--task X` / `--task=X` in `argv` (the last one given, as tyro takes it), None without one."""
+    task = None
+    for i, a in enumerate(argv):
+        if a == "--task" and i + 1 < len(argv):
+            task = argv[i + 1]
+        elif a.startswith("--task="):
+            task = a.split("=", 1)[1]
+    return task
+
+
 def train_config(argv: list[str]) -> TrainConfig:
     """`gfrl train`'s config from its arguments: the preset (`--preset`, default "default") for the task, with the
     task's measured reward choices (:data:`gfrl_jax.config.TASK_CHOICES`) over it, then every flag given. With
@@ -190,7 +201,9 @@ def train_config(argv: list[str]) -> TrainConfig:
     the preset, so `gfrl train --run-dir X --resume` continues X as it was started; flags given go over it, and
     `gfrl_jax.run.train` refuses any that would change how it learns (`RESUME_MAY_CHANGE`)."""
     name, rest = _split_preset(argv)
-    base = preset(name)
+    task = _task_arg(rest)
+    # the task's preset from the start, so that `gfrl train --task T --help` shows the defaults T's run will use
+    base = preset(name, task) if task in TASK_CHOICES else preset(name)
     cfg = tyro.cli(type(base), default=base, args=rest, prog="gfrl train")
     if cfg.resume and cfg.run_dir and os.path.exists(os.path.join(cfg.run_dir, "config.json")):
         from gfrl_jax.evaluate import load_config
@@ -200,8 +213,7 @@ def train_config(argv: list[str]) -> TrainConfig:
         print(f"[gfrl] resuming {cfg.run_dir} with the config it was started with (its config.json)"
               + ("; --preset is not applied" if name != "default" else ""))
         return tyro.cli(type(base), default=saved, args=rest, prog="gfrl train")
-    if TASK_CHOICES.get(cfg.task):  # parse again over the task's preset: a flag given still wins
-        cfg = tyro.cli(type(base), default=preset(name, cfg.task), args=rest, prog="gfrl train")
+    if TASK_CHOICES.get(cfg.task):  # a flag given still wins (tyro parsed it over the task's preset)
         print(f"[gfrl] {cfg.task}: its reward choices (gfrl_jax.config.TASK_CHOICES) over preset {name!r}: "
               + ", ".join(f"{k}={getattr(cfg, k):g}" for k in TASK_CHOICES[cfg.task]) + " (a flag given wins)")
     return cfg

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -18,33 +20,57 @@ import numpy as np
 from gfrl_jax.rollout import episode
 
 
-def rollout(env, policy, key: jax.Array, tries: int = 1):
-    """One episode on device. `policy(state, key) -> action`. Returns the scene pose per frame (a dict of qpos
-    [T+1, nq], mocap_pos [T+1, nmocap, 3], mocap_quat [T+1, nmocap, 4]: per-env objects such as the plate, bowl,
-    wall and cabinets are mocap bodies), keypoints [T+1, N, 3], the final state's success, the demo index,
-    ``(try_index, success_rate)`` and the env's ``state.metrics`` per frame (a dict of [T+1] arrays: eq. 5's terms,
-    ``subgoal``, ``success``, ``flow/frame``, ...).
+class Rollout(NamedTuple):
+    """One recorded episode (:func:`rollout`). ``poses``: the scene pose per frame (qpos ``[T+1, nq]``, mocap_pos
+    ``[T+1, nmocap, 3]``, mocap_quat ``[T+1, nmocap, 4]``: per-env objects such as the plate, bowl, wall and
+    cabinets are mocap bodies); ``keypoints`` ``[T+1, N, 3]``; ``success``: the final state's (a scalar array);
+    ``demo_index``: the held-out demo it ran on; ``try_index`` and ``success_rate``: which of the ``tries``
+    episodes this is and the share of them that succeeded; ``metrics``: the env's ``state.metrics`` per frame (a
+    dict of ``[T+1]`` arrays: eq. 5's terms, ``subgoal``, ``success``, ``flow/frame``, ...)."""
 
-    With ``tries`` > 1, rolls ``tries`` episodes side by side (``jax.random.split(key, tries)``: other resets and
-    held-out demos) and returns the first that succeeds at its last step (the first of them if none does), so that
-    a video can show what a policy that succeeds in some episodes does; ``success_rate`` is the share of the
-    ``tries`` that succeeded. ``tries`` = 1 is the episode of ``key`` itself."""
+    poses: dict
+    keypoints: np.ndarray
+    success: np.ndarray
+    demo_index: np.ndarray
+    try_index: int
+    success_rate: float
+    metrics: dict
+
+
+def make_rollout(env, policy: Callable, tries: int = 1) -> Callable[[Any, jax.Array], Rollout]:
+    """``run(params, key) -> Rollout``: one compiled program for ``policy(params, state, key) -> action``, so that
+    several members of a run (each its own ``params``) share one compile. With ``tries`` > 1 each call rolls
+    ``tries`` episodes side by side (``jax.random.split(key, tries)``: other resets and held-out demos) and returns
+    the first that succeeds at its last step (the first of them if none does), so that a video can show what a
+    policy that succeeds in some episodes does. ``tries`` = 1 is the episode of ``key`` itself."""
     _check_tries(tries)
 
     def pose(s):
         d = s.pipeline_state
         return {"qpos": d.qpos, "mocap_pos": d.mocap_pos, "mocap_quat": d.mocap_quat}
 
-    def run(key):
-        state, (poses, kp, metrics) = episode(env, policy, key, lambda s: (pose(s), env.keypoints(s), s.metrics))
+    def one(params, key):
+        state, (poses, kp, metrics) = episode(env, lambda s, k: policy(params, s, k), key,
+                                              lambda s: (pose(s), env.keypoints(s), s.metrics))
         return poses, kp, state.metrics["episode_success"], state.info["demo_index"], metrics
 
-    keys = key[None] if tries == 1 else jax.random.split(key, tries)
-    out = jax.device_get(jax.jit(jax.vmap(run))(keys))
-    success = np.asarray(out[2]) > 0.5
-    i = first_success(success)
-    poses, kp, succ, demo_index, metrics = jax.tree_util.tree_map(lambda a: a[i], out)
-    return poses, kp, succ, demo_index, (i, float(success.mean())), metrics
+    batched = jax.jit(jax.vmap(one, in_axes=(None, 0)))
+
+    def run(params, key: jax.Array) -> Rollout:
+        keys = key[None] if tries == 1 else jax.random.split(key, tries)
+        out = jax.device_get(batched(params, keys))
+        success = np.asarray(out[2]) > 0.5
+        i = first_success(success)
+        poses, kp, succ, demo_index, metrics = jax.tree_util.tree_map(lambda a: a[i], out)
+        return Rollout(poses, kp, succ, demo_index, i, float(success.mean()), metrics)
+
+    return run
+
+
+def rollout(env, policy: Callable, key: jax.Array, tries: int = 1) -> Rollout:
+    """One episode on device of ``policy(state, key) -> action`` (:func:`make_rollout` for several policies
+    with one compile); with ``tries`` > 1 the first successful of that many side by side."""
+    return make_rollout(env, lambda _, s, k: policy(s, k), tries)(None, key)
 
 
 def _check_tries(tries) -> None:
@@ -162,9 +188,19 @@ def rollout_run(run_dir: str, member: int = 0, seed: int = 0, expert: bool = Fal
     rendering. Returns what :func:`render_video` draws (``poses``, ``keypoints``, ``prior``: the demo's flow
     ``[T+1, N, 3]`` or None), the env it ran in (``env``), what rebuilds its scene elsewhere (``task``,
     ``env_overrides``), ``success`` (at the last step), ``demo_index``, ``member`` and ``expert``; with ``tries``
-    > 1 the first successful of that many episodes (:func:`rollout`), and ``tries``, ``try_index`` and
-    ``success_rate`` (the share of the tries that succeeded)."""
+    > 1 the first successful of that many episodes (:func:`make_rollout`), and ``tries``, ``try_index`` and
+    ``success_rate`` (the share of the tries that succeeded); ``metrics``, the env's per-frame metrics."""
+    return rollout_runs(run_dir, [member], seed, expert, tries)[0]
+
+
+def rollout_runs(run_dir: str, members: Sequence[int], seed: int = 0, expert: bool = False,
+                 tries: int = 1) -> list[dict]:
+    """:func:`rollout_run` of several members of one run: the run is restored once and the members share one
+    compiled rollout (each with the same ``seed``, so the same resets and held-out demos), one dict each."""
     _check_tries(tries)  # before the restore, which takes a while
+    members = [members] if isinstance(members, int) else list(members)
+    if not members:
+        raise ValueError("members is empty; give at least one member index")
     import envs
     from gfrl_jax import demos as gdemos
     from gfrl_jax import run as grun
@@ -172,26 +208,31 @@ def rollout_run(run_dir: str, member: int = 0, seed: int = 0, expert: bool = Fal
 
     cfg, prog, runner, _, desc, demo_path = restore_run(run_dir)
     eval_env = prog.eval_env
-    if not 0 <= member < len(desc):
-        raise ValueError(f"member must be in [0, {len(desc) - 1}] for this run, got {member}")
+    for member in members:
+        if not (isinstance(member, int) and 0 <= member < len(desc)):
+            raise ValueError(f"member must be an int in [0, {len(desc) - 1}] for this run, got {member!r}")
     if expert:
-        policy = envs.scripted_expert(eval_env)
+        expert_policy = envs.scripted_expert(eval_env)
+        run = make_rollout(eval_env, lambda _, s, k: expert_policy(s, k), tries)
     else:
-        params = prog.layout.member_params(runner.agent.params, member)
-
-        def policy(state, k):
-            return prog.trainer.agent.act(params, state.obs, k, jnp.zeros(()), True)
-
-    poses, kp, success, demo_index, (try_index, rate), metrics = rollout(eval_env, policy, jax.random.PRNGKey(seed),
-                                                                         tries)
-    prior = None
-    if demo_path and int(demo_index) >= 0:
-        data, _ = gdemos.load_demos(demo_path)
-        prior = data["flow"][data["split"] == 1][int(demo_index)].astype(np.float32)
-    return {"env": eval_env, "task": cfg.task, "env_overrides": grun.env_overrides(cfg), "poses": poses,
-            "keypoints": kp, "prior": prior, "success": bool(np.asarray(success) > 0.5), "demo_index": int(demo_index),
-            "member": member, "expert": expert, "tries": tries, "try_index": try_index, "success_rate": rate,
-            "metrics": {k: np.asarray(v, np.float32) for k, v in metrics.items()}}
+        run = make_rollout(eval_env, lambda p, s, k: prog.trainer.agent.act(p, s.obs, k, jnp.zeros(()), True), tries)
+    bank = None
+    out = []
+    for member in members:
+        params = None if expert else prog.layout.member_params(runner.agent.params, member)
+        r = run(params, jax.random.PRNGKey(seed))
+        prior = None
+        if demo_path and int(r.demo_index) >= 0:
+            if bank is None:
+                data, _ = gdemos.load_demos(demo_path)
+                bank = data["flow"][data["split"] == 1]
+            prior = bank[int(r.demo_index)].astype(np.float32)
+        out.append({"env": eval_env, "task": cfg.task, "env_overrides": grun.env_overrides(cfg), "poses": r.poses,
+                    "keypoints": r.keypoints, "prior": prior, "success": bool(np.asarray(r.success) > 0.5),
+                    "demo_index": int(r.demo_index), "member": member, "expert": expert, "tries": tries,
+                    "try_index": r.try_index, "success_rate": r.success_rate,
+                    "metrics": {k: np.asarray(v, np.float32) for k, v in r.metrics.items()}})
+    return out
 
 
 def save_rollout(path: str, r: dict) -> str:

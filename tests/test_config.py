@@ -237,6 +237,15 @@ def test_task_choices_apply_under_the_flags_given(capsys):
     assert cli.train_config(["--task", "pick_place", "--rot-weight", "1"]).rot_weight == 1.0
     assert cli.train_config(["--task", "assembly", "--preset", "h100"]) == preset("h100", "assembly")
     assert preset("h100", "assembly").flow_scale == preset("h100").flow_scale == 10_000.0
+    assert cli.train_config(["--task=pick_place"]).rot_weight == 0.001  # the `=` form; the last --task given wins
+    assert cli.train_config(["--task", "coffee_push", "--task", "opening"]) == preset("default", "opening")
+    helps = []
+    for argv in (["--help"], ["--task", "coffee_push", "--help"]):  # --help shows the defaults the run will use
+        capsys.readouterr()
+        with pytest.raises(SystemExit):
+            cli.train_config(argv)
+        helps.append(capsys.readouterr().out)
+    assert "625.0" not in helps[0] and "625.0" in helps[1]
 
 
 def test_wall_budget_stops_before_a_chunk_that_would_pass_it():

@@ -250,6 +250,45 @@ def test_demo_conditioned_runs_take_the_tasks_reward_choices(tmp_path, monkeypat
         assert (seen[-1].task, seen[-1].flow_scale, seen[-1].rot_weight) == (args["tasks"][0], want, 1.0)
 
 
+def test_demo_conditioned_together_rolls_out_every_baseline_with_one_restore(tmp_path, monkeypatch):
+    """`--together --rollout`: the rows (results.json) are written before the rollouts, which a call's time limit
+    may cut, and each baseline's best member is rolled out by one `rollout_runs` call for the run folder (one
+    restore, one compile), saved as rollout_<baseline>.npz."""
+    import gfrl_jax.render
+    import gfrl_jax.run
+
+    dc = _load("demo_conditioned")
+    run_dir = str(tmp_path / "run")
+    members = [{"beta": b, "rnd_coef": 0.0, "value": b, "seed": i % 2} for i, b in enumerate((0.75, 0.75, 0.0, 0.0))]
+    summary = {"members": members, "eval_success": [0.1, 0.4, 0.0, 0.2], "eval_success_any": [0.2, 0.5, 0.0, 0.3],
+               "eval_subgoal_any": [1.0, 1.0, 0.0, 0.5], "run_dir": run_dir, "device": "cpu", "eval_episodes": 8,
+               "env_steps_per_member": 1000, "wall_s": 5.0, "time_to": {}}
+    calls = []
+
+    def fake_rollout_runs(path, order, tries=1, **_):
+        with open(tmp_path / "out" / "results.json") as f:
+            calls.append((path, list(order), tries, [r["run"] for r in json.load(f)]))
+        return [{"task": "pivoting", "env_overrides": {}, "poses": {"qpos": np.zeros((3, 2))},
+                 "keypoints": np.full((3, 4, 3), i, np.float32), "prior": None, "success": i == 1, "demo_index": 0,
+                 "member": i, "expert": False, "tries": tries, "try_index": 0, "success_rate": 0.5, "metrics": {}}
+                for i in order]
+
+    monkeypatch.setattr(gfrl_jax.run, "train", lambda cfg: summary)
+    monkeypatch.setattr(gfrl_jax.render, "rollout_runs", fake_rollout_runs)
+    monkeypatch.setattr(dc, "baseline_time_to", lambda *_: {})
+    monkeypatch.setattr(dc, "baseline_curves", lambda *_, **__: "curves.png")
+    rows = dc.main(dc.Args(tasks=("pivoting",), baselines=("genflowrl", "psr"), together=True, rollout=True,
+                           out_dir=str(tmp_path / "out")))
+    assert [r["run"] for r in rows] == ["genflowrl", "psr"]
+    assert calls == [(run_dir, [1, 3], dc.ROLLOUT_TRIES, ["genflowrl", "psr"])]  # each baseline's best, one call
+    from gfrl_jax.render import load_rollout
+
+    for name, member in (("genflowrl", 1), ("psr", 3)):
+        back = load_rollout(os.path.join(run_dir, f"rollout_{name}.npz"))
+        assert back["member"] == member and back["success"] == (member == 1)
+        assert (back["keypoints"] == member).all()
+
+
 def test_benchmark_builds_its_few_demos_beside_the_default_dataset(tmp_path, monkeypatch):
     """The benchmark's small dataset must not become a later run's default one (an Assembly run once trained on
     the benchmark's 128 demos): it uses the default dataset where one exists, else one of its own."""

@@ -329,11 +329,18 @@ def test_eval_and_render(first_run, tiny_cfg):
     with open(os.path.join(tiny_cfg.run_dir, "eval.json")) as f:
         assert json.load(f)["episodes"] == 4
     assert all(0.0 <= m["eval/grip_closing"] <= 1.0 for m in out["members"])
-    from gfrl_jax.render import load_rollout, render_saved, rollout_run, save_rollout
+    from gfrl_jax.render import load_rollout, render_saved, rollout_runs, save_rollout
 
     # the two-stage path of a machine without OpenGL: roll out (and save) there, render elsewhere; three episodes
     # side by side, the first successful one kept
-    r = rollout_run(tiny_cfg.run_dir, member=1, seed=3, tries=3)
+    r, r0 = rollout_runs(tiny_cfg.run_dir, [1, 0], seed=3, tries=3)  # one restore, one compile for both members
+    assert (r["member"], r0["member"]) == (1, 0) and r0["tries"] == 3
+    assert r0["keypoints"].shape == r["keypoints"].shape
+    if r0["try_index"] == r["try_index"]:  # the same key: the same resets, so the same try starts the same
+        np.testing.assert_array_equal(r0["keypoints"][0], r["keypoints"][0])
+        assert r0["demo_index"] == r["demo_index"]
+    with pytest.raises(ValueError, match=r"member must be an int in \[0, 3\]"):
+        rollout_runs(tiny_cfg.run_dir, [4])
     assert r["tries"] == 3 and 0 <= r["try_index"] < 3 and r["success_rate"] in (0.0, 1 / 3, 2 / 3, 1.0)
     assert r["success"] == (r["success_rate"] > 0) and (r["success"] or r["try_index"] == 0)
     T = r["keypoints"].shape[0]
@@ -377,6 +384,65 @@ def test_render_args_checked(tmp_path, capsys):
     assert "no rollout file" in capsys.readouterr().err
     assert main(["render", "--run-dir", str(tmp_path), "--tries", "0"]) == 2  # stopped before the run's restore
     assert "tries must be an int >= 1" in capsys.readouterr().err
+
+
+def test_make_rollout_compiles_once_for_every_members_params():
+    """`render.make_rollout`: one trace for several params (members of a run), each episode as a NumPy loop of the
+    same toy env gives it, and the first successful try kept."""
+    from typing import NamedTuple
+
+    from gfrl_jax.render import make_rollout, rollout
+
+    class Pose(NamedTuple):
+        qpos: jax.Array
+        mocap_pos: jax.Array
+        mocap_quat: jax.Array
+
+    class State(NamedTuple):
+        pipeline_state: Pose
+        metrics: dict
+        info: dict
+
+    def state(q, demo):
+        return State(Pose(q, jnp.zeros((1, 3)), jnp.zeros((1, 4))),
+                     {"episode_success": (q[0] > 1.0).astype(jnp.float32), "x": q[0]}, {"demo_index": demo})
+
+    class Toy:  # x starts in [0, 1) and moves by the action; success: x > 1 at the last step
+        episode_length = 4
+
+        def reset(self, key):
+            return state(jnp.array([jax.random.uniform(key), 0.0]), jax.random.randint(key, (), 0, 9))
+
+        def step(self, s, a):
+            return state(s.pipeline_state.qpos + a, s.info["demo_index"])
+
+        def keypoints(self, s):
+            return jnp.zeros((2, 3)) + s.pipeline_state.qpos[0]
+
+    traces = []
+
+    def policy(params, s, k):
+        traces.append(1)
+        return params["v"] * jnp.array([1.0, 0.0])
+
+    run = make_rollout(Toy(), policy, tries=3)
+    key = jax.random.PRNGKey(1)
+    still, moving = run({"v": jnp.float32(0.0)}, key), run({"v": jnp.float32(0.1)}, key)
+    assert len(traces) == 1  # the second member reused the first's program
+    assert still.success_rate == 0.0 and not still.success and still.try_index == 0
+    k_reset = [jax.random.split(k)[0] for k in jax.random.split(key, 3)]
+    x0 = np.array([float(jax.random.uniform(k)) for k in k_reset])
+    ok = x0 + 4 * 0.1 > 1.0  # the NumPy reference of the 4 steps
+    assert ok.any() and not ok.all()  # this key's tries differ, so the kept one is a choice
+    assert moving.success_rate == pytest.approx(ok.mean()) and moving.try_index == int(np.argmax(ok))
+    assert bool(moving.success)
+    xs = x0[moving.try_index] + 0.1 * np.arange(5)
+    np.testing.assert_allclose(moving.keypoints[:, 0, 0], xs, rtol=1e-5)
+    np.testing.assert_allclose(moving.metrics["x"], xs, rtol=1e-5)
+    assert moving.poses["qpos"].shape == (5, 2) and moving.poses["mocap_quat"].shape == (5, 1, 4)
+    single = rollout(Toy(), lambda s, k: jnp.array([0.3, 0.0]), k_key := jax.random.PRNGKey(1))
+    x1 = float(jax.random.uniform(jax.random.split(k_key)[0]))
+    assert single.try_index == 0 and bool(single.success) == (x1 + 1.2 > 1.0)
 
 
 def test_rollout_keeps_the_first_successful_try():
