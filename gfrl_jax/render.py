@@ -198,7 +198,7 @@ def rollout_runs(run_dir: str, members: Sequence[int], seed: int = 0, expert: bo
     """:func:`rollout_run` of several members of one run: the run is restored once and the members share one
     compiled rollout (each with the same ``seed``, so the same resets and held-out demos), one dict each."""
     _check_tries(tries)  # before the restore, which takes a while
-    members = [members] if isinstance(members, int) else list(members)
+    members = [members] if isinstance(members, (int, np.integer)) else list(members)
     if not members:
         raise ValueError("members is empty; give at least one member index")
     import envs
@@ -209,8 +209,9 @@ def rollout_runs(run_dir: str, members: Sequence[int], seed: int = 0, expert: bo
     cfg, prog, runner, _, desc, demo_path = restore_run(run_dir)
     eval_env = prog.eval_env
     for member in members:
-        if not (isinstance(member, int) and 0 <= member < len(desc)):
+        if not (isinstance(member, (int, np.integer)) and 0 <= member < len(desc)):
             raise ValueError(f"member must be an int in [0, {len(desc) - 1}] for this run, got {member!r}")
+    members = [int(m) for m in members]
     if expert:
         expert_policy = envs.scripted_expert(eval_env)
         run = make_rollout(eval_env, lambda _, s, k: expert_policy(s, k), tries)
