@@ -452,6 +452,15 @@ def resume_mismatch(saved: dict[str, Any], cfg: TrainConfig) -> list[str]:
     return diff(saved, given, "")
 
 
+def _summary_wall(run_dir: str, default: float) -> float:
+    """The ``wall_s`` of a run's summary.json (its end, a little past its last logged row), else ``default``."""
+    try:
+        with open(os.path.join(run_dir, "summary.json")) as f:
+            return float(json.load(f)["wall_s"])
+    except (OSError, KeyError, TypeError, ValueError):
+        return default
+
+
 def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) a training run; returns its summary (also written to `summary.json`)."""
     t_start = time.time()
@@ -515,6 +524,14 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         bar = tqdm(total=n_chunks * per_chunk, initial=start_chunk * per_chunk, unit="step", unit_scale=True,
                    desc=f"train {cfg.task} ×{n_members}")
     train_time, eval_res = 0.0, {}
+    c = start_chunk - 1  # the last chunk done; the loop moves it on
+    if start_chunk >= n_chunks:  # a finished run resumed (say, after a call cut off in its rollouts): nothing to
+        # train; its final evaluation again, with the key of the chunk it ended on, so the summary is the run's own
+        print(f"[gfrl] {run_dir} already ran its {n_chunks} chunks: evaluating its last checkpoint (chunk "
+              f"{start_chunk}) again, nothing to train")
+        run_eval, compile_s["eval"] = warm.result()
+        eval_res = eval_now(runner, c)
+        wall_before = _summary_wall(run_dir, wall_before)
     for c in range(start_chunk, n_chunks):
         tc = time.time()
         runner, metrics = run_chunk(runner, hps)
@@ -553,7 +570,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         bar.close()
     pool.shutdown(wait=True)
     logger.plot()
-    done_chunks = c + 1 - start_chunk if n_chunks > start_chunk else 0
+    done_chunks = c + 1 - start_chunk
     summary = {
         "task": cfg.task,
         "members": desc,
@@ -562,13 +579,13 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
         # share of held-out episodes whose subgoal held at some step (a success without it was not a pick)
         "eval_subgoal_any": [float(x) for x in np.asarray(eval_res.get("eval/subgoal_any", []))],
         "eval_episodes": cfg.eval_episodes,
-        "env_steps_per_member": int((c + 1) * per_chunk) if n_chunks > start_chunk else 0,
+        "env_steps_per_member": int((c + 1) * per_chunk),
         "compile_s": {k: round(v, 2) for k, v in compile_s.items()},
         "train_env_steps_per_s": (per_chunk * n_members * done_chunks / train_time) if train_time > 0 else None,
         "time_to": {str(k): v for k, v in hit.items()},
-        # the run's wall-clock over all its calls (each call's compile included, the time between calls not);
-        # `wall_s_call`: this call's alone
-        "wall_s": round(wall_before + time.time() - t_start, 1),
+        # the run's wall-clock over all its calls that trained (each one's compile included, the time between
+        # calls not; a finished run's re-evaluation adds nothing); `wall_s_call`: this call's alone
+        "wall_s": round(wall_before + (time.time() - t_start if done_chunks else 0.0), 1),
         "wall_s_call": round(time.time() - t_start, 1),
         "device": str(jax.devices()[0].device_kind),
         "parallel": cfg.parallel,

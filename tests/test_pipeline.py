@@ -242,6 +242,16 @@ def test_resume_continues_from_checkpoint(first_run, tiny_cfg):
     wall3 = {float(r["wall_s"]) for r in rows if r["chunk"] == "3"}
     assert len(wall3) == 1 and wall2 < wall3.pop() < 1e6
     assert s["wall_s"] == pytest.approx(wall2 + s["wall_s_call"], abs=0.2)
+    # the finished run resumed again (a call cut off after training, in its rollouts): nothing trains, nothing is
+    # logged, and the summary is the run's own (its last chunk's evaluation, the same key), not an empty one
+    again = train(cfg, progress=False)
+    assert again["env_steps_per_member"] == s["env_steps_per_member"] and again["train_env_steps_per_s"] is None
+    assert again["eval_success"] == s["eval_success"] and again["eval_subgoal_any"] == s["eval_subgoal_any"]
+    assert len(again["eval_success"]) == 4 and again["wall_s"] == s["wall_s"]
+    with open(path) as f:
+        assert list(csv.DictReader(f)) == rows
+    with open(os.path.join(tiny_cfg.run_dir, "summary.json")) as f:
+        assert json.load(f)["eval_success"] == s["eval_success"]
 
 
 def test_resumed_log_keeps_the_first_calls_time_to(tmp_path):
