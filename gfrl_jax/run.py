@@ -284,7 +284,8 @@ class RunLogger:
         if not self.write:
             return path
         curves = group_curves(self.rows, metric, lambda r: str(r["sweep_value"]))
-        curves = {(label if label != "None" else "mean over seeds"): c for label, c in curves.items()}
+        # no sweep: None in this call's rows, "" in rows read back from metrics.csv (a resumed run)
+        curves = {(label if label not in ("None", "") else "mean over seeds"): c for label, c in curves.items()}
         plot_curves(curves, path, ylabel=metric, ylim=(-0.02, 1.02))
         return path
 

@@ -254,7 +254,7 @@ def test_resume_continues_from_checkpoint(first_run, tiny_cfg):
         assert json.load(f)["eval_success"] == s["eval_success"]
 
 
-def test_resumed_log_keeps_the_first_calls_time_to(tmp_path):
+def test_resumed_log_keeps_the_first_calls_time_to(tmp_path, monkeypatch):
     """`RunLogger.resume_from` drops rows past the checkpoint and recovers the thresholds already crossed, with
     the env steps and wall-clock of the first chunk where every member's evaluation reached them."""
     from gfrl_jax.run import SUCCESS_THRESHOLDS, RunLogger
@@ -278,6 +278,15 @@ def test_resumed_log_keeps_the_first_calls_time_to(tmp_path):
     assert resume(3) == (30.0, {0.9: at[2], 0.95: at[3]}, [1, 2, 3])
     # a chunk where a member was not evaluated (the evaluation still compiling) does not count
     assert resume(3, unevaluated={(2, 0)}) == (30.0, {0.9: at[3], 0.95: at[3]}, [1, 2, 3])
+    # the curve of a resumed run without a sweep (rows read back: sweep_value "") keeps its label
+    import gfrl_jax.run as grun
+
+    seen = []
+    monkeypatch.setattr(grun, "plot_curves", lambda curves, path, **kw: seen.append(curves) or path)
+    log = RunLogger(str(tmp_path), members)
+    log.resume_from(3, SUCCESS_THRESHOLDS)
+    log.plot()
+    assert list(seen[-1]) == ["mean over seeds"] and sorted(seen[-1]["mean over seeds"]) == [100, 200, 300]
 
 
 def _rows(run_dir, max_chunk=2):
