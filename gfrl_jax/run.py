@@ -72,6 +72,9 @@ def ensure_demos(cfg: TrainConfig, progress: bool = True) -> str:
     language-conditioned run: its priors come from the generator)."""
     if cfg.prior == "generator":
         return ""
+    import envs
+
+    envs.config(cfg.task, **env_overrides(cfg))  # a bad task or override stops before any build
     path = cfg.demos.path or gdemos.default_path(cfg.task, cfg.demos.embodiment)
     overrides = gdemos.recorded_overrides(parse_overrides(cfg.env_overrides))
     if not os.path.exists(path):

@@ -294,3 +294,18 @@ def test_cli_resume_takes_the_runs_saved_config(tmp_path, capsys):
         "beta: 0.5 -> 0.75"]
     fresh = cli.train_config(["--run-dir", str(tmp_path / "new"), "--resume"])  # no run there: train() says so
     assert fresh.task == "pick_place" and fresh.resume
+
+
+def test_a_bad_task_or_override_stops_before_the_demo_build(tmp_path, capsys):
+    """`run.ensure_demos` (the first thing `gfrl train` does with a missing dataset) checks the task and the env
+    overrides first: no "building demos" line, no file, the message naming what is valid."""
+    from gfrl_jax.config import DemoConfig
+    from gfrl_jax.run import ensure_demos
+
+    path = str(tmp_path / "demos.npz")
+    for fields, match in (({"task": "pick_n_place"}, "unknown task 'pick_n_place'; valid tasks: pick_place"),
+                          ({"task": "pouring", "env_overrides": ("subgoal=pinch",)}, "subgoal must be one of"),
+                          ({"task": "opening", "env_overrides": ("handel=1",)}, r"unknown override\(s\) \['handel'\]")):
+        with pytest.raises(ValueError, match=match):
+            ensure_demos(TrainConfig(demos=DemoConfig(path=path), **fields), progress=False)
+        assert not os.path.exists(path) and "building" not in capsys.readouterr().out
