@@ -73,10 +73,13 @@ CG at 5 iterations lets the links stretch and the grasp slip (0 of 16 folds; at 
 or 30 iterations folds 16 of 16 with Newton's link overstretch (0.05 mm mean) and the final cloth within
 0.8 mm (mean) of Newton's, at 1.4–1.6× the expert's env steps/s (64 episodes: 64 of 64 each, 1.64×). So
 Folding's default scene is CG at 20 iterations (``FoldingConfig.scene``; every other task keeps Newton at 5);
-``scene={"solver": "newton", "iterations": 5}`` restores Newton. Its GPU speed against Newton's is still to be
-measured (``experiments/folding_solver.py --episodes 4096 --chunk 4096``). Fewer Newton or line-search
+``scene={"solver": "newton", "iterations": 5}`` restores Newton. On the H100 (2048 expert envs) CG is 1.47×
+Newton's env steps/s with the same folds (``experiments/folding_solver.py``, BENCHMARKS.md). Fewer Newton or line-search
 iterations (3 / 4) do not speed the CPU up beyond its noise, and a 0.02 s timestep halves the physics but
-the expert's grasp then never holds (BENCHMARKS.md, "Per-task physics cost"). On one H100 at 4096 envs the
+the expert's grasp then never holds (BENCHMARKS.md, "Per-task physics cost"); under CG at 5 × 5 likewise (2026-12-23:
+0.0125 s × 8 folds 25 of 32, 0.0167 s × 6 none: the contacts' time constant is kept ≥ 2 timesteps, so they
+soften). ``envs.physics.step`` takes the cloth's site-only tendons' kinematics from static masks (2.1–2.3× less
+time for that part, within the CPU's noise on the whole step). On one H100 at 4096 envs the
 7 × 7 scene runs 9.0e3 env steps/s (Newton, before the tendon shortcut), 1/20 of PickNPlace.
 
 Measured (CPU): the scripted expert (envs/experts/folding.py) folds the default 7 × 7 cloth in 100.0 % of
