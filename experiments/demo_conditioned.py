@@ -107,10 +107,11 @@ class Args:
     ``rot_weight=0.001,0.02``: every seed × setting is a member of the run's one program; the table row then lists
     success per member in the sweep's order (setting-major), and results.json each member's values."""
     rollout: bool = False
-    """After each run, roll out each baseline's best member (the highest held-out success; the first on a tie) on a
-    held-out demo (the first successful of `ROLLOUT_TRIES` held-out episodes, if any succeeds) and save it to
-    <run_dir>/rollout_<baseline>.npz (with `--sweep`, one per setting: rollout_<baseline>_m<member>.npz).
-    `gfrl render --rollout FILE` makes the video where OpenGL exists."""
+    """After each run, roll out each baseline's best member (the highest held-out success; ties go to success at
+    some step, then the subgoal held, then the first) on a held-out demo (the first successful of `ROLLOUT_TRIES`
+    held-out episodes, if any succeeds) and save it to <run_dir>/rollout_<baseline>.npz (with `--sweep`, one per
+    setting: rollout_<baseline>_m<member>.npz). `gfrl render --rollout FILE` makes the video where OpenGL
+    exists."""
 
 
 ROLLOUT_TRIES = 16
@@ -129,12 +130,17 @@ def baseline_time_to(run_dir: str, members: list[int]) -> dict[str, dict]:
 
 def rollout_members(summary: dict, members: list[int]) -> list[int]:
     """`--rollout`'s members: of each swept setting (the whole group without a sweep) the one with the highest
-    held-out success, the first of them on a tie, so that a saved rollout shows what the best seed learned (a
-    setting whose first seed learned nothing would otherwise show nothing)."""
+    held-out success, then (on a tie) success at some step, then the subgoal held at some step, the first of them
+    on a full tie, so that a saved rollout shows what the best seed learned (a setting whose first seed learned
+    nothing would otherwise show nothing; with every seed at 0 % the one that comes closest)."""
+    def rank(i: int) -> tuple[float, ...]:
+        return tuple(float(summary[k][i]) if k in summary else 0.0
+                     for k in ("eval_success", "eval_success_any", "eval_subgoal_any"))
+
     best: dict = {}
     for i in members:
         v = summary["members"][i].get("value")
-        if v not in best or summary["eval_success"][i] > summary["eval_success"][best[v]]:
+        if v not in best or rank(i) > rank(best[v]):
             best[v] = i
     return list(best.values())
 

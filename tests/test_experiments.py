@@ -428,6 +428,14 @@ def test_demo_conditioned_rollout_members_take_each_settings_best():
     assert dc.rollout_members(s, [0, 1, 2, 3]) == [1, 2]
     assert dc.rollout_members(s, [0, 2]) == [0, 2]
     assert dc.rollout_members(s, [4]) == [4]
+    # every seed at 0 % at the last step: success at some step decides, then the subgoal held (session 43's
+    # Pouring λ = 0.3 run rolled out member 0 while member 1 had poured at some step in 7.8 % of its episodes)
+    z = {"members": [{}, {}, {}], "eval_success": [0.0, 0.0, 0.0], "eval_success_any": [0.0, 0.078, 0.0],
+         "eval_subgoal_any": [1.0, 1.0, 1.0]}
+    assert dc.rollout_members(z, [0, 1, 2]) == [1]
+    z["eval_success_any"] = [0.0, 0.0, 0.0]
+    z["eval_subgoal_any"] = [0.2, 0.1, 0.9]
+    assert dc.rollout_members(z, [0, 1, 2]) == [2]
 
 
 def test_demo_conditioned_baseline_curves_group_members(tmp_path, monkeypatch):
