@@ -21,10 +21,11 @@ from ``support.jac``, which finds the point's body's ancestors by a scan over th
 point (its own TODO: "statically construct mask"): 80 scans a step for Folding's 5 × 5 cloth (40 links). Where
 every tendon of the model is a spatial tendon of sites alone (no pulley, no wrapping geom, no joint tendon:
 Folding's cloth), :func:`site_tendon` computes the same lengths, moments (``ten_J``) and wrap data with the
-ancestor masks built once in NumPy from the model's (static) tree, then the same arithmetic as MJX's
-(``cdof`` linear part plus ``cdof`` angular part × offset from the subtree's centre of mass, masked, then the
-difference of the two ends' Jacobians times the unit segment vector; summed per tendon). Checked against
-``smooth.tendon`` in tests/test_physics.py; the speed-up in BENCHMARKS.md ("Per-task physics cost").
+ancestor masks built once in NumPy from the model's (static) tree, and each end's Jacobian times the unit
+segment vector formed directly: MJX's ``(lin + ang × offset) · vec`` as ``lin · vec + ang · (offset × vec)``
+(``cdof``'s linear and angular parts, the offset from the subtree's centre of mass), without the ``[nv, 3]``
+Jacobian; summed per tendon. Checked against ``smooth.tendon`` in tests/test_physics.py; the speed-up in
+BENCHMARKS.md ("Per-task physics cost").
 """
 
 from __future__ import annotations
@@ -49,35 +50,44 @@ _PATCHED = ("tendon_armature", "tendon_bias")
 _LOCK = threading.RLock()
 
 
+def _static(x) -> np.ndarray | None:
+    """``x`` as a NumPy array when its values are known at trace time, else None."""
+    if isinstance(x, jax.core.Tracer):
+        return None
+    return np.asarray(x)
+
+
 def zero_tendon_armature(m: mjx.Model) -> bool:
     """True when ``m`` has tendons, every one with armature exactly 0, and the values are known at trace time."""
     if _smooth is None or not all(hasattr(_smooth, n) for n in _PATCHED) or not m.ntendon:
         return False
-    arm = m.tendon_armature
-    if isinstance(arm, jax.core.Tracer):
-        return False
-    return bool(np.all(np.asarray(arm) == 0.0))
+    arm = _static(m.tendon_armature)
+    return arm is not None and bool(np.all(arm == 0.0))
 
 
 @contextlib.contextmanager
-def _without_tendon_armature():
-    """Within the block, MJX's two tendon-armature terms return the data unchanged (restored on exit)."""
+def _replaced(**fns):
+    """Within the block, the named functions of MJX's ``smooth`` module are ``fns``' (restored on exit); the
+    lock keeps two threads' traces from seeing each other's replacements."""
     with _LOCK:
-        saved = {n: getattr(_smooth, n) for n in _PATCHED}
+        saved = {n: getattr(_smooth, n) for n in fns}
         try:
-            for n in _PATCHED:
-                setattr(_smooth, n, lambda m, d: d)
+            for n, fn in fns.items():
+                setattr(_smooth, n, fn)
             yield
         finally:
             for n, fn in saved.items():
                 setattr(_smooth, n, fn)
 
 
-def _static(x) -> np.ndarray | None:
-    """``x`` as a NumPy array when its values are known at trace time, else None."""
-    if isinstance(x, jax.core.Tracer):
-        return None
-    return np.asarray(x)
+def _unchanged(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """What the skipped tendon-armature terms become: the data as it was (they would add exact zeros)."""
+    return d
+
+
+def _without_tendon_armature():
+    """Within the block, MJX's two tendon-armature terms return the data unchanged (restored on exit)."""
+    return _replaced(**dict.fromkeys(_PATCHED, _unchanged))
 
 
 def site_only_tendons(m: mjx.Model) -> bool:
@@ -159,24 +169,16 @@ def site_tendon(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     })
 
 
-@contextlib.contextmanager
-def _site_tendon():
-    """Within the block, MJX's ``smooth.tendon`` is :func:`site_tendon` (restored on exit)."""
-    with _LOCK:
-        saved = _smooth.tendon
-        try:
-            _smooth.tendon = site_tendon
-            yield
-        finally:
-            _smooth.tendon = saved
-
-
-def step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+def step(m: mjx.Model, d: mjx.Data, site_tendons: bool = True) -> mjx.Data:
     """``mjx.step(m, d)`` (one physics step of ``m.opt.timestep``), the zero tendon-armature terms skipped and
-    site-only tendons' kinematics from static masks (module docstring)."""
-    with contextlib.ExitStack() as stack:
-        if zero_tendon_armature(m):
-            stack.enter_context(_without_tendon_armature())
-        if site_only_tendons(m):
-            stack.enter_context(_site_tendon())
+    (``site_tendons``, for measurements without it) site-only tendons' kinematics from static masks (module
+    docstring)."""
+    fns = {}
+    if zero_tendon_armature(m):
+        fns.update(dict.fromkeys(_PATCHED, _unchanged))
+    if site_tendons and site_only_tendons(m):
+        fns["tendon"] = site_tendon
+    if not fns:
+        return mjx.step(m, d)
+    with _replaced(**fns):
         return mjx.step(m, d)

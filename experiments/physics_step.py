@@ -84,13 +84,8 @@ def measure(scene: str, a: Args) -> dict:
         compiled = run.lower(d0).compile()
         return compiled, time.time() - t0
 
-    def armature_only(m, d):
-        if physics.zero_tendon_armature(m):
-            with physics._without_tendon_armature():
-                return mjx.step(m, d)
-        return mjx.step(m, d)
-
-    steps = {"plain": mjx.step, "armature": armature_only, "fast": physics.step}
+    steps = {"plain": mjx.step, "armature": lambda m, d: physics.step(m, d, site_tendons=False),
+             "fast": physics.step}
     compiled = {k: rollout(fn) for k, fn in steps.items()}
     out = {k: jax.block_until_ready(c(d0)) for k, (c, _) in compiled.items()}
     times = {k: [] for k in steps}
