@@ -13,7 +13,7 @@
 # "within 5 points", with the arm, and PickNPlace with the floating gripper); NUM_DEMOS (2048 resets each);
 # STEPS (20000), BATCH (128), WALL_S (270: the call's 580 s also hold the demo builds and two evaluations),
 # LOG_EVERY (100), CKPT_EVERY (1000);
-# OUT (/tmp/r). The datasets go to $OUT/demos, which lent_gpu.sh does not send back (160 MB each); the run to
+# EVALS ("heldout paraphrase"; "" skips both); GEN_OUT (/tmp/r). The datasets go to $OUT/demos, which lent_gpu.sh does not send back (160 MB each); the run to
 # $OUT/gen (its checkpoints are not sent back either, so the language-conditioned run uses them on the same
 # warm machine: `-- python3 experiments/language_conditioned.py --generator-dir /tmp/r/gen ...`).
 set -eu
@@ -23,7 +23,7 @@ case "${1:-}" in
   "") ;;
   *) echo "generator_gpu.sh: the only argument is --resume, got '$1'" >&2; exit 2 ;;
 esac
-out=${OUT:-/tmp/r}
+out=${GEN_OUT:-/tmp/r}  # not $OUT: the device tool sets that to the folder it sends back (and empties)
 specs=${DATASETS:-pick_place:arm pouring:arm opening:arm pick_place:floating}
 for spec in $specs; do  # every entry checked before anything is built
   if [ "${spec%%:*}" = "$spec" ] || [ -z "${spec#*:}" ] || [ -z "${spec%%:*}" ]; then
@@ -43,5 +43,14 @@ done
 python3 -m gfrl_jax.cli train-generator --demos "${demos[@]}" --run-dir "$out/gen" --steps "${STEPS:-20000}" \
   --batch "${BATCH:-128}" --max-wall-s "${WALL_S:-270}" --log-every "${LOG_EVERY:-100}" \
   --ckpt-every "${CKPT_EVERY:-1000}" "${resume[@]}"
-python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}"
-python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}" --paraphrase
+# the EMA weights alone (~13 MB) come back in res.tgz, so a later call, even on a fresh machine, can carry them
+# (copied into the working tree) for the language-conditioned runs: `--generator-dir results/.../gen_export`
+rm -rf "$out/gen_export"
+python3 -m gfrl_jax.cli export-generator --run-dir "$out/gen" --out "$out/gen_export"
+for ev in ${EVALS-heldout paraphrase}; do
+  case $ev in
+    heldout) python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}" ;;
+    paraphrase) python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}" --paraphrase ;;
+    *) echo "generator_gpu.sh: EVALS entries are heldout or paraphrase, got '$ev'" >&2; exit 2 ;;
+  esac
+done
