@@ -124,6 +124,8 @@ class ExportGeneratorArgs:
     """Run folder written by `gfrl train-generator`."""
     out: str
     """Folder to write (config.json, weights.npz, and the run's summary and evaluations)."""
+    half: bool = False
+    """Store the weights as float16 (half the size; read back as float32)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -312,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
             a = tyro.cli(ExportGeneratorArgs, args=rest, prog="gfrl export-generator")
             from gfrl_jax.generator.export import export_generator
 
-            path = export_generator(a.run_dir, a.out)
+            path = export_generator(a.run_dir, a.out, half=a.half)
             print(f"wrote {path} ({os.path.getsize(path) / 2**20:.1f} MiB); use it as --generator-dir {a.out}")
         else:
             a = tyro.cli(RenderArgs, args=rest, prog="gfrl render")

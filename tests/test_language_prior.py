@@ -101,6 +101,57 @@ def test_exported_weights_load_like_the_run(tmp_path):
         load_generator(str(tmp_path / "exp"))
 
 
+def test_half_export_rounds_the_weights_and_little_else(tmp_path):
+    import json
+
+    from gfrl_jax.generator import sampling, text
+    from gfrl_jax.generator.export import WEIGHTS, export_generator
+    from gfrl_jax.generator.train import OptimConfig, init_state, load_generator, save_checkpoint, save_untrained
+
+    run = save_untrained(str(tmp_path / "gen"), TINY, seed=5)
+    # trained-like weights: the untrained ones zero their output layers, so any rounding of the rest would leave
+    # the samples unchanged; noise on every weight makes the rounding show
+    state = init_state(TINY, OptimConfig(), jax.random.PRNGKey(5))
+    leaves, tree = jax.tree_util.tree_flatten(state.ema)
+    keys = jax.random.split(jax.random.PRNGKey(6), len(leaves))
+    noisy = [a + 0.05 * jax.random.normal(k, a.shape, a.dtype) for a, k in zip(leaves, keys, strict=True)]
+    state = state.replace(ema=jax.tree_util.tree_unflatten(tree, noisy), step=state.step + 1)
+    save_checkpoint(run, state)
+    full = export_generator(run, str(tmp_path / "f32"))
+    half = export_generator(run, str(tmp_path / "f16"), half=True)
+    assert os.path.getsize(half) < 0.7 * os.path.getsize(full)
+    with open(tmp_path / "f16" / "config.json") as f:
+        assert json.load(f)["exported"]["dtype"] == "float16"
+    with np.load(half) as z:
+        assert {z[k].dtype for k in z.files} == {np.dtype(np.float16)}
+    want, _ = load_generator(run)
+    got, _ = load_generator(str(tmp_path / "f16"))
+    # read back as float32, each weight is its float16 rounding: exactly, not approximately
+    jax.tree_util.tree_map(lambda a, b: (np.testing.assert_array_equal(
+        np.asarray(a), np.asarray(b).astype(np.float16).astype(np.float32)), None)[1], got, want)
+    assert jax.tree_util.tree_reduce(lambda acc, a: acc and a.dtype == np.float32, got, True)
+    # and a sampled flow moves by far less than a pixel at 480 px (measured: 0.04 px; the points move ~400 px)
+    rng = np.random.default_rng(0)
+    shape = (2, TINY.image_size, TINY.image_size, TINY.image_channels)
+    image = jax.numpy.asarray(rng.uniform(size=shape), jax.numpy.float32)
+    kp0 = jax.numpy.asarray(rng.uniform(100, 380, size=(2, 32, 2)), jax.numpy.float32)
+    ids = jax.numpy.asarray(text.tokenize_batch(["pick up the mug"] * 2, TINY.max_words, TINY.grams,
+                                                TINY.text_buckets))
+    fn = sampling.jitted_sampler(TINY)
+    a = np.asarray(fn(want, image, kp0, ids, jax.random.PRNGKey(1)))
+    b = np.asarray(fn(got, image, kp0, ids, jax.random.PRNGKey(1)))
+    assert float(np.abs(a - kp0[:, None]).max()) > 50.0 and 0.0 < np.abs(a - b).max() < 0.5
+    assert sorted(os.listdir(tmp_path / "f16")) == ["config.json", WEIGHTS]
+    # a weight beyond float16's range stops the half export, naming it, and writes nothing
+    big = jax.tree_util.tree_map(lambda a: a, state.ema)
+    name = sorted(big)[0]
+    big[name] = jax.tree_util.tree_map(lambda a: a * 0 + 1e5, big[name])
+    save_checkpoint(run, state.replace(ema=big, step=state.step + 1))
+    with pytest.raises(ValueError, match="too large for float16"):
+        export_generator(run, str(tmp_path / "f16big"), half=True)
+    assert not os.path.exists(tmp_path / "f16big" / WEIGHTS)
+
+
 def test_step_scores_the_generated_points_on_the_observed_mask(setup):
     env, lenv, gen, keys, state = setup
     uv_gen = np.asarray(state.info["prior_uv"])
