@@ -72,7 +72,7 @@ FLOW_GATES = ("subgoal", "lift", "no_drag")
 
 __all__ = ["FLOW_GATES", "GRASP_SUBGOALS", "PAD_GEOMS", "VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig",
            "GraspTaskConfig", "axis_angle_to_matrix", "flow_gate_open", "grasp_subgoal", "orthonormalize",
-           "pads_opposed", "sanitize"]
+           "pads_opposed", "sanitize", "upright_or_lifted"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,6 +147,12 @@ class GraspTaskConfig(ArmTaskConfig):
         earns α alone, the same as a perfect approach).
       drag_distance: xy displacement from the start (m) beyond which a down object counts as dragged
         (``flow_gate="no_drag"``; 0.02).
+      grasp_max_tilt_deg: 0 (default): the subgoal holds in any pose of the object. > 0 (the mug tasks): while
+        the object is down (lifted < ``lift_height``), the subgoal holds only if its up axis is within this many
+        degrees of the world's up; lifted, any tilt (a pour). Ours. Why it exists: on the H100 (RESULTS.md,
+        issue 3, 2026-12-23) two Pouring seeds at λ = 0.3 (and PSR's, session 42) tipped the mug onto its side
+        and held it there in a grasp that ``subgoal="grasp"`` (and a held share ``subgoal_share``) paid every
+        step, without ever lifting it; the demos grasp the mug upright.
     """
 
     lift_height: float = 0.02
@@ -155,10 +161,13 @@ class GraspTaskConfig(ArmTaskConfig):
     contact_distance: float = 0.002
     flow_gate: Literal["subgoal", "lift", "no_drag"] = "subgoal"
     drag_distance: float = 0.02
+    grasp_max_tilt_deg: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
         positive_fields(self, ("lift_height", "grasp_radius", "contact_distance", "drag_distance"))
+        if not 0.0 <= float(self.grasp_max_tilt_deg) < 180.0:
+            raise ValueError(f"grasp_max_tilt_deg must be in [0, 180) (0: any tilt), got {self.grasp_max_tilt_deg!r}")
         if self.subgoal not in GRASP_SUBGOALS:
             raise ValueError(f"subgoal must be one of {GRASP_SUBGOALS}, got {self.subgoal!r}")
         if self.flow_gate not in FLOW_GATES:
@@ -166,18 +175,32 @@ class GraspTaskConfig(ArmTaskConfig):
 
 
 def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.Array, d_grip: jax.Array,
-                  center: jax.Array, closing_axis: jax.Array) -> jax.Array:
+                  center: jax.Array, closing_axis: jax.Array, up_z: jax.Array | None = None) -> jax.Array:
     """bool: eq. 5's grasp subgoal under ``cfg.subgoal``: the tcp within ``grasp_radius`` of the grasp point
     (``d_grip``, m) and either the object lifted ``lift`` ≥ ``lift_height`` above its rest (m) or a grasp: every
     ``(pad geom, object geom)`` pair of ``pad_pairs`` in contact (distance < ``contact_distance``) with the pads
     on opposite sides of the grasp point ``center [3]`` along the gripper's ``closing_axis [3]`` (world; the tcp
-    site's y axis, from the right pad towards the left one: :func:`pads_opposed`)."""
+    site's y axis, from the right pad towards the left one: :func:`pads_opposed`). With
+    ``cfg.grasp_max_tilt_deg`` > 0 a down object (``lift`` < ``lift_height``) must also stand within that tilt
+    of upright: ``up_z`` is the world-z component of its up axis (cos of its tilt; required then)."""
     if cfg.subgoal == "grasp":
         touching = jnp.all(pad_contact_distances(d, pad_pairs) < cfg.contact_distance)
         held = touching & pads_opposed(d, (pad_pairs[0][0], pad_pairs[1][0]), center, closing_axis)
     else:
         held = lift >= cfg.lift_height
+    if cfg.grasp_max_tilt_deg > 0:
+        if up_z is None:
+            raise ValueError("grasp_max_tilt_deg needs the object's up axis: the mug tasks (pick_place, pouring) "
+                             "have it; set it to 0 for this task")
+        held = held & upright_or_lifted(cfg, lift, up_z)
     return held & (d_grip < cfg.grasp_radius)
+
+
+def upright_or_lifted(cfg: GraspTaskConfig, lift: jax.Array, up_z: jax.Array) -> jax.Array:
+    """bool: the object is lifted ≥ ``cfg.lift_height`` (m) above its rest, or its up axis (world-z component
+    ``up_z``, the cos of its tilt) is within ``cfg.grasp_max_tilt_deg`` of the world's up
+    (:class:`GraspTaskConfig`)."""
+    return (lift >= cfg.lift_height) | (up_z >= float(np.cos(np.deg2rad(cfg.grasp_max_tilt_deg))))
 
 
 def flow_gate_open(cfg: GraspTaskConfig, lift: jax.Array, slid: jax.Array | None = None) -> jax.Array:

@@ -159,6 +159,9 @@ class FoldingConfig(GraspTaskConfig):
         if self.flow_gate == "no_drag":
             raise ValueError('flow_gate must be "subgoal" or "lift" for folding ("no_drag" is the mug tasks\'), '
                              f"got {self.flow_gate!r}")
+        if self.grasp_max_tilt_deg:
+            raise ValueError("grasp_max_tilt_deg must be 0 for folding (the upright test is the mug tasks'), got "
+                             f"{self.grasp_max_tilt_deg!r}")
         if self.grid not in VALID_GRIDS:
             raise ValueError(f"grid must be one of {VALID_GRIDS}, got {self.grid!r}")
         for name in ("fold_radius", "set_down_height"):

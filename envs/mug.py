@@ -11,7 +11,9 @@ Eq. 5's subgoal for both tasks (:meth:`MugState.subgoal`, the arm tasks' shared
 above its resting height with the tcp within ``grasp_radius`` of its centre; ``subgoal="grasp"`` — both finger
 pads touch the mug box (MJX contact distance < ``contact_distance`` on each pad–box pair), on opposite sides
 of its centre along the closing axis (:func:`envs.arm_env.pads_opposed`), with the tcp within ``grasp_radius``:
-the grasp before the lift (:class:`envs.arm_env.GraspTaskConfig` says why it exists).
+the grasp before the lift (:class:`envs.arm_env.GraspTaskConfig` says why it exists). With
+``grasp_max_tilt_deg`` > 0 either test holds on a mug that is down only while it stands within that tilt of
+upright (its body z axis against the world's): a mug tipped onto its side and held there is not a grasp.
 """
 
 from __future__ import annotations
@@ -106,8 +108,10 @@ class MugState:
     def subgoal(self, cfg: GraspTaskConfig, d: mjx.Data, pos: jax.Array, d_grip: jax.Array,
                 closing_axis: jax.Array) -> jax.Array:
         """bool: eq. 5's subgoal under ``cfg.subgoal`` (module docstring), for the mug at ``pos [3]``, the
-        tcp–mug distance ``d_grip`` and the gripper's ``closing_axis [3]`` (the tcp site's y axis)."""
-        return grasp_subgoal(cfg, d, self.pad_pairs, pos[2] - MUG_HALF[2], d_grip, pos, closing_axis)
+        tcp–mug distance ``d_grip`` and the gripper's ``closing_axis [3]`` (the tcp site's y axis); its up axis
+        is the body's z (``cfg.grasp_max_tilt_deg``)."""
+        up_z = d.xmat[self.body_id].reshape(3, 3)[2, 2]
+        return grasp_subgoal(cfg, d, self.pad_pairs, pos[2] - MUG_HALF[2], d_grip, pos, closing_axis, up_z)
 
     def flow_gate(self, cfg: GraspTaskConfig, d: mjx.Data, info: dict) -> jax.Array:
         """float32 0/1 of ``cfg.flow_gate`` (:func:`envs.arm_env.flow_gate_open`) for the mug: ``"lift"``, 1 while its

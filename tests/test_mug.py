@@ -15,7 +15,7 @@ import pytest  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 import envs  # noqa: E402
-from envs import mug, pick_place, pouring, scene  # noqa: E402
+from envs import folding, mug, pick_place, pouring, scene  # noqa: E402
 
 
 @pytest.mark.parametrize("cls", [pick_place.PickPlaceConfig, pouring.PouringConfig])
@@ -147,6 +147,55 @@ def test_grasp_subgoal_matches_mujoco_contacts():
     assert not want[-2] and want[-1]  # crossed fingers, both pads in the box: not grasped; uncrossed: grasped
     assert _reference(env, states[-2][0], cfg, opposed=False)  # ... though both pads touch it, the tcp near
     assert want.sum() >= 2 and (~want).sum() >= 4  # both outcomes occur among the hand-made states
+
+
+def test_grasp_max_tilt_needs_the_mug_upright_while_down():
+    """`grasp_max_tilt_deg`: the closed grasp of `_states` with the mug turned about the closing axis (its pads
+    stay on its ±y faces: MuJoCo's contact test holds at every tilt) is a grasp at any tilt by default and while
+    the mug counts as lifted, but, while it counts as down (`lift_height` above the tcp's height), only within
+    the tilt limit; the limit against NumPy's angle between the mug's z axis and the world's up."""
+    limit = 30.0
+    on = envs.make("pouring", num_keypoints=32, subgoal="grasp", grasp_max_tilt_deg=limit)
+    down = envs.make("pouring", num_keypoints=32, subgoal="grasp", grasp_max_tilt_deg=limit, lift_height=1.0)
+    plain = envs.make("pouring", num_keypoints=32, subgoal="grasp", lift_height=1.0)
+    q0 = _states(on, np.random.default_rng(0))[0][0]
+    qadr = int(on.mj_model.jnt_qposadr[on.mj_model.joint(mug.MUG_JOINT).id])
+    tilts = np.array([0.0, 20.0, 29.0, 31.0, 45.0, 80.0, 100.0])
+    qs = []
+    for t in np.deg2rad(tilts):
+        q = q0.copy()
+        q[qadr + 3:qadr + 7] = [np.cos(t / 2), 0.0, np.sin(t / 2), 0.0]  # about the world y axis
+        qs.append(q)
+    assert all(_reference(on, q, on.config) for q in qs)  # the pads hold the mug at every tilt
+    d0 = mjx.put_data(on.mj_model, mujoco.MjData(on.mj_model))
+    info = {"init": jnp.zeros(5)}
+
+    def one(q):
+        d = mjx.forward(on.mjx_model, d0.replace(qpos=q))
+        return tuple(e.task_metrics(d, info)[1] for e in (on, down, plain))
+
+    got_on, got_down, got_plain = (np.asarray(x) > 0.5 for x in jax.jit(jax.vmap(one))(jnp.asarray(np.stack(qs))))
+    up_z = np.cos(np.deg2rad(tilts))  # the z axis turned by the tilt about y: its world z component
+    np.testing.assert_array_equal(got_down, up_z >= np.cos(np.deg2rad(limit)))
+    np.testing.assert_array_equal(got_down, [True, True, True, False, False, False, False])
+    assert got_on.all() and got_plain.all()  # lifted: any tilt; no limit: any tilt
+    with pytest.raises(ValueError, match=r"grasp_max_tilt_deg must be in \[0, 180\)"):
+        pouring.PouringConfig(grasp_max_tilt_deg=-1.0)
+    with pytest.raises(ValueError, match="grasp_max_tilt_deg must be 0 for folding"):
+        folding.FoldingConfig(grasp_max_tilt_deg=30.0)
+
+
+def test_upright_or_lifted_matches_numpy():
+    from envs.arm_env import GraspTaskConfig, upright_or_lifted
+
+    rng = np.random.default_rng(1)
+    lift, tilt = rng.uniform(-0.05, 0.05, 64), rng.uniform(0.0, 180.0, 64)
+    for limit in (10.0, 60.0, 120.0):
+        cfg = GraspTaskConfig(grasp_max_tilt_deg=limit)
+        got = np.asarray(upright_or_lifted(cfg, jnp.asarray(lift), jnp.cos(jnp.deg2rad(jnp.asarray(tilt)))))
+        want = np.array([a >= cfg.lift_height or b <= limit for a, b in zip(lift, tilt, strict=True)])
+        np.testing.assert_array_equal(got, want)
+        assert want.any() and not want.all()
 
 
 def test_pad_table_contact_option():
