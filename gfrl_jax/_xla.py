@@ -49,6 +49,30 @@ def apply_cpu_flags() -> None:
         os.environ["NPROC"] = str(max(CPU_MIN_POOL, os.cpu_count() or 1))
 
 
+DETERMINISTIC_ENV = "GFRL_JAX_DETERMINISTIC"
+"""Environment variable: "1" asks XLA:GPU for run-to-run reproducible results (:func:`apply_gpu_flags`)."""
+GPU_DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"
+
+
+def apply_gpu_flags() -> None:
+    """With ``GFRL_JAX_DETERMINISTIC=1`` in a process that may run on a GPU, adds XLA's
+    ``--xla_gpu_deterministic_ops=true`` to ``XLA_FLAGS`` (one the user set is left alone).
+
+    Why: the CPU is bit-reproducible given a seed, the GPU is not by default. On an H100 (2026-12-23,
+    BENCHMARKS.md "Training the flow generator") two builds of the same 2048 Pouring resets with the same seed and
+    the same compiled executables solved 2046 and 2047 of them: MJX's contact and constraint sums are scatter-adds,
+    which XLA:GPU runs with atomics in whatever order the threads arrive. The flag makes XLA:GPU choose
+    deterministic algorithms (sorted scatters, no atomics), at a speed cost not yet measured here. Like the CPU
+    flags it must be set before JAX starts its backends: import `gfrl_jax` (or `envs`) first."""
+    if os.environ.get(DETERMINISTIC_ENV, "") not in ("1", "true"):
+        return
+    if _cpu_only():
+        return
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_gpu_deterministic_ops" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " " + GPU_DETERMINISTIC_FLAG).strip()
+
+
 def enable_compile_cache(path: str | None = None) -> str:
     """Turn on JAX's persistent compilation cache, so a second run of the same program loads its executables
     instead of compiling them again (the H100 run's training chunk and evaluation take minutes to compile).
@@ -71,3 +95,4 @@ def enable_compile_cache(path: str | None = None) -> str:
 
 
 apply_cpu_flags()
+apply_gpu_flags()

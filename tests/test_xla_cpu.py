@@ -5,7 +5,8 @@ jaxlib 0.10's batched Cholesky splits a large batch into chunks on the intra-op 
 they finish; as many independent such calls as the pool has threads leave no thread to run the chunks. The program
 below (four independent Choleskys of 4096 8 × 8 matrices in one jit) hangs idle here with `NPROC=2`, the pool a
 2-core machine gets by default, and runs in well under a second with the package's default. Each case runs in a
-fresh interpreter (the pool is sized when JAX starts its CPU backend), under a timeout.
+fresh interpreter (the pool is sized when JAX starts its CPU backend), under a timeout. Last, the GPU
+determinism switch (`GFRL_JAX_DETERMINISTIC`) adds its XLA flag only where asked and only off the CPU.
 """
 
 import os
@@ -45,3 +46,25 @@ def test_a_pool_size_the_user_sets_is_kept():
     out = _run("12")
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split("pool")[-1].strip() == "12"
+
+
+def test_deterministic_switch_adds_the_gpu_flag_only_where_asked(monkeypatch):
+    from gfrl_jax import _xla
+
+    def flags_after(platforms: str, switch: str | None, flags: str = "--xla_foo=1") -> str:
+        monkeypatch.setenv("JAX_PLATFORMS", platforms)
+        monkeypatch.setenv("XLA_FLAGS", flags)
+        if switch is None:
+            monkeypatch.delenv(_xla.DETERMINISTIC_ENV, raising=False)
+        else:
+            monkeypatch.setenv(_xla.DETERMINISTIC_ENV, switch)
+        _xla.apply_gpu_flags()
+        return os.environ["XLA_FLAGS"]
+
+    assert flags_after("cuda", "1") == "--xla_foo=1 " + _xla.GPU_DETERMINISTIC_FLAG
+    assert flags_after("cuda", "1", "") == _xla.GPU_DETERMINISTIC_FLAG
+    assert flags_after("cuda", None) == "--xla_foo=1"  # off unless asked
+    assert flags_after("cuda", "0") == "--xla_foo=1"
+    assert flags_after("cpu", "1") == "--xla_foo=1"  # the CPU needs none
+    mine = "--xla_gpu_deterministic_ops=false"
+    assert flags_after("cuda", "1", mine) == mine  # the user's own setting wins
