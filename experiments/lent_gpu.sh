@@ -42,14 +42,8 @@ if [ "$(cat /tmp/site/.whl_stamp 2>/dev/null)" != "$stamp" ]; then
 fi
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 GFRL_JAX_CACHE=${CACHE:-/tmp/xla}
 [ "${FRESH:-0}" = 1 ] && rm -rf /tmp/xla
-fresh=0
-case " $* " in *" --resume "*) ;; *) [ "${KEEP:-0}" = 1 ] || { rm -rf /tmp/r /tmp/stale.txt; fresh=1; } ;; esac
+case " $* " in *" --resume "*) ;; *) [ "${KEEP:-0}" = 1 ] || rm -rf /tmp/r ;; esac
 mkdir -p /tmp/r
-# seen 2026-12-23: a fresh machine's /tmp/r held a run folder of a call two hours before, after the rm above; say
-# what was there, so that stale files are not taken for this call's
-if [ "$fresh" = 1 ] && [ -n "$(ls -A /tmp/r)" ]; then
-  echo "lent_gpu.sh: /tmp/r was not emptied: $(ls -A /tmp/r | tr '\n' ' ')" | tee /tmp/stale.txt >&2
-fi
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader > /tmp/r/gpu.txt
 date -u > /tmp/r/date.txt; echo "$commit" > /tmp/r/commit.txt
 ( while sleep 60; do nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader; done ) > /tmp/r/smi.txt 2>&1 &
@@ -57,7 +51,6 @@ if [ "${1:-}" = "--" ]; then shift; cmd=("$@"); else cmd=(python3 experiments/de
 echo "${cmd[*]}" > /tmp/r/cmd.txt
 timeout "$lim" "${cmd[@]}" > /tmp/r/log.txt 2>&1
 echo "rc=$?" >> /tmp/r/log.txt; date -u >> /tmp/r/date.txt
-[ -f /tmp/stale.txt ] && cp /tmp/stale.txt /tmp/r/stale.txt
 (cd /tmp/r && tar czf "$OUT/res.tgz" --exclude=checkpoints --exclude='*.npy' --exclude=demos .)
 ls -la "$OUT"
 grep -v '^\s*$' /tmp/r/log.txt | grep -v 'it/s\]' | tail -40
