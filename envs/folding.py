@@ -105,6 +105,7 @@ from envs.prior import PriorBank
 from envs.scene import SceneConfig
 
 VALID_GRIDS = (5, 7, 9)
+TABLE_CONTACTS = ("contact", "limit")
 CLOTH_SIDE = 0.324  # m; the original's 9 × 9 at 4.05 cm
 CLOTH_MASS = 0.1215  # kg; the original's 81 particles × 1.5 g
 PARTICLE_RADIUS = 0.008  # m (the original's)
@@ -144,6 +145,12 @@ class FoldingConfig(GraspTaskConfig):
         other tasks: Newton, 5). Measured on the CPU: the expert's folds, link overstretch and final cloth are
         Newton's at 1.6× its speed (module docstring, Cost); ``scene={"solver": "newton", "iterations": 5}``
         restores Newton.
+      table_contact: how the particles rest on the table (ours). ``"contact"`` (default): a sphere–plane contact
+        pair per particle, with friction (a pyramidal cone: 4 constraint rows each, every step). ``"limit"``: a
+        lower limit on each particle's z slide at the table instead (1 row each, no collision test, no
+        friction): a cheaper cloth; ``cloth_damping`` then stands in for the table's friction.
+      cloth_damping: viscous damping of each particle's x and y slides (N s / m; ``PARTICLE_DAMPING``, 0.01,
+        by default; the z slide keeps 0.01).
     """
 
     scene: SceneConfig = SceneConfig(solver="cg", iterations=20)
@@ -153,9 +160,15 @@ class FoldingConfig(GraspTaskConfig):
     area_ratio: float = 0.65
     grasp_radius: float = 0.04
     require_pick: bool = True
+    table_contact: str = "contact"
+    cloth_damping: float = PARTICLE_DAMPING
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.table_contact not in TABLE_CONTACTS:
+            raise ValueError(f"table_contact must be one of {TABLE_CONTACTS}, got {self.table_contact!r}")
+        if not float(self.cloth_damping) >= 0:
+            raise ValueError(f"cloth_damping must be >= 0, got {self.cloth_damping!r}")
         if self.flow_gate == "no_drag":
             raise ValueError('flow_gate must be "subgoal" or "lift" for folding ("no_drag" is the mug tasks\'), '
                              f"got {self.flow_gate!r}")
@@ -231,6 +244,10 @@ class Folding(ArmEnv):
         and reopens ``<worldbody>`` (MuJoCo merges repeated sections).
         """
         n, s, r = self._grid, self._spacing, PARTICLE_RADIUS
+        cfg = self.config
+        xy_damping = cfg.cloth_damping
+        # "limit": the particle's centre stays ≥ r above the table (its z slide is 0 at rest on it)
+        z_limit = ' limited="true" range="0 1"' if cfg.table_contact == "limit" else ""
         mass = CLOTH_MASS / (n * n)
         disc = DISC_SCALE * s
         hx, hy, hz = HANDLE_HALF
@@ -247,9 +264,9 @@ class Folding(ArmEnv):
                 bodies.append(f"""
     <body name="cloth_{i}_{j}" pos="{x:.5f} {y:.5f} {r}">
       <inertial pos="0 0 0" mass="{body_mass:.6f}" diaginertia="1e-7 1e-7 1e-7"/>
-      <joint name="cloth_{i}_{j}_x" type="slide" axis="1 0 0" damping="{PARTICLE_DAMPING}"/>
-      <joint name="cloth_{i}_{j}_y" type="slide" axis="0 1 0" damping="{PARTICLE_DAMPING}"/>
-      <joint name="cloth_{i}_{j}_z" type="slide" axis="0 0 1" damping="{PARTICLE_DAMPING}"/>
+      <joint name="cloth_{i}_{j}_x" type="slide" axis="1 0 0" damping="{xy_damping}"/>
+      <joint name="cloth_{i}_{j}_y" type="slide" axis="0 1 0" damping="{xy_damping}"/>
+      <joint name="cloth_{i}_{j}_z" type="slide" axis="0 0 1" damping="{PARTICLE_DAMPING}"{z_limit}/>
       <geom name="cloth_ball_{i}_{j}" class="visual" type="sphere" size="{r}" rgba="0.85 0.8 0.7 1"/>
       <geom name="cloth_disc_{i}_{j}" class="visual" type="ellipsoid" size="{disc:.5f} {disc:.5f} {DISC_HALF_THICKNESS}"
             pos="0 0 {r - DISC_HALF_THICKNESS:.5f}" rgba="{_disc_rgba(i, j)}"/>
@@ -268,6 +285,8 @@ class Folding(ArmEnv):
     def contact_pairs(self) -> tuple[tuple[str, str], ...]:
         n = self._grid
         balls = tuple((f"cloth_ball_{i}_{j}", "table") for i in range(n) for j in range(n))
+        if self.config.table_contact == "limit":
+            balls = ()
         return balls + (("pad_left", "handle"), ("pad_right", "handle"))
 
     # ---- randomisation -------------------------------------------------------------------------------

@@ -37,6 +37,43 @@ def test_config_validation():
     with pytest.raises(ValueError, match="subgoal.*or.*lift.*for folding"):
         fd.FoldingConfig(flow_gate="no_drag")
     assert fd.FoldingConfig(flow_gate="lift").flow_gate == "lift"
+    with pytest.raises(ValueError, match="table_contact must be one of.*contact.*limit"):
+        fd.FoldingConfig(table_contact="floor")
+    with pytest.raises(ValueError, match="cloth_damping"):
+        fd.FoldingConfig(cloth_damping=-1.0)
+
+
+def test_table_limit_holds_the_cloth_on_the_table_without_contacts():
+    """`table_contact="limit"`: no particle–table contact pairs, a lower limit on every particle's z slide, the x/y
+    damping of `cloth_damping`; MuJoCo (C) steps of the cloth dropped from 5 cm: every particle comes to rest on
+    the table (centre at its radius) as with the contacts, and without friction or damping the dropped cloth
+    keeps the horizontal speed it was given, while the damping slows it."""
+    import mujoco
+
+    def drop(table_contact, damping, vxy=0.0, steps=300):
+        e = envs.make("folding", grid=5, table_contact=table_contact, cloth_damping=damping)
+        m = e.mj_model
+        d = mujoco.MjData(m)
+        ids = [m.body(f"cloth_{i}_{j}").id for i in range(5) for j in range(5)]
+        for b in ids:
+            jx, jy, jz = (m.jnt_qposadr[m.body_jntadr[b] + a] for a in range(3))
+            d.qpos[jz] = 0.05
+            d.qvel[m.jnt_dofadr[m.body_jntadr[b]]] = vxy
+        for _ in range(steps):
+            mujoco.mj_step(m, d)
+        return m, np.array([d.xpos[b] for b in ids]), np.array([d.qvel[m.jnt_dofadr[m.body_jntadr[b]]] for b in ids])
+
+    m_limit, rest_limit, _ = drop("limit", 0.01)
+    m_contact, rest_contact, _ = drop("contact", 0.01)
+    names = {m_limit.geom(int(g)).name for g in m_limit.pair_geom1} | {m_limit.geom(int(g)).name
+                                                                        for g in m_limit.pair_geom2}
+    assert not any(n.startswith("cloth_ball") for n in names) and m_limit.npair == m_contact.npair - 25
+    assert int(m_limit.jnt_limited.sum()) == 25 and int(m_contact.jnt_limited.sum()) == 0
+    np.testing.assert_allclose(rest_limit[:, 2], fd.PARTICLE_RADIUS, atol=2e-3)
+    np.testing.assert_allclose(rest_contact[:, 2], fd.PARTICLE_RADIUS, atol=2e-3)
+    _, _, v_free = drop("limit", 0.0, vxy=0.1)
+    _, _, v_damped = drop("limit", 1.0, vxy=0.1)
+    assert np.all(np.abs(v_free - 0.1) < 0.01) and np.all(np.abs(v_damped) < 0.05)
 
 
 def particle_positions(env, qpos: np.ndarray) -> np.ndarray:
