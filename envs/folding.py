@@ -80,7 +80,10 @@ the expert's grasp then never holds (BENCHMARKS.md, "Per-task physics cost"); un
 0.0125 s × 8 folds 25 of 32, 0.0167 s × 6 none: the contacts' time constant is kept ≥ 2 timesteps, so they
 soften). ``envs.physics.step`` takes the cloth's site-only tendons' kinematics from static masks (2.1–2.3× less
 time for that part, within the CPU's noise on the whole step). On one H100 at 4096 envs the
-7 × 7 scene runs 9.0e3 env steps/s (Newton, before the tendon shortcut), 1/20 of PickNPlace.
+7 × 7 scene runs 9.0e3 env steps/s (Newton, before the tendon shortcut), 1/20 of PickNPlace. Opt-in,
+``table_contact="limit"`` holds each particle on the table by a limit on its z slide (1 constraint row) instead of
+its sphere–table contact (4 rows of a friction pyramid and a collision test): the expert still folds every
+episode, at 1.37× (5 × 5) and 1.67× (7 × 7) its CPU env steps/s (2026-12-23, BENCHMARKS.md); no table friction.
 
 Measured (CPU): the scripted expert (envs/experts/folding.py) folds the default 7 × 7 cloth in 100.0 % of
 1000 random resets (final step and any step), 0 NaN episodes, both with Newton (2026-12-13, 2468 s) and with
