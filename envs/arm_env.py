@@ -147,12 +147,15 @@ class GraspTaskConfig(ArmTaskConfig):
         earns α alone, the same as a perfect approach).
       drag_distance: xy displacement from the start (m) beyond which a down object counts as dragged
         (``flow_gate="no_drag"``; 0.02).
-      grasp_max_tilt_deg: 0 (default): the subgoal holds in any pose of the object. > 0 (the mug tasks): while
-        the object is down (lifted < ``lift_height``), the subgoal holds only if its up axis is within this many
-        degrees of the world's up; lifted, any tilt (a pour). Ours. Why it exists: on the H100 (RESULTS.md,
-        issue 3, 2026-12-23) two Pouring seeds at λ = 0.3 (and PSR's, session 42) tipped the mug onto its side
-        and held it there in a grasp that ``subgoal="grasp"`` (and a held share ``subgoal_share``) paid every
-        step, without ever lifting it; the demos grasp the mug upright.
+      grasp_max_tilt_deg: 0 (default): the subgoal holds in any pose of the object. > 0 (the mug tasks): until
+        the object is lifted ``grasp_tilt_lift`` above its rest, the subgoal holds only if its up axis is within
+        this many degrees of the world's up; higher, any tilt (a pour). Ours. Why it exists: on the H100
+        (RESULTS.md, issue 3, 2026-12-23) two Pouring seeds at λ = 0.3 tipped the mug onto its side and held it
+        there (and then a few cm up) in a grasp that ``subgoal="grasp"`` and the held share ``subgoal_share``
+        paid every step; the demos grasp the mug upright and tilt it only high above the table.
+      grasp_tilt_lift: the lift above its rest (m; 0.05, the height of Pouring's bowl rim, where a pour begins)
+        from which ``grasp_max_tilt_deg`` lets the object tilt. A mug tipped on the table and raised a few cm,
+        as those seeds' was, stays below it.
     """
 
     lift_height: float = 0.02
@@ -162,10 +165,12 @@ class GraspTaskConfig(ArmTaskConfig):
     flow_gate: Literal["subgoal", "lift", "no_drag"] = "subgoal"
     drag_distance: float = 0.02
     grasp_max_tilt_deg: float = 0.0
+    grasp_tilt_lift: float = 0.05
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        positive_fields(self, ("lift_height", "grasp_radius", "contact_distance", "drag_distance"))
+        positive_fields(self, ("lift_height", "grasp_radius", "contact_distance", "drag_distance",
+                               "grasp_tilt_lift"))
         if not 0.0 <= float(self.grasp_max_tilt_deg) < 180.0:
             raise ValueError(f"grasp_max_tilt_deg must be in [0, 180) (0: any tilt), got {self.grasp_max_tilt_deg!r}")
         if self.subgoal not in GRASP_SUBGOALS:
@@ -181,8 +186,9 @@ def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.A
     ``(pad geom, object geom)`` pair of ``pad_pairs`` in contact (distance < ``contact_distance``) with the pads
     on opposite sides of the grasp point ``center [3]`` along the gripper's ``closing_axis [3]`` (world; the tcp
     site's y axis, from the right pad towards the left one: :func:`pads_opposed`). With
-    ``cfg.grasp_max_tilt_deg`` > 0 a down object (``lift`` < ``lift_height``) must also stand within that tilt
-    of upright: ``up_z`` is the world-z component of its up axis (cos of its tilt; required then)."""
+    ``cfg.grasp_max_tilt_deg`` > 0 an object lifted less than ``grasp_tilt_lift`` must also stand within that
+    tilt of upright (:func:`upright_or_lifted`): ``up_z`` is the world-z component of its up axis (cos of its
+    tilt; required then)."""
     if cfg.subgoal == "grasp":
         touching = jnp.all(pad_contact_distances(d, pad_pairs) < cfg.contact_distance)
         held = touching & pads_opposed(d, (pad_pairs[0][0], pad_pairs[1][0]), center, closing_axis)
@@ -197,10 +203,10 @@ def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.A
 
 
 def upright_or_lifted(cfg: GraspTaskConfig, lift: jax.Array, up_z: jax.Array) -> jax.Array:
-    """bool: the object is lifted ≥ ``cfg.lift_height`` (m) above its rest, or its up axis (world-z component
+    """bool: the object is lifted ≥ ``cfg.grasp_tilt_lift`` (m) above its rest, or its up axis (world-z component
     ``up_z``, the cos of its tilt) is within ``cfg.grasp_max_tilt_deg`` of the world's up
     (:class:`GraspTaskConfig`)."""
-    return (lift >= cfg.lift_height) | (up_z >= float(np.cos(np.deg2rad(cfg.grasp_max_tilt_deg))))
+    return (lift >= cfg.grasp_tilt_lift) | (up_z >= float(np.cos(np.deg2rad(cfg.grasp_max_tilt_deg))))
 
 
 def flow_gate_open(cfg: GraspTaskConfig, lift: jax.Array, slid: jax.Array | None = None) -> jax.Array:

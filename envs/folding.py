@@ -83,7 +83,8 @@ time for that part, within the CPU's noise on the whole step). On one H100 at 40
 7 × 7 scene runs 9.0e3 env steps/s (Newton, before the tendon shortcut), 1/20 of PickNPlace. Opt-in,
 ``table_contact="limit"`` holds each particle on the table by a limit on its z slide (1 constraint row) instead of
 its sphere–table contact (4 rows of a friction pyramid and a collision test): the expert still folds every
-episode, at 1.37× (5 × 5) and 1.67× (7 × 7) its CPU env steps/s (2026-12-23, BENCHMARKS.md); no table friction.
+episode, at 1.37× (5 × 5), 1.67× (7 × 7) and 1.21× (9 × 9) its CPU env steps/s (2026-12-23, BENCHMARKS.md); no
+table friction.
 
 Measured (CPU): the scripted expert (envs/experts/folding.py) folds the default 7 × 7 cloth in 100.0 % of
 1000 random resets (final step and any step), 0 NaN episodes, both with Newton (2026-12-13, 2468 s) and with

@@ -12,8 +12,9 @@ above its resting height with the tcp within ``grasp_radius`` of its centre; ``s
 pads touch the mug box (MJX contact distance < ``contact_distance`` on each pad–box pair), on opposite sides
 of its centre along the closing axis (:func:`envs.arm_env.pads_opposed`), with the tcp within ``grasp_radius``:
 the grasp before the lift (:class:`envs.arm_env.GraspTaskConfig` says why it exists). With
-``grasp_max_tilt_deg`` > 0 either test holds on a mug that is down only while it stands within that tilt of
-upright (its body z axis against the world's): a mug tipped onto its side and held there is not a grasp.
+``grasp_max_tilt_deg`` > 0 either test holds on a mug lifted less than ``grasp_tilt_lift`` (5 cm) only while it
+stands within that tilt of upright (its body z axis against the world's): a mug tipped onto its side and held
+there, or raised a little, is not a grasp.
 """
 
 from __future__ import annotations

@@ -7,9 +7,10 @@ For each rollout (`gfrl render --rollout-out` or `experiments/demo_conditioned.p
 per step and the env's metrics) it rebuilds the task's scene on the host (MuJoCo, no JAX program), runs
 `mj_forward` on every step and takes the mug's lift above its rest (its centre's height less `MUG_HALF[2]`, as
 the env's) and its tilt (its body z axis against the world's up). The option's subgoal is the recorded one
-(`subgoal` metric, the rollout's own settings) and `upright_or_lifted`, the same conjunction the env computes,
-so the table gives, per rollout: the steps at which the recorded subgoal held, those it keeps under each
-`--limit`, the largest tilt while held and down, and whether the mug was ever lifted while held. The rollout
+(`subgoal` metric, the rollout's own settings) and `upright_or_lifted` (`grasp_tilt_lift`: `--tilt-lift`), the
+same conjunction the env computes, so the table gives, per rollout: the steps at which the recorded subgoal
+held, those it keeps under each `--limit`, the largest tilt while held below `--tilt-lift`, and whether the mug
+was ever lifted past it while held. The rollout
 itself would change under the new reward; this measures only which of the recorded grasps it would stop paying.
 """
 
@@ -28,11 +29,13 @@ class Args:
     """Rollout `.npz` files of a mug task (pick_place or pouring)."""
     limit: tuple[float, ...] = (30.0,)
     """`grasp_max_tilt_deg` values to apply (degrees, > 0)."""
+    tilt_lift: float = 0.05
+    """`grasp_tilt_lift` (m): the lift above its rest from which the mug may tilt."""
     out: str = ""
     """Optional JSON path."""
 
 
-def rollout_rows(path: str, limits: tuple[float, ...]) -> dict:
+def rollout_rows(path: str, limits: tuple[float, ...], tilt_lift: float = 0.05) -> dict:
     """One rollout's lift, tilt and subgoal per step, and the counts of the module docstring."""
     import jax.numpy as jnp
     import mujoco
@@ -60,17 +63,17 @@ def rollout_rows(path: str, limits: tuple[float, ...]) -> dict:
         up_z.append(float(d.xmat[body].reshape(3, 3)[2, 2]))
     lift, up_z = np.asarray(lift), np.asarray(up_z)
     tilt = np.degrees(np.arccos(np.clip(up_z, -1.0, 1.0)))
-    down = lift < env.config.lift_height
+    down = lift < tilt_lift
     kept = {}
     for lim in limits:
-        cfg = dataclasses.replace(env.config, grasp_max_tilt_deg=lim)
+        cfg = dataclasses.replace(env.config, grasp_max_tilt_deg=lim, grasp_tilt_lift=tilt_lift)
         ok = np.asarray(upright_or_lifted(cfg, jnp.asarray(lift), jnp.asarray(up_z)))
         kept[f"{lim:g}"] = int((held & ok).sum())
     return {"rollout": path, "task": r["task"], "member": r.get("member"), "success": bool(r.get("success")),
             "steps": int(held.size), "held": int(held.sum()), "kept": kept,
-            "max_tilt_held_down_deg": round(float(tilt[held & down].max()), 1) if (held & down).any() else None,
+            "max_tilt_held_low_deg": round(float(tilt[held & down].max()), 1) if (held & down).any() else None,
             "max_tilt_deg": round(float(tilt.max()), 1), "max_lift_cm": round(100 * float(lift.max()), 1),
-            "lifted_while_held": bool((held & ~down).any())}
+            "raised_while_held": bool((held & ~down).any())}
 
 
 def main(a: Args) -> list[dict]:
@@ -78,19 +81,21 @@ def main(a: Args) -> list[dict]:
         raise ValueError("give one or more rollout .npz files")
     if not a.limit or min(a.limit) <= 0:
         raise ValueError(f"--limit values must be > 0 degrees, got {a.limit}")
-    rows = [rollout_rows(p, a.limit) for p in a.rollouts]
+    if not a.tilt_lift > 0:
+        raise ValueError(f"--tilt-lift must be > 0 m, got {a.tilt_lift}")
+    rows = [rollout_rows(p, a.limit, a.tilt_lift) for p in a.rollouts]
     for row in rows:
         if "skipped" in row:
             print(f"skipped {row['rollout']}: {row['skipped']}")
     rows = [row for row in rows if "skipped" not in row]
     heads = " | ".join(f"kept at {lim:g}°" for lim in a.limit)
-    print(f"| rollout | success | steps held | {heads} | max tilt held down (°) | max tilt (°) | max lift (cm) | "
-          "lifted while held |")
+    print(f"| rollout | success | steps held | {heads} | max tilt held below {100 * a.tilt_lift:g} cm (°) | "
+          f"max tilt (°) | max lift (cm) | held above {100 * a.tilt_lift:g} cm |")
     print("|---|---|---|" + "---|" * len(a.limit) + "---|---|---|---|")
     for row in rows:
         kept = " | ".join(str(row["kept"][f"{lim:g}"]) for lim in a.limit)
-        print(f"| {row['rollout']} | {row['success']} | {row['held']} | {kept} | {row['max_tilt_held_down_deg']} | "
-              f"{row['max_tilt_deg']} | {row['max_lift_cm']} | {row['lifted_while_held']} |")
+        print(f"| {row['rollout']} | {row['success']} | {row['held']} | {kept} | {row['max_tilt_held_low_deg']} | "
+              f"{row['max_tilt_deg']} | {row['max_lift_cm']} | {row['raised_while_held']} |")
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"limits": list(a.limit), "rows": rows}, f, indent=2)

@@ -152,12 +152,12 @@ def test_grasp_subgoal_matches_mujoco_contacts():
 def test_grasp_max_tilt_needs_the_mug_upright_while_down():
     """`grasp_max_tilt_deg`: the closed grasp of `_states` with the mug turned about the closing axis (its pads
     stay on its ±y faces: MuJoCo's contact test holds at every tilt) is a grasp at any tilt by default and while
-    the mug counts as lifted, but, while it counts as down (`lift_height` above the tcp's height), only within
-    the tilt limit; the limit against NumPy's angle between the mug's z axis and the world's up."""
+    the mug is lifted past `grasp_tilt_lift`, but below it (`grasp_tilt_lift` 1 m, above the tcp's height) only
+    within the tilt limit; the limit against NumPy's angle between the mug's z axis and the world's up."""
     limit = 30.0
     on = envs.make("pouring", num_keypoints=32, subgoal="grasp", grasp_max_tilt_deg=limit)
-    down = envs.make("pouring", num_keypoints=32, subgoal="grasp", grasp_max_tilt_deg=limit, lift_height=1.0)
-    plain = envs.make("pouring", num_keypoints=32, subgoal="grasp", lift_height=1.0)
+    down = envs.make("pouring", num_keypoints=32, subgoal="grasp", grasp_max_tilt_deg=limit, grasp_tilt_lift=1.0)
+    plain = envs.make("pouring", num_keypoints=32, subgoal="grasp", grasp_tilt_lift=1.0)
     q0 = _states(on, np.random.default_rng(0))[0][0]
     qadr = int(on.mj_model.jnt_qposadr[on.mj_model.joint(mug.MUG_JOINT).id])
     tilts = np.array([0.0, 20.0, 29.0, 31.0, 45.0, 80.0, 100.0])
@@ -181,6 +181,8 @@ def test_grasp_max_tilt_needs_the_mug_upright_while_down():
     assert got_on.all() and got_plain.all()  # lifted: any tilt; no limit: any tilt
     with pytest.raises(ValueError, match=r"grasp_max_tilt_deg must be in \[0, 180\)"):
         pouring.PouringConfig(grasp_max_tilt_deg=-1.0)
+    with pytest.raises(ValueError, match="grasp_tilt_lift"):
+        pouring.PouringConfig(grasp_tilt_lift=0.0)
     with pytest.raises(ValueError, match="grasp_max_tilt_deg must be 0 for folding"):
         folding.FoldingConfig(grasp_max_tilt_deg=30.0)
 
@@ -189,11 +191,11 @@ def test_upright_or_lifted_matches_numpy():
     from envs.arm_env import GraspTaskConfig, upright_or_lifted
 
     rng = np.random.default_rng(1)
-    lift, tilt = rng.uniform(-0.05, 0.05, 64), rng.uniform(0.0, 180.0, 64)
+    lift, tilt = rng.uniform(-0.05, 0.1, 64), rng.uniform(0.0, 180.0, 64)
     for limit in (10.0, 60.0, 120.0):
-        cfg = GraspTaskConfig(grasp_max_tilt_deg=limit)
+        cfg = GraspTaskConfig(grasp_max_tilt_deg=limit, grasp_tilt_lift=0.04)
         got = np.asarray(upright_or_lifted(cfg, jnp.asarray(lift), jnp.cos(jnp.deg2rad(jnp.asarray(tilt)))))
-        want = np.array([a >= cfg.lift_height or b <= limit for a, b in zip(lift, tilt, strict=True)])
+        want = np.array([a >= cfg.grasp_tilt_lift or b <= limit for a, b in zip(lift, tilt, strict=True)])
         np.testing.assert_array_equal(got, want)
         assert want.any() and not want.all()
 
