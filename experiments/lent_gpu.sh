@@ -28,6 +28,9 @@
 #   the same warm machine left there, e.g. the generator of `experiments/generator_gpu.sh` for
 #   `KEEP=1 bash experiments/lent_gpu.sh COMMIT 560 -- python3 experiments/language_conditioned.py
 #   --generator-dir /tmp/r/gen --paraphrase --out-dir /tmp/r/lc` (the earlier call's files then come back again).
+#   A warm machine can be gone by the next call even when that call follows at once (seen 2026-12-23, after a
+#   call of 378 s): plan each call to return what the next one needs (generator_gpu.sh exports its weights into
+#   the returned files for that reason) rather than leave it in /tmp/r.
 #   The working tree travels with the wheels, 64 MiB in all: the rollout videos in results/ are MP4s. The device
 #   has no ffmpeg, so its videos come back as GIFs: convert them when their folder is imported
 #   (`python experiments/gif_to_mp4.py results/h100_DATE_NAME/*.gif --remove`).
