@@ -9,7 +9,7 @@
 #   (`--resume` continues the generator run to STEPS exactly as an unbroken run would, `gfrl train-generator
 #   --resume`, given the same settings below; lent_gpu.sh keeps /tmp/r when its arguments hold --resume.)
 #
-# Settings (environment variables): DATASETS, "task:embodiment" pairs (default: the three tasks of issue 5's
+# Settings (environment variables): PARALLEL (1: the demo builds side by side, below), DATASETS, "task:embodiment" pairs (default: the three tasks of issue 5's
 # "within 5 points", with the arm, and PickNPlace with the floating gripper); NUM_DEMOS (2048 resets each);
 # STEPS (20000), BATCH (128), WALL_S (270: the call's 580 s also hold the demo builds and two evaluations),
 # LOG_EVERY (100), CKPT_EVERY (1000);
@@ -31,15 +31,42 @@ for spec in $specs; do  # every entry checked before anything is built
   fi
 done
 mkdir -p "$out/demos"
-demos=()
+# The builds run side by side (PARALLEL=1, the default): each is one process whose time is mostly XLA's compile of
+# its expert rollout, a CPU job (~45 s each on the H100's host, one after another ~300 s for the four), so four at
+# once share the host's cores. Each process may take BUILD_MEM_FRACTION (0.15) of the GPU's memory instead of JAX's
+# default 0.75, so that they fit together; a build writes NAME.part.npz and renames it when done, so a call cut
+# off mid-build leaves no dataset that a later call would take for finished. PARALLEL=0: one after another.
+demos=() pids=() logs=() parts=()
 for spec in $specs; do
   task=${spec%%:*}; emb=${spec#*:}
   f="$out/demos/${task}_${emb}.npz"
   if [ ! -f "$f" ]; then
-    python3 -m gfrl_jax.cli build-demos --task "$task" --embodiment "$emb" --num-demos "${NUM_DEMOS:-2048}" --out "$f"
+    part="${f%.npz}.part.npz"
+    build=(python3 -m gfrl_jax.cli build-demos --task "$task" --embodiment "$emb" --num-demos "${NUM_DEMOS:-2048}"
+           --out "$part")
+    if [ "${PARALLEL:-1}" = 1 ]; then
+      log="$out/demos/build_${task}_${emb}.log"
+      XLA_PYTHON_CLIENT_MEM_FRACTION=${BUILD_MEM_FRACTION:-0.15} "${build[@]}" > "$log" 2>&1 &
+      pids+=($!); logs+=("$log"); parts+=("$part:$f")
+    else
+      "${build[@]}" && mv "$part" "$f"
+    fi
   fi
   demos+=("$f")
 done
+failed=0
+for i in "${!pids[@]}"; do
+  if wait "${pids[$i]}"; then
+    mv "${parts[$i]%%:*}" "${parts[$i]#*:}"
+  else
+    failed=1
+  fi
+  # the log without its progress bars' redraws: the last state of each bar and the summary lines
+  tr '\r' '\n' < "${logs[$i]}" | grep -v -e '^\s*$' -e 'warp' | grep -v -E '^\S+ \S+: +[0-9]+%\|[^|]*\| [0-7]/8' || true
+done
+if [ "$failed" = 1 ]; then
+  echo "generator_gpu.sh: a demo build failed (its log above; all in $out/demos/build_*.log)" >&2; exit 1
+fi
 python3 -m gfrl_jax.cli train-generator --demos "${demos[@]}" --run-dir "$out/gen" --steps "${STEPS:-20000}" \
   --batch "${BATCH:-128}" --max-wall-s "${WALL_S:-270}" --log-every "${LOG_EVERY:-100}" \
   --ckpt-every "${CKPT_EVERY:-1000}" "${resume[@]}"
