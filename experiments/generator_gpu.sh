@@ -30,6 +30,13 @@ for spec in $specs; do  # every entry checked before anything is built
     echo "generator_gpu.sh: DATASETS entries are task:embodiment (e.g. pouring:arm), got '$spec'" >&2; exit 2
   fi
 done
+evals=${EVALS-heldout paraphrase}
+for ev in $evals; do  # checked before anything is built, too
+  case $ev in
+    heldout|paraphrase) ;;
+    *) echo "generator_gpu.sh: EVALS entries are heldout or paraphrase, got '$ev'" >&2; exit 2 ;;
+  esac
+done
 mkdir -p "$out/demos"
 # The builds run side by side (PARALLEL=1, the default): each is one process whose time is mostly XLA's compile of
 # its expert rollout, a CPU job (~45 s each on the H100's host, one after another ~300 s for the four), so four at
@@ -76,10 +83,9 @@ python3 -m gfrl_jax.cli train-generator --demos "${demos[@]}" --run-dir "$out/ge
 # `--generator-dir results/.../gen_export`
 rm -rf "$out/gen_export"
 python3 -m gfrl_jax.cli export-generator --run-dir "$out/gen" --out "$out/gen_export" --half
-for ev in ${EVALS-heldout paraphrase}; do
+for ev in $evals; do
   case $ev in
     heldout) python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}" ;;
     paraphrase) python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}" --paraphrase ;;
-    *) echo "generator_gpu.sh: EVALS entries are heldout or paraphrase, got '$ev'" >&2; exit 2 ;;
   esac
 done

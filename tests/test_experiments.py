@@ -493,8 +493,12 @@ def test_generator_gpu_script_refuses_bad_input():
     r = subprocess.run(["bash", script, "--bogus"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "the only argument is --resume" in r.stderr
     r = subprocess.run(["bash", script], capture_output=True, text=True, timeout=60,
-                       env={**os.environ, "DATASETS": "pick_place", "OUT": "/tmp/gfrl_gen_gpu_test"})
+                       env={**os.environ, "DATASETS": "pick_place", "GEN_OUT": "/tmp/gfrl_gen_gpu_test"})
     assert r.returncode == 2 and "task:embodiment" in r.stderr
+    r = subprocess.run(["bash", script], capture_output=True, text=True, timeout=60,
+                       env={**os.environ, "EVALS": "heldout train", "GEN_OUT": "/tmp/gfrl_gen_gpu_test"})
+    assert r.returncode == 2 and "EVALS entries are heldout or paraphrase, got 'train'" in r.stderr
+    assert not os.path.exists("/tmp/gfrl_gen_gpu_test/demos")  # stopped before anything was built
 
 
 def test_run_table_names_baselines_and_first_target_times(tmp_path):
