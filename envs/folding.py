@@ -248,10 +248,9 @@ class Folding(ArmEnv):
         and reopens ``<worldbody>`` (MuJoCo merges repeated sections).
         """
         n, s, r = self._grid, self._spacing, PARTICLE_RADIUS
-        cfg = self.config
-        xy_damping = cfg.cloth_damping
+        xy_damping = self.config.cloth_damping
         # "limit": the particle's centre stays ≥ r above the table (its z slide is 0 at rest on it)
-        z_limit = ' limited="true" range="0 1"' if cfg.table_contact == "limit" else ""
+        z_limit = ' limited="true" range="0 1"' if self.config.table_contact == "limit" else ""
         mass = CLOTH_MASS / (n * n)
         disc = DISC_SCALE * s
         hx, hy, hz = HANDLE_HALF
@@ -288,9 +287,8 @@ class Folding(ArmEnv):
 
     def contact_pairs(self) -> tuple[tuple[str, str], ...]:
         n = self._grid
-        balls = tuple((f"cloth_ball_{i}_{j}", "table") for i in range(n) for j in range(n))
-        if self.config.table_contact == "limit":
-            balls = ()
+        balls = () if self.config.table_contact == "limit" else tuple(
+            (f"cloth_ball_{i}_{j}", "table") for i in range(n) for j in range(n))
         return balls + (("pad_left", "handle"), ("pad_right", "handle"))
 
     # ---- randomisation -------------------------------------------------------------------------------

@@ -85,9 +85,13 @@ def _unchanged(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     return d
 
 
+_ARMATURE_SKIP = dict.fromkeys(_PATCHED, _unchanged)
+"""The replacements that skip MJX's two tendon-armature terms."""
+
+
 def _without_tendon_armature():
     """Within the block, MJX's two tendon-armature terms return the data unchanged (restored on exit)."""
-    return _replaced(**dict.fromkeys(_PATCHED, _unchanged))
+    return _replaced(**_ARMATURE_SKIP)
 
 
 def site_only_tendons(m: mjx.Model) -> bool:
@@ -175,7 +179,7 @@ def step(m: mjx.Model, d: mjx.Data, site_tendons: bool = True) -> mjx.Data:
     docstring)."""
     fns = {}
     if zero_tendon_armature(m):
-        fns.update(dict.fromkeys(_PATCHED, _unchanged))
+        fns.update(_ARMATURE_SKIP)
     if site_tendons and site_only_tendons(m):
         fns["tendon"] = site_tendon
     if not fns:

@@ -39,12 +39,17 @@ def _cpu_only() -> bool:
     return not any(importlib.util.find_spec(m) for m in ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin"))
 
 
-def apply_cpu_flags() -> None:
+def _add_xla_flag(flag: str) -> None:
+    """Appends ``flag`` (``--name=value``) to ``XLA_FLAGS`` unless the variable already sets ``name``."""
     flags = os.environ.get("XLA_FLAGS", "")
+    if flag.split("=")[0].lstrip("-") not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " " + flag).strip()
+
+
+def apply_cpu_flags() -> None:
     if not _cpu_only():
         return
-    if "xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " " + CPU_FLAG).strip()
+    _add_xla_flag(CPU_FLAG)
     if not os.environ.get("NPROC"):
         os.environ["NPROC"] = str(max(CPU_MIN_POOL, os.cpu_count() or 1))
 
@@ -68,9 +73,7 @@ def apply_gpu_flags() -> None:
         return
     if _cpu_only():
         return
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_gpu_deterministic_ops" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " " + GPU_DETERMINISTIC_FLAG).strip()
+    _add_xla_flag(GPU_DETERMINISTIC_FLAG)
 
 
 def enable_compile_cache(path: str | None = None) -> str:

@@ -143,7 +143,7 @@ def test_half_export_rounds_the_weights_and_little_else(tmp_path):
     assert float(np.abs(a - kp0[:, None]).max()) > 50.0 and 0.0 < np.abs(a - b).max() < 0.5
     assert sorted(os.listdir(tmp_path / "f16")) == ["config.json", WEIGHTS]
     # a weight beyond float16's range stops the half export, naming it, and writes nothing
-    big = jax.tree_util.tree_map(lambda a: a, state.ema)
+    big = dict(state.ema)
     name = sorted(big)[0]
     big[name] = jax.tree_util.tree_map(lambda a: a * 0 + 1e5, big[name])
     save_checkpoint(run, state.replace(ema=big, step=state.step + 1))
