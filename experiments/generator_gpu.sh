@@ -77,7 +77,7 @@ fi
 python3 -m gfrl_jax.cli train-generator --demos "${demos[@]}" --run-dir "$out/gen" --steps "${STEPS:-20000}" \
   --batch "${BATCH:-128}" --max-wall-s "${WALL_S:-270}" --log-every "${LOG_EVERY:-100}" \
   --ckpt-every "${CKPT_EVERY:-1000}" "${resume[@]}"
-# the EMA weights alone, as float16 (5.7 MiB for the default architecture; float32's 11.4 MiB would not fit the
+# the EMA weights alone, as float16 (5.5 MiB for the default architecture; float32's ~2× would not fit the
 # 64 MiB a call carries beside the wheels and the tree) come back in res.tgz, so a later call, even on a fresh
 # machine, can carry them (copied into the working tree) for the language-conditioned runs:
 # `--generator-dir results/.../gen_export`
