@@ -5,8 +5,8 @@ about eight copies of the weights, too large to carry to another machine beside 
 GPU's working tree and its returned files are capped; `../shared/gpu/README.md`). The default architecture's
 export is 9.1 MiB (compressed float32, untrained weights); as float16 (``half=True``) 4.5 MiB untrained and 5.5 MiB
 after 4 training steps (`gfrl export-generator --half` in `experiments/generator_gpu.sh` run at tiny sizes on the
-CPU, 2026-12-23; trained float32 weights, fewer of them zero, compress less than the untrained 9.1). `export_generator` writes a folder that holds what sampling needs and nothing
-else:
+CPU, 2026-12-23; trained float32 weights, fewer of them zero, compress less than the untrained 9.1).
+`export_generator` writes a folder that holds what sampling needs and nothing else:
 
 * ``config.json``: the run's own, plus ``"exported"``: the source folder and the checkpoint step;
 * ``weights.npz``: the EMA parameters (what :func:`~gfrl_jax.generator.train.load_generator` returns by
