@@ -72,7 +72,7 @@ FLOW_GATES = ("subgoal", "lift", "no_drag")
 
 __all__ = ["FLOW_GATES", "GRASP_SUBGOALS", "PAD_GEOMS", "VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig",
            "GraspTaskConfig", "axis_angle_to_matrix", "flow_gate_open", "grasp_subgoal", "orthonormalize",
-           "pads_opposed", "sanitize", "upright_or_lifted"]
+           "pads_opposed", "sanitize", "tipped_latches", "upright_or_lifted"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,6 +156,11 @@ class GraspTaskConfig(ArmTaskConfig):
       grasp_tilt_lift: the lift above its rest (m; 0.05, the height of Pouring's bowl rim, where a pour begins)
         from which ``grasp_max_tilt_deg`` lets the object tilt. A mug tipped on the table and raised a few cm,
         as those seeds' was, stays below it.
+      grasp_tilt_latch: with ``grasp_max_tilt_deg`` > 0: True (default), once the object has stood tilted past
+        the limit while lifted less than ``grasp_tilt_lift``, the subgoal holds at no later step of the episode
+        (the latch ``info["tipped"]``, :meth:`envs.mug.MugState.latches`), so a mug tipped over on the table
+        and then raised past ``grasp_tilt_lift`` on its side is not a grasp either; False: the test at each step
+        alone (a tipped mug raised past ``grasp_tilt_lift`` counts).
     """
 
     lift_height: float = 0.02
@@ -166,6 +171,7 @@ class GraspTaskConfig(ArmTaskConfig):
     drag_distance: float = 0.02
     grasp_max_tilt_deg: float = 0.0
     grasp_tilt_lift: float = 0.05
+    grasp_tilt_latch: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -207,6 +213,15 @@ def upright_or_lifted(cfg: GraspTaskConfig, lift: jax.Array, up_z: jax.Array) ->
     ``up_z``, the cos of its tilt) is within ``cfg.grasp_max_tilt_deg`` of the world's up
     (:class:`GraspTaskConfig`)."""
     return (lift >= cfg.grasp_tilt_lift) | (up_z >= float(np.cos(np.deg2rad(cfg.grasp_max_tilt_deg))))
+
+
+def tipped_latches(cfg: GraspTaskConfig, lift: jax.Array, up_z: jax.Array) -> dict[str, jax.Array]:
+    """The per-episode latch of ``cfg.grasp_tilt_latch`` (:meth:`envs.flow_env.FlowTaskEnv.task_latches`):
+    ``{"tipped": float32 0/1}``, 1 where the object stands tilted past ``grasp_max_tilt_deg`` while lifted less
+    than ``grasp_tilt_lift`` (not :func:`upright_or_lifted`); ``{}`` where the option or its latch is off."""
+    if not (cfg.grasp_max_tilt_deg > 0 and cfg.grasp_tilt_latch):
+        return {}
+    return {"tipped": (~upright_or_lifted(cfg, lift, up_z)).astype(jnp.float32)}
 
 
 def flow_gate_open(cfg: GraspTaskConfig, lift: jax.Array, slid: jax.Array | None = None) -> jax.Array:

@@ -192,6 +192,12 @@ def subgoal_reached(info: dict[str, Any], subgoal: jax.Array) -> jax.Array:
     return (info["subgoal_any"] > 0.5) | jnp.asarray(subgoal, bool)
 
 
+def latch_update(info: dict[str, Any], now: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """``{name: max(info[name], now[name])}``: the episode's latches (:meth:`FlowTaskEnv.task_latches`) after a
+    step whose conditions are ``now``."""
+    return {k: jnp.maximum(info[k], v) for k, v in now.items()}
+
+
 def sanitize(tree: Any) -> Any:
     """Zeroes every non-finite entry of the floating leaves of a pytree."""
     def fix(x):
@@ -243,6 +249,14 @@ class FlowTaskEnv(Env):
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         """``(success, subgoal, d_grip)`` float32 scalars of eq. 5 for the data ``d``."""
         raise NotImplementedError
+
+    def task_latches(self, d: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
+        """Named float32 0/1 conditions of the data ``d`` that the episode latches (``info[name]``: the condition
+        at the reset, then its maximum over the steps so far, this step's included, set before
+        :meth:`task_metrics` reads it): none here; the mug tasks' ``"tipped"`` (:meth:`envs.mug.MugState.latches`).
+        The keys must not depend on ``d`` (the episode's state keeps one structure)."""
+        del d, info
+        return {}
 
     def flow_gate(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
         """float32 scalar in {0, 1}: whether eq. 5's flow term may act in the data ``d`` (it acts where this and
@@ -578,7 +592,8 @@ class FlowTaskEnv(Env):
         ``prior_subgoal_t`` when given (≥ 0), else the prior's :func:`gfrl_jax.flow.motion_onset`),
         ``prior_t`` (int32, the prior frame eq. 4 used at this step; the pointer of ``"progress"`` alignment),
         ``prior_uv [T, N, 2]`` (only with a generator whose ``observed_mask`` is on: the generated points, scored
-        on each step's observed mask, :meth:`_prior_at`), and the embodiment's entries (:meth:`_robot_info`).
+        on each step's observed mask, :meth:`_prior_at`), the embodiment's entries (:meth:`_robot_info`) and the
+        task's latches (:meth:`task_latches`; float32).
 
         ``state.metrics``: ``success``, ``subgoal``, ``d_grip`` (eq. 5's signals of this step), ``success_any``
         (latched), ``episode_success`` (the config's protocol: ``success_any`` or ``success``), ``nan``,
@@ -626,6 +641,7 @@ class FlowTaskEnv(Env):
             "prior_t": jnp.zeros((), jnp.int32),
         }
         info.update(self._robot_info(d, info))
+        info.update(self.task_latches(d, info))
         noise_state = gnoise.noise_init(k_noise0, cfg.num_keypoints, cfg.noise)
         t = jnp.zeros((), jnp.int32)
         uv0, vis0, noise_state = self._observe(d, info, t, k_noise, noise_state)
@@ -665,6 +681,7 @@ class FlowTaskEnv(Env):
         t = info["step"] + 1
         k_noise, k_next = jax.random.split(info["rng"])
         info.update(robot, step=t, rng=k_next)
+        info.update(latch_update(info, self.task_latches(d, info)))
         uv, vis, noise_state = self._observe(d, info, t, k_noise, info["noise"])
         info["noise"] = noise_state
         observed = sanitize(self._observed_flow(info["kp_uv0"], info["kp_vis0"], uv, vis))

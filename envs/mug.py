@@ -14,7 +14,8 @@ of its centre along the closing axis (:func:`envs.arm_env.pads_opposed`), with t
 the grasp before the lift (:class:`envs.arm_env.GraspTaskConfig` says why it exists). With
 ``grasp_max_tilt_deg`` > 0 either test holds on a mug lifted less than ``grasp_tilt_lift`` (5 cm) only while it
 stands within that tilt of upright (its body z axis against the world's): a mug tipped onto its side and held
-there, or raised a little, is not a grasp.
+there, or raised a little, is not a grasp; with ``grasp_tilt_latch`` (the default) a mug once tipped while down
+is not grasped again in that episode, however high it is raised.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs.arm_env import PAD_GEOMS, GraspTaskConfig, flow_gate_open, grasp_subgoal
+from envs.arm_env import PAD_GEOMS, GraspTaskConfig, flow_gate_open, grasp_subgoal, tipped_latches
 
 MUG_HALF = (0.035, 0.035, 0.045)  # box half sizes (m)
 MUG_X = (0.42, 0.76)
@@ -107,12 +108,22 @@ class MugState:
         self.pad_pairs = tuple((int(model.geom(pad).id), box) for pad in PAD_GEOMS)
 
     def subgoal(self, cfg: GraspTaskConfig, d: mjx.Data, pos: jax.Array, d_grip: jax.Array,
-                closing_axis: jax.Array) -> jax.Array:
+                closing_axis: jax.Array, info: dict) -> jax.Array:
         """bool: eq. 5's subgoal under ``cfg.subgoal`` (module docstring), for the mug at ``pos [3]``, the
         tcp–mug distance ``d_grip`` and the gripper's ``closing_axis [3]`` (the tcp site's y axis); its up axis
-        is the body's z (``cfg.grasp_max_tilt_deg``)."""
+        is the body's z (``cfg.grasp_max_tilt_deg``). Under ``cfg.grasp_tilt_latch`` never once the episode's
+        ``info["tipped"]`` latch (:meth:`latches`, this step's included) is set."""
         up_z = d.xmat[self.body_id].reshape(3, 3)[2, 2]
-        return grasp_subgoal(cfg, d, self.pad_pairs, pos[2] - MUG_HALF[2], d_grip, pos, closing_axis, up_z)
+        held = grasp_subgoal(cfg, d, self.pad_pairs, pos[2] - MUG_HALF[2], d_grip, pos, closing_axis, up_z)
+        if cfg.grasp_max_tilt_deg > 0 and cfg.grasp_tilt_latch:
+            held = held & (info["tipped"] < 0.5)
+        return held
+
+    def latches(self, cfg: GraspTaskConfig, d: mjx.Data) -> dict[str, jax.Array]:
+        """The mug's per-episode latches (:meth:`envs.flow_env.FlowTaskEnv.task_latches`): ``"tipped"`` under
+        ``cfg.grasp_tilt_latch`` (:func:`envs.arm_env.tipped_latches`), else none."""
+        pos, rot = self.pose(d)
+        return tipped_latches(cfg, pos[2] - MUG_HALF[2], rot[2, 2])
 
     def flow_gate(self, cfg: GraspTaskConfig, d: mjx.Data, info: dict) -> jax.Array:
         """float32 0/1 of ``cfg.flow_gate`` (:func:`envs.arm_env.flow_gate_open`) for the mug: ``"lift"``, 1 while its

@@ -119,13 +119,17 @@ class PickPlace(ArmEnv):
         """The mug's flow gate (:meth:`envs.mug.MugState.flow_gate`)."""
         return self._mug.flow_gate(self._config, d, info)  # type: ignore[arg-type]
 
+    def task_latches(self, d: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
+        """The mug's latches (:meth:`envs.mug.MugState.latches`)."""
+        return self._mug.latches(self._config, d)  # type: ignore[arg-type]
+
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: PickPlaceConfig = self._config  # type: ignore[assignment]
         pos, rot = self.mug_pose(d)
         bottom = mug.lowest_corner(pos, rot)
         near = jnp.linalg.norm(pos[:2] - self.plate_pos(d)[:2]) < cfg.success_radius
         d_grip = jnp.linalg.norm(d.site_xpos[self._tcp_id] - pos)
-        subgoal = self._mug.subgoal(cfg, d, pos, d_grip, self.closing_axis(d))
+        subgoal = self._mug.subgoal(cfg, d, pos, d_grip, self.closing_axis(d), info)
         success = near & (bottom < cfg.success_height)
         if cfg.require_pick:
             success = success & subgoal_reached(info, subgoal)

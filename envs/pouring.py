@@ -171,6 +171,10 @@ class Pouring(ArmEnv):
         """The mug's flow gate (:meth:`envs.mug.MugState.flow_gate`)."""
         return self._mug.flow_gate(self._config, d, info)  # type: ignore[arg-type]
 
+    def task_latches(self, d: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
+        """The mug's latches (:meth:`envs.mug.MugState.latches`)."""
+        return self._mug.latches(self._config, d)  # type: ignore[arg-type]
+
     def task_metrics(self, d: mjx.Data, info: dict[str, Any]) -> tuple[jax.Array, jax.Array, jax.Array]:
         cfg: PouringConfig = self._config  # type: ignore[assignment]
         pos, rot = self.mug_pose(d)
@@ -182,5 +186,5 @@ class Pouring(ArmEnv):
         over_bowl = jnp.linalg.norm(pos[:2] - bowl[:2]) < cfg.success_radius
         above = mug.lowest_corner(pos, rot) > cfg.min_height
         success = tilted & over_x & over_bowl & above & held
-        subgoal = self._mug.subgoal(cfg, d, pos, d_grip, self.closing_axis(d))
+        subgoal = self._mug.subgoal(cfg, d, pos, d_grip, self.closing_axis(d), info)
         return success.astype(jnp.float32), subgoal.astype(jnp.float32), d_grip

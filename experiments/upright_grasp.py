@@ -9,8 +9,9 @@ per step and the env's metrics) it rebuilds the task's scene on the host (MuJoCo
 the env's) and its tilt (its body z axis against the world's up). The option's subgoal is the recorded one
 (`subgoal` metric, the rollout's own settings) and `upright_or_lifted` (`grasp_tilt_lift`: `--tilt-lift`), the
 same conjunction the env computes, so the table gives, per rollout: the steps at which the recorded subgoal
-held, those it keeps under each `--limit`, the largest tilt while held below `--tilt-lift`, and whether the mug
-was ever lifted past it while held. The rollout
+held, those it keeps under each `--limit` with the test at each step alone (`grasp_tilt_latch=False`) and with
+the episode's latch (the default: none after the mug first stood tilted past the limit below `--tilt-lift`), the
+largest tilt while held below `--tilt-lift`, and whether the mug was ever lifted past it while held. The rollout
 itself would change under the new reward; this measures only which of the recorded grasps it would stop paying.
 """
 
@@ -64,13 +65,15 @@ def rollout_rows(path: str, limits: tuple[float, ...], tilt_lift: float = 0.05) 
     lift, up_z = np.asarray(lift), np.asarray(up_z)
     tilt = np.degrees(np.arccos(np.clip(up_z, -1.0, 1.0)))
     down = lift < tilt_lift
-    kept = {}
+    kept, kept_latched = {}, {}
     for lim in limits:
         cfg = dataclasses.replace(env.config, grasp_max_tilt_deg=lim, grasp_tilt_lift=tilt_lift)
         ok = np.asarray(upright_or_lifted(cfg, jnp.asarray(lift), jnp.asarray(up_z)))
+        tipped = np.maximum.accumulate(~ok)  # `grasp_tilt_latch`: tipped while down at this step or before
         kept[f"{lim:g}"] = int((held & ok).sum())
+        kept_latched[f"{lim:g}"] = int((held & ok & ~tipped).sum())
     return {"rollout": path, "task": r["task"], "member": r.get("member"), "success": bool(r.get("success")),
-            "steps": int(held.size), "held": int(held.sum()), "kept": kept,
+            "steps": int(held.size), "held": int(held.sum()), "kept": kept, "kept_latched": kept_latched,
             "max_tilt_held_low_deg": round(float(tilt[held & down].max()), 1) if (held & down).any() else None,
             "max_tilt_deg": round(float(tilt.max()), 1), "max_lift_cm": round(100 * float(lift.max()), 1),
             "raised_while_held": bool((held & ~down).any())}
@@ -88,12 +91,12 @@ def main(a: Args) -> list[dict]:
         if "skipped" in row:
             print(f"skipped {row['rollout']}: {row['skipped']}")
     rows = [row for row in rows if "skipped" not in row]
-    heads = " | ".join(f"kept at {lim:g}°" for lim in a.limit)
+    heads = " | ".join(f"kept at {lim:g}° (latched)" for lim in a.limit)
     print(f"| rollout | success | steps held | {heads} | max tilt held below {100 * a.tilt_lift:g} cm (°) | "
           f"max tilt (°) | max lift (cm) | held above {100 * a.tilt_lift:g} cm |")
     print("|---|---|---|" + "---|" * len(a.limit) + "---|---|---|---|")
     for row in rows:
-        kept = " | ".join(str(row["kept"][f"{lim:g}"]) for lim in a.limit)
+        kept = " | ".join(f"{row['kept'][f'{lim:g}']} ({row['kept_latched'][f'{lim:g}']})" for lim in a.limit)
         print(f"| {row['rollout']} | {row['success']} | {row['held']} | {kept} | {row['max_tilt_held_low_deg']} | "
               f"{row['max_tilt_deg']} | {row['max_lift_cm']} | {row['raised_while_held']} |")
     if a.out:

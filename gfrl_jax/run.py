@@ -384,11 +384,13 @@ it the chunk's agent updates ran 3× slower (58k against 181k env steps/s)."""
 
 
 def compile_programs(prog: Program, runner: Any, hps: HParams, eval_in_background: bool,
-                     pool: concurrent.futures.Executor) -> tuple[Any, concurrent.futures.Future, dict[str, float]]:
+                     pool: concurrent.futures.Executor, train: bool = True
+                     ) -> tuple[Any, concurrent.futures.Future, dict[str, float]]:
     """Ahead-of-time compile a run's training chunk (here) and its evaluation (in `pool`).
 
-    Returns the chunk executable, a future of `(evaluation executable, its trace + compile seconds)` and the
-    seconds spent lowering and compiling the chunk (`{"lower": s, "chunk": s}`).
+    Returns the chunk executable (None with ``train=False``: a finished run that only evaluates again, whose chunk
+    is lowered, for the evaluation's cache key below, but not compiled), a future of `(evaluation executable, its
+    trace + compile seconds)` and the seconds spent lowering and compiling the chunk (`{"lower": s, "chunk": s}`).
 
     The chunk is traced and lowered first; the evaluation is traced, lowered and compiled in the pool only after
     that. Tracing both at once numbers their private functions in a racy order, which changes the program text,
@@ -416,7 +418,7 @@ def compile_programs(prog: Program, runner: Any, hps: HParams, eval_in_backgroun
 
     warm = None if eval_in_background else pool.submit(compile_eval)
     t0 = time.time()
-    run_chunk = lowered_chunk.compile()
+    run_chunk = lowered_chunk.compile() if train else None
     times["chunk"] = time.time() - t0
     if warm is None:
         warm = pool.submit(compile_eval)
@@ -513,7 +515,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
     compile_s = {"init": time.time() - t0}
 
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
-    run_chunk, warm, times = compile_programs(prog, runner, hps, cfg.eval_in_background, pool)
+    run_chunk, warm, times = compile_programs(prog, runner, hps, cfg.eval_in_background, pool,
+                                              train=start_chunk < n_chunks)
     compile_s.update(times)
     run_eval = None
 

@@ -16,6 +16,7 @@ from mujoco import mjx  # noqa: E402
 
 import envs  # noqa: E402
 from envs import folding, mug, pick_place, pouring, scene  # noqa: E402
+from envs.flow_env import latch_update  # noqa: E402
 
 
 @pytest.mark.parametrize("cls", [pick_place.PickPlaceConfig, pouring.PouringConfig])
@@ -168,23 +169,77 @@ def test_grasp_max_tilt_needs_the_mug_upright_while_down():
         qs.append(q)
     assert all(_reference(on, q, on.config) for q in qs)  # the pads hold the mug at every tilt
     d0 = mjx.put_data(on.mj_model, mujoco.MjData(on.mj_model))
-    info = {"init": jnp.zeros(5)}
+    untipped, tipped = {"init": jnp.zeros(5), "tipped": jnp.zeros(())}, {"init": jnp.zeros(5), "tipped": jnp.ones(())}
 
     def one(q):
         d = mjx.forward(on.mjx_model, d0.replace(qpos=q))
-        return tuple(e.task_metrics(d, info)[1] for e in (on, down, plain))
+        return tuple(e.task_metrics(d, untipped)[1] for e in (on, down, plain)) + (on.task_metrics(d, tipped)[1],
+                                                                                   plain.task_metrics(d, tipped)[1])
 
-    got_on, got_down, got_plain = (np.asarray(x) > 0.5 for x in jax.jit(jax.vmap(one))(jnp.asarray(np.stack(qs))))
+    got = jax.jit(jax.vmap(one))(jnp.asarray(np.stack(qs)))
+    got_on, got_down, got_plain, got_on_tipped, got_plain_tipped = (np.asarray(x) > 0.5 for x in got)
     up_z = np.cos(np.deg2rad(tilts))  # the z axis turned by the tilt about y: its world z component
     np.testing.assert_array_equal(got_down, up_z >= np.cos(np.deg2rad(limit)))
     np.testing.assert_array_equal(got_down, [True, True, True, False, False, False, False])
     assert got_on.all() and got_plain.all()  # lifted: any tilt; no limit: any tilt
+    assert not got_on_tipped.any() and got_plain_tipped.all()  # the episode's latch set: no grasp (its option's)
     with pytest.raises(ValueError, match=r"grasp_max_tilt_deg must be in \[0, 180\)"):
         pouring.PouringConfig(grasp_max_tilt_deg=-1.0)
     with pytest.raises(ValueError, match="grasp_tilt_lift"):
         pouring.PouringConfig(grasp_tilt_lift=0.0)
     with pytest.raises(ValueError, match="grasp_max_tilt_deg must be 0 for folding"):
         folding.FoldingConfig(grasp_max_tilt_deg=30.0)
+
+
+def test_tipped_latch_lasts_the_episode():
+    """`grasp_tilt_latch`: over a sequence of states (a grasp high above the table, the mug resting on the table
+    tipped 40°, then grasped high at 45° and upright again) the env's latch step (`task_latches` folded by
+    `latch_update`, as `step` does before `task_metrics`) against NumPy's running "ever tilted past the limit
+    while lifted less than `grasp_tilt_lift`" from MuJoCo's kinematics; the grasp is refused from the tipping
+    on with the latch and only while tipped on the table without it. Reset and step carry the latch (traced
+    shapes; no compile)."""
+    limit = 30.0
+    on = envs.make("pouring", num_keypoints=32, subgoal="grasp", grasp_max_tilt_deg=limit)
+    off = envs.make("pouring", num_keypoints=32, subgoal="grasp", grasp_max_tilt_deg=limit, grasp_tilt_latch=False)
+    grasp = _states(on, np.random.default_rng(0))[0][0]
+    qadr = int(on.mj_model.jnt_qposadr[on.mj_model.joint(mug.MUG_JOINT).id])
+    turned = grasp.copy()
+    turned[qadr + 3:qadr + 7] = [np.cos(np.deg2rad(22.5)), 0.0, np.sin(np.deg2rad(22.5)), 0.0]  # 45° about y
+    seq = [grasp, _resting_states(on, grasp)[3], turned, grasp]
+    m, data = on.mj_model, mujoco.MjData(on.mj_model)
+    body = m.body(mug.MUG_BODY).id
+    want_latch, ever = [], False
+    for q in seq:
+        data.qpos[:] = q
+        mujoco.mj_forward(m, data)
+        lift = data.xpos[body][2] - mug.MUG_HALF[2]
+        tilt = np.degrees(np.arccos(np.clip(data.xmat[body].reshape(3, 3)[2, 2], -1.0, 1.0)))
+        ever = ever or (lift < on.config.grasp_tilt_lift and tilt > limit)
+        want_latch.append(ever)
+    d0 = mjx.put_data(m, mujoco.MjData(m))
+
+    @jax.jit
+    def step(q, info):
+        d = mjx.forward(on.mjx_model, d0.replace(qpos=q))
+        info = {**info, **latch_update(info, on.task_latches(d, info))}
+        assert off.task_latches(d, info) == {}  # no latch without its option (checked as it traces)
+        return info, on.task_metrics(d, info)[1], off.task_metrics(d, info)[1]
+
+    info = {"init": jnp.zeros(5), "tipped": jnp.zeros(())}
+    latch, sub_on, sub_off = [], [], []
+    for q in seq:
+        info, a, b = step(jnp.asarray(q, jnp.float32), info)
+        latch.append(float(info["tipped"]) > 0.5)
+        sub_on.append(float(a) > 0.5)
+        sub_off.append(float(b) > 0.5)
+    assert want_latch == [False, True, True, True]
+    assert latch == want_latch
+    assert sub_on == [True, False, False, False]
+    assert sub_off == [True, False, True, True]  # the test at each step alone: a lifted tilted grasp counts
+    state = jax.eval_shape(on.reset, jax.random.PRNGKey(0))
+    assert state.info["tipped"].shape == () and "tipped" not in jax.eval_shape(off.reset, jax.random.PRNGKey(0)).info
+    nxt = jax.eval_shape(on.step, state, jax.ShapeDtypeStruct((on.action_size,), jnp.float32))
+    assert nxt.info["tipped"].shape == ()
 
 
 def test_upright_or_lifted_matches_numpy():

@@ -248,6 +248,7 @@ def test_resume_continues_from_checkpoint(first_run, tiny_cfg):
     assert again["env_steps_per_member"] == s["env_steps_per_member"] and again["train_env_steps_per_s"] is None
     assert again["eval_success"] == s["eval_success"] and again["eval_subgoal_any"] == s["eval_subgoal_any"]
     assert len(again["eval_success"]) == 4 and again["wall_s"] == s["wall_s"]
+    assert again["compile_s"]["chunk"] == 0.0  # its training chunk is lowered (the eval's cache key), not compiled
     with open(path) as f:
         assert list(csv.DictReader(f)) == rows
     with open(os.path.join(tiny_cfg.run_dir, "summary.json")) as f:
