@@ -9,8 +9,11 @@
 #   (`--resume` continues the generator run to STEPS exactly as an unbroken run would, `gfrl train-generator
 #   --resume`, given the same settings below; lent_gpu.sh keeps /tmp/r when its arguments hold --resume.)
 #
-# Settings (environment variables): PARALLEL (1: the demo builds side by side, below), DATASETS, "task:embodiment" pairs (default: the three tasks of issue 5's
-# "within 5 points", with the arm, and PickNPlace with the floating gripper); NUM_DEMOS (2048 resets each);
+# Settings (environment variables): PARALLEL (1: the demo builds side by side, below), DATASETS,
+# "task:embodiment[:overrides]" entries, overrides being `gfrl build-demos --env-overrides` joined by commas (no
+# comma inside a value), e.g. folding:arm:grid=5,subgoal=grasp (default: the five tasks of the Im2Flow2Act suite
+# with the arm, Folding under the overrides of its learning runs (grid=5, subgoal=grasp: the language-conditioned
+# run must picture the same cloth), and PickNPlace with the floating gripper); NUM_DEMOS (2048 resets each);
 # STEPS (20000), BATCH (128), WALL_S (270: the call's 580 s also hold the demo builds and two evaluations),
 # LOG_EVERY (100), CKPT_EVERY (1000);
 # EVALS ("heldout paraphrase"; "" skips both); GEN_OUT (/tmp/r). The datasets go to $OUT/demos, which lent_gpu.sh does not send back (160 MB each); the run to
@@ -24,10 +27,12 @@ case "${1:-}" in
   *) echo "generator_gpu.sh: the only argument is --resume, got '$1'" >&2; exit 2 ;;
 esac
 out=${GEN_OUT:-/tmp/r}  # not $OUT: the device tool sets that to the folder it sends back (and empties)
-specs=${DATASETS:-pick_place:arm pouring:arm opening:arm pick_place:floating}
+specs=${DATASETS:-pick_place:arm pouring:arm opening:arm pivoting:arm folding:arm:grid=5,subgoal=grasp pick_place:floating}
 for spec in $specs; do  # every entry checked before anything is built
-  if [ "${spec%%:*}" = "$spec" ] || [ -z "${spec#*:}" ] || [ -z "${spec%%:*}" ]; then
-    echo "generator_gpu.sh: DATASETS entries are task:embodiment (e.g. pouring:arm), got '$spec'" >&2; exit 2
+  IFS=: read -r task emb over extra <<< "$spec"
+  if [ -z "$task" ] || [ -z "${emb:-}" ] || [ -n "${extra:-}" ]; then
+    echo "generator_gpu.sh: DATASETS entries are task:embodiment or task:embodiment:field=value,field=value" \
+         "(e.g. pouring:arm, folding:arm:grid=5,subgoal=grasp), got '$spec'" >&2; exit 2
   fi
 done
 evals=${EVALS-heldout paraphrase}
@@ -39,21 +44,30 @@ for ev in $evals; do  # checked before anything is built, too
 done
 mkdir -p "$out/demos"
 # The builds run side by side (PARALLEL=1, the default): each is one process whose time is mostly XLA's compile of
-# its expert rollout, a CPU job (~45 s each on the H100's host, one after another ~300 s for the four), so four at
-# once share the host's cores. Each process may take BUILD_MEM_FRACTION (0.15) of the GPU's memory instead of JAX's
-# default 0.75, so that they fit together; a build writes NAME.part.npz and renames it when done, so a call cut
-# off mid-build leaves no dataset that a later call would take for finished. PARALLEL=0: one after another.
+# its expert rollout, a CPU job (~45 s each on the H100's host, one after another ~300 s for the four), so they
+# share the host's cores. Each process may take BUILD_MEM_FRACTION (0.15, or 0.8 / the number of datasets
+# when smaller) of the GPU's memory instead of JAX's default 0.75, so that they fit together; a build writes
+# NAME.part.npz and renames it when done, so a call cut off mid-build leaves no dataset that a later call would
+# take for finished. PARALLEL=0: one after another.
 demos=() pids=() logs=() parts=()
+n_specs=$(echo $specs | wc -w)
+frac=${BUILD_MEM_FRACTION:-$(awk -v n="$n_specs" 'BEGIN { f = 0.8 / n; printf "%.3f", (f < 0.15 ? f : 0.15) }')}
 for spec in $specs; do
-  task=${spec%%:*}; emb=${spec#*:}
-  f="$out/demos/${task}_${emb}.npz"
+  IFS=: read -r task emb over _ <<< "$spec"
+  overrides=() name="${task}_${emb}"
+  if [ -n "${over:-}" ]; then
+    IFS=, read -r -a overrides <<< "$over"
+    name="${name}_$(echo "$over" | tr -c 'A-Za-z0-9\n' '-')"  # folding_arm_grid-5-subgoal-grasp
+    overrides=(--env-overrides "${overrides[@]}")
+  fi
+  f="$out/demos/${name}.npz"
   if [ ! -f "$f" ]; then
     part="${f%.npz}.part.npz"
     build=(python3 -m gfrl_jax.cli build-demos --task "$task" --embodiment "$emb" --num-demos "${NUM_DEMOS:-2048}"
-           --out "$part")
+           --out "$part" "${overrides[@]}")
     if [ "${PARALLEL:-1}" = 1 ]; then
-      log="$out/demos/build_${task}_${emb}.log"
-      XLA_PYTHON_CLIENT_MEM_FRACTION=${BUILD_MEM_FRACTION:-0.15} "${build[@]}" > "$log" 2>&1 &
+      log="$out/demos/build_${name}.log"
+      XLA_PYTHON_CLIENT_MEM_FRACTION=$frac "${build[@]}" > "$log" 2>&1 &
       pids+=($!); logs+=("$log"); parts+=("$part:$f")
     else
       "${build[@]}" && mv "$part" "$f"

@@ -88,6 +88,29 @@ def generator_tasks(generator_dir: str) -> tuple[str, ...] | None:
     return tuple(tasks) if tasks else None
 
 
+def unseen_scenes(generator_dir: str, tasks: tuple[str, ...], env_overrides: tuple[str, ...]) -> list[str]:
+    """One line per task whose run's env overrides (those a demo dataset records,
+    `gfrl_jax.demos.recorded_overrides`) match none of the generator's datasets of that task (its run's
+    ``config.json``, ``data.source_env``; runs trained before it was recorded say nothing): e.g. a Folding run at
+    ``grid=5`` on a generator that saw only 7 × 7 cloths. A warning, not a refusal: overrides that change only the
+    subgoal test (Pouring's ``subgoal=grasp``) leave the pictures the generator saw unchanged."""
+    from gfrl_jax.demos import recorded_overrides
+    from gfrl_jax.run import parse_overrides
+
+    with open(os.path.join(generator_dir, "config.json")) as f:
+        sources = json.load(f).get("data", {}).get("source_env")
+    if not sources:
+        return []
+    run = recorded_overrides(parse_overrides(env_overrides))
+    out = []
+    for task in tasks:
+        seen = [s.get("env_overrides") or {} for s in sources if s.get("task") == task]
+        if seen and run not in seen:
+            out.append(f"{task}: this run's env overrides {run or '(none)'} match none of the generator's {task} "
+                       f"datasets ({', '.join(str(o or '(none)') for o in seen)})")
+    return out
+
+
 def pick_tasks(requested: tuple[str, ...], trained: tuple[str, ...] | None) -> tuple[str, ...]:
     """The tasks to run: ``requested`` (each must be in the suite and, when known, in the generator's data), or
     the suite's tasks the generator was trained on."""
@@ -153,6 +176,8 @@ def main(a: Args) -> list[dict]:
     import demo_conditioned as dc
 
     tasks = pick_tasks(a.tasks, generator_tasks(a.generator_dir))
+    for line in unseen_scenes(a.generator_dir, tasks, a.env_overrides):
+        print(f"[language_conditioned] warning: {line}", flush=True)
     demo_rows = []
     if a.demo_results:
         with open(a.demo_results) as f:

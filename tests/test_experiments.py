@@ -49,6 +49,23 @@ def test_pick_tasks_follows_the_generator_and_names_valid_choices(tmp_path):
         lc.generator_tasks(str(tmp_path / "missing"))
 
 
+def test_unseen_scenes_names_the_tasks_whose_overrides_the_generator_never_saw(tmp_path):
+    src = [{"task": "folding", "embodiment": "arm", "env_overrides": {"grid": 5, "subgoal": "grasp"}},
+           {"task": "pick_place", "embodiment": "arm", "env_overrides": {}},
+           {"task": "pick_place", "embodiment": "floating", "env_overrides": {}}]
+    with open(tmp_path / "config.json", "w") as f:
+        json.dump({"data": {"tasks": ["folding", "pick_place"], "source_env": src}}, f)
+    g = str(tmp_path)
+    assert lc.unseen_scenes(g, ("folding",), ("grid=5", "subgoal=grasp", "flow_gate=lift")) == []  # reward-only
+    (line,) = lc.unseen_scenes(g, ("folding", "pick_place"), ("grid=5", "subgoal=grasp"))
+    assert line.startswith("pick_place: this run's env overrides {'grid': 5, 'subgoal': 'grasp'} match none")
+    (line,) = lc.unseen_scenes(g, ("folding", "pick_place"), ())
+    assert line.startswith("folding:") and "{'grid': 5, 'subgoal': 'grasp'}" in line
+    with open(tmp_path / "config.json", "w") as f:  # a run trained before the sources' envs were recorded
+        json.dump({"data": {"tasks": ["folding"]}}, f)
+    assert lc.unseen_scenes(g, ("folding",), ()) == []
+
+
 def test_compare_gaps_and_the_five_point_line():
     lang = [_row("pick_place", "generator", [0.90, 0.96, 0.93]),
             _row("pick_place", "generator, paraphrases", [0.80, 0.70, 0.90]),

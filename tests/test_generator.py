@@ -244,6 +244,20 @@ def test_build_dataset_renders_and_caches(frames, tmp_path, monkeypatch):
     monkeypatch.setattr(gdata, "render_inits", no_render)
     again = gdata.build_dataset(path, image_size=FRAME_SIZE, progress=False, object_crop=True)
     np.testing.assert_array_equal(again.image, data.image)
+    # a file built under env overrides is pictured in an env of those overrides (a new meta: the cache is stale)
+    seen = {}
+
+    def record(task, inits, image_size, progress=False, kp0=None, env_overrides=None):
+        seen.update(env_overrides)
+        return np.zeros((len(inits), image_size, image_size, data.image.shape[-1]), np.float16)
+
+    monkeypatch.setattr(gdata, "render_inits", record)
+    np.savez(path, init=inits, flow=flow, split=np.array([0, 1], np.int8),
+             meta=np.array(json.dumps({**meta, "env_overrides": {"subgoal": "grasp"}})))
+    gdata.build_dataset(path, image_size=FRAME_SIZE, progress=False, object_crop=True)
+    assert seen == {"subgoal": "grasp"}
+    env5, _ = gdata.reset_frames("folding", FRAME_SIZE, False, json.dumps({"grid": 5, "num_keypoints": 128}))
+    assert env5.config.grid == 5  # traced only when called: no compile here
 
 
 # ---- model and sampler ------------------------------------------------------------------------------------------

@@ -13,6 +13,8 @@ Choices (ours):
   its own first frame would differ.
 * Split: the demo file's own ``split`` (0 = train, 1 = held out; every demo has its own random initial state,
   so this is a split by initial state).
+* The env is built with the demo file's recorded env overrides (``meta["env_overrides"]``: a Folding dataset of
+  ``grid=5`` is pictured with its 5 × 5 cloth, as the language-conditioned env of the same overrides sees it).
 * Initial keypoints: frame 0 of the flow (the keypoints the expert's env tracked at reset).
 * Text: not stored per example; a training step draws a phrasing of the example's task from
   :data:`~gfrl_jax.generator.text.INSTRUCTIONS` (:meth:`GeneratorData.text_table`).
@@ -59,6 +61,9 @@ class GeneratorData:
       embodiment: ``[D]`` int8 index into :data:`EMBODIMENTS` (the demonstrating body).
       tasks: task names (``envs.ALL_TASKS`` spelling).
       sources: the demo files, in order.
+      source_env: per source, ``{"task", "embodiment", "env_overrides"}`` of its demo file's meta (the env it
+        was built in; recorded in the generator run's ``config.json`` so that a language-conditioned run can
+        tell a scene the generator never saw, ``experiments/language_conditioned.py``).
     """
 
     image: np.ndarray
@@ -69,6 +74,7 @@ class GeneratorData:
     embodiment: np.ndarray
     tasks: tuple[str, ...]
     sources: tuple[str, ...] = ()
+    source_env: tuple[dict, ...] = ()
 
     def __post_init__(self) -> None:
         d = len(self.flow)
@@ -113,16 +119,19 @@ class GeneratorData:
 
 
 @functools.lru_cache(maxsize=32)
-def reset_frames(task: str, image_size: int, object_crop: bool = False):
+def reset_frames(task: str, image_size: int, object_crop: bool = False, env_overrides: str = "{}"):
     """``(env, fn)``: the task's arm env and a jitted ``fn(keys [B], inits [B, P], kp0 [B, N, 2]) ->
     (image [B, S, S, C], pose)`` that resets each env to ``init`` (``env.reset_to`` with a zero prior) and
     renders its first frame (with ``object_crop`` also the crop around ``kp0``, px; otherwise ``kp0`` is
     unused); ``pose`` = dict of ``qpos [B, nq]``, ``mocap_pos [B, nmocap, 3]``, ``mocap_quat [B, nmocap, 4]``
-    (enough to rebuild the state on the host). Cached per (task, size, crop): one compile per task."""
+    (enough to rebuild the state on the host). ``env_overrides``: a JSON object of ``envs.make`` settings, the
+    demo file's recorded ones (a Folding dataset built with ``grid=5`` is pictured with its 5 × 5 cloth). Cached
+    per (task, size, crop, overrides): one compile each."""
     import envs  # the env registry lives beside this package
     from envs.prior import zero_prior
 
-    env = envs.make(task, num_keypoints=32)  # N only shapes the unused keypoints of the reset
+    over = {k: v for k, v in json.loads(env_overrides).items() if k != "num_keypoints"}
+    env = envs.make(task, **over, num_keypoints=32)  # N only shapes the unused keypoints of the reset
     prior = zero_prior(env.episode_length + 1)
 
     def one(key, init, kp0):
@@ -134,12 +143,14 @@ def reset_frames(task: str, image_size: int, object_crop: bool = False):
 
 
 def render_inits(task: str, inits: np.ndarray, image_size: int = 64, batch: int = RENDER_BATCH,
-                 progress: bool = False, kp0: np.ndarray | None = None) -> np.ndarray:
+                 progress: bool = False, kp0: np.ndarray | None = None,
+                 env_overrides: dict | None = None) -> np.ndarray:
     """``float16 [D, S, S, C]`` first frames of task ``task`` from the initial-state vectors ``inits [D, P]``,
     in chunks of ``batch`` (the last padded, so one compiled program serves every chunk). ``kp0 [D, N, 2]``
-    (px): the initial keypoints; given, each frame is followed by its object crop around them (C = 6)."""
+    (px): the initial keypoints; given, each frame is followed by its object crop around them (C = 6).
+    ``env_overrides``: ``envs.make`` settings of the scene (:func:`reset_frames`)."""
     crop = kp0 is not None
-    _, fn = reset_frames(task, image_size, crop)
+    _, fn = reset_frames(task, image_size, crop, json.dumps(env_overrides or {}, sort_keys=True))
     inits = np.asarray(inits, np.float32)
     d = len(inits)
     kp0 = np.zeros((d, 1, 2), np.float32) if kp0 is None else np.asarray(kp0, np.float32)
@@ -181,7 +192,8 @@ def _frames(demo_path: str, task: str, inits: np.ndarray, meta: dict, image_size
         with np.load(path) as z:
             if str(z["fingerprint"]) == fp and z["image"].shape[:2] == (len(inits), image_size):
                 return z["image"]
-    image = render_inits(task, inits, image_size, progress=progress, kp0=kp0)
+    image = render_inits(task, inits, image_size, progress=progress, kp0=kp0,
+                         env_overrides=meta.get("env_overrides") or {})
     if cache:
         np.savez(path, image=image, fingerprint=np.array(fp))
     return image
@@ -207,9 +219,11 @@ def build_dataset(demo_paths: list[str] | tuple[str, ...] | str, image_size: int
     tasks: list[str] = []
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("image", "kp0", "flow", "task", "split", "embodiment")}
     shape = None
+    source_env = []
     for path in paths:
         demo, meta = gdemos.load_demos(path)
         task, emb = meta["task"], meta.get("embodiment", "arm")
+        source_env.append({"task": task, "embodiment": emb, "env_overrides": meta.get("env_overrides") or {}})
         if emb not in EMBODIMENTS:
             raise ValueError(f"{path}: unknown embodiment {emb!r}; valid: {EMBODIMENTS}")
         flow = np.asarray(demo["flow"])
@@ -226,4 +240,5 @@ def build_dataset(demo_paths: list[str] | tuple[str, ...] | str, image_size: int
         parts["task"].append(np.full(len(flow), tasks.index(task), np.int32))
         parts["split"].append(np.asarray(demo["split"], np.int8))
         parts["embodiment"].append(np.full(len(flow), EMBODIMENTS.index(emb), np.int8))
-    return GeneratorData(**{k: np.concatenate(v) for k, v in parts.items()}, tasks=tuple(tasks), sources=paths)
+    return GeneratorData(**{k: np.concatenate(v) for k, v in parts.items()}, tasks=tuple(tasks), sources=paths,
+                         source_env=tuple(source_env))

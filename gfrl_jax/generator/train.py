@@ -421,7 +421,7 @@ def restore_checkpoint(run_dir: str, template: TrainState) -> TrainState:
 
 def _run_config(cfg: GeneratorConfig, opt: OptimConfig, seed: int, data: GeneratorData) -> dict:
     return {"generator": dataclasses.asdict(cfg), "optim": dataclasses.asdict(opt), "seed": seed,
-            "data": {"sources": list(data.sources), "tasks": list(data.tasks),
+            "data": {"sources": list(data.sources), "source_env": list(data.source_env), "tasks": list(data.tasks),
                      "train": int(np.sum(data.split == 0)), "heldout": int(np.sum(data.split == 1)),
                      "num_points": data.num_points}}
 
