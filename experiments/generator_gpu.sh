@@ -13,7 +13,8 @@
 # "task:embodiment[:overrides]" entries, overrides being `gfrl build-demos --env-overrides` joined by commas (no
 # comma inside a value), e.g. folding:arm:grid=5,subgoal=grasp (default: the five tasks of the Im2Flow2Act suite
 # with the arm, Folding under the overrides of its learning runs (grid=5, subgoal=grasp: the language-conditioned
-# run must picture the same cloth), and PickNPlace with the floating gripper); NUM_DEMOS (2048 resets each);
+# run must picture the same cloth), and PickNPlace with the floating gripper: 6 x 2048 resets, about the paper's
+# 12K-trajectory set); NUM_DEMOS (2048 resets each);
 # STEPS (20000), BATCH (128), WALL_S (270: the call's 580 s also hold the demo builds and two evaluations),
 # LOG_EVERY (100), CKPT_EVERY (1000);
 # EVALS ("heldout paraphrase"; "" skips both); GEN_OUT (/tmp/r). The datasets go to $OUT/demos, which lent_gpu.sh does not send back (160 MB each); the run to
