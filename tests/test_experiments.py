@@ -1,6 +1,6 @@
 """The Table 2 bookkeeping of `experiments/language_conditioned.py`: which tasks it runs for a generator, and the
 comparison of its rows with the demo-conditioned ones (pure Python; the runs themselves are `gfrl_jax.run.train`,
-tested in test_pipeline.py)."""
+tested in test_pipeline.py); and `experiments/upright_grasp.py` on two saved rollouts, against RESULTS.md."""
 
 import importlib.util
 import json
@@ -569,3 +569,19 @@ def test_gif_to_mp4_reads_frames_and_rate_and_refuses_non_gifs(tmp_path):
     pytest.importorskip("imageio_ffmpeg")  # the conversion itself needs the `video` extra
     out = g2m.convert(path, remove=True)
     assert out.endswith("roll.mp4") and os.path.getsize(out) > 0 and not os.path.exists(path)
+
+
+def test_upright_grasp_reproduces_the_recorded_table():
+    """RESULTS.md issue 3, "The upright grasp test on the saved Pouring rollouts": from the committed rollouts
+    (host MuJoCo, no compile), the toppled λ = 0.3 rollout loses all 92 of its paid steps at 30°, with and
+    without the episode latch, and the pouring λ = 0.02 seed keeps all 96."""
+    ug = _load("upright_grasp")
+    root = os.path.join(os.path.dirname(__file__), os.pardir, "results")
+    toppled = ug.rollout_rows(os.path.join(root, "h100_2026-12-23_pouring_subgoal-grasp_lift-gate_share01_rotw03_"
+                                                 "genflowrl_3seeds", "rollout_genflowrl_m0.npz"), (30.0,))
+    poured = ug.rollout_rows(os.path.join(root, "h100_2026-12-23_pouring_subgoal-grasp_lift-gate_share01_rotw002_"
+                                                "genflowrl+psr_3seeds", "rollout_genflowrl_m2.npz"), (30.0,))
+    assert (toppled["held"], toppled["kept"], toppled["kept_latched"]) == (92, {"30": 0}, {"30": 0})
+    assert toppled["max_tilt_held_low_deg"] == 101.4 and not toppled["success"]
+    assert (poured["held"], poured["kept"], poured["kept_latched"]) == (96, {"30": 96}, {"30": 96})
+    assert poured["success"] and poured["raised_while_held"] and poured["max_tilt_held_low_deg"] == 8.1
