@@ -49,46 +49,60 @@ mkdir -p "$out/demos"
 # share the host's cores. Each process may take BUILD_MEM_FRACTION (0.15, or 0.8 / the number of datasets
 # when smaller) of the GPU's memory instead of JAX's default 0.75, so that they fit together; a build writes
 # NAME.part.npz and renames it when done, so a call cut off mid-build leaves no dataset that a later call would
-# take for finished. PARALLEL=0: one after another.
+# take for finished; a side-by-side build that fails (out of memory, say) is built again alone, with JAX's own
+# memory fraction, before the script gives up. PARALLEL=0: one after another.
 demos=() pids=() logs=() parts=()
 n_specs=$(echo $specs | wc -w)
 frac=${BUILD_MEM_FRACTION:-$(awk -v n="$n_specs" 'BEGIN { f = 0.8 / n; printf "%.3f", (f < 0.15 ? f : 0.15) }')}
-for spec in $specs; do
-  IFS=: read -r task emb over _ <<< "$spec"
-  overrides=() name="${task}_${emb}"
+plan_build() {  # sets name, f (the dataset), part (its file while it is built) and build (the command) for $1
+  local task emb over rest
+  IFS=: read -r task emb over rest <<< "$1"
+  local extra=()
+  name="${task}_${emb}"
   if [ -n "${over:-}" ]; then
-    IFS=, read -r -a overrides <<< "$over"
+    IFS=, read -r -a extra <<< "$over"
     name="${name}_$(echo "$over" | tr -c 'A-Za-z0-9\n' '-')"  # folding_arm_grid-5-subgoal-grasp
-    overrides=(--env-overrides "${overrides[@]}")
+    extra=(--env-overrides "${extra[@]}")
   fi
   f="$out/demos/${name}.npz"
-  if [ ! -f "$f" ]; then
-    part="${f%.npz}.part.npz"
-    build=(python3 -m gfrl_jax.cli build-demos --task "$task" --embodiment "$emb" --num-demos "${NUM_DEMOS:-2048}"
-           --out "$part" "${overrides[@]}")
-    if [ "${PARALLEL:-1}" = 1 ]; then
-      log="$out/demos/build_${name}.log"
-      XLA_PYTHON_CLIENT_MEM_FRACTION=$frac "${build[@]}" > "$log" 2>&1 &
-      pids+=($!); logs+=("$log"); parts+=("$part:$f")
-    else
-      "${build[@]}" && mv "$part" "$f"
-    fi
-  fi
+  part="${f%.npz}.part.npz"
+  build=(python3 -m gfrl_jax.cli build-demos --task "$task" --embodiment "$emb" --num-demos "${NUM_DEMOS:-2048}"
+         --out "$part" "${extra[@]}")
+}
+show_log() {  # a build's log without its progress bars' redraws: the last state of each bar and the summary lines
+  tr '\r' '\n' < "$1" | grep -v -e '^\s*$' -e 'warp' | grep -v -E '^\S+ \S+: +[0-9]+%\|[^|]*\| [0-7]/8' || true
+}
+pending=()  # the specs still to build
+for spec in $specs; do
+  plan_build "$spec"
   demos+=("$f")
-done
-failed=0
-for i in "${!pids[@]}"; do
-  if wait "${pids[$i]}"; then
-    mv "${parts[$i]%%:*}" "${parts[$i]#*:}"
+  [ -f "$f" ] && continue
+  if [ "${PARALLEL:-1}" = 1 ]; then
+    log="$out/demos/build_${name}.log"
+    XLA_PYTHON_CLIENT_MEM_FRACTION=$frac "${build[@]}" > "$log" 2>&1 &
+    pids+=($!); logs+=("$log"); parts+=("$spec")
   else
-    failed=1
+    pending+=("$spec")
   fi
-  # the log without its progress bars' redraws: the last state of each bar and the summary lines
-  tr '\r' '\n' < "${logs[$i]}" | grep -v -e '^\s*$' -e 'warp' | grep -v -E '^\S+ \S+: +[0-9]+%\|[^|]*\| [0-7]/8' || true
 done
-if [ "$failed" = 1 ]; then
-  echo "generator_gpu.sh: a demo build failed (its log above; all in $out/demos/build_*.log)" >&2; exit 1
-fi
+for i in "${!pids[@]}"; do
+  plan_build "${parts[$i]}"
+  if wait "${pids[$i]}"; then
+    mv "$part" "$f"
+  else  # built again below, alone, with JAX's own memory fraction (a side-by-side build may run out of memory)
+    echo "generator_gpu.sh: the side-by-side build of $name failed; building it again alone (its log follows)" >&2
+    pending+=("${parts[$i]}")
+  fi
+  show_log "${logs[$i]}"
+done
+for spec in "${pending[@]}"; do
+  plan_build "$spec"
+  if ! "${build[@]}"; then
+    echo "generator_gpu.sh: the demo build of $name failed (above; side-by-side logs in $out/demos/build_*.log)" >&2
+    exit 1
+  fi
+  mv "$part" "$f"
+done
 python3 -m gfrl_jax.cli train-generator --demos "${demos[@]}" --run-dir "$out/gen" --steps "${STEPS:-20000}" \
   --batch "${BATCH:-128}" --max-wall-s "${WALL_S:-270}" --log-every "${LOG_EVERY:-100}" \
   --ckpt-every "${CKPT_EVERY:-1000}" "${resume[@]}"
