@@ -593,6 +593,7 @@ def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
         f.write("175,9,9,9,9,9\n")
     resumed = gtrain.train_generator(TINY, data, run, resume=True, **kw)
     assert resumed["resumed_from"] == 150
+    assert isinstance(resumed["steps_per_s"], float) and isinstance(resumed["loss_first"], float)  # not CSV text
     for a, b in zip(jax.tree_util.tree_leaves(final), jax.tree_util.tree_leaves(resumed["state"].params),
                     strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -632,7 +632,7 @@ def train_generator(
         "params": param_count(state.params),
         "seconds": round(time.time() - t_start, 2),
         "first_chunk_s": None if first_chunk_s is None else round(first_chunk_s, 2),
-        "steps_per_s": rows[-1]["steps_per_s"] if rows else None,
+        "steps_per_s": float(rows[-1]["steps_per_s"]) if rows else None,  # a resumed run reads rows back as text
         "run_dir": run_dir,
     }
     with open(os.path.join(run_dir, "summary.json"), "w") as f:
