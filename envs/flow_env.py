@@ -212,9 +212,10 @@ class FlowTaskEnv(Env):
 
     A task provides (class attributes / methods): ``name``, ``init_size`` (P), ``object_body`` and
     ``object_geoms`` (the tracked object), :meth:`objects_xml`, :meth:`contact_pairs`, :meth:`sample_init`,
-    :meth:`place` and :meth:`task_metrics`. An embodiment provides :meth:`_build_model`,
-    :meth:`_initial_data`, :meth:`_robot_info`, :meth:`_actuate`, :meth:`_robot_obs`, ``robot_obs_size``
-    and ``action_size``. The scene must have a camera ``camera_name`` and a site ``"tcp"`` (the grasp
+    :meth:`place` and :meth:`task_metrics`, and may override :meth:`flow_gate` (where eq. 5's flow term acts)
+    and :meth:`task_latches` (conditions held for the rest of an episode once met). An embodiment provides
+    :meth:`_build_model`, :meth:`_initial_data`, :meth:`_robot_info`, :meth:`_actuate`, :meth:`_robot_obs`,
+    ``robot_obs_size`` and ``action_size``. The scene must have a camera ``camera_name`` and a site ``"tcp"`` (the grasp
     centre).
 
     Construction: ``Task(config, bank=None)``. With a :class:`~envs.prior.PriorBank`, ``reset`` draws a demo
