@@ -8,10 +8,11 @@ Rolls out AR(1)-correlated Gaussian actions (clipped to [−1, 1]; ρ = `--noise
 agent's early exploration under the `h100` preset), either alone (`--policy noise`) or added to a policy that has
 learned the approach and nothing else (`--policy hover`, mug tasks: the tcp driven to the mug's centre, privileged,
 no rotation, the gripper commanded open: where the H100 Pouring runs stalled), and counts, per test, the share of
-agent steps at which it holds and the share of episodes in which it held at some step. Every subgoal test of
-`--subgoals` is evaluated on the same trajectories (the test does not change the physics), next to the task's
-success test. A subgoal that never holds by chance gives the agent nothing to learn from before it grasps; a
-success that holds by chance (as PickNPlace's pick-and-drop) does.
+agent steps at which it holds and the share of episodes in which it held at some step (with `--env-overrides
+grasp_max_tilt_deg=...` also the `tipped` latch: the share of steps after, and of episodes with, a tipping). Every
+subgoal test of `--subgoals` is evaluated on the same trajectories (the test does not change the physics), next to
+the task's success test. A subgoal that never holds by chance gives the agent nothing to learn from before it
+grasps; a success that holds by chance (as PickNPlace's pick-and-drop) does.
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ class Args:
     policy: str = "noise"
     """noise (the actions are the noise) or hover (the noise added to the approach-only policy; mug tasks)."""
     seed: int = 0
+    env_overrides: tuple[str, ...] = ()
+    """`envs.make` overrides for every test's env, as `gfrl train --env-overrides` (e.g. ``grasp_max_tilt_deg=30``:
+    then the episodes' ``"tipped"`` latch is counted too, as a row of its own)."""
     out: str = ""
     """Optional JSON path."""
 
@@ -61,7 +65,11 @@ def main(a: Args) -> dict:
         raise ValueError(f"--policy must be noise or hover, got {a.policy!r}")
     names = a.subgoals or ("default",)
     # a bad value stops here, naming the valid ones
-    tests = [envs.make(a.task, subgoal=s) for s in a.subgoals] if a.subgoals else [envs.make(a.task)]
+    from gfrl_jax.run import parse_overrides
+
+    over = parse_overrides(a.env_overrides)
+    tests = [envs.make(a.task, **{**over, "subgoal": s}) for s in a.subgoals] if a.subgoals else [envs.make(a.task,
+                                                                                                             **over)]
     env = tests[0]
     if a.policy == "hover" and not hasattr(env, "mug_pose"):
         raise ValueError(f"--policy hover needs a mug task (pick_place, pouring), got {a.task!r}")
@@ -85,35 +93,40 @@ def main(a: Args) -> dict:
             state = env.step(state, jnp.clip(act, -1.0, 1.0))
             d = state.pipeline_state
             subs = jnp.stack([t.task_metrics(d, state.info)[1] for t in tests])
-            return (state, noise), (subs, state.metrics["success"])
+            return (state, noise), (subs, state.metrics["success"], state.info.get("tipped", jnp.zeros(())))
 
         a0 = a.std * jax.random.normal(k1, (n_act,))
-        _, (subs, succ) = jax.lax.scan(body, (state, a0), jax.random.split(k2, horizon))
-        return subs, succ  # [H, S], [H]
+        _, (subs, succ, tipped) = jax.lax.scan(body, (state, a0), jax.random.split(k2, horizon))
+        return subs, succ, tipped  # [H, S], [H], [H]
 
     run = jax.jit(jax.vmap(episode))
     t0 = time.time()
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.episodes * a.num_envs).reshape(a.episodes, a.num_envs, 2)
-    subs, succ = [], []
+    subs, succ, tipped = [], [], []
     for i in range(a.episodes):
-        s, c = run(keys[i])
+        s, c, tip = run(keys[i])
         subs.append(np.asarray(s))
         succ.append(np.asarray(c))
+        tipped.append(np.asarray(tip))
     wall = time.time() - t0
     subs = np.concatenate(subs)  # [E, H, S]
     succ = np.concatenate(succ)  # [E, H]
+    tipped = np.concatenate(tipped)  # [E, H]
     steps = subs.shape[0] * subs.shape[1]
     rows = {s: {"step_share": float(subs[..., i].mean()), "episode_share": float(subs[..., i].max(1).mean())}
             for i, s in enumerate(names)}
     rows["success"] = {"step_share": float(succ.mean()), "episode_share": float(succ.max(1).mean())}
+    if "tipped" in jax.eval_shape(env.reset, jax.random.PRNGKey(0)).info:  # the latch of `grasp_tilt_latch`
+        rows["tipped"] = {"step_share": float(tipped.mean()), "episode_share": float(tipped.max(1).mean())}
     where = f"{wall:.0f} s on {jax.devices()[0].device_kind}"
     print(f"| task | test | agent steps | share of steps holding | share of episodes holding at some step |  "
           f"({a.task}, policy {a.policy}, AR(1) ρ = {a.noise_corr}, std {a.std}, {where})")
     print("|---|---|---|---|---|")
     for name, r in rows.items():
-        label = f"subgoal={name}" if name != "success" else "success"
+        label = name if name in ("success", "tipped") else f"subgoal={name}"
         print(f"| {a.task} | {label} | {steps} | {r['step_share']:.2e} | {r['episode_share']:.3f} |")
-    out = {"task": a.task, "policy": a.policy, "noise_corr": a.noise_corr, "std": a.std, "num_envs": a.num_envs,
+    out = {"task": a.task, "env_overrides": list(a.env_overrides), "policy": a.policy, "noise_corr": a.noise_corr,
+           "std": a.std, "num_envs": a.num_envs,
            "episodes": a.episodes, "agent_steps": steps, "seed": a.seed, "tests": rows, "wall_s": round(wall, 1),
            "device": jax.devices()[0].device_kind, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
     if a.out:
