@@ -72,7 +72,7 @@ FLOW_GATES = ("subgoal", "lift", "no_drag")
 
 __all__ = ["FLOW_GATES", "GRASP_SUBGOALS", "PAD_GEOMS", "VALID_NUM_KEYPOINTS", "ArmEnv", "ArmTaskConfig",
            "GraspTaskConfig", "axis_angle_to_matrix", "flow_gate_open", "grasp_subgoal", "orthonormalize",
-           "pads_opposed", "sanitize", "tipped_latches", "upright_or_lifted"]
+           "pads_opposed", "sanitize", "tilt_latched", "tipped_latches", "upright_or_lifted"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,7 +186,8 @@ class GraspTaskConfig(ArmTaskConfig):
 
 
 def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.Array, d_grip: jax.Array,
-                  center: jax.Array, closing_axis: jax.Array, up_z: jax.Array | None = None) -> jax.Array:
+                  center: jax.Array, closing_axis: jax.Array, up_z: jax.Array | None = None,
+                  tipped: jax.Array | None = None) -> jax.Array:
     """bool: eq. 5's grasp subgoal under ``cfg.subgoal``: the tcp within ``grasp_radius`` of the grasp point
     (``d_grip``, m) and either the object lifted ``lift`` ≥ ``lift_height`` above its rest (m) or a grasp: every
     ``(pad geom, object geom)`` pair of ``pad_pairs`` in contact (distance < ``contact_distance``) with the pads
@@ -194,7 +195,8 @@ def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.A
     site's y axis, from the right pad towards the left one: :func:`pads_opposed`). With
     ``cfg.grasp_max_tilt_deg`` > 0 an object lifted less than ``grasp_tilt_lift`` must also stand within that
     tilt of upright (:func:`upright_or_lifted`): ``up_z`` is the world-z component of its up axis (cos of its
-    tilt; required then)."""
+    tilt; required then); and under ``cfg.grasp_tilt_latch`` the episode's ``tipped`` latch
+    (:func:`tipped_latches`, float32; required then) must be unset."""
     if cfg.subgoal == "grasp":
         touching = jnp.all(pad_contact_distances(d, pad_pairs) < cfg.contact_distance)
         held = touching & pads_opposed(d, (pad_pairs[0][0], pad_pairs[1][0]), center, closing_axis)
@@ -205,7 +207,17 @@ def grasp_subgoal(cfg: GraspTaskConfig, d: mjx.Data, pad_pairs: Any, lift: jax.A
             raise ValueError("grasp_max_tilt_deg needs the object's up axis: the mug tasks (pick_place, pouring) "
                              "have it; set it to 0 for this task")
         held = held & upright_or_lifted(cfg, lift, up_z)
+    if tilt_latched(cfg):
+        if tipped is None:
+            raise ValueError("grasp_tilt_latch needs the episode's info['tipped'] latch (FlowTaskEnv.task_latches)")
+        held = held & (tipped < 0.5)
     return held & (d_grip < cfg.grasp_radius)
+
+
+def tilt_latched(cfg: GraspTaskConfig) -> bool:
+    """Whether ``cfg`` latches a tipped object for the episode: ``grasp_max_tilt_deg`` > 0 with
+    ``grasp_tilt_latch``."""
+    return cfg.grasp_max_tilt_deg > 0 and cfg.grasp_tilt_latch
 
 
 def upright_or_lifted(cfg: GraspTaskConfig, lift: jax.Array, up_z: jax.Array) -> jax.Array:
@@ -219,7 +231,7 @@ def tipped_latches(cfg: GraspTaskConfig, lift: jax.Array, up_z: jax.Array) -> di
     """The per-episode latch of ``cfg.grasp_tilt_latch`` (:meth:`envs.flow_env.FlowTaskEnv.task_latches`):
     ``{"tipped": float32 0/1}``, 1 where the object stands tilted past ``grasp_max_tilt_deg`` while lifted less
     than ``grasp_tilt_lift`` (not :func:`upright_or_lifted`); ``{}`` where the option or its latch is off."""
-    if not (cfg.grasp_max_tilt_deg > 0 and cfg.grasp_tilt_latch):
+    if not tilt_latched(cfg):
         return {}
     return {"tipped": (~upright_or_lifted(cfg, lift, up_z)).astype(jnp.float32)}
 

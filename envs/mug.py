@@ -114,10 +114,8 @@ class MugState:
         is the body's z (``cfg.grasp_max_tilt_deg``). Under ``cfg.grasp_tilt_latch`` never once the episode's
         ``info["tipped"]`` latch (:meth:`latches`, this step's included) is set."""
         up_z = d.xmat[self.body_id].reshape(3, 3)[2, 2]
-        held = grasp_subgoal(cfg, d, self.pad_pairs, pos[2] - MUG_HALF[2], d_grip, pos, closing_axis, up_z)
-        if cfg.grasp_max_tilt_deg > 0 and cfg.grasp_tilt_latch:
-            held = held & (info["tipped"] < 0.5)
-        return held
+        return grasp_subgoal(cfg, d, self.pad_pairs, pos[2] - MUG_HALF[2], d_grip, pos, closing_axis, up_z,
+                             info.get("tipped"))
 
     def latches(self, cfg: GraspTaskConfig, d: mjx.Data) -> dict[str, jax.Array]:
         """The mug's per-episode latches (:meth:`envs.flow_env.FlowTaskEnv.task_latches`): ``"tipped"`` under
