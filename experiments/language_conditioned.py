@@ -13,6 +13,8 @@ paraphrases of each instruction; then, beside the paper's rows, the gap to our d
     python -c "from gfrl_jax.generator.train import save_untrained; save_untrained('/tmp/g')"   # CPU smoke run:
     python experiments/language_conditioned.py --generator-dir /tmp/g --preset quick --num-seeds 1 \\
         --tasks pick_place --out-dir /tmp/lc                                    # an untrained generator, 1 seed
+    python experiments/language_conditioned.py --generator-dir runs/generator --tasks pick_place \\
+        --lang-results runs/lang_cond --demo-results runs/demo_cond runs/pick_place    # compare only, any folders
 
 Without `--tasks` it runs every task of the Im2Flow2Act suite the generator was trained on (its `config.json`).
 The runs themselves are `experiments/demo_conditioned.py`'s with `prior = generator`, so the preset, the budget
@@ -46,9 +48,13 @@ class Args:
     """Tasks to run; (): every Im2Flow2Act-suite task in the generator's training data."""
     paraphrase: bool = False
     """Also run each task with its held-out paraphrases (`gfrl_jax.generator.text.HELDOUT_PARAPHRASES`)."""
-    demo_results: str = ""
-    """results.json of `experiments/demo_conditioned.py` (same preset) to compare with; "": no comparison
-    column."""
+    demo_results: tuple[str, ...] = ()
+    """The demo-conditioned row to compare with (same preset): results.json files of
+    `experiments/demo_conditioned.py`, or run folders (`gfrl train`'s, or one of results/; their summary.json and
+    config.json), one or more; (): no comparison column."""
+    lang_results: tuple[str, ...] = ()
+    """Compare only, no training: the generated rows as results.json files or run folders of earlier calls (e.g.
+    one call per task), tabled against ``--demo-results``; comparison.json goes to ``--out-dir``."""
     preset: str = "h100"
     out_dir: str = "runs/language_conditioned"
     num_seeds: int = 3
@@ -130,6 +136,39 @@ def pick_tasks(requested: tuple[str, ...], trained: tuple[str, ...] | None) -> t
     return tasks
 
 
+def load_rows(path: str) -> list[dict]:
+    """Rows as `demo_conditioned.py` writes them (task, run, prior, eval_success, ...) from ``path``: its
+    results.json, a folder holding one, or a run folder (summary.json and config.json: a `gfrl train` run, or a
+    copy of one under results/), whose members are grouped into their baselines (GenFlowRL: β > 0 and no RND
+    bonus; PSR: β = 0; RND: an RND bonus) and whose prior comes from its config (runs whose config predates the
+    recorded prior were demo-conditioned, with the arm's demos unless the config names another body)."""
+    if os.path.isdir(path) and os.path.exists(os.path.join(path, "results.json")):
+        path = os.path.join(path, "results.json")
+    if os.path.isfile(path):
+        with open(path) as f:
+            rows = json.load(f)
+        if not isinstance(rows, list):
+            raise ValueError(f"{path}: not a results.json of experiments/demo_conditioned.py (a list of rows)")
+        return rows
+    summary, config = (os.path.join(path, n) for n in ("summary.json", "config.json"))
+    if not (os.path.exists(summary) and os.path.exists(config)):
+        raise FileNotFoundError(f"{path!r}: give a results.json, or a run folder with summary.json and config.json")
+    with open(summary) as f:
+        s = json.load(f)
+    with open(config) as f:
+        cfg = json.load(f).get("config", {})
+    if cfg.get("prior") == "generator":
+        prior = "generator, paraphrases" if cfg.get("generator_paraphrase") else "generator"
+    else:
+        prior = f"demos ({cfg.get('demos', {}).get('embodiment', 'arm')})"
+    groups: dict[str, list[float]] = {}
+    for m in s["members"]:
+        run = "rnd" if m.get("rnd_coef", 0.0) > 0 else ("psr" if m["beta"] == 0 else "genflowrl")
+        groups.setdefault(run, []).append(s["eval_success"][m["member"]])
+    return [{"task": s["task"], "run": run, "prior": prior, "eval_success": succ, "run_dir": path}
+            for run, succ in groups.items()]
+
+
 def mean_success(rows: list[dict], task: str, prior: str) -> float | None:
     """Mean held-out success (%) over the seeds of ``task``'s GenFlowRL run in ``rows`` (results.json rows of
     `demo_conditioned.py`) whose prior is ``prior`` (`demo_conditioned.prior_label`: "demos (arm)", "generator",
@@ -176,12 +215,11 @@ def main(a: Args) -> list[dict]:
     import demo_conditioned as dc
 
     tasks = pick_tasks(a.tasks, generator_tasks(a.generator_dir))
+    demo_rows = [r for p in a.demo_results for r in load_rows(p)]
+    if a.lang_results:
+        return write_comparison(a.out_dir, [r for p in a.lang_results for r in load_rows(p)], demo_rows, tasks)
     for line in unseen_scenes(a.generator_dir, tasks, a.env_overrides):
         print(f"[language_conditioned] warning: {line}", flush=True)
-    demo_rows = []
-    if a.demo_results:
-        with open(a.demo_results) as f:
-            demo_rows = json.load(f)
     common = dict(tasks=tasks, preset=a.preset, num_seeds=a.num_seeds, total_env_steps=a.total_env_steps,
                   stop_at=a.stop_at, max_wall_s=a.max_wall_s, baselines=("genflowrl",), num_envs=a.num_envs,
                   time_alignment=a.time_alignment, prior="generator", generator_dir=a.generator_dir,
@@ -194,8 +232,14 @@ def main(a: Args) -> list[dict]:
     os.makedirs(a.out_dir, exist_ok=True)
     with open(os.path.join(a.out_dir, "results.json"), "w") as f:
         json.dump(lang_rows, f, indent=2, default=str)
+    return write_comparison(a.out_dir, lang_rows, demo_rows, tasks)
+
+
+def write_comparison(out_dir: str, lang_rows: list[dict], demo_rows: list[dict], tasks: tuple[str, ...]) -> list[dict]:
+    """The comparison table of ``tasks``: printed, and written to ``out_dir``/comparison.json."""
     rows = compare(lang_rows, demo_rows, tasks)
-    with open(os.path.join(a.out_dir, "comparison.json"), "w") as f:
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, "comparison.json"), "w") as f:
         json.dump(rows, f, indent=2)
     print()
     print(table(rows), flush=True)

@@ -585,3 +585,44 @@ def test_upright_grasp_reproduces_the_recorded_table():
     assert toppled["max_tilt_held_low_deg"] == 101.4 and not toppled["success"]
     assert (poured["held"], poured["kept"], poured["kept_latched"]) == (96, {"30": 96}, {"30": 96})
     assert poured["success"] and poured["raised_while_held"] and poured["max_tilt_held_low_deg"] == 8.1
+
+
+def test_load_rows_reads_results_files_and_run_folders(tmp_path):
+    """`language_conditioned.py --demo-results / --lang-results`: a results.json (or its folder) as written, and a
+    run folder's members grouped into baselines, the prior from its config (a config that predates the recorded
+    prior: the arm's demos)."""
+    rows = [_row("opening", "demos (arm)", [1.0, 0.9, 0.8])]
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "results.json").write_text(json.dumps(rows))
+    assert lc.load_rows(str(tmp_path / "a")) == rows == lc.load_rows(str(tmp_path / "a" / "results.json"))
+    run = tmp_path / "together"
+    run.mkdir()
+    members = [{"member": i, "beta": b, "rnd_coef": r} for i, (b, r) in enumerate([(0.75, 0.0), (0.0, 0.0),
+                                                                                   (0.75, 0.0), (0.75, 0.5)])]
+    (run / "summary.json").write_text(json.dumps({"task": "pouring", "members": members,
+                                                  "eval_success": [0.5, 0.0, 0.25, 0.75]}))
+    (run / "config.json").write_text(json.dumps({"config": {"prior": "generator", "generator_paraphrase": True}}))
+    got = {r["run"]: r for r in lc.load_rows(str(run))}
+    assert got["genflowrl"]["eval_success"] == [0.5, 0.25] and got["psr"]["eval_success"] == [0.0]
+    assert got["rnd"]["eval_success"] == [0.75] and {r["prior"] for r in got.values()} == {"generator, paraphrases"}
+    (run / "config.json").write_text(json.dumps({"members": members, "demos": "data/pouring_arm.npz"}))
+    assert lc.mean_success(lc.load_rows(str(run)), "pouring", "demos (arm)") == pytest.approx(37.5)
+    with pytest.raises(FileNotFoundError, match="summary.json and config.json"):
+        lc.load_rows(str(tmp_path / "missing"))
+    (tmp_path / "bad.json").write_text(json.dumps({"task": "opening"}))
+    with pytest.raises(ValueError, match="a list of rows"):
+        lc.load_rows(str(tmp_path / "bad.json"))
+
+
+def test_language_conditioned_compare_only_trains_nothing(tmp_path, monkeypatch):
+    """`--lang-results` tables earlier calls' rows against the demo-conditioned ones without running anything."""
+    dc = _load("demo_conditioned")
+    monkeypatch.setattr(dc, "main", lambda args: pytest.fail("compare-only must not train"))
+    (tmp_path / "config.json").write_text(json.dumps({"data": {"tasks": ["pick_place"]}}))
+    (tmp_path / "lang.json").write_text(json.dumps([_row("pick_place", "generator", [0.96, 0.95, 0.99])]))
+    (tmp_path / "demo.json").write_text(json.dumps([_row("pick_place", "demos (arm)", [0.95, 0.95, 0.98])]))
+    (row,) = lc.main(lc.Args(generator_dir=str(tmp_path), out_dir=str(tmp_path / "out"),
+                             lang_results=(str(tmp_path / "lang.json"),), demo_results=(str(tmp_path / "demo.json"),)))
+    assert row["gap"] == pytest.approx(0.6666667) and row["within_5"] is True
+    assert json.loads((tmp_path / "out" / "comparison.json").read_text())[0]["within_5"] is True
+    assert not (tmp_path / "out" / "results.json").exists()
