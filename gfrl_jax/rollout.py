@@ -23,14 +23,20 @@ def episode(env, policy: Callable, key: jax.Array, record: Callable[[Any], Any] 
       None without ``record``).
     """
     k_reset, k_pol = jax.random.split(key)
-    state = env.reset(k_reset)
+    return episode_from(env, policy, env.reset(k_reset), k_pol, record)
+
+
+def episode_from(env, policy: Callable, state: Any, key: jax.Array,
+                 record: Callable[[Any], Any] | None = None) -> tuple[Any, Any]:
+    """:func:`episode` from a given reset ``state`` (e.g. ``env.reset_to`` of an explicit initial state), the
+    policy's per-step keys split from ``key``; the same ``(final_state, records)``."""
 
     def body(s, k):
         s = env.step(s, policy(s, k))
         return s, (record(s) if record is not None else None)
 
     first = record(state) if record is not None else None
-    state, rest = jax.lax.scan(body, state, jax.random.split(k_pol, env.episode_length))
+    state, rest = jax.lax.scan(body, state, jax.random.split(key, env.episode_length))
     if record is None:
         return state, None
     return state, jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)

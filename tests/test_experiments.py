@@ -626,3 +626,18 @@ def test_language_conditioned_compare_only_trains_nothing(tmp_path, monkeypatch)
     assert row["gap"] == pytest.approx(0.6666667) and row["within_5"] is True
     assert json.loads((tmp_path / "out" / "comparison.json").read_text())[0]["within_5"] is True
     assert not (tmp_path / "out" / "results.json").exists()
+
+
+def test_flow_floor_moves_only_continuous_entries_and_routes_overrides():
+    """`experiments/flow_floor.py`: the initial-state entries that are whole numbers in every sample (Folding's
+    layout, Opening's variant) are not moved; ``TASK:field=value`` overrides reach that task only."""
+    ff = _load("flow_floor")
+    inits = np.array([[0.31, -0.02, 0.1, 1.0], [0.35, 0.04, -0.2, 0.0], [0.29, 0.01, 0.3, 1.0]], np.float32)
+    np.testing.assert_array_equal(ff.discrete_entries(inits), [False, False, False, True])
+    over = ("folding:grid=5", "folding:subgoal=grasp", "opening:variant=2", 'scene={"timestep": 0.01}')
+    assert ff.task_overrides("folding", over) == {"grid": 5, "subgoal": "grasp", "scene": {"timestep": 0.01}}
+    assert ff.task_overrides("opening", over) == {"variant": 2, "scene": {"timestep": 0.01}}
+    with pytest.raises(ValueError, match="unknown task 'foldin'; valid: .*folding"):
+        ff.main(ff.Args(tasks=("foldin",)))
+    with pytest.raises(ValueError, match="--eps > 0"):
+        ff.main(ff.Args(eps=0.0))

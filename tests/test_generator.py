@@ -706,3 +706,10 @@ def test_flow_metrics_match_numpy():
     still = jax.device_get(gtrain.flow_metrics(jnp.asarray(np.broadcast_to(true[:, :1, :, :2], gen.shape)),
                                                jnp.asarray(true)))
     assert m_mirror["rot_sign_agree"][0] < 0.5 and still["rot_sign_agree"][0] == 0.0, (m_mirror, still)
+
+
+def test_scene_rows_show_every_task():
+    """The evaluation figure shows one scene of every task, even when there are more tasks than its four panels."""
+    task = np.array([0, 0, 1, 2, 2, 3, 4, 4])
+    assert gtrain._scene_rows(task, 4) == [0, 2, 3, 5, 6]
+    assert gtrain._scene_rows(task[:3], 4) == [0, 2, 1]

@@ -721,8 +721,9 @@ def evaluate_generator(
     Example i of task k is conditioned on phrasing ``i mod R_k`` of the task's training instructions, or with
     ``paraphrase`` of its held-out paraphrases (never trained on). Batches of ``batch`` (the last padded) share
     one compiled sampler; the noise of batch j is ``fold_in(PRNGKey(seed), j)``. ``png_path``: also writes a
-    figure of generated vs true tracks on ``num_scenes`` scenes (different tasks first). ``flow_scale``: eq. 4's
-    C for ``r_delta`` (px²; pass the envs' ``FlowTaskConfig.flow_scale`` when it is not the default).
+    figure of generated vs true tracks on ``num_scenes`` scenes (one of every task first, more scenes when there
+    are more tasks). ``flow_scale``: eq. 4's C for ``r_delta`` (px²; pass the envs' ``FlowTaskConfig.flow_scale``
+    when it is not the default).
 
     Returns:
       :func:`aggregate`'s dict (px, px², eq. 4 reward), the same for the references of :data:`REFERENCES` under
@@ -773,10 +774,11 @@ def evaluate_generator(
 
 
 def _scene_rows(task: np.ndarray, num_scenes: int) -> list[int]:
-    """Up to ``num_scenes`` example rows: the first of each task, then the next ones in order."""
+    """Example rows for the figure: the first of each task (every task, even past ``num_scenes``), then the next
+    ones in order up to ``num_scenes``."""
     first = [int(np.flatnonzero(task == k)[0]) for k in np.unique(task)]
     rest = [i for i in range(len(task)) if i not in first]
-    return (first + rest)[:num_scenes]
+    return (first + rest)[:max(num_scenes, len(first))]
 
 
 def plot_flows(data: GeneratorData, gen_uv: list[np.ndarray], rows: list[int], path: str,
