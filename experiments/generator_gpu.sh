@@ -16,7 +16,8 @@
 # run must picture the same cloth), and PickNPlace with the floating gripper: 6 x 2048 resets, about the paper's
 # 12K-trajectory set); NUM_DEMOS (2048 resets each);
 # STEPS (20000), BATCH (128), WALL_S (270: the call's 580 s also hold the demo builds and two evaluations),
-# LOG_EVERY (100), CKPT_EVERY (1000);
+# LOG_EVERY (100), CKPT_EVERY (1000); TRAIN_ARGS (more `gfrl train-generator` options, split on spaces, e.g.
+# "--task-balance 1 --generator.summary-weight 1"; a --resume must give the same);
 # EVALS ("heldout paraphrase"; "" skips both); GEN_OUT (/tmp/r). The datasets go to $OUT/demos, which lent_gpu.sh does not send back (160 MB each); the run to
 # $OUT/gen (its checkpoints are not sent back either, so the language-conditioned run uses them on the same
 # warm machine: `-- python3 experiments/language_conditioned.py --generator-dir /tmp/r/gen ...`).
@@ -105,7 +106,7 @@ for spec in "${pending[@]}"; do
 done
 python3 -m gfrl_jax.cli train-generator --demos "${demos[@]}" --run-dir "$out/gen" --steps "${STEPS:-20000}" \
   --batch "${BATCH:-128}" --max-wall-s "${WALL_S:-270}" --log-every "${LOG_EVERY:-100}" \
-  --ckpt-every "${CKPT_EVERY:-1000}" "${resume[@]}"
+  --ckpt-every "${CKPT_EVERY:-1000}" ${TRAIN_ARGS:-} "${resume[@]}"
 # the EMA weights alone, as float16 (5.5 MiB for the default architecture; float32's ~2× would not fit the
 # 64 MiB a call carries beside the wheels and the tree) come back in res.tgz, so a later call, even on a fresh
 # machine, can carry them (copied into the working tree) for the language-conditioned runs:
