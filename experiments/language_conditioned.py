@@ -80,6 +80,9 @@ class Args:
     demo-conditioned row's, so that the two rows differ only in the prior."""
     resume: bool = False
     """Continue runs of an earlier call cut by `--max-wall-s` (same arguments), as `demo_conditioned.py --resume`."""
+    rollout: bool = False
+    """Save a rollout of each run's best seed (generated prior, held-out initial state) for `gfrl render
+    --rollout`, as `demo_conditioned.py --rollout`."""
 
 
 def generator_tasks(generator_dir: str) -> tuple[str, ...] | None:
@@ -224,7 +227,8 @@ def main(a: Args) -> list[dict]:
                   stop_at=a.stop_at, max_wall_s=a.max_wall_s, baselines=("genflowrl",), num_envs=a.num_envs,
                   time_alignment=a.time_alignment, prior="generator", generator_dir=a.generator_dir,
                   rot_weight=a.rot_weight, flow_scale=a.flow_scale, subgoal_share=a.subgoal_share,
-                  gate_floor=a.gate_floor, env_overrides=a.env_overrides, resume=a.resume)
+                  gate_floor=a.gate_floor, env_overrides=a.env_overrides, resume=a.resume,
+                  rollout=a.rollout)
     lang_rows = dc.main(dc.Args(out_dir=os.path.join(a.out_dir, "generated"), **common))
     if a.paraphrase:
         lang_rows += dc.main(dc.Args(out_dir=os.path.join(a.out_dir, "paraphrased"), generator_paraphrase=True,

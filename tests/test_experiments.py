@@ -546,11 +546,11 @@ def test_language_conditioned_passes_the_run_settings_on(tmp_path, monkeypatch):
     seen = []
     monkeypatch.setattr(dc, "main", lambda args: seen.append(args) or [])
     lc.main(lc.Args(generator_dir=str(tmp_path), out_dir=str(tmp_path / "out"), paraphrase=True, rot_weight=0.3,
-                    subgoal_share=0.1, env_overrides=("subgoal=grasp", "flow_gate=lift"), resume=True))
+                    subgoal_share=0.1, env_overrides=("subgoal=grasp", "flow_gate=lift"), resume=True, rollout=True))
     assert len(seen) == 2 and [a.generator_paraphrase for a in seen] == [False, True]
     for a in seen:
         assert (a.prior, a.generator_dir, a.tasks) == ("generator", str(tmp_path), ("pouring",))
-        assert (a.rot_weight, a.subgoal_share, a.gate_floor, a.resume) == (0.3, 0.1, None, True)
+        assert (a.rot_weight, a.subgoal_share, a.gate_floor, a.resume, a.rollout) == (0.3, 0.1, None, True, True)
         assert a.env_overrides == ("subgoal=grasp", "flow_gate=lift")
 
 
