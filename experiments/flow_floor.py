@@ -97,14 +97,16 @@ def floor_metrics(task: str, inits: int, perturbations: int, eps: float, seed: i
     init = jax.vmap(env.sample_init)(jax.random.split(k_init, inits))
     keys = jax.random.split(k_roll, inits)
     t0 = time.time()
-    base = jax.jit(jax.vmap(lambda i, k: rollout(i, k, None)))
-    flow, success, kp = jax.device_get(base(init, keys))
+    # the base reset's keypoints (sampled on the visible object, as a rollout without them would), then one
+    # compiled rollout for the base and every moved copy alike
+    kp = jax.jit(jax.vmap(lambda i, k: env.reset_to(jax.random.split(k)[0], i, prior).info["kp"]))(init, keys)
+    moved = jax.jit(jax.vmap(rollout))
+    flow, success, _ = jax.device_get(moved(init, keys, kp))
     compile_and_base_s = time.time() - t0
     moving, _ = moving_keypoints(np.asarray(flow, np.float32), float(env.config.motion_threshold_px))
     ref = np.asarray(flow, np.float32).copy()
     ref[..., 2] *= moving[:, None, :]
     keep = ~discrete_entries(np.asarray(init))
-    moved = jax.jit(jax.vmap(rollout))
     parts: dict[str, list[np.ndarray]] = {}
     both = []
     t1 = time.time()

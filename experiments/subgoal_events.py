@@ -68,8 +68,8 @@ def main(a: Args) -> dict:
     from gfrl_jax.run import parse_overrides
 
     over = parse_overrides(a.env_overrides)
-    tests = [envs.make(a.task, **{**over, "subgoal": s}) for s in a.subgoals] if a.subgoals else [envs.make(a.task,
-                                                                                                             **over)]
+    tests = ([envs.make(a.task, **{**over, "subgoal": s}) for s in a.subgoals] if a.subgoals
+             else [envs.make(a.task, **over)])
     env = tests[0]
     if a.policy == "hover" and not hasattr(env, "mug_pose"):
         raise ValueError(f"--policy hover needs a mug task (pick_place, pouring), got {a.task!r}")
