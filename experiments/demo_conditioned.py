@@ -197,7 +197,7 @@ def main(a: Args) -> list[dict]:
         over["sweep"] = a.sweep
     if a.resume:
         over["resume"] = True
-    source = prior_label(a)
+    source = prior_label(a.prior, a.generator_paraphrase, a.embodiment)
     rows = []
 
     def report(task: str, name: str, s: dict, members: list[int]) -> None:
@@ -322,12 +322,12 @@ def demos_path(task: str, embodiment: str, env_overrides: tuple[str, ...]) -> st
     return default_path(task, embodiment)[:-len(".npz")] + f"_{suffix}.npz"
 
 
-def prior_label(a: Args) -> str:
-    """What conditioned the runs' flow priors, for tables: the demonstrating body, or the generator (with the
-    held-out paraphrases or the trained instructions)."""
-    if a.prior == "generator":
-        return "generator, paraphrases" if a.generator_paraphrase else "generator"
-    return f"demos ({a.embodiment})"
+def prior_label(prior: str, paraphrase: bool = False, embodiment: str = "arm") -> str:
+    """What conditioned the runs' flow priors, for tables: the demonstrating body (``prior`` "demos"), or the
+    generator (``prior`` "generator", with the held-out paraphrases or the trained instructions)."""
+    if prior == "generator":
+        return "generator, paraphrases" if paraphrase else "generator"
+    return f"demos ({embodiment})"
 
 
 if __name__ == "__main__":

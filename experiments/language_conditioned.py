@@ -160,10 +160,10 @@ def load_rows(path: str) -> list[dict]:
         s = json.load(f)
     with open(config) as f:
         cfg = json.load(f).get("config", {})
-    if cfg.get("prior") == "generator":
-        prior = "generator, paraphrases" if cfg.get("generator_paraphrase") else "generator"
-    else:
-        prior = f"demos ({cfg.get('demos', {}).get('embodiment', 'arm')})"
+    import demo_conditioned as dc
+
+    prior = dc.prior_label(cfg.get("prior", "demos"), bool(cfg.get("generator_paraphrase")),
+                           cfg.get("demos", {}).get("embodiment", "arm"))
     groups: dict[str, list[float]] = {}
     for m in s["members"]:
         run = "rnd" if m.get("rnd_coef", 0.0) > 0 else ("psr" if m["beta"] == 0 else "genflowrl")
