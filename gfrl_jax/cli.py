@@ -130,7 +130,8 @@ class ExportGeneratorArgs:
 
 @dataclasses.dataclass(frozen=True)
 class EvalGeneratorArgs:
-    """Score a trained generator on held-out initial states: ADE / FDE (px at 480 × 480) and δ-flow errors."""
+    """Score a trained generator on held-out initial states: ADE / FDE (px at 480 × 480) and δ-flow errors, as
+    means (``eval_<tag>.json``) and per example (``eval_<tag>_examples.csv``)."""
 
     run_dir: str
     """Run folder written by `gfrl train-generator` (or its `gfrl export-generator` folder)."""
@@ -155,9 +156,10 @@ class EvalGeneratorArgs:
 
 
 def eval_tag(a: EvalGeneratorArgs) -> str:
-    """The name of an evaluation's files, ``eval_<tag>.json`` and ``flows_<tag>.png`` in the run folder: the split,
-    then each sampler option that differs from the model's own, so runs with other settings do not overwrite each
-    other (``heldout``, ``heldout_paraphrase_average4``, ``train_temperature0.5_steps20``)."""
+    """The name of an evaluation's files, ``eval_<tag>.json``, ``eval_<tag>_examples.csv`` and ``flows_<tag>.png``
+    in the run folder: the split, then each sampler option that differs from the model's own, so runs with other
+    settings do not overwrite each other (``heldout``, ``heldout_paraphrase_average4``,
+    ``train_temperature0.5_steps20``)."""
     tag = a.split + ("_paraphrase" if a.paraphrase else "")
     if a.temperature >= 0:
         tag += f"_temperature{a.temperature:g}"
@@ -303,13 +305,14 @@ def main(argv: list[str] | None = None) -> int:
             data = build_dataset(list(a.demos), gcfg.image_size, object_crop=gcfg.object_crop)
             tag = eval_tag(a)
             png = a.png or os.path.join(a.run_dir, f"flows_{tag}.png")
+            examples = os.path.join(a.run_dir, f"eval_{tag}_examples.csv")
             res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed,
-                                     steps=a.sample_steps or None, flow_scale=a.flow_scale)
+                                     steps=a.sample_steps or None, flow_scale=a.flow_scale, examples_csv=examples)
             with open(os.path.join(a.run_dir, f"eval_{tag}.json"), "w") as f:
                 json.dump(res, f, indent=2)
             rows = [{"metric": k, "value": f"{v:.3f}" if isinstance(v, float) else v} for k, v in res.items()]
             _print_table(rows, ["metric", "value"])
-            print(f"results: {os.path.join(a.run_dir, f'eval_{tag}.json')}; figure: {png}")
+            print(f"results: {os.path.join(a.run_dir, f'eval_{tag}.json')}; per example: {examples}; figure: {png}")
         elif cmd == "export-generator":
             a = tyro.cli(ExportGeneratorArgs, args=rest, prog="gfrl export-generator")
             from gfrl_jax.generator.export import export_generator

@@ -618,7 +618,21 @@ def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
         gtrain.train_generator(TINY, data, run, resume=True, **{**kw, "lr": 1e-3})
 
     png = str(tmp_path / "flows.png")
-    trained = gtrain.evaluate_generator(final, TINY, data, split="train", png_path=png)
+    examples = str(tmp_path / "examples.csv")
+    trained = gtrain.evaluate_generator(final, TINY, data, split="train", png_path=png, examples_csv=examples)
+    with open(examples) as f:  # one row per example, whose errors average to the reported means
+        rows = list(csv.DictReader(f))
+    assert [int(r["row"]) for r in rows] == list(range(D)) and {r["task"] for r in rows} == {"pick_place"}
+    np.testing.assert_allclose(np.mean([float(r["delta_tr_px_same_mask"]) for r in rows]),
+                               trained["delta_tr_px_same_mask"], rtol=1e-3)
+    np.testing.assert_allclose(np.mean([float(r["ade_px"]) for r in rows if r["ade_px"]]), trained["ade_px"],
+                               rtol=1e-3)
+    true = np.asarray(data.select("train").flow, np.float32)
+    vis = true[:, -1, :, 2] > 0.5
+    travel = np.linalg.norm(true[:, -1, :, :2] - true[:, 0, :, :2], axis=-1)
+    np.testing.assert_allclose([float(r["max_travel_px"]) for r in rows],
+                               [t[v].max() if v.any() else np.nan for t, v in zip(travel, vis, strict=True)],
+                               atol=0.06)
     untrained = gtrain.evaluate_generator(tiny_params, TINY, data, split="train", paraphrase=True)
     assert os.path.exists(png) and trained["examples"] == D and untrained["paraphrase"] == 1
     assert trained["ade_px"] < 0.3 * untrained["ade_px"], (trained["ade_px"], untrained["ade_px"])

@@ -67,7 +67,7 @@ import numpy as np
 import optax
 
 from gfrl_jax import flow as gflow
-from gfrl_jax.generator.data import GeneratorData
+from gfrl_jax.generator.data import EMBODIMENTS, GeneratorData
 from gfrl_jax.generator.model import FlowGenerator, GeneratorConfig, init_params, param_count
 from gfrl_jax.generator.sampling import encode_targets, sample_batches
 from gfrl_jax.generator.text import DEFAULT_WORD_DROPOUT
@@ -715,6 +715,7 @@ def evaluate_generator(
     max_examples: int | None = None,
     num_scenes: int = 4,
     flow_scale: float = gflow.DEFAULT_FLOW_SCALE,
+    examples_csv: str | None = None,
 ) -> dict[str, float]:
     """Generates a flow for every example of ``split`` and scores it against the true flow (module docstring).
 
@@ -723,7 +724,8 @@ def evaluate_generator(
     one compiled sampler; the noise of batch j is ``fold_in(PRNGKey(seed), j)``. ``png_path``: also writes a
     figure of generated vs true tracks on ``num_scenes`` scenes (one of every task first, more scenes when there
     are more tasks). ``flow_scale``: eq. 4's C for ``r_delta`` (px²; pass the envs' ``FlowTaskConfig.flow_scale``
-    when it is not the default).
+    when it is not the default). ``examples_csv``: also writes every example's errors (:func:`write_examples`), to
+    tell a few failed scenes from an error spread over all of them.
 
     Returns:
       :func:`aggregate`'s dict (px, px², eq. 4 reward), the same for the references of :data:`REFERENCES` under
@@ -770,7 +772,35 @@ def evaluate_generator(
     if png_path is not None:
         ade = np.where(per_example["ade_count"] > 0, per_example["ade_px"], np.nan)
         plot_flows(sel, [gens[i] for i in scenes], scenes, png_path, ade)
+    if examples_csv is not None:
+        write_examples(examples_csv, per_example, sel)
     return result
+
+
+EXAMPLE_COLUMNS = ("ade_px", "fde_px", "delta_tr_px_same_mask", "delta_rot_px2_same_mask")
+
+
+def write_examples(path: str, per_example: dict[str, np.ndarray], sel: GeneratorData) -> str:
+    """One CSV row per evaluated example: its row in the split, task, demonstrating body, travel of its true
+    flow (over the points visible in its last frame, the mean and the largest distance in px between a point's
+    first and last position) and the
+    errors of :data:`EXAMPLE_COLUMNS` (``ade_px`` / ``fde_px`` empty where no point is visible)."""
+    flow = np.asarray(sel.flow, np.float32)
+    vis = flow[:, -1, :, 2] > 0.5
+    travel = np.linalg.norm(flow[:, -1, :, :2] - flow[:, 0, :, :2], axis=-1)  # [D, N]
+    mean_travel = np.where(vis.any(1), np.sum(travel * vis, 1) / np.maximum(vis.sum(1), 1), np.nan)
+    max_travel = np.where(vis.any(1), np.max(np.where(vis, travel, 0.0), 1), np.nan)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(("row", "task", "embodiment", "mean_travel_px", "max_travel_px", *EXAMPLE_COLUMNS))
+        for i in range(sel.size):
+            errs = []
+            for k in EXAMPLE_COLUMNS:
+                empty = k in COUNTED and per_example[COUNTED[k]][i] <= 0
+                errs.append("" if empty else f"{float(per_example[k][i]):.3f}")
+            w.writerow((i, sel.tasks[int(sel.task[i])], EMBODIMENTS[int(sel.embodiment[i])],
+                        f"{mean_travel[i]:.1f}", f"{max_travel[i]:.1f}", *errs))
+    return path
 
 
 def _scene_rows(task: np.ndarray, num_scenes: int) -> list[int]:
