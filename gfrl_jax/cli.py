@@ -19,6 +19,7 @@ import dataclasses
 import json
 import os
 import sys
+from typing import Literal
 
 import tyro
 
@@ -141,8 +142,8 @@ class EvalGeneratorArgs:
     """Condition on the held-out paraphrases of each task's instruction (never trained on)."""
     split: str = "heldout"
     png: str = ""
-    """Figure of generated vs true tracks; empty: <run_dir>/flows_<tag>.png, the tag as the JSON's (see
-    :func:`eval_tag`)."""
+    """Figure of generated vs true tracks; empty: <run_dir>/flows_<tag>.png (flows_<tag>_worst.png with --scenes
+    worst), the tag as the JSON's (see :func:`eval_tag`)."""
     seed: int = 0
     flow_scale: float = DEFAULT_FLOW_SCALE
     """C of eq. 4 (px²) for the r_delta metrics: the envs' flow_scale."""
@@ -153,6 +154,9 @@ class EvalGeneratorArgs:
     model's own (its config's sample_temperature)."""
     sample_average: int = 0
     """Average this many samples per example into one flow; 0: the trained model's own (sample_average)."""
+    scenes: Literal["first", "worst"] = "first"
+    """The figure's scenes: first (the first of each task, then the next ones) or worst (each task's highest
+    ADE, then the next highest)."""
 
 
 def eval_tag(a: EvalGeneratorArgs) -> str:
@@ -304,10 +308,11 @@ def main(argv: list[str] | None = None) -> int:
                                           sample_temperature=a.temperature if a.temperature >= 0 else None)
             data = build_dataset(list(a.demos), gcfg.image_size, object_crop=gcfg.object_crop)
             tag = eval_tag(a)
-            png = a.png or os.path.join(a.run_dir, f"flows_{tag}.png")
+            png = a.png or os.path.join(a.run_dir, f"flows_{tag}{'_worst' if a.scenes == 'worst' else ''}.png")
             examples = os.path.join(a.run_dir, f"eval_{tag}_examples.csv")
             res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed,
-                                     steps=a.sample_steps or None, flow_scale=a.flow_scale, examples_csv=examples)
+                                     steps=a.sample_steps or None, flow_scale=a.flow_scale, examples_csv=examples,
+                                     scenes=a.scenes)
             with open(os.path.join(a.run_dir, f"eval_{tag}.json"), "w") as f:
                 json.dump(res, f, indent=2)
             rows = [{"metric": k, "value": f"{v:.3f}" if isinstance(v, float) else v} for k, v in res.items()]

@@ -633,7 +633,11 @@ def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
     np.testing.assert_allclose([float(r["max_travel_px"]) for r in rows],
                                [t[v].max() if v.any() else np.nan for t, v in zip(travel, vis, strict=True)],
                                atol=0.06)
-    untrained = gtrain.evaluate_generator(tiny_params, TINY, data, split="train", paraphrase=True)
+    untrained = gtrain.evaluate_generator(tiny_params, TINY, data, split="train", paraphrase=True,
+                                          png_path=str(tmp_path / "worst.png"), scenes="worst")
+    assert os.path.exists(tmp_path / "worst.png")
+    with pytest.raises(ValueError, match="scenes must be 'first' or 'worst'"):
+        gtrain.evaluate_generator(final, TINY, data, split="train", scenes="best")
     assert os.path.exists(png) and trained["examples"] == D and untrained["paraphrase"] == 1
     assert trained["ade_px"] < 0.3 * untrained["ade_px"], (trained["ade_px"], untrained["ade_px"])
     assert trained["pick_place/ade_px"] == trained["ade_px"]
@@ -727,3 +731,13 @@ def test_scene_rows_show_every_task():
     task = np.array([0, 0, 1, 2, 2, 3, 4, 4])
     assert gtrain._scene_rows(task, 4) == [0, 2, 3, 5, 6]
     assert gtrain._scene_rows(task[:3], 4) == [0, 2, 1]
+
+
+def test_worst_rows_show_each_tasks_worst_scene():
+    """The worst-scenes figure shows each task's highest ADE first (a NaN ADE, no visible point, last), then the
+    next highest over all tasks."""
+    task = np.array([0, 0, 0, 1, 1, 2])
+    ade = np.array([3.0, 9.0, 7.0, 1.0, 2.0, np.nan])
+    assert gtrain._worst_rows(task, ade, 4) == [1, 4, 5, 2]
+    assert gtrain._worst_rows(task, ade, 6) == [1, 4, 5, 2, 0, 3]
+    assert gtrain._worst_rows(task[:3], ade[:3], 2) == [1, 2]

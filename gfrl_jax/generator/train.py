@@ -716,6 +716,7 @@ def evaluate_generator(
     num_scenes: int = 4,
     flow_scale: float = gflow.DEFAULT_FLOW_SCALE,
     examples_csv: str | None = None,
+    scenes: str = "first",
 ) -> dict[str, float]:
     """Generates a flow for every example of ``split`` and scores it against the true flow (module docstring).
 
@@ -725,7 +726,9 @@ def evaluate_generator(
     figure of generated vs true tracks on ``num_scenes`` scenes (one of every task first, more scenes when there
     are more tasks). ``flow_scale``: eq. 4's C for ``r_delta`` (px²; pass the envs' ``FlowTaskConfig.flow_scale``
     when it is not the default). ``examples_csv``: also writes every example's errors (:func:`write_examples`), to
-    tell a few failed scenes from an error spread over all of them.
+    tell a few failed scenes from an error spread over all of them. ``scenes``: which examples the figure shows,
+    "first" (:func:`_scene_rows`) or "worst" (each task's highest ADE first, then the next highest; this keeps
+    every generated flow on the host until the end, ~100 KB an example).
 
     Returns:
       :func:`aggregate`'s dict (px, px², eq. 4 reward), the same for the references of :data:`REFERENCES` under
@@ -733,6 +736,8 @@ def evaluate_generator(
       ``sample_temperature``, ``sample_average`` and ``flow_scale``.
     """
     _check_data(cfg, data)
+    if scenes not in ("first", "worst"):
+        raise ValueError(f"scenes must be 'first' or 'worst', got {scenes!r}")
     if not flow_scale > 0:
         raise ValueError(f"flow_scale (eq. 4's C, px²) must be > 0, got {flow_scale}")
     sel = data.select(split)
@@ -750,7 +755,8 @@ def evaluate_generator(
         return {"": flow_metrics(uv, true, flow_scale), **refs}
 
     parts: dict[str, dict[str, list[np.ndarray]]] = {}
-    scenes = _scene_rows(sel.task, num_scenes) if png_path is not None else []
+    keep_all = png_path is not None and scenes == "worst"
+    rows_shown = _scene_rows(sel.task, num_scenes) if png_path is not None and not keep_all else []
     gens: dict[int, np.ndarray] = {}
     for rows, n, uv in sample_batches(params, cfg, sel.image, sel.kp0, text, batch, seed, steps):
         s = int(rows[0])
@@ -758,7 +764,9 @@ def evaluate_generator(
         for prefix, values in m.items():
             for k, v in values.items():
                 parts.setdefault(prefix, {}).setdefault(k, []).append(np.asarray(v)[:n])
-        for i in scenes:
+        if keep_all:
+            gens.update({s + j: g for j, g in enumerate(np.asarray(jax.device_get(uv[:n]), np.float16))})
+        for i in rows_shown:
             if s <= i < s + n:
                 gens[i] = np.asarray(jax.device_get(uv[i - s]))
     per_example = {k: np.concatenate(v) for k, v in parts[""].items()}
@@ -771,7 +779,9 @@ def evaluate_generator(
                   flow_scale=float(flow_scale))
     if png_path is not None:
         ade = np.where(per_example["ade_count"] > 0, per_example["ade_px"], np.nan)
-        plot_flows(sel, [gens[i] for i in scenes], scenes, png_path, ade)
+        if keep_all:
+            rows_shown = _worst_rows(sel.task, ade, num_scenes)
+        plot_flows(sel, [np.asarray(gens[i], np.float32) for i in rows_shown], rows_shown, png_path, ade)
     if examples_csv is not None:
         write_examples(examples_csv, per_example, sel)
     return result
@@ -808,6 +818,15 @@ def _scene_rows(task: np.ndarray, num_scenes: int) -> list[int]:
     ones in order up to ``num_scenes``."""
     first = [int(np.flatnonzero(task == k)[0]) for k in np.unique(task)]
     rest = [i for i in range(len(task)) if i not in first]
+    return (first + rest)[:max(num_scenes, len(first))]
+
+
+def _worst_rows(task: np.ndarray, ade: np.ndarray, num_scenes: int) -> list[int]:
+    """Example rows for the figure of the worst scenes: each task's highest ``ade`` (NaN: last), then the next
+    highest over all tasks, up to ``num_scenes``."""
+    order = np.argsort(np.where(np.isnan(ade), -np.inf, -ade), kind="stable")
+    first = [int(next(i for i in order if task[i] == k)) for k in np.unique(task)]
+    rest = [int(i) for i in order if i not in first]
     return (first + rest)[:max(num_scenes, len(first))]
 
 
