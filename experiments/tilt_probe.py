@@ -1,4 +1,5 @@
-"""Is Pouring's tilt direction in the generator's conditioning image at all? A small CNN probe (issue 5).
+"""Is Pouring's tilt direction (or Folding's layout) in the generator's conditioning image at all? A small CNN
+probe (issue 5).
 
 Pouring's expert turns the mug one way or the other in camera 0's image depending on the mug's yaw
 (`experiments/pouring_tilt.py`). Before asking the flow generator to learn that, this script asks whether the
@@ -14,6 +15,12 @@ demo's train split, and scores it on the held-out split, once per picture:
 
 A held-out accuracy near the majority-class rate means the picture does not carry the direction.
 
+`--label layout` asks the same of a Folding demo file: the label is the scene's layout (`envs.folding`: which
+near corner of the cloth carries the handle, `init[3]`), which decides the fold's diagonal. The square cloth
+looks the same in both layouts up to a quarter turn, so only the handle box (3 × 3 × 4.5 cm, one of the tracked
+object's geoms, so inside the object mask) tells them apart; a generator that cannot read it folds along the
+wrong diagonal.
+
 `--probe generator` replaces the CNN with the generator's own image encoder
 (`gfrl_jax.generator.model.ImageEncoder` at `GeneratorConfig`'s defaults: a 3 × 3 stem, 8 × 8 patches, one
 transformer block; the crop gets an encoder of its own, as in the model) read by one learned query through
@@ -21,6 +28,7 @@ cross-attention, as the generator's keypoint tokens read it. It tells whether th
 direction at all, apart from the flow objective.
 
     python experiments/tilt_probe.py --demos demos/pouring_arm.npz [--probe generator]
+    python experiments/tilt_probe.py --demos demos/folding_arm_grid-5-subgoal-grasp.npz --label layout
 """
 
 from __future__ import annotations
@@ -33,17 +41,22 @@ import tyro
 from pouring_tilt import mean_rotation, print_table  # the sibling script (run from the repo root as above)
 
 PROBES = ("cnn", "generator")
+LABELS = {"tilt": "pouring", "layout": "folding"}  # what the probe predicts: the demo file's task it needs
 
 
 @dataclasses.dataclass(frozen=True)
 class Args:
     demos: str
-    """A Pouring demo file (`gfrl build-demos --task pouring`) with train and held-out demos."""
+    """A Pouring demo file (`gfrl build-demos --task pouring`; a Folding one with ``--label layout``) with train
+    and held-out demos."""
     image_size: int = 64
     steps: int = 1500
     """Probe training batches (64 examples each)."""
     from_frame: int = 80
-    """First frame of the pour over which the true rotation's sign is taken."""
+    """First frame of the pour over which the true rotation's sign is taken (``--label tilt``)."""
+    label: str = "tilt"
+    """What the probe predicts: "tilt" (Pouring: the sign of the pour's rotation) or "layout" (Folding: the
+    layout, docstring)."""
     probe: str = "cnn"
     """The classifier: "cnn" (the small CNN) or "generator" (the generator's image encoder, docstring)."""
     seed: int = 0
@@ -64,14 +77,22 @@ def main(args: Args) -> list[dict]:
 
     if args.probe not in PROBES:
         raise SystemExit(f"--probe: one of {PROBES}, got {args.probe!r}")
-    _, meta = gdemos.load_demos(args.demos)
-    if meta["task"] != "pouring":
-        raise SystemExit(f"--demos: a Pouring demo file is needed, {args.demos} is {meta['task']!r}")
-    data = build_dataset([args.demos], args.image_size, progress=False, object_crop=True)
-    if not 0 < args.from_frame <= data.horizon:
-        raise SystemExit(f"--from-frame: in 1 … {data.horizon}, got {args.from_frame}")
-    flow = data.flow.astype(np.float32)
-    label = (mean_rotation(flow[..., :2], flow[..., 2] > 0.5, args.from_frame) > 0).astype(np.int32)
+    if args.label not in LABELS:
+        raise SystemExit(f"--label: one of {tuple(LABELS)}, got {args.label!r}")
+    demo, meta = gdemos.load_demos(args.demos)
+    if meta["task"] != LABELS[args.label]:
+        raise SystemExit(f"--demos: --label {args.label} needs a {LABELS[args.label]} demo file, {args.demos} is "
+                         f"{meta['task']!r}")
+    data = build_dataset([args.demos], args.image_size, progress=False, object_crop=True)  # the file's row order
+    if args.label == "layout":
+        label = (np.asarray(demo["init"])[:, 3] > 0.5).astype(np.int32)
+        what = "the layout (handle corner)"
+    else:
+        if not 0 < args.from_frame <= data.horizon:
+            raise SystemExit(f"--from-frame: in 1 … {data.horizon}, got {args.from_frame}")
+        flow = data.flow.astype(np.float32)
+        label = (mean_rotation(flow[..., :2], flow[..., 2] > 0.5, args.from_frame) > 0).astype(np.int32)
+        what = f"sign of the mean δ-flow rotation over frames {args.from_frame}-{data.horizon}"
     train, held = data.split == 0, data.split == 1
     if not train.any() or not held.any():
         raise SystemExit(f"{args.demos} needs both train and held-out demos")
@@ -118,11 +139,11 @@ def main(args: Args) -> list[dict]:
         rows.append({"picture": name, "train_accuracy": accuracy(train), "heldout_accuracy": accuracy(held),
                      "heldout_majority": round(float(max(label[held].mean(), 1 - label[held].mean())), 3),
                      "train_demos": int(train.sum()), "heldout_demos": int(held.sum())})
-    print_table(f"{args.demos}, {args.probe} probe: sign of the mean δ-flow rotation over frames "
-                f"{args.from_frame}-{data.horizon}", rows)
+    print_table(f"{args.demos}, {args.probe} probe: {what}", rows)
     if args.out:
         with open(args.out, "w") as f:
-            json.dump({"demos": args.demos, "steps": args.steps, "probe": args.probe, "rows": rows}, f, indent=1)
+            json.dump({"demos": args.demos, "steps": args.steps, "probe": args.probe, "label": args.label,
+                       "rows": rows}, f, indent=1)
     return rows
 
 
