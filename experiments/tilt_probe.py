@@ -25,10 +25,13 @@ wrong diagonal.
 (`gfrl_jax.generator.model.ImageEncoder` at `GeneratorConfig`'s defaults: a 3 × 3 stem, 8 × 8 patches, one
 transformer block; the crop gets an encoder of its own, as in the model) read by one learned query through
 cross-attention, as the generator's keypoint tokens read it. It tells whether the encoder can carry the
-direction at all, apart from the flow objective.
+direction at all, apart from the flow objective. `--stem conv` gives that encoder the stride-2 convolution stem
+(`GeneratorConfig.stem`) in place of its patches.
 
     python experiments/tilt_probe.py --demos demos/pouring_arm.npz [--probe generator]
     python experiments/tilt_probe.py --demos demos/folding_arm_grid-5-subgoal-grasp.npz --label layout
+    python experiments/tilt_probe.py --demos demos/folding_arm_grid-5-subgoal-grasp.npz --label layout \
+        --probe generator --stem conv --pictures frame crop
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ import tyro
 from pouring_tilt import mean_rotation, print_table  # the sibling script (run from the repo root as above)
 
 PROBES = ("cnn", "generator")
+PICTURES = ("frame", "crop", "frame+crop")
 LABELS = {"tilt": "pouring", "layout": "folding"}  # what the probe predicts: the demo file's task it needs
 
 
@@ -59,6 +63,10 @@ class Args:
     layout, docstring)."""
     probe: str = "cnn"
     """The classifier: "cnn" (the small CNN) or "generator" (the generator's image encoder, docstring)."""
+    stem: str = "patch"
+    """With ``--probe generator``: the encoder's ``GeneratorConfig.stem`` ("patch", the default, or "conv")."""
+    pictures: tuple[str, ...] = ("frame", "crop", "frame+crop")
+    """Which pictures to probe, of frame, crop and frame+crop (docstring)."""
     seed: int = 0
     out: str = ""
     """Also write the table as JSON here."""
@@ -77,6 +85,9 @@ def main(args: Args) -> list[dict]:
 
     if args.probe not in PROBES:
         raise SystemExit(f"--probe: one of {PROBES}, got {args.probe!r}")
+    bad = [p for p in args.pictures if p not in PICTURES]
+    if bad or not args.pictures:
+        raise SystemExit(f"--pictures: one or more of {PICTURES}, got {args.pictures!r}")
     if args.label not in LABELS:
         raise SystemExit(f"--label: one of {tuple(LABELS)}, got {args.label!r}")
     demo, meta = gdemos.load_demos(args.demos)
@@ -98,7 +109,7 @@ def main(args: Args) -> list[dict]:
         raise SystemExit(f"{args.demos} needs both train and held-out demos")
 
     c = gframe.NUM_CHANNELS
-    gcfg = GeneratorConfig(image_size=args.image_size)
+    gcfg = GeneratorConfig(image_size=args.image_size, stem=args.stem)  # checks the stem
 
     class Probe(nn.Module):
         @nn.compact
@@ -114,7 +125,9 @@ def main(args: Args) -> list[dict]:
             return nn.Dense(2)(nn.gelu(nn.Dense(gcfg.d_model)(h[:, 0])))
 
     rows = []
-    for name, channels in (("frame", slice(0, c)), ("crop", slice(c, 2 * c)), ("frame+crop", slice(0, 2 * c))):
+    spans = {"frame": slice(0, c), "crop": slice(c, 2 * c), "frame+crop": slice(0, 2 * c)}
+    for name in args.pictures:
+        channels = spans[name]
         x = jnp.asarray(data.image[..., channels], jnp.float32)
         net, opt = Probe(), optax.adam(1e-3)
         params = net.init(jax.random.PRNGKey(args.seed), x[:1])
@@ -139,11 +152,12 @@ def main(args: Args) -> list[dict]:
         rows.append({"picture": name, "train_accuracy": accuracy(train), "heldout_accuracy": accuracy(held),
                      "heldout_majority": round(float(max(label[held].mean(), 1 - label[held].mean())), 3),
                      "train_demos": int(train.sum()), "heldout_demos": int(held.sum())})
-    print_table(f"{args.demos}, {args.probe} probe: {what}", rows)
+    probe = f"generator ({args.stem} stem)" if args.probe == "generator" else args.probe
+    print_table(f"{args.demos}, {probe} probe: {what}", rows)
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"demos": args.demos, "steps": args.steps, "probe": args.probe, "label": args.label,
-                       "rows": rows}, f, indent=1)
+                       "stem": args.stem, "rows": rows}, f, indent=1)
     return rows
 
 

@@ -367,6 +367,32 @@ def test_attention_pool_reads_the_condition_tokens(tiny_params):
     assert old_cfg == dataclasses.replace(cfg, pool="mean", summary_weight=0.0)
 
 
+def test_conv_stem_gives_the_patch_stems_tokens():
+    """``stem="conv"``: log2(patch_size) stride-2 convolutions give as many image tokens as the patch stem, and a
+    sample of the same shape; a patch size that is not a power of 2 and an unknown stem stop at once; a run saved
+    before the option loads as the patch stem it was trained with."""
+    cfg = dataclasses.replace(TINY, stem="conv")
+    params = gmodel.init_params(cfg, jax.random.PRNGKey(0), num_points=N)
+    enc = params["params"]["image_encoder"]
+    assert [k for k in enc if k.startswith("conv")] == ["conv0", "conv1", "conv2"]
+    assert "patch" not in enc and "stem" not in enc
+    image, kp0, text = _inputs(2, N)
+    model = gmodel.FlowGenerator(cfg)
+    cond = jax.jit(lambda p: model.apply(p, image, text, method=gmodel.FlowGenerator.encode))(params)
+    ref = gmodel.FlowGenerator(TINY).apply(gmodel.init_params(TINY, jax.random.PRNGKey(0), num_points=N), image,
+                                           text, method=gmodel.FlowGenerator.encode)
+    assert cond.tokens.shape == ref.tokens.shape and bool(jnp.all(jnp.isfinite(cond.tokens)))
+    uv = gsampling.sample(params, cfg, image, kp0, text, jax.random.PRNGKey(1))
+    assert uv.shape == (2, T + 1, N, 2) and bool(jnp.all(jnp.isfinite(uv)))
+    with pytest.raises(ValueError, match="stem 'conv' needs patch_size a power of 2"):
+        gmodel.GeneratorConfig(image_size=48, patch_size=6, stem="conv")
+    with pytest.raises(ValueError, match=r"stem must be one of \('patch', 'conv'\)"):
+        gmodel.GeneratorConfig(stem="vit")
+    saved = {"generator": {k: v for k, v in dataclasses.asdict(TINY).items() if k != "stem"},
+             "optim": {**dataclasses.asdict(gtrain.OptimConfig()), "point_counts": [32, 64, 128]}}
+    assert gtrain._configs_from_json(json.loads(json.dumps(saved)))[0] == TINY
+
+
 def _np_rigid_summary(x, kp0, weight, scale):
     """rigid_summary point by point in NumPy: weighted centroid, mean displacement, least-squares small angle."""
     b, n, f, _ = x.shape

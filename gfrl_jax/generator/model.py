@@ -46,6 +46,7 @@ from gfrl_jax.generator.layers import MLP, SelfBlock, key_mask, sinusoidal_2d, t
 SAMPLERS = ("euler", "heun")
 LOSS_MASKS = ("all", "visible")
 POOLS = ("mean", "attention")
+STEMS = ("patch", "conv")
 DTYPES = ("float32", "bfloat16")
 SUMMARY_DIMS = 3  # the rigid motion summary per output frame: translation (2) and rotation (1)
 STEM_CHANNELS = 16  # ours: the frame has 3 channels of simple geometry; 16 keeps the patch layer at 16 p² d weights
@@ -96,6 +97,13 @@ class GeneratorConfig:
         Measured (RESULTS.md, issue 5; 3 paired seeds of short Pouring runs with the crop): held-out track error
         0.4–0.5 px lower in every pair, and the generated tilt follows the expert's more closely (rotation
         correlation 0.28 against 0.13).
+      stem: how the image encoder turns pixels into its ``(image_size / patch_size)²`` tokens: ``"patch"`` (the
+        default, the runs saved before this option: one 3 × 3 convolution, then one ``patch_size`` × ``patch_size``
+        stride-``patch_size`` convolution) or ``"conv"`` (log2(``patch_size``) stride-2 3 × 3 convolutions,
+        ``STEM_CHANNELS`` · 2^i channels, the last ``d_model``: the small CNN of ``experiments/tilt_probe.py``,
+        which reads Folding's layout from the 64 × 64 frame at 0.98 held out where the patch stem's encoder reads
+        it at chance, RESULTS.md, issue 5, 2026-12-24; needs ``patch_size`` a power of 2). Not yet trained into
+        a generator.
       summary_weight: weight of an auxiliary training loss (ours; 0 = off, the default, no extra parameters, as
         the runs saved before this option): a small head on the pooled condition predicts the demo's rigid motion
         summary at the F − 1 output frames (centroid translation and least-squares in-plane rotation angle,
@@ -136,6 +144,7 @@ class GeneratorConfig:
     object_crop: bool = True
     pool: str = "attention"
     summary_weight: float = 0.0
+    stem: str = "patch"
 
     def __post_init__(self) -> None:
         for name in ("horizon", "image_size", "patch_size", "image_px", "d_model", "heads", "layers", "pos_freqs",
@@ -162,9 +171,12 @@ class GeneratorConfig:
             raise ValueError(f"traj_scale_px must be > 0, got {self.traj_scale_px!r}")
         if not float(self.sample_temperature) >= 0:
             raise ValueError(f"sample_temperature must be >= 0, got {self.sample_temperature!r}")
-        for name, valid in (("sampler", SAMPLERS), ("loss_mask", LOSS_MASKS), ("dtype", DTYPES), ("pool", POOLS)):
+        for name, valid in (("sampler", SAMPLERS), ("loss_mask", LOSS_MASKS), ("dtype", DTYPES), ("pool", POOLS),
+                            ("stem", STEMS)):
             if getattr(self, name) not in valid:
                 raise ValueError(f"{name} must be one of {valid}, got {getattr(self, name)!r}")
+        if self.stem == "conv" and self.patch_size & (self.patch_size - 1):
+            raise ValueError(f"stem 'conv' needs patch_size a power of 2 (2, 4, 8, ...), got {self.patch_size}")
         if not isinstance(self.object_crop, bool):
             raise ValueError(f"object_crop must be True or False, got {self.object_crop!r}")
         if not float(self.summary_weight) >= 0:
@@ -212,8 +224,8 @@ class Condition:
 
 
 class ImageEncoder(nn.Module):
-    """First frame ``[B, H, W, C]`` → patch tokens ``[B, (H/p)², d]``: conv stem, patchify, 2-D position
-    encoding of the patch centres, ``layers`` transformer blocks, LayerNorm."""
+    """First frame ``[B, H, W, C]`` → patch tokens ``[B, (H/p)², d]``: conv stem and patchify (``cfg.stem``),
+    2-D position encoding of the patch centres, ``layers`` transformer blocks, LayerNorm."""
 
     cfg: GeneratorConfig
 
@@ -221,9 +233,17 @@ class ImageEncoder(nn.Module):
     def __call__(self, image: jax.Array) -> jax.Array:
         cfg, dt = self.cfg, self.cfg.compute_dtype
         x = jnp.asarray(image, dt)
-        x = nn.gelu(nn.Conv(STEM_CHANNELS, (3, 3), dtype=dt, name="stem")(x))
         p = cfg.patch_size
-        x = nn.Conv(cfg.d_model, (p, p), strides=(p, p), padding="VALID", dtype=dt, name="patch")(x)
+        if cfg.stem == "conv":
+            n = p.bit_length() - 1  # stride-2 layers: 2^n = p
+            for i in range(n):
+                last = i == n - 1
+                x = nn.Conv(cfg.d_model if last else STEM_CHANNELS * 2 ** i, (3, 3), strides=(2, 2), dtype=dt,
+                            name=f"conv{i}")(x)
+                x = x if last else nn.gelu(x)
+        else:
+            x = nn.gelu(nn.Conv(STEM_CHANNELS, (3, 3), dtype=dt, name="stem")(x))
+            x = nn.Conv(cfg.d_model, (p, p), strides=(p, p), padding="VALID", dtype=dt, name="patch")(x)
         side = cfg.image_size // p
         x = x.reshape(x.shape[0], side * side, cfg.d_model)
         centres = gframe.pixel_grid(side).reshape(-1, 2) / side  # patch centres in the unit square

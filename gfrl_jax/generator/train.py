@@ -449,6 +449,7 @@ def _configs_from_json(saved: dict) -> tuple[GeneratorConfig, OptimConfig]:
     generator.setdefault("pool", "mean")  # runs saved before the attention pool existed pooled by the mean
     generator.setdefault("summary_weight", 0.0)  # and before the summary head, trained without one
     generator.setdefault("object_crop", False)  # and before the object crop, saw the frame alone
+    generator.setdefault("stem", "patch")  # and before the conv stem, cut patches
     return GeneratorConfig(**generator), OptimConfig(**optim)
 
 
