@@ -100,10 +100,10 @@ class GeneratorConfig:
       stem: how the image encoder turns pixels into its ``(image_size / patch_size)²`` tokens: ``"patch"`` (the
         default, the runs saved before this option: one 3 × 3 convolution, then one ``patch_size`` × ``patch_size``
         stride-``patch_size`` convolution) or ``"conv"`` (log2(``patch_size``) stride-2 3 × 3 convolutions,
-        ``STEM_CHANNELS`` · 2^i channels, the last ``d_model``: the small CNN of ``experiments/tilt_probe.py``,
-        which reads Folding's layout from the 64 × 64 frame at 0.98 held out where the patch stem's encoder reads
-        it at chance, RESULTS.md, issue 5, 2026-12-24; needs ``patch_size`` a power of 2). Not yet trained into
-        a generator.
+        ``STEM_CHANNELS`` · 2^i channels, the last ``d_model``: the front of ``experiments/tilt_probe.py``'s
+        small CNN, which reads Folding's layout from the 64 × 64 frame at 0.98 held out; needs ``patch_size`` a
+        power of 2). Measured (RESULTS.md, issue 5, 2026-12-24): in the encoder probe (the encoder + a query)
+        neither stem learned the layout in 1500 batches. Not yet trained into a generator.
       summary_weight: weight of an auxiliary training loss (ours; 0 = off, the default, no extra parameters, as
         the runs saved before this option): a small head on the pooled condition predicts the demo's rigid motion
         summary at the F − 1 output frames (centroid translation and least-squares in-plane rotation angle,
