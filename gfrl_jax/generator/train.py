@@ -756,7 +756,7 @@ def evaluate_generator(
         return {"": flow_metrics(uv, true, flow_scale), **refs}
 
     parts: dict[str, dict[str, list[np.ndarray]]] = {}
-    keep_all = png_path is not None and scenes == "worst"
+    keep_all = png_path is not None and scenes == "worst"  # the worst rows are known only at the end
     rows_shown = _scene_rows(sel.task, num_scenes) if png_path is not None and not keep_all else []
     gens: dict[int, np.ndarray] = {}
     for rows, n, uv in sample_batches(params, cfg, sel.image, sel.kp0, text, batch, seed, steps):
@@ -765,11 +765,10 @@ def evaluate_generator(
         for prefix, values in m.items():
             for k, v in values.items():
                 parts.setdefault(prefix, {}).setdefault(k, []).append(np.asarray(v)[:n])
-        if keep_all:
-            gens.update({s + j: g for j, g in enumerate(np.asarray(jax.device_get(uv[:n]), np.float16))})
-        for i in rows_shown:
-            if s <= i < s + n:
-                gens[i] = np.asarray(jax.device_get(uv[i - s]))
+        wanted = range(s, s + n) if keep_all else [i for i in rows_shown if s <= i < s + n]
+        if wanted:  # one transfer per batch, of the flows the figure may show
+            got = np.asarray(jax.device_get(uv[:n]), np.float16 if keep_all else np.float32)
+            gens.update({i: got[i - s] for i in wanted})
     per_example = {k: np.concatenate(v) for k, v in parts[""].items()}
     result = aggregate(per_example, sel.task, sel.tasks)
     for prefix in REFERENCES:
@@ -794,8 +793,8 @@ EXAMPLE_COLUMNS = ("ade_px", "fde_px", "delta_tr_px_same_mask", "delta_rot_px2_s
 def write_examples(path: str, per_example: dict[str, np.ndarray], sel: GeneratorData) -> str:
     """One CSV row per evaluated example: its row in the split, task, demonstrating body, travel of its true
     flow (over the points visible in its last frame, the mean and the largest distance in px between a point's
-    first and last position) and the
-    errors of :data:`EXAMPLE_COLUMNS` (``ade_px`` / ``fde_px`` empty where no point is visible)."""
+    first and last position) and the errors of :data:`EXAMPLE_COLUMNS` (``ade_px`` / ``fde_px`` empty where no
+    point is visible)."""
     flow = np.asarray(sel.flow, np.float32)
     vis = flow[:, -1, :, 2] > 0.5
     travel = np.linalg.norm(flow[:, -1, :, :2] - flow[:, 0, :, :2], axis=-1)  # [D, N]
