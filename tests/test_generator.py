@@ -236,6 +236,8 @@ def test_build_dataset_renders_and_caches(frames, tmp_path, monkeypatch):
     np.testing.assert_allclose(data.image, img.astype(np.float16))  # the arm env's frame of the same init
     np.testing.assert_array_equal(data.kp0, flow[:, 0, :, :2].astype(np.float32))
     assert data.embodiment.tolist() == [1, 1] and data.select("heldout").size == 1
+    np.testing.assert_array_equal(data.init, np.asarray(inits, np.float32))  # the demos' initial states
+    np.testing.assert_array_equal(data.select("heldout").init, np.asarray(inits, np.float32)[1:])
     assert os.path.exists(gdata.cache_path(path, FRAME_SIZE, True)) and gdata.cache_path(path, 32).endswith("32.npz")
 
     def no_render(*a, **k):
@@ -645,10 +647,15 @@ def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
 
     png = str(tmp_path / "flows.png")
     examples = str(tmp_path / "examples.csv")
-    trained = gtrain.evaluate_generator(final, TINY, data, split="train", png_path=png, examples_csv=examples)
+    init = np.arange(2 * D, dtype=np.float32).reshape(D, 2) / 8
+    init[::2, 1] = np.nan  # a shorter init vector (another task's), padded
+    trained = gtrain.evaluate_generator(final, TINY, dataclasses.replace(data, init=init), split="train",
+                                        png_path=png, examples_csv=examples)
     with open(examples) as f:  # one row per example, whose errors average to the reported means
         rows = list(csv.DictReader(f))
     assert [int(r["row"]) for r in rows] == list(range(D)) and {r["task"] for r in rows} == {"pick_place"}
+    assert [r["init_0"] for r in rows] == [f"{v:.5g}" for v in init[:, 0]]  # each scene's initial state
+    assert [r["init_1"] for r in rows] == ["" if np.isnan(v) else f"{v:.5g}" for v in init[:, 1]]
     np.testing.assert_allclose(np.mean([float(r["delta_tr_px_same_mask"]) for r in rows]),
                                trained["delta_tr_px_same_mask"], rtol=1e-3)
     np.testing.assert_allclose(np.mean([float(r["ade_px"]) for r in rows if r["ade_px"]]), trained["ade_px"],

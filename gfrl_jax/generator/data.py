@@ -64,6 +64,10 @@ class GeneratorData:
       source_env: per source, ``{"task", "embodiment", "env_overrides"}`` of its demo file's meta (the env it
         was built in; recorded in the generator run's ``config.json`` so that a language-conditioned run can
         tell a scene the generator never saw, ``experiments/language_conditioned.py``).
+      init: ``[D, P]`` float32 initial-state vectors of the demos (the env's ``init``, e.g. Folding's centre x,
+        centre y, yaw offset, layout), NaN-padded to the longest of the files' P; None when not loaded. Only
+        read by the per-example table (:func:`~gfrl_jax.generator.train.write_examples`), to relate errors to
+        the scene.
     """
 
     image: np.ndarray
@@ -75,10 +79,11 @@ class GeneratorData:
     tasks: tuple[str, ...]
     sources: tuple[str, ...] = ()
     source_env: tuple[dict, ...] = ()
+    init: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         d = len(self.flow)
-        for name in ("image", "kp0", "task", "split", "embodiment"):
+        for name in ("image", "kp0", "task", "split", "embodiment") + (("init",) if self.init is not None else ()):
             if len(getattr(self, name)) != d:
                 raise ValueError(f"GeneratorData.{name} has {len(getattr(self, name))} rows, flow has {d}")
         if self.flow.ndim != 4 or self.flow.shape[-1] != 3:
@@ -102,7 +107,8 @@ class GeneratorData:
     def subset(self, rows: np.ndarray) -> GeneratorData:
         """The examples ``rows`` (a bool mask or an index array)."""
         return dataclasses.replace(self, image=self.image[rows], kp0=self.kp0[rows], flow=self.flow[rows],
-                                   task=self.task[rows], split=self.split[rows], embodiment=self.embodiment[rows])
+                                   task=self.task[rows], split=self.split[rows], embodiment=self.embodiment[rows],
+                                   init=None if self.init is None else self.init[rows])
 
     def select(self, split: str) -> GeneratorData:
         """``"train"``, ``"heldout"`` or ``"all"`` examples."""
@@ -211,7 +217,7 @@ def build_dataset(demo_paths: list[str] | tuple[str, ...] | str, image_size: int
       object_crop: also render each frame's object crop around the demo's initial keypoints (6 channels).
 
     Returns:
-      :class:`GeneratorData` with the tasks in first-seen order.
+      :class:`GeneratorData` with the tasks in first-seen order and the demos' ``init`` vectors.
     """
     paths = (demo_paths,) if isinstance(demo_paths, str) else tuple(demo_paths)
     if not paths:
@@ -219,7 +225,7 @@ def build_dataset(demo_paths: list[str] | tuple[str, ...] | str, image_size: int
     tasks: list[str] = []
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("image", "kp0", "flow", "task", "split", "embodiment")}
     shape = None
-    source_env = []
+    source_env, inits = [], []
     for path in paths:
         demo, meta = gdemos.load_demos(path)
         task, emb = meta["task"], meta.get("embodiment", "arm")
@@ -240,5 +246,8 @@ def build_dataset(demo_paths: list[str] | tuple[str, ...] | str, image_size: int
         parts["task"].append(np.full(len(flow), tasks.index(task), np.int32))
         parts["split"].append(np.asarray(demo["split"], np.int8))
         parts["embodiment"].append(np.full(len(flow), EMBODIMENTS.index(emb), np.int8))
+        inits.append(np.asarray(demo["init"], np.float32).reshape(len(flow), -1))
+    width = max(i.shape[1] for i in inits)
+    init = np.concatenate([np.pad(i, ((0, 0), (0, width - i.shape[1])), constant_values=np.nan) for i in inits])
     return GeneratorData(**{k: np.concatenate(v) for k, v in parts.items()}, tasks=tuple(tasks), sources=paths,
-                         source_env=tuple(source_env))
+                         source_env=tuple(source_env), init=init)

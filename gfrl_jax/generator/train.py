@@ -793,23 +793,27 @@ EXAMPLE_COLUMNS = ("ade_px", "fde_px", "delta_tr_px_same_mask", "delta_rot_px2_s
 def write_examples(path: str, per_example: dict[str, np.ndarray], sel: GeneratorData) -> str:
     """One CSV row per evaluated example: its row in the split, task, demonstrating body, travel of its true
     flow (over the points visible in its last frame, the mean and the largest distance in px between a point's
-    first and last position) and the errors of :data:`EXAMPLE_COLUMNS` (``ade_px`` / ``fde_px`` empty where no
-    point is visible)."""
+    first and last position), the errors of :data:`EXAMPLE_COLUMNS` (``ade_px`` / ``fde_px`` empty where no
+    point is visible) and, when ``sel.init`` is loaded, the scene's initial-state vector as ``init_0`` …
+    ``init_{P-1}`` (empty past a task's own length; Folding's: centre x, centre y, yaw offset, layout)."""
     flow = np.asarray(sel.flow, np.float32)
     vis = flow[:, -1, :, 2] > 0.5
     travel = np.linalg.norm(flow[:, -1, :, :2] - flow[:, 0, :, :2], axis=-1)  # [D, N]
     mean_travel = np.where(vis.any(1), np.sum(travel * vis, 1) / np.maximum(vis.sum(1), 1), np.nan)
     max_travel = np.where(vis.any(1), np.max(np.where(vis, travel, 0.0), 1), np.nan)
+    init = np.zeros((sel.size, 0), np.float32) if sel.init is None else np.asarray(sel.init, np.float32)
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(("row", "task", "embodiment", "mean_travel_px", "max_travel_px", *EXAMPLE_COLUMNS))
+        w.writerow(("row", "task", "embodiment", "mean_travel_px", "max_travel_px", *EXAMPLE_COLUMNS,
+                    *(f"init_{j}" for j in range(init.shape[1]))))
         for i in range(sel.size):
             errs = []
             for k in EXAMPLE_COLUMNS:
                 empty = k in COUNTED and per_example[COUNTED[k]][i] <= 0
                 errs.append("" if empty else f"{float(per_example[k][i]):.3f}")
             w.writerow((i, sel.tasks[int(sel.task[i])], EMBODIMENTS[int(sel.embodiment[i])],
-                        f"{mean_travel[i]:.1f}", f"{max_travel[i]:.1f}", *errs))
+                        f"{mean_travel[i]:.1f}", f"{max_travel[i]:.1f}", *errs,
+                        *("" if np.isnan(v) else f"{float(v):.5g}" for v in init[i])))
     return path
 
 
