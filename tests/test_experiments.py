@@ -641,3 +641,32 @@ def test_flow_floor_moves_only_continuous_entries_and_routes_overrides():
         ff.main(ff.Args(tasks=("foldin",)))
     with pytest.raises(ValueError, match="--eps > 0"):
         ff.main(ff.Args(eps=0.0))
+
+
+def test_example_modes_counts_failures_per_scene_and_bins_init(tmp_path, monkeypatch, capsys):
+    modes = _load("example_modes")
+    header = "row,task,embodiment,mean_travel_px,max_travel_px,ade_px,fde_px,init_0,init_1\n"
+    # four scenes, two seeds: scene 0 fails in both, scene 1 in one, scenes 2-3 in none; init_1 a layout (0/1)
+    ades = ([90, 50, 10, 20], [80, 10, 12, 30])
+    paths = []
+    for s, ade in enumerate(ades):
+        p = tmp_path / f"s{s}.csv"
+        p.write_text(header + "".join(f"{i},folding,arm,1,1,{a},1,{-0.3 + 0.2 * i},{i % 2}\n"
+                                      for i, a in enumerate(ade)))
+        paths.append(str(p))
+    out = tmp_path / "modes.json"
+    monkeypatch.setattr(sys, "argv", ["example_modes.py", "--seeds", *paths, "--bins", "2", "--json", str(out)])
+    modes.main()
+    got = json.loads(out.read_text())
+    assert got["failed_in_k_seeds"] == {"0": 2, "1": 1, "2": 1}
+    s0 = got["tables"][paths[0]]
+    assert s0["failed_share"] == 0.5 and s0["ade_px_rest"] == 15.0 and s0["ade_px_failed"] == 70.0
+    # failure rates per scene: 1, 0.5, 0, 0; init_0 split at its median, init_1 one bin per value
+    assert [b[3] for b in got["init"]["init_0"]["bins"]] == [0.75, 0.0]
+    assert [(b[0], b[3]) for b in got["init"]["init_1"]["bins"]] == [(0.0, 0.5), (1.0, 0.25)]
+    assert "scenes failed in k of the 2 seeds" in capsys.readouterr().out
+    other = tmp_path / "other.csv"
+    other.write_text(header + "0,folding,arm,1,1,5,1,0,0\n")
+    monkeypatch.setattr(sys, "argv", ["example_modes.py", "--seeds", paths[0], str(other)])
+    with pytest.raises(SystemExit, match="other scenes"):
+        modes.main()
