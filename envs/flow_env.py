@@ -115,6 +115,9 @@ class FlowTaskConfig:
         back, never falls behind that replayed clock, and may run up to ``progress_window`` frames a step ahead,
         to the frame the observed δ-flow fits best (:func:`gfrl_jax.flow.progress_candidates`).
       onset_px: the motion-onset threshold of ``"subgoal"`` alignment, px (:func:`gfrl_jax.flow.motion_onset`).
+      onset_channels: which of eq. 4's channels the onset reads, ``"translation"`` (default since 2026-12-24;
+        a generated prior's rotation channel reads sampling noise over a still object) or ``"all"`` (before).
+        Only priors without a recorded subgoal frame use it: the language-conditioned setting's.
       progress_window: the most prior frames ``"progress"`` alignment's pointer may run ahead in one agent step.
       gate_floor: the share of eq. 5's flow term kept where the task's flow gate is shut (ours; the grasping
         tasks' ``flow_gate="lift"`` / ``"no_drag"``, :class:`envs.arm_env.GraspTaskConfig`): 0 (default), the gate
@@ -144,12 +147,16 @@ class FlowTaskConfig:
     success_any: bool = False
     time_alignment: str = "episode"
     onset_px: float = 4.0
+    onset_channels: str = "translation"
     progress_window: int = 4
     gate_floor: float = 0.0
     subgoal_share: float = 0.0
     motion_threshold_px: float = 50.0
 
     def __post_init__(self) -> None:
+        if self.onset_channels not in gflow.ONSET_CHANNELS:
+            raise ValueError(f"onset_channels must be one of {', '.join(gflow.ONSET_CHANNELS)}, "
+                             f"got {self.onset_channels!r}")
         if self.time_alignment not in gflow.TIME_ALIGNMENTS:
             raise ValueError(f"time_alignment must be one of {', '.join(gflow.TIME_ALIGNMENTS)}, "
                              f"got {self.time_alignment!r}")
@@ -654,7 +661,7 @@ class FlowTaskEnv(Env):
                 info["prior_uv"] = uv_gen
         # the prior frame paired with the agent's first subgoal step ("subgoal" time alignment): the demo's own
         # first subgoal frame where the bank records it, else the prior's motion onset
-        onset = gflow.motion_onset(info["prior"].vector(), cfg.onset_px)
+        onset = gflow.motion_onset(info["prior"].vector(), cfg.onset_px, cfg.onset_channels)
         prior_subgoal_t = jnp.asarray(prior_subgoal_t, jnp.int32)
         info["prior_anchor"] = jnp.where(prior_subgoal_t >= 0, prior_subgoal_t, onset)
         observed = self._observed_flow(uv0, vis0, uv0, vis0)

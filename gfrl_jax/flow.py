@@ -179,20 +179,37 @@ TIME_ALIGNMENTS = ("episode", "subgoal", "progress")
 """How eq. 4 pairs agent step t with a prior frame (unpublished; ours, :func:`prior_frame`)."""
 
 
-def motion_onset(prior_vec: jax.Array, threshold: jax.Array | float) -> jax.Array:
+ONSET_CHANNELS = ("translation", "all")
+"""Which of eq. 4's channels :func:`motion_onset` reads (ours): the centroid's translation, or all three."""
+
+
+def motion_onset(prior_vec: jax.Array, threshold: jax.Array | float, channels: str = "translation") -> jax.Array:
     """First frame at which the prior's object has started to move (ours, for :func:`prior_frame`).
 
-    ``onset = min{t : ‖T_G^t‖ ≥ threshold}``, the norm of eq. 4's vector (translation px, rotation px²), or the
-    last frame ``T − 1`` when the prior never reaches it.
+    ``onset = min{t : ‖T_G^t‖ ≥ threshold}``, with ``channels="translation"`` (the default) the norm of the
+    translation (px), with ``"all"`` that of eq. 4's whole vector (translation px and rotation px²), or the last
+    frame ``T − 1`` when the prior never reaches it.
+
+    Why translation by default (measured, RESULTS.md, issue 5; ``experiments/prior_onset.py``, 32 demos a
+    task): a generated flow's rotation channel (the mean cross product of eq. 2, px²) reads a few px² of sampling
+    noise over a still object, so with all channels the 9900-step generator's priors "started" 9.8 (Pivoting),
+    11.2 (PickNPlace), 4.7 (Opening) and 20.7 (Pouring) frames before the demos' first subgoal frame on average;
+    with the translation alone 0.8 frames after to 3.7 before, never more than 5 before. Demo priors are anchored
+    at their recorded subgoal frame instead (:func:`prior_frame`).
 
     Args:
       prior_vec: ``[..., T, 3]`` prior δ-flow vectors (:meth:`DeltaFlow.vector`); frame 0 is 0 by construction.
       threshold: px (ours: 4 px at 480 × 480); may be traced.
+      channels: one of :data:`ONSET_CHANNELS` (static).
 
     Returns:
       ``[...]`` int32 frame index in ``[0, T − 1]``.
     """
+    if channels not in ONSET_CHANNELS:
+        raise ValueError(f"channels must be one of {', '.join(ONSET_CHANNELS)}, got {channels!r}")
     prior_vec = jnp.asarray(prior_vec)
+    if channels == "translation":
+        prior_vec = prior_vec[..., :2]
     horizon = prior_vec.shape[-2]
     moved = jnp.linalg.norm(prior_vec, axis=-1) >= threshold  # [..., T]
     frames = jnp.arange(horizon, dtype=jnp.int32)

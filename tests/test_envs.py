@@ -217,7 +217,7 @@ def test_bank_reset_carries_demo(env, state0):
     np.testing.assert_allclose(np.asarray(s.info["init"]), np.asarray(bank.init)[idx])
     np.testing.assert_allclose(np.asarray(s.info["prior"].rotation), np.asarray(prior.rotation)[idx])
     # "subgoal" time alignment's anchor: the demo's recorded first subgoal frame, else its prior's motion onset
-    onset = np.asarray(gflow.motion_onset(prior.vector(), env.config.onset_px))
+    onset = np.asarray(gflow.motion_onset(prior.vector(), env.config.onset_px, env.config.onset_channels))
     want = np.where(np.array([5, -1, 40])[idx] >= 0, np.array([5, -1, 40])[idx], onset[idx])
     np.testing.assert_array_equal(np.asarray(s.info["prior_anchor"]), want)
     # The look-ahead prior in the observation is frames 1..k of the demo's prior.

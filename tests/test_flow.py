@@ -318,10 +318,12 @@ def test_rewards_jit_vmap_traced_hyperparameters(reward_inputs):
 # ---- time alignment (ours): motion onset and the prior frame of step t -------------------------------------------
 
 
-def _ref_onset(vec: np.ndarray, threshold: float) -> int:
-    """Slow reference: scan the frames for the first one whose eq.-4 vector reaches the threshold."""
+def _ref_onset(vec: np.ndarray, threshold: float, channels: str = "translation") -> int:
+    """Slow reference: scan the frames for the first one whose eq.-4 vector (its translation, or all of it)
+    reaches the threshold."""
+    n = 2 if channels == "translation" else 3
     for t in range(vec.shape[0]):
-        if np.sqrt(np.sum(vec[t].astype(np.float64) ** 2)) >= threshold:
+        if np.sqrt(np.sum(vec[t, :n].astype(np.float64) ** 2)) >= threshold:
             return t
     return vec.shape[0] - 1
 
@@ -343,12 +345,21 @@ def test_motion_onset_matches_reference():
             ramp = np.clip(np.arange(horizon) - start + 1, 0, None)[:, None] * rng.uniform(0.5, 3.0, 3)
             vecs[b] = ramp * (np.arange(horizon) > 0)[:, None]
     vecs += rng.normal(0.0, 0.3, vecs.shape).astype(np.float32) * (np.arange(horizon) > 0)[None, :, None]
-    for threshold in (1.0, 4.0, 25.0):
-        got = np.asarray(jax.jit(motion_onset)(jnp.asarray(vecs), threshold))
-        want = np.array([_ref_onset(v, threshold) for v in vecs])
-        np.testing.assert_array_equal(got, want)
+    for channels in ("translation", "all"):
+        for threshold in (1.0, 4.0, 25.0):
+            got = np.asarray(jax.jit(motion_onset, static_argnums=2)(jnp.asarray(vecs), threshold, channels))
+            want = np.array([_ref_onset(v, threshold, channels) for v in vecs])
+            np.testing.assert_array_equal(got, want)
     assert got.dtype == np.int32
     assert int(motion_onset(jnp.zeros((horizon, 3)), 4.0)) == horizon - 1  # never moves: the last frame
+    # a still object whose rotation channel reads noise: only "all" takes the noise for motion
+    noisy = np.zeros((horizon, 3), np.float32)
+    noisy[1:, 2] = 6.0
+    noisy[12:, 0] = 5.0
+    assert int(motion_onset(jnp.asarray(noisy), 4.0)) == 12
+    assert int(motion_onset(jnp.asarray(noisy), 4.0, "all")) == 1
+    with pytest.raises(ValueError, match="channels must be one of translation, all"):
+        motion_onset(jnp.asarray(noisy), 4.0, "rotation")
 
 
 @pytest.mark.parametrize("alignment", ["episode", "subgoal"])
