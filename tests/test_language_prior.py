@@ -51,6 +51,11 @@ def test_reset_draws_random_inits_and_generates_the_prior(setup):
     np.testing.assert_allclose(np.asarray(prior.translation), np.asarray(want.translation), atol=1e-4)
     # an untrained generator still moves the points: the prior is not the zero prior of a bank-less env
     assert float(np.abs(np.asarray(prior.translation)).max()) > 0.0
+    # no recorded subgoal frame: "subgoal" alignment's anchor is the first frame whose translation reaches onset_px
+    tr = np.linalg.norm(np.asarray(prior.translation, np.float64), axis=-1)  # [B, T + 1]
+    moved = tr >= env.config.onset_px
+    want_anchor = np.where(moved.any(1), np.argmax(moved, 1), tr.shape[1] - 1)
+    np.testing.assert_array_equal(np.asarray(state.info["prior_anchor"]), want_anchor)
 
 
 def test_config_requires_a_generator_dir():
