@@ -526,8 +526,13 @@ class FlowTaskEnv(Env):
             frame = self._prior_frame(info, t, subgoal_t)
             generated = self._prior_at(info, jnp.reshape(frame, (1,)), vis)[1][0]
         gate = self.flow_gate(d, info)  # 1 unless the task gates the flow term (flow_gate="lift" / "no_drag")
-        r_delta = gflow.soft_gate(gate, cfg.gate_floor) * gflow.flow_matching_reward(
-            observed_vec, generated, cfg.flow_scale, cfg.rot_weight)
+        # eq. 4 needs an observed point: where no keypoint is visible both in the first frame and now, the
+        # observed δ-flow is 0 by convention (gflow.delta_flow), and so is a generated prior's over the same (empty)
+        # set of points; that step earns R_δ = 0, else an agent that hides the object behind the arm is paid in
+        # full (measured: language-conditioned Pivoting, RESULTS.md, issue 5)
+        unseen = ~jnp.any(jnp.logical_and(jnp.asarray(info["kp_vis0"]) > 0, jnp.asarray(vis) > 0))
+        r_delta = jnp.where(unseen, 0.0, gflow.soft_gate(gate, cfg.gate_floor) * gflow.flow_matching_reward(
+            observed_vec, generated, cfg.flow_scale, cfg.rot_weight))
         terms = gflow.reward_terms(d_grip, subgoal, success, gflow.held_flow_term(r_delta, cfg.subgoal_share),
                                    cfg.alpha, cfg.beta, cfg.tau)
         # where along the prior the object is while eq. 5's flow term acts (the time-alignment diagnostic; against
@@ -542,6 +547,7 @@ class FlowTaskEnv(Env):
             "d_grip": jnp.asarray(d_grip, jnp.float32),
             "reward/delta": jnp.asarray(r_delta, jnp.float32),  # eq. 4's R_δ × the (soft) flow gate (no share)
             "flow_gate": jnp.asarray(gate, jnp.float32),
+            "flow/unseen": unseen.astype(jnp.float32),  # 1 where no tracked keypoint is visible (R_δ = 0 there)
             # ‖T_R − T_G‖² of eq. 4 before scaling (λ-weighted, gflow.flow_error2), and its two channels unweighted:
             # flow_err2 = flow_err2_tr + λ flow_err2_rot, so a trainer can recompute R_δ for a traced (swept) C and λ
             "flow_err2": (err2_tr + cfg.rot_weight * err2_rot).astype(jnp.float32),

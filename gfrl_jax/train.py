@@ -100,13 +100,16 @@ class Trainer(NamedTuple):
 def task_reward_terms(metrics: dict[str, jax.Array], hp: HParams) -> dict[str, jax.Array]:
     """Eq. 5's terms (:func:`gfrl_jax.flow.reward_terms`: ``reward/approach``, ``reward/subgoal``,
     ``reward/flow``, ``reward/success``, ``reward/total``) and eq. 4's gated ``reward/delta``, each `[E]`, from the
-    env's signals and the member's hyperparameters (C, λ, α, β, τ, gate floor, subgoal share).
+    env's signals and the member's hyperparameters (C, λ, α, β, τ, gate floor, subgoal share); R_δ = 0 at the
+    steps the env marks ``flow/unseen`` (no tracked keypoint visible).
 
     The env reports the same keys under its own config; in a run of several members (a sweep, or ``--together``
     baselines, whose env carries the sweep's base β) those are not any member's, so the trainer logs these."""
     err2 = metrics["flow_err2_tr"] + hp.rot_weight * metrics["flow_err2_rot"]  # eq. 4's numerator, λ-weighted
     gate = flow.soft_gate(metrics["flow_gate"], hp.gate_floor)  # the env's flow gate (0/1), softened
     r_delta = gate * flow.reward_from_error2(err2, hp.flow_scale)
+    if "flow/unseen" in metrics:  # no keypoint visible: eq. 4 has nothing to compare, R_δ = 0 (as the env's)
+        r_delta = jnp.where(metrics["flow/unseen"] > 0.5, 0.0, r_delta)
     terms = flow.reward_terms(
         metrics["d_grip"], metrics["subgoal"], metrics["success"], flow.held_flow_term(r_delta, hp.subgoal_share),
         hp.alpha, hp.beta, hp.tau,

@@ -183,6 +183,33 @@ def test_step_scores_the_generated_points_on_the_observed_mask(setup):
         np.testing.assert_allclose(ahead, np.stack([f[0][1] for f in frames[1:]]) / s, atol=1e-5)
 
 
+def test_a_hidden_object_earns_no_flow_reward(setup):
+    """With every keypoint hidden (none visible in the first frame) the observed δ-flow and the generated one on
+    the same (empty) set are both 0 by convention; eq. 4 would pay R_δ = 1 for it. The env marks the step
+    ``flow/unseen`` and pays R_δ = 0, and so does the trainer's eq. 5 (``task_reward_terms``)."""
+    from gfrl_jax.train import HParams, task_reward_terms
+
+    env, lenv, _, _, state = setup
+    step = jax.jit(jax.vmap(lenv.step))
+    action = jax.numpy.zeros((B, env.action_size))
+    hidden = state.replace(info={**state.info, "kp_vis0": jax.numpy.zeros_like(state.info["kp_vis0"])})
+    seen, unseen = step(state, action), step(hidden, action)
+    np.testing.assert_array_equal(np.asarray(unseen.metrics["flow/unseen"]), 1.0)
+    np.testing.assert_array_equal(np.asarray(seen.metrics["flow/unseen"]), 0.0)
+    np.testing.assert_allclose(np.asarray(unseen.metrics["flow_err2"]), 0.0, atol=1e-6)  # what eq. 4 would pay 1 for
+    np.testing.assert_array_equal(np.asarray(unseen.metrics["reward/delta"]), 0.0)
+    # a seen step keeps eq. 4 (1 − err²/C, clipped) times the flow gate
+    want = np.clip(1.0 - np.asarray(seen.metrics["flow_err2"]) / env.config.flow_scale, 0.0, 1.0)
+    np.testing.assert_allclose(np.asarray(seen.metrics["reward/delta"]), want * np.asarray(seen.metrics["flow_gate"]),
+                               rtol=1e-5, atol=1e-6)
+    c = env.config
+    hp = HParams.from_config(TrainConfig(), flow_scale=c.flow_scale, rot_weight=c.rot_weight, alpha=c.alpha,
+                             beta=c.beta, tau=c.tau)
+    np.testing.assert_array_equal(np.asarray(task_reward_terms(unseen.metrics, hp)["reward/delta"]), 0.0)
+    np.testing.assert_allclose(np.asarray(task_reward_terms(unseen.metrics, hp)["reward/total"]),
+                               np.asarray(unseen.reward), atol=1e-6)
+
+
 def test_observed_mask_off_keeps_no_points(setup):
     env = setup[0]
     gen = setup[2]
