@@ -7,7 +7,8 @@ MetaWorld suite's included: no scene is rebuilt).
     python experiments/rollout_metrics.py ROLLOUT.npz --steps 0 25 50 75 100 --out metrics.json
 
 Reads a rollout written by `gfrl render --rollout-out` or `experiments/demo_conditioned.py --rollout`. Per listed
-step: the centroid of the visible tracked keypoints (u, v px at 480 × 480) and its distance to the prior's
+step: how many tracked keypoints are visible (and were in the first frame: the points eq. 4 compares; with none
+the env pays R_δ = 0 since 2026-12-24, ``flow/unseen``), the centroid of the visible tracked keypoints (u, v px at 480 × 480) and its distance to the prior's
 centroid at the frame the reward compared it with (``flow/frame``, the env's time alignment) and at the prior's
 last frame (where the demo leaves the object); then the recorded metrics: ``subgoal`` and ``success`` (0 / 1),
 ``d_grip`` (cm), eq. 5's ``reward/total`` and its flow term ``reward/flow``, and eq. 4's ``reward/delta`` (R_δ).
@@ -57,9 +58,11 @@ def step_rows(r: dict, steps: tuple[int, ...]) -> list[dict]:
     metrics = r.get("metrics") or {}
     last = None if prior is None else centroid(prior[-1])
     rows = []
+    vis0 = kp[0, :, 2] > 0.5
     for t in sorted({min(s, horizon) for s in steps}):
         obs = centroid(kp[t])
-        row = {"step": t, "centroid_px": None if obs is None else obs.round(1).tolist()}
+        row = {"step": t, "visible": int(np.sum(vis0 & (kp[t, :, 2] > 0.5))),
+               "centroid_px": None if obs is None else obs.round(1).tolist()}
         if prior is not None:
             f = int(round(float(metrics["flow/frame"][t]))) if "flow/frame" in metrics else t
             f = min(max(f, 0), prior.shape[0] - 1)
@@ -80,12 +83,12 @@ def main(a: Args) -> list[dict]:
     shown = [k for k in METRICS if k in rows[0]]
     print(describe_rollout(r)
           + ("" if shown else " (saved without per-step metrics: the prior frame is the step)") + "\n")
-    head = ["step", "object centroid (px)", "prior frame", "to the prior's (px)", "to the prior's last (px)",
+    head = ["step", "visible", "object centroid (px)", "prior frame", "to the prior's (px)", "to the prior's last (px)",
             *[("d_grip (cm)" if k == "d_grip" else k) for k in shown]]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for row in rows:
-        cells = [row["step"], row["centroid_px"], row.get("prior_frame", "–"), row.get("to_prior_px", "–"),
+        cells = [row["step"], row["visible"], row["centroid_px"], row.get("prior_frame", "–"), row.get("to_prior_px", "–"),
                  row.get("to_prior_end_px", "–"), *[row[k] for k in shown]]
         print("| " + " | ".join("–" if c is None else str(c) for c in cells) + " |")
     if a.out:

@@ -397,6 +397,7 @@ def test_rollout_metrics_compares_the_object_with_the_prior(tmp_path):
     assert sorted(back["metrics"]) == sorted(metrics)
     rows = rm.step_rows(back, (0, 2, 99))
     assert [row["step"] for row in rows] == [0, 2, 4]
+    assert [row["visible"] for row in rows] == [N, N - 1, N]  # visible now and in the first frame
     for row in rows:
         t = row["step"]
         vis = kp[t, :, 2] > 0.5
