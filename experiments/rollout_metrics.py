@@ -7,13 +7,13 @@ MetaWorld suite's included: no scene is rebuilt).
     python experiments/rollout_metrics.py ROLLOUT.npz --steps 0 25 50 75 100 --out metrics.json
 
 Reads a rollout written by `gfrl render --rollout-out` or `experiments/demo_conditioned.py --rollout`. Per listed
-step: how many tracked keypoints are visible (and were in the first frame: the points eq. 4 compares; with none
-the env pays R_δ = 0 since 2026-12-24, ``flow/unseen``), the centroid of the visible tracked keypoints (u, v px at 480 × 480) and its distance to the prior's
-centroid at the frame the reward compared it with (``flow/frame``, the env's time alignment) and at the prior's
-last frame (where the demo leaves the object); then the recorded metrics: ``subgoal`` and ``success`` (0 / 1),
-``d_grip`` (cm), eq. 5's ``reward/total`` and its flow term ``reward/flow``, and eq. 4's ``reward/delta`` (R_δ).
-Rollouts saved before the metrics were (2026-12-23, session 41) have no metric columns, and their prior frame is
-the step itself.
+step: how many tracked keypoints are visible (and were in the first frame: the points eq. 4 compares; with none the
+env pays R_δ = 0 since 2026-12-24, ``flow/unseen``), the centroid of the visible tracked keypoints (u, v px at 480 ×
+480) and its distance to the prior's centroid at the frame the reward compared it with (``flow/frame``, the env's
+time alignment) and at the prior's last frame (where the demo leaves the object); then the recorded metrics:
+``subgoal`` and ``success`` (0 / 1), ``d_grip`` (cm), eq. 5's ``reward/total`` and its flow term ``reward/flow``,
+and eq. 4's ``reward/delta`` (R_δ). Rollouts saved before the metrics were (2026-12-23, session 41) have no metric
+columns, and their prior frame is the step itself.
 """
 
 from __future__ import annotations
@@ -88,8 +88,8 @@ def main(a: Args) -> list[dict]:
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for row in rows:
-        cells = [row["step"], row["visible"], row["centroid_px"], row.get("prior_frame", "–"), row.get("to_prior_px", "–"),
-                 row.get("to_prior_end_px", "–"), *[row[k] for k in shown]]
+        cells = [row["step"], row["visible"], row["centroid_px"], row.get("prior_frame", "–"),
+                 row.get("to_prior_px", "–"), row.get("to_prior_end_px", "–"), *[row[k] for k in shown]]
         print("| " + " | ".join("–" if c is None else str(c) for c in cells) + " |")
     if a.out:
         with open(a.out, "w") as f:
