@@ -671,3 +671,13 @@ def test_example_modes_counts_failures_per_scene_and_bins_init(tmp_path, monkeyp
     monkeypatch.setattr(sys, "argv", ["example_modes.py", "--seeds", paths[0], str(other)])
     with pytest.raises(SystemExit, match="other scenes"):
         modes.main()
+
+
+def test_unseen_steps_counts_steps_without_a_point_seen_now_and_at_first():
+    us = _load("unseen_steps")
+    kp = np.ones((4, 3, 3))
+    kp[0, 2, 2] = 0  # point 2 hidden in the first frame: never counts
+    kp[1, :2, 2] = 0  # step 1: points 0 and 1 hidden, point 2 visible but not in frame 0 -> unseen
+    kp[3, 0, 2] = 0  # step 3: point 1 still seen
+    assert us.unseen_share(kp) == (0.25, 0)
+    assert us.unseen_share(np.ones((4, 3, 3))) == (0.0, 3)
