@@ -2,11 +2,12 @@
 
 Reads the per-example tables of ``gfrl eval-generator`` (``eval_<tag>_examples.csv``) for the same scenes scored
 with different sampler seeds (``--seed``), or at other settings, and prints, per table, the mean ADE, the share of
-scenes above ``--threshold`` px (the "failed" mode, e.g. Folding's fold along the wrong diagonal) and the mean
-ADE of the rest; then, over the tables given as ``--seeds``, how many scenes fail in k of them (a failure in every
-seed is the scene's, one in a single seed the sample's), and how the failure rate over those seeds goes with each
-``init_j`` column (the scene's initial state: Pearson correlation with the value and its absolute value, and the
-rate per ``--bins`` quantile bin of it).
+scenes above ``--threshold`` px (the "failed" mode, e.g. Folding's fold along the wrong diagonal) and the mean ADE
+of the rest; then, over the tables given as ``--seeds``, how many scenes fail in k of them (a failure in every seed
+is the scene's, one in a single seed the sample's), each table's share per conditioning instruction (its
+``instruction`` column), and how the failure rate over those seeds goes with each ``init_j`` column (the scene's
+initial state: Pearson correlation with the value and its absolute value, and the rate per ``--bins`` quantile bin
+of it).
 
     d=results/cpu_2026-12-24_folding_generator_errors
     python experiments/example_modes.py --seeds $d/eval_heldout_examples.csv $d/eval_heldout_seed{1,2,3}_examples.csv \
@@ -23,12 +24,15 @@ import numpy as np
 
 
 def load(path: str, task: str | None) -> dict[str, np.ndarray]:
-    """The table's ``row``, ``ade_px`` (NaN where empty) and ``init_j`` columns, for ``task``'s rows (all: None)."""
+    """The table's ``row``, ``ade_px`` (NaN where empty), ``init_j`` and ``instruction`` (when present) columns, for
+    ``task``'s rows (all: None)."""
     with open(path) as f:
         rows = [r for r in csv.DictReader(f) if task is None or r["task"] == task]
     if not rows:
         raise SystemExit(f"{path}: no rows" + (f" of task {task!r}" if task else ""))
     out = {"row": np.array([int(r["row"]) for r in rows])}
+    if "instruction" in rows[0]:
+        out["instruction"] = np.array([r["instruction"] for r in rows])
     for k in rows[0]:
         if k == "ade_px" or k.startswith("init_"):
             out[k] = np.array([float(r[k]) if r[k] else np.nan for r in rows])
@@ -62,10 +66,19 @@ def main() -> None:
         if not np.array_equal(t["row"], first["row"]):
             raise SystemExit(f"{p} holds other scenes than {a.seeds[0]}: give tables of the same evaluation set")
     result: dict = {"threshold_px": a.threshold, "tables": {p: summary(t, a.threshold) for p, t in tables.items()}}
+    for p, t in tables.items():  # per instruction, where the table names them (eval-generator since 2026-12-24)
+        if "instruction" in t:
+            result["tables"][p]["per_instruction"] = {
+                text: summary({"ade_px": t["ade_px"][t["instruction"] == text]}, a.threshold)
+                for text in sorted(set(t["instruction"]))}
     print(f"{'table':<70} {'scenes':>6} {'ADE':>7} {'failed':>7} {'ADE rest':>9} {'ADE failed':>10}")
     for p, s in result["tables"].items():
         print(f"{p[-70:]:<70} {s['scenes']:>6} {s['ade_px']:>7.2f} {s['failed_share']:>7.3f} "
               f"{s['ade_px_rest']:>9.2f} {s['ade_px_failed']:>10.2f}")
+    for p, s in result["tables"].items():
+        for text, q in s.get("per_instruction", {}).items():
+            print(f"  {p[-40:]:<40} {text[:60]!r:<62} {q['scenes']:>4} {q['ade_px']:>7.2f} "
+                  f"{q['failed_share']:>7.3f}")
     fails = np.stack([tables[p]["ade_px"] > a.threshold for p in a.seeds])  # NaN compares False
     count = fails.sum(0)
     k_of = {int(k): int(np.sum(count == k)) for k in range(len(a.seeds) + 1)}

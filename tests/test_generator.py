@@ -656,6 +656,8 @@ def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
     assert [int(r["row"]) for r in rows] == list(range(D)) and {r["task"] for r in rows} == {"pick_place"}
     assert [r["init_0"] for r in rows] == [f"{v:.5g}" for v in init[:, 0]]  # each scene's initial state
     assert [r["init_1"] for r in rows] == ["" if np.isnan(v) else f"{v:.5g}" for v in init[:, 1]]
+    phrasings = gtext.INSTRUCTIONS["pick_place"]  # example i is conditioned on phrasing i mod R
+    assert [r["instruction"] for r in rows] == [phrasings[i % len(phrasings)] for i in range(D)]
     np.testing.assert_allclose(np.mean([float(r["delta_tr_px_same_mask"]) for r in rows]),
                                trained["delta_tr_px_same_mask"], rtol=1e-3)
     np.testing.assert_allclose(np.mean([float(r["ade_px"]) for r in rows if r["ade_px"]]), trained["ade_px"],

@@ -67,6 +67,7 @@ import numpy as np
 import optax
 
 from gfrl_jax import flow as gflow
+from gfrl_jax.generator import text as gtext
 from gfrl_jax.generator.data import EMBODIMENTS, GeneratorData
 from gfrl_jax.generator.model import FlowGenerator, GeneratorConfig, init_params, param_count
 from gfrl_jax.generator.sampling import encode_targets, sample_batches
@@ -783,19 +784,23 @@ def evaluate_generator(
             rows_shown = _worst_rows(sel.task, ade, num_scenes)
         plot_flows(sel, [np.asarray(gens[i], np.float32) for i in rows_shown], rows_shown, png_path, ade)
     if examples_csv is not None:
-        write_examples(examples_csv, per_example, sel)
+        table = gtext.HELDOUT_PARAPHRASES if paraphrase else gtext.INSTRUCTIONS
+        texts = [table[sel.tasks[int(k)]][int(r)] for k, r in zip(sel.task, phrasing, strict=True)]
+        write_examples(examples_csv, per_example, sel, texts)
     return result
 
 
 EXAMPLE_COLUMNS = ("ade_px", "fde_px", "delta_tr_px_same_mask", "delta_rot_px2_same_mask")
 
 
-def write_examples(path: str, per_example: dict[str, np.ndarray], sel: GeneratorData) -> str:
+def write_examples(path: str, per_example: dict[str, np.ndarray], sel: GeneratorData,
+                   instructions: list[str] | None = None) -> str:
     """One CSV row per evaluated example: its row in the split, task, demonstrating body, travel of its true
     flow (over the points visible in its last frame, the mean and the largest distance in px between a point's
     first and last position), the errors of :data:`EXAMPLE_COLUMNS` (``ade_px`` / ``fde_px`` empty where no
     point is visible) and, when ``sel.init`` is loaded, the scene's initial-state vector as ``init_0`` …
-    ``init_{P-1}`` (empty past a task's own length; Folding's: centre x, centre y, yaw offset, layout)."""
+    ``init_{P-1}`` (empty past a task's own length; Folding's: centre x, centre y, yaw offset, layout), and the
+    ``instruction`` each example was conditioned on when ``instructions`` (one per example) is given."""
     flow = np.asarray(sel.flow, np.float32)
     vis = flow[:, -1, :, 2] > 0.5
     travel = np.linalg.norm(flow[:, -1, :, :2] - flow[:, 0, :, :2], axis=-1)  # [D, N]
@@ -805,7 +810,7 @@ def write_examples(path: str, per_example: dict[str, np.ndarray], sel: Generator
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(("row", "task", "embodiment", "mean_travel_px", "max_travel_px", *EXAMPLE_COLUMNS,
-                    *(f"init_{j}" for j in range(init.shape[1]))))
+                    *(f"init_{j}" for j in range(init.shape[1])), *(("instruction",) if instructions else ())))
         for i in range(sel.size):
             errs = []
             for k in EXAMPLE_COLUMNS:
@@ -813,7 +818,8 @@ def write_examples(path: str, per_example: dict[str, np.ndarray], sel: Generator
                 errs.append("" if empty else f"{float(per_example[k][i]):.3f}")
             w.writerow((i, sel.tasks[int(sel.task[i])], EMBODIMENTS[int(sel.embodiment[i])],
                         f"{mean_travel[i]:.1f}", f"{max_travel[i]:.1f}", *errs,
-                        *("" if np.isnan(v) else f"{float(v):.5g}" for v in init[i])))
+                        *("" if np.isnan(v) else f"{float(v):.5g}" for v in init[i]),
+                        *((instructions[i],) if instructions else ())))
     return path
 
 
