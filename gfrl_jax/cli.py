@@ -157,6 +157,9 @@ class EvalGeneratorArgs:
     scenes: Literal["first", "worst"] = "first"
     """The figure's scenes: first (the first of each task, then the next ones) or worst (each task's highest
     ADE, then the next highest)."""
+    instruction: str = ""
+    """Condition every example on this text instead of its task's phrasings (e.g. another task's, or none: a
+    space); empty: the task's own. Not with --paraphrase."""
 
 
 def eval_tag(a: EvalGeneratorArgs) -> str:
@@ -171,6 +174,9 @@ def eval_tag(a: EvalGeneratorArgs) -> str:
         tag += f"_average{a.sample_average}"
     if a.sample_steps:
         tag += f"_steps{a.sample_steps}"
+    if a.instruction:  # the text's words, joined, kept short enough for a file name
+        tag += "_text-" + ("-".join("".join(c for c in w if c.isalnum()) for w in a.instruction.split())[:48]
+                           or "none")
     return tag
 
 
@@ -312,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
             examples = os.path.join(a.run_dir, f"eval_{tag}_examples.csv")
             res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed,
                                      steps=a.sample_steps or None, flow_scale=a.flow_scale, examples_csv=examples,
-                                     scenes=a.scenes)
+                                     scenes=a.scenes, instruction=a.instruction or None)
             with open(os.path.join(a.run_dir, f"eval_{tag}.json"), "w") as f:
                 json.dump(res, f, indent=2)
             rows = [{"metric": k, "value": f"{v:.3f}" if isinstance(v, float) else v} for k, v in res.items()]

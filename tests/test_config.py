@@ -128,6 +128,9 @@ def test_eval_generator_files_are_named_by_their_sampler_options():
     assert len(tags) == 8
     assert cli.eval_tag(dataclasses.replace(base, split="train", temperature=0.5, sample_average=4)) == (
         "train_temperature0.5_average4")
+    assert cli.eval_tag(dataclasses.replace(base, instruction="Fold the cloth, please!")) == (
+        "heldout_text-Fold-the-cloth-please")
+    assert cli.eval_tag(dataclasses.replace(base, instruction=" ")) == "heldout_text-none"  # a blank instruction
 
 
 def test_run_logger_keeps_nan_in_the_csv_and_out_of_tensorboard(tmp_path, caplog):

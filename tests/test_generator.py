@@ -668,6 +668,18 @@ def test_overfit_resume_and_evaluate(tmp_path, tiny_params):
     np.testing.assert_allclose([float(r["max_travel_px"]) for r in rows],
                                [t[v].max() if v.any() else np.nan for t, v in zip(travel, vis, strict=True)],
                                atol=0.06)
+    # one instruction for every example: its rows name it, and the task's first phrasing gives the same errors
+    # on the examples that were conditioned on it (rows 0, R, 2R, ...)
+    first = gtext.INSTRUCTIONS["pick_place"][0]
+    one = gtrain.evaluate_generator(final, TINY, data, split="train", instruction=first,
+                                    examples_csv=str(tmp_path / "one.csv"))
+    with open(tmp_path / "one.csv") as f:
+        one_rows = list(csv.DictReader(f))
+    assert {r["instruction"] for r in one_rows} == {first} and one["instruction"] == first
+    for i in range(0, D, len(phrasings)):
+        assert one_rows[i]["ade_px"] == rows[i]["ade_px"]
+    with pytest.raises(ValueError, match="instruction or paraphrase, not both"):
+        gtrain.evaluate_generator(final, TINY, data, split="train", paraphrase=True, instruction=first)
     untrained = gtrain.evaluate_generator(tiny_params, TINY, data, split="train", paraphrase=True,
                                           png_path=str(tmp_path / "worst.png"), scenes="worst")
     assert os.path.exists(tmp_path / "worst.png")

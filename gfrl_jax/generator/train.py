@@ -719,6 +719,7 @@ def evaluate_generator(
     flow_scale: float = gflow.DEFAULT_FLOW_SCALE,
     examples_csv: str | None = None,
     scenes: str = "first",
+    instruction: str | None = None,
 ) -> dict[str, float]:
     """Generates a flow for every example of ``split`` and scores it against the true flow (module docstring).
 
@@ -730,7 +731,9 @@ def evaluate_generator(
     when it is not the default). ``examples_csv``: also writes every example's errors (:func:`write_examples`), to
     tell a few failed scenes from an error spread over all of them. ``scenes``: which examples the figure shows,
     "first" (:func:`_scene_rows`) or "worst" (each task's highest ADE first, then the next highest; this keeps
-    every generated flow on the host until the end, ~100 KB an example).
+    every generated flow on the host until the end, ~100 KB an example). ``instruction``: condition every
+    example on this text instead (how much the flow depends on the words: another task's instruction, or a blank
+    one; ``result["instruction"]`` records it); not with ``paraphrase``.
 
     Returns:
       :func:`aggregate`'s dict (px, px², eq. 4 reward), the same for the references of :data:`REFERENCES` under
@@ -747,9 +750,14 @@ def evaluate_generator(
         sel = sel.subset(np.arange(min(max_examples, sel.size)))
     if sel.size == 0:
         raise ValueError(f"the {split!r} split is empty")
+    if instruction is not None and paraphrase:
+        raise ValueError("give instruction or paraphrase, not both")
     ids, count = data.text_table(cfg.max_words, cfg.grams, cfg.text_buckets, paraphrase=paraphrase)
     phrasing = np.arange(sel.size) % count[sel.task]
     text = ids[sel.task, phrasing]
+    if instruction is not None:
+        text = np.broadcast_to(gtext.tokenize(instruction, cfg.max_words, cfg.grams, cfg.text_buckets),
+                               text.shape).copy()
 
     @jax.jit
     def metrics_fn(uv: jax.Array, true: jax.Array) -> dict[str, dict[str, jax.Array]]:
@@ -775,6 +783,8 @@ def evaluate_generator(
     for prefix in REFERENCES:
         ref = aggregate({k: np.concatenate(v) for k, v in parts[prefix].items()}, sel.task, sel.tasks)
         result.update({f"{prefix}{k}": v for k, v in ref.items() if k != "examples"})
+    if instruction is not None:
+        result["instruction"] = instruction
     result.update(paraphrase=int(paraphrase), sample_steps=cfg.sample_steps if steps is None else int(steps),
                   sample_temperature=float(cfg.sample_temperature), sample_average=cfg.sample_average,
                   flow_scale=float(flow_scale))
@@ -785,7 +795,8 @@ def evaluate_generator(
         plot_flows(sel, [np.asarray(gens[i], np.float32) for i in rows_shown], rows_shown, png_path, ade)
     if examples_csv is not None:
         table = gtext.HELDOUT_PARAPHRASES if paraphrase else gtext.INSTRUCTIONS
-        texts = [table[sel.tasks[int(k)]][int(r)] for k, r in zip(sel.task, phrasing, strict=True)]
+        texts = ([instruction] * sel.size if instruction is not None else
+                 [table[sel.tasks[int(k)]][int(r)] for k, r in zip(sel.task, phrasing, strict=True)])
         write_examples(examples_csv, per_example, sel, texts)
     return result
 
