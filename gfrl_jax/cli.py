@@ -113,6 +113,8 @@ class TrainGeneratorArgs:
     task_balance: float = 0.0
     """How a batch spreads over the demos' tasks: a task is drawn with probability ∝ n^(1 − task_balance) (n: its
     examples), then one of its examples. 0: examples uniformly; 1: tasks uniformly."""
+    text_dropout: float = 0.0
+    """Chance of hiding an example's whole instruction in training (a blank text; condition dropout)."""
     generator: GeneratorConfig = dataclasses.field(default_factory=GeneratorConfig)
 
 
@@ -301,7 +303,8 @@ def main(argv: list[str] | None = None) -> int:
             data = build_dataset(list(a.demos), a.generator.image_size, object_crop=a.generator.object_crop)
             s = train_generator(a.generator, data, a.run_dir, a.steps, a.batch, a.lr, a.resume, seed=a.seed,
                                 log_every=a.log_every, ckpt_every=a.ckpt_every, max_wall_s=a.max_wall_s,
-                                word_dropout=a.word_dropout, task_balance=a.task_balance)
+                                word_dropout=a.word_dropout, task_balance=a.task_balance,
+                                text_dropout=a.text_dropout)
             s.pop("state")
             print(json.dumps(s, default=str))
         elif cmd == "eval-generator":

@@ -100,6 +100,16 @@ def test_word_dropout_hides_whole_words_and_keeps_one():
         gtrain.OptimConfig(word_dropout=1.0)
 
 
+def test_text_dropout_hides_whole_instructions():
+    ids = jnp.asarray(np.tile(gtext.tokenize_batch(["open the drawer"], buckets=256), (2000, 1, 1)))
+    out = np.asarray(jax.jit(gtrain.drop_texts, static_argnums=2)(jax.random.PRNGKey(1), ids, 0.3))
+    blank = np.all(out == 0, axis=(1, 2))
+    assert np.all(blank | np.all(out == np.asarray(ids), axis=(1, 2)))  # an instruction goes whole or stays whole
+    assert 0.26 < blank.mean() < 0.34, blank.mean()
+    with pytest.raises(ValueError, match=r"text_dropout must be in \[0, 1\)"):
+        gtrain.OptimConfig(text_dropout=1.0)
+
+
 # ---- first frame ------------------------------------------------------------------------------------------------
 
 

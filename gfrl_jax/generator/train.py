@@ -113,6 +113,12 @@ class OptimConfig:
         probability ∝ ``n_k^(1 − task_balance)`` (``n_k``: its training examples), then one of its examples
         uniformly. 0: every example equally likely (the default, and runs saved before the field existed);
         1: every task equally likely, so a task with few examples is drawn as often as one with many.
+      text_dropout: probability that an example's whole instruction is hidden (ours; as classifier-free
+        guidance's condition dropout, without the guidance). Word dropout always keeps a word, so a model trained
+        with it alone never sees a blank or an unfamiliar instruction, and measured (RESULTS.md, issue 5) the
+        18 000-step generator then folds Folding's cloth along a random diagonal: its read of the layout in the
+        picture goes through the word tokens. 0 = off (the default, and runs saved before the field existed);
+        not yet measured in training.
     """
 
     steps: int = 20000
@@ -126,6 +132,7 @@ class OptimConfig:
     point_counts: tuple[int, ...] = (32, 64, 128)
     word_dropout: float = DEFAULT_WORD_DROPOUT
     task_balance: float = 0.0
+    text_dropout: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch"):
@@ -143,6 +150,8 @@ class OptimConfig:
             raise ValueError(f"point_counts must be positive ints, got {self.point_counts!r}")
         if not 0.0 <= float(self.word_dropout) < 1.0:
             raise ValueError(f"word_dropout must be in [0, 1), got {self.word_dropout!r}")
+        if not 0.0 <= float(self.text_dropout) < 1.0:
+            raise ValueError(f"text_dropout must be in [0, 1), got {self.text_dropout!r}")
         if not 0.0 <= float(self.task_balance) <= 1.0:
             raise ValueError(f"task_balance must be in [0, 1] (0: examples uniformly, 1: tasks uniformly), got "
                              f"{self.task_balance!r}")
@@ -286,6 +295,13 @@ def drop_words(key: jax.Array, ids: jax.Array, rate: float) -> jax.Array:
     return ids * kept[..., None].astype(ids.dtype)
 
 
+def drop_texts(key: jax.Array, ids: jax.Array, rate: float) -> jax.Array:
+    """``ids`` ``[B, W, G]`` with each example's whole instruction zeroed (padding: no words) with probability
+    ``rate`` (``OptimConfig.text_dropout``)."""
+    kept = jax.random.uniform(key, ids.shape[:1]) >= rate
+    return ids * kept[:, None, None].astype(ids.dtype)
+
+
 def rigid_summary(x: jax.Array, kp0: jax.Array, weight: jax.Array,
                   traj_scale_px: float) -> tuple[jax.Array, jax.Array]:
     """The rigid motion summary of normalised trajectories per output frame (the auxiliary target of
@@ -342,6 +358,8 @@ def loss_fn(params, cfg: GeneratorConfig, opt: OptimConfig, dd: DeviceData, key:
     text = dd.text_ids[task, phrasing]
     if opt.word_dropout > 0:  # a static config value; its key is folded in so the other draws stay as they were
         text = drop_words(jax.random.fold_in(k_phr, 1), text, opt.word_dropout)
+    if opt.text_dropout > 0:  # static too, with a key of its own
+        text = drop_texts(jax.random.fold_in(k_phr, 2), text, opt.text_dropout)
     kp0, image = dd.kp0[idx], dd.image[idx].astype(jnp.float32)
     head = cfg.summary_weight > 0  # static: the config is hashed into the jit
     out = FlowGenerator(cfg).apply(params, xt, t, kp0, image, text, keep, with_summary=head)
@@ -446,6 +464,7 @@ def _configs_from_json(saved: dict) -> tuple[GeneratorConfig, OptimConfig]:
     optim["point_counts"] = tuple(optim["point_counts"])
     optim.setdefault("word_dropout", 0.0)  # runs saved before word dropout existed trained without it
     optim.setdefault("task_balance", 0.0)  # and before the task-balanced draw, drew examples uniformly
+    optim.setdefault("text_dropout", 0.0)  # and before the instruction dropout, always saw an instruction
     generator = dict(saved["generator"])
     generator.setdefault("pool", "mean")  # runs saved before the attention pool existed pooled by the mean
     generator.setdefault("summary_weight", 0.0)  # and before the summary head, trained without one
