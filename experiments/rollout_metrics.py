@@ -44,6 +44,13 @@ def centroid(points: np.ndarray) -> np.ndarray | None:
     return points[vis, :2].mean(axis=0) if vis.any() else None
 
 
+def seen_counts(keypoints: np.ndarray) -> np.ndarray:
+    """``int [T + 1]``: per step, the keypoints of ``[T + 1, N, 3]`` (u, v, visible) visible then and in the
+    first frame, the points eq. 4 compares (none: the env's ``flow/unseen``)."""
+    vis = np.asarray(keypoints)[..., 2] > 0.5
+    return (vis & vis[:1]).sum(axis=1)
+
+
 def _dist(a: np.ndarray | None, b: np.ndarray | None) -> float | None:
     return None if a is None or b is None else round(float(np.linalg.norm(a - b)), 1)
 
@@ -58,10 +65,10 @@ def step_rows(r: dict, steps: tuple[int, ...]) -> list[dict]:
     metrics = r.get("metrics") or {}
     last = None if prior is None else centroid(prior[-1])
     rows = []
-    vis0 = kp[0, :, 2] > 0.5
+    seen = seen_counts(kp)
     for t in sorted({min(s, horizon) for s in steps}):
         obs = centroid(kp[t])
-        row = {"step": t, "visible": int(np.sum(vis0 & (kp[t, :, 2] > 0.5))),
+        row = {"step": t, "visible": int(seen[t]),
                "centroid_px": None if obs is None else obs.round(1).tolist()}
         if prior is not None:
             f = int(round(float(metrics["flow/frame"][t]))) if "flow/frame" in metrics else t

@@ -12,12 +12,12 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from rollout_metrics import seen_counts  # the sibling script: the same count of compared points
 
 
 def unseen_share(keypoints: np.ndarray) -> tuple[float, int]:
     """``(share of steps with no point visible now and in frame 0, fewest such points)`` of ``[T + 1, N, 3]``."""
-    vis = np.asarray(keypoints)[..., 2] > 0.5
-    both = (vis & vis[:1]).sum(axis=1)
+    both = seen_counts(keypoints)
     return float(np.mean(both == 0)), int(both.min())
 
 

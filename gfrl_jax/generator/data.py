@@ -120,7 +120,7 @@ class GeneratorData:
                    buckets: int = gtext.DEFAULT_BUCKETS, paraphrase: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``(ids [K, R, W, G], count [K])`` phrasings of ``tasks``: the training instructions, or with
         ``paraphrase`` the held-out ones (:func:`~gfrl_jax.generator.text.phrasing_table`)."""
-        table = gtext.HELDOUT_PARAPHRASES if paraphrase else gtext.INSTRUCTIONS
+        table = gtext.phrasings(paraphrase)
         return gtext.phrasing_table(self.tasks, table, max_words, grams, buckets)
 
 

@@ -59,7 +59,7 @@ class PriorGenerator:
     def for_task(cls, params: Any, cfg: GeneratorConfig, task: str, paraphrase: bool = False,
                  steps: int | None = None, observed_mask: bool = True) -> PriorGenerator:
         """Bind ``params`` to ``task``'s training instructions, or with ``paraphrase`` its held-out paraphrases."""
-        table = gtext.HELDOUT_PARAPHRASES if paraphrase else gtext.INSTRUCTIONS
+        table = gtext.phrasings(paraphrase)
         if task not in table:
             raise ValueError(f"no instructions for task {task!r}; known: {', '.join(table)}")
         ids = np.stack([gtext.tokenize(t, cfg.max_words, cfg.grams, cfg.text_buckets) for t in table[task]])

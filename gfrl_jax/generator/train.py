@@ -813,7 +813,7 @@ def evaluate_generator(
             rows_shown = _worst_rows(sel.task, ade, num_scenes)
         plot_flows(sel, [np.asarray(gens[i], np.float32) for i in rows_shown], rows_shown, png_path, ade)
     if examples_csv is not None:
-        table = gtext.HELDOUT_PARAPHRASES if paraphrase else gtext.INSTRUCTIONS
+        table = gtext.phrasings(paraphrase)
         texts = ([instruction] * sel.size if instruction is not None else
                  [table[sel.tasks[int(k)]][int(r)] for k, r in zip(sel.task, phrasing, strict=True)])
         write_examples(examples_csv, per_example, sel, texts)
