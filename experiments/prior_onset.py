@@ -13,7 +13,7 @@ at each ``--thresholds`` px), the mean signed offset from the subgoal frame and 
 
     gfrl build-demos --task pivoting --num-demos 32 --batch 32 --seed 21 --heldout-fraction 0.5 --out /tmp/piv32.npz
     python experiments/prior_onset.py --demos /tmp/piv32.npz --json onset.json \
-        --generator-dir results/h200_2026-12-24_generator_6datasets_18000_steps/gen_export
+        --generator-dir results/h200_2026-12-24_generator_6datasets_9900_steps/gen_export
 """
 
 from __future__ import annotations
