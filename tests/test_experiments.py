@@ -681,3 +681,39 @@ def test_unseen_steps_counts_steps_without_a_point_seen_now_and_at_first():
     kp[3, 0, 2] = 0  # step 3: point 1 still seen
     assert us.unseen_share(kp) == (0.25, 0)
     assert us.unseen_share(np.ones((4, 3, 3))) == (0.0, 3)
+
+
+def test_device_wheels_leave_out_the_unused_folders_and_rewrite_record(tmp_path, capsys):
+    import base64
+    import hashlib
+    import zipfile
+
+    dw = _load("device_wheels")
+    src, dst = tmp_path / "whl", tmp_path / "slim"
+    src.mkdir()
+    members = {"mujoco/__init__.py": b"x = 1\n", "mujoco/experimental/studio.so": b"\0" * 1000,
+               "mujoco-3.17.0.dist-info/METADATA": b"Name: mujoco\n"}
+    with zipfile.ZipFile(src / "mujoco-3.17.0-cp312-cp312-linux.whl", "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+        z.writestr("mujoco-3.17.0.dist-info/RECORD", "".join(f"{n},,\n" for n in members))
+    with zipfile.ZipFile(src / "mujoco_mjx-3.17.0-py3-none-any.whl", "w") as z:
+        z.writestr("mujoco/mjx/test_data/arm.xml", "<mujoco/>")
+        z.writestr("mujoco/mjx/__init__.py", "")
+        z.writestr("mujoco_mjx-3.17.0.dist-info/RECORD", "")
+    (src / "rich-15.0.0-py3-none-any.whl").write_bytes(b"copied as is")
+    dw.main(["--src", str(src), "--dst", str(dst)])
+    with zipfile.ZipFile(dst / "mujoco-3.17.0-cp312-cp312-linux.whl") as z:
+        assert sorted(z.namelist()) == ["mujoco-3.17.0.dist-info/METADATA", "mujoco-3.17.0.dist-info/RECORD",
+                                        "mujoco/__init__.py"]
+        record = z.read("mujoco-3.17.0.dist-info/RECORD").decode().splitlines()
+    digest = base64.urlsafe_b64encode(hashlib.sha256(b"x = 1\n").digest()).rstrip(b"=").decode()
+    assert f"mujoco/__init__.py,sha256={digest},6" in record
+    assert not any("experimental" in line for line in record) and record[-1] == "mujoco-3.17.0.dist-info/RECORD,,"
+    with zipfile.ZipFile(dst / "mujoco_mjx-3.17.0-py3-none-any.whl") as z:
+        assert "mujoco/mjx/test_data/arm.xml" not in z.namelist() and "mujoco/mjx/__init__.py" in z.namelist()
+    assert (dst / "rich-15.0.0-py3-none-any.whl").read_bytes() == b"copied as is"
+    assert "3 wheels" in capsys.readouterr().out
+    (src / "mujoco_mjx-3.17.0-py3-none-any.whl").unlink()
+    with pytest.raises(SystemExit, match="mujoco_mjx-"):
+        dw.main(["--src", str(src), "--dst", str(dst)])
