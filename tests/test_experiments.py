@@ -717,3 +717,33 @@ def test_device_wheels_leave_out_the_unused_folders_and_rewrite_record(tmp_path,
     (src / "mujoco_mjx-3.17.0-py3-none-any.whl").unlink()
     with pytest.raises(SystemExit, match="mujoco_mjx-"):
         dw.main(["--src", str(src), "--dst", str(dst)])
+
+
+def test_flow_timing_shift_and_warp_match_brute_force():
+    import itertools
+
+    ft = _load("flow_timing")
+    rng = np.random.default_rng(0)
+    true = np.concatenate([rng.normal(size=(6, 4, 2)) * 20, rng.random((6, 4, 1)) > 0.3], axis=-1)
+    true[3, :, 2] = 0  # a frame with nothing visible weighs nothing
+    gen = rng.normal(size=(6, 4, 2)) * 20
+    cost, count = ft.frame_costs(gen, true)
+    vis = true[3 + 1, :, 2] > 0.5  # true frame 4 is column 3 (frames 1..T)
+    assert np.isclose(cost[1, 3], np.linalg.norm(gen[2] - true[4, :, :2], axis=-1)[vis].mean())
+    assert count.tolist() == (true[1:, :, 2] > 0.5).sum(1).tolist() and count[2] == 0
+    n = len(count)
+    brute = min(sum(cost[i, j] * count[j] for j, i in enumerate(m)) / count.sum()
+                for m in itertools.product(range(n), repeat=n) if all(np.diff(m) >= 0))
+    shifts = {s: sum(cost[min(max(j - s, 0), n - 1), j] * count[j] for j in range(n)) / count.sum()
+              for s in range(-2, 3)}
+    ade, s = ft.shift_ade(cost, count, 2)
+    assert np.isclose(ft.warp_ade(cost, count), brute) and np.isclose(ade, min(shifts.values()))
+    assert np.isclose(shifts[s], ade) and brute <= ade <= shifts[0]
+    # a smooth path generated 3 frames late: the shift finds the lag, and re-timing removes most of the error
+    t = np.linspace(0, 1, 21)[:, None, None]
+    path = np.concatenate([np.broadcast_to(300 * t ** 2, (21, 5, 2)), np.ones((21, 5, 1))], axis=-1)
+    late = np.concatenate([path[:1, :, :2].repeat(3, 0), path[:-3, :, :2]])
+    cost, count = ft.frame_costs(late, path)
+    ade0 = float(np.diag(cost) @ count / count.sum())
+    ade, s = ft.shift_ade(cost, count, 5)
+    assert s == -3 and ade < 0.3 * ade0 and ft.warp_ade(cost, count) <= ade

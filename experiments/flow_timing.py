@@ -1,0 +1,118 @@
+"""How much of a generator's keypoint error is timing: ADE after re-timing the generated flow.
+
+``gfrl eval-generator`` scores a generated flow frame by frame against the expert's (ADE, px at 480 × 480). A flow
+with the right path but the wrong tempo (the fold starting 10 frames late) scores as badly there as one with a
+wrong path, though the δ-flow reward under ``time_alignment=subgoal|progress`` forgives the first. This samples the
+generator on a dataset's held-out split and reports, per task, with the error of frame pairs over the points
+visible in the true frame (as ADE):
+
+- ``ade_px``: as eval-generator (generated frame t against true frame t);
+- ``shift_ade_px``: the best single shift s in [-``--max-shift``, ``--max-shift``] frames (generated frame
+  clip(t - s) against true frame t) and the mean best shift ``shift_frames`` (> 0: the generated flow is early);
+- ``warp_ade_px``: the best monotone re-timing, any non-decreasing map t -> i(t) of true to generated frames
+  (dynamic programming over the frame-pair costs; every shift is one), the floor any time alignment can reach
+  with this path. So warp_ade_px <= shift_ade_px <= ade_px.
+
+If ``warp_ade_px`` is far below ``ade_px``, the error is the tempo; if close, the path.
+
+    python experiments/flow_timing.py \
+        --generator-dir results/h200_2026-12-24_generator_6datasets_18000_steps/gen_export \
+        --demos /tmp/fold/folding768.npz --max-examples 128 --json timing.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import jax
+import numpy as np
+
+
+def frame_costs(gen: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``gen [T + 1, N, 2]``, ``true [T + 1, N, 3]`` -> ``cost [T, T]``, the mean px error of generated frame i
+    (rows) against true frame t (columns) over the points visible in true frame t, frames 1..T; and the visible
+    counts ``[T]`` of the true frames (cost 0 where none is visible)."""
+    g, t = gen[1:].astype(np.float64), true[1:].astype(np.float64)
+    vis = t[..., 2] > 0.5  # [T, N]
+    err = np.linalg.norm(g[:, None] - t[None, :, :, :2], axis=-1)  # [T_gen, T_true, N]
+    count = vis.sum(axis=1)
+    cost = (err * vis[None]).sum(-1) / np.maximum(count, 1)[None]
+    return cost, count
+
+
+def shift_ade(cost: np.ndarray, count: np.ndarray, max_shift: int) -> tuple[float, int]:
+    """The lowest visible-weighted ADE over shifts s (generated frame clip(t - s) at true frame t), and its s."""
+    n = len(count)
+    best = (np.inf, 0)
+    for s in range(-max_shift, max_shift + 1):
+        i = np.clip(np.arange(n) - s, 0, n - 1)
+        ade = float((cost[i, np.arange(n)] * count).sum() / max(count.sum(), 1))
+        best = min(best, (ade, s), key=lambda b: (b[0], abs(b[1])))
+    return best
+
+
+def warp_ade(cost: np.ndarray, count: np.ndarray) -> float:
+    """The lowest visible-weighted ADE over non-decreasing maps t -> i(t) (generated frame i at true frame t)."""
+    w = cost * count[None]  # [T_gen, T_true]
+    d = w[:, 0].copy()
+    for t in range(1, w.shape[1]):
+        d = np.minimum.accumulate(d) + w[:, t]
+    return float(d.min() / max(count.sum(), 1))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--generator-dir", required=True, help="gfrl train-generator run or export-generator folder")
+    ap.add_argument("--demos", nargs="+", required=True, help="gfrl build-demos datasets (their held-out split)")
+    ap.add_argument("--split", default="heldout", choices=("heldout", "train"))
+    ap.add_argument("--max-examples", type=int, default=0, help="first K of the split; 0: all")
+    ap.add_argument("--max-shift", type=int, default=20, help="frames each way for shift_ade_px")
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default="", help="also write the table here")
+    args = ap.parse_args(argv)
+    missing = [p for p in [args.generator_dir, *args.demos] if not os.path.exists(p)]
+    if missing:
+        raise SystemExit(f"not found: {missing} (--generator-dir: a generator folder; --demos: .npz datasets)")
+    if args.max_shift < 0 or args.max_examples < 0 or args.batch < 1:
+        raise SystemExit("--max-shift and --max-examples must be >= 0, --batch >= 1")
+    from gfrl_jax.generator.data import build_dataset
+    from gfrl_jax.generator.sampling import sample_batches
+    from gfrl_jax.generator.train import load_generator
+
+    params, cfg = load_generator(args.generator_dir)
+    data = build_dataset(list(args.demos), cfg.image_size, object_crop=cfg.object_crop)
+    sel = data.select(args.split)
+    if args.max_examples:
+        sel = sel.subset(np.arange(min(args.max_examples, sel.size)))
+    ids, count = data.text_table(cfg.max_words, cfg.grams, cfg.text_buckets)
+    text = ids[sel.task, np.arange(sel.size) % count[sel.task]]
+    rows: dict[str, list[tuple[float, float, int, float]]] = {}
+    for batch_rows, n, uv in sample_batches(params, cfg, sel.image, sel.kp0, text, args.batch, args.seed):
+        gen = np.asarray(jax.device_get(uv[:n]), np.float32)
+        for k, r in enumerate(np.asarray(batch_rows)[:n]):
+            cost, vis = frame_costs(gen[k], np.asarray(sel.flow[r], np.float32))
+            if vis.sum() == 0:
+                continue
+            ade = float(np.diag(cost) @ vis / vis.sum())
+            s_ade, s = shift_ade(cost, vis, args.max_shift)
+            rows.setdefault(sel.tasks[int(sel.task[r])], []).append((ade, s_ade, s, warp_ade(cost, vis)))
+    table = {}
+    print(f"{'task':<12} {'n':>4} {'ade_px':>8} {'shift_ade_px':>13} {'shift_frames':>13} {'warp_ade_px':>12}")
+    for task, vals in rows.items():
+        a = np.asarray(vals, np.float64)
+        table[task] = {"examples": len(a), "ade_px": a[:, 0].mean(), "shift_ade_px": a[:, 1].mean(),
+                       "shift_frames": a[:, 2].mean(), "warp_ade_px": a[:, 3].mean()}
+        t = table[task]
+        print(f"{task:<12} {len(a):>4} {t['ade_px']:>8.2f} {t['shift_ade_px']:>13.2f} {t['shift_frames']:>13.1f} "
+              f"{t['warp_ade_px']:>12.2f}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"generator_dir": args.generator_dir, "demos": args.demos, "split": args.split,
+                       "max_shift": args.max_shift, "seed": args.seed, "tasks": table}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
