@@ -18,7 +18,9 @@
 # STEPS (20000), BATCH (128), WALL_S (270: the call's 580 s also hold the demo builds and two evaluations),
 # LOG_EVERY (100), CKPT_EVERY (1000); TRAIN_ARGS (more `gfrl train-generator` options, split on spaces, e.g.
 # "--task-balance 1 --generator.summary-weight 1"; a --resume must give the same);
-# EVALS ("heldout paraphrase"; "" skips both); GEN_OUT (/tmp/r). The datasets go to $OUT/demos, which lent_gpu.sh does not send back (160 MB each); the run to
+# EVALS ("heldout paraphrase"; "" skips both; "train" adds the training split, 3x the held-out examples: the
+# train / held-out gap tells a model short of capacity or steps, both high, from one short of data, train low);
+# GEN_OUT (/tmp/r). The datasets go to $OUT/demos, which lent_gpu.sh does not send back (160 MB each); the run to
 # $OUT/gen (its checkpoints are not sent back either, so the language-conditioned run uses them on the same
 # warm machine: `-- python3 experiments/language_conditioned.py --generator-dir /tmp/r/gen ...`).
 set -eu
@@ -40,8 +42,8 @@ done
 evals=${EVALS-heldout paraphrase}
 for ev in $evals; do  # checked before anything is built, too
   case $ev in
-    heldout|paraphrase) ;;
-    *) echo "generator_gpu.sh: EVALS entries are heldout or paraphrase, got '$ev'" >&2; exit 2 ;;
+    heldout|paraphrase|train) ;;
+    *) echo "generator_gpu.sh: EVALS entries are heldout, paraphrase or train, got '$ev'" >&2; exit 2 ;;
   esac
 done
 mkdir -p "$out/demos"
@@ -117,5 +119,6 @@ for ev in $evals; do
   case $ev in
     heldout) python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}" ;;
     paraphrase) python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}" --paraphrase ;;
+    train) python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}" --split train ;;
   esac
 done

@@ -514,8 +514,8 @@ def test_generator_gpu_script_refuses_bad_input():
                        env={**os.environ, "DATASETS": "pick_place", "GEN_OUT": "/tmp/gfrl_gen_gpu_test"})
     assert r.returncode == 2 and "task:embodiment" in r.stderr
     r = subprocess.run(["bash", script], capture_output=True, text=True, timeout=60,
-                       env={**os.environ, "EVALS": "heldout train", "GEN_OUT": "/tmp/gfrl_gen_gpu_test"})
-    assert r.returncode == 2 and "EVALS entries are heldout or paraphrase, got 'train'" in r.stderr
+                       env={**os.environ, "EVALS": "heldout test", "GEN_OUT": "/tmp/gfrl_gen_gpu_test"})
+    assert r.returncode == 2 and "EVALS entries are heldout, paraphrase or train, got 'test'" in r.stderr
     assert not os.path.exists("/tmp/gfrl_gen_gpu_test/demos")  # stopped before anything was built
 
 
