@@ -13,7 +13,9 @@ visible in the true frame (as ADE):
   (dynamic programming over the frame-pair costs; every shift is one), the floor any time alignment can reach
   with this path. So warp_ade_px <= shift_ade_px <= ade_px.
 
-If ``warp_ade_px`` is far below ``ade_px``, the error is the tempo; if close, the path.
+If ``warp_ade_px`` is far below ``ade_px``, the error is the tempo; if close, the path. Then, per task, the
+error by frame (frame t against frame t, visible-weighted over the scenes; every ``--frame-every`` frames printed,
+all of them in the JSON's ``error_by_frame_px``): where along the motion the error arises.
 
     python experiments/flow_timing.py \
         --generator-dir results/h200_2026-12-24_generator_6datasets_18000_steps/gen_export \
@@ -71,13 +73,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--max-shift", type=int, default=20, help="frames each way for shift_ade_px")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--frame-every", type=int, default=10, help="frames between the printed error_by_frame_px")
     ap.add_argument("--json", default="", help="also write the table here")
     args = ap.parse_args(argv)
     missing = [p for p in [args.generator_dir, *args.demos] if not os.path.exists(p)]
     if missing:
         raise SystemExit(f"not found: {missing} (--generator-dir: a generator folder; --demos: .npz datasets)")
-    if args.max_shift < 0 or args.max_examples < 0 or args.batch < 1:
-        raise SystemExit("--max-shift and --max-examples must be >= 0, --batch >= 1")
+    if args.max_shift < 0 or args.max_examples < 0 or args.batch < 1 or args.frame_every < 1:
+        raise SystemExit("--max-shift and --max-examples must be >= 0, --batch and --frame-every >= 1")
     from gfrl_jax.generator.data import build_dataset
     from gfrl_jax.generator.sampling import sample_batches
     from gfrl_jax.generator.train import load_generator
@@ -90,6 +93,7 @@ def main(argv: list[str] | None = None) -> None:
     ids, count = data.text_table(cfg.max_words, cfg.grams, cfg.text_buckets)
     text = ids[sel.task, np.arange(sel.size) % count[sel.task]]
     rows: dict[str, list[tuple[float, float, int, float]]] = {}
+    frames: dict[str, list[np.ndarray]] = {}  # per task: [2, T] (error x visible count, visible count) a scene
     for batch_rows, n, uv in sample_batches(params, cfg, sel.image, sel.kp0, text, args.batch, args.seed):
         gen = np.asarray(jax.device_get(uv[:n]), np.float32)
         for k, r in enumerate(np.asarray(batch_rows)[:n]):
@@ -98,7 +102,9 @@ def main(argv: list[str] | None = None) -> None:
                 continue
             ade = float(np.diag(cost) @ vis / vis.sum())
             s_ade, s = shift_ade(cost, vis, args.max_shift)
-            rows.setdefault(sel.tasks[int(sel.task[r])], []).append((ade, s_ade, s, warp_ade(cost, vis)))
+            task = sel.tasks[int(sel.task[r])]
+            rows.setdefault(task, []).append((ade, s_ade, s, warp_ade(cost, vis)))
+            frames.setdefault(task, []).append(np.stack([np.diag(cost) * vis, vis]))
     table = {}
     print(f"{'task':<12} {'n':>4} {'ade_px':>8} {'shift_ade_px':>13} {'shift_frames':>13} {'warp_ade_px':>12}")
     for task, vals in rows.items():
@@ -108,6 +114,12 @@ def main(argv: list[str] | None = None) -> None:
         t = table[task]
         print(f"{task:<12} {len(a):>4} {t['ade_px']:>8.2f} {t['shift_ade_px']:>13.2f} {t['shift_frames']:>13.1f} "
               f"{t['warp_ade_px']:>12.2f}")
+        f = np.sum(frames[task], axis=0)
+        t["error_by_frame_px"] = (f[0] / np.maximum(f[1], 1)).tolist()  # frames 1..T
+    every = args.frame_every
+    print(f"error by frame (px), frames {every}, {2 * every}, ...:")
+    for task, t in table.items():
+        print(f"{task:<12} " + " ".join(f"{e:5.1f}" for e in t["error_by_frame_px"][every - 1::every]))
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"generator_dir": args.generator_dir, "demos": args.demos, "split": args.split,
