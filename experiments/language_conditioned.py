@@ -1,8 +1,9 @@
 """The language-conditioned experiment (Table 2, second row; issue 5): GenFlowRL whose flow priors the trained
 generator samples at every reset from a random initial state's first frame, its keypoints and the task text, 3
 seeds vmapped in one program per task, evaluated on generated priors only; optionally again with the held-out
-paraphrases of each instruction; then, beside the paper's rows, the gap to our demo-conditioned result (issue 5's
-"within 5 points" on PickNPlace, Pouring and Opening).
+paraphrases of each instruction (`--paraphrase`: trained and evaluated on them; `--eval-paraphrase`: the runs
+trained on the instructions evaluated once more on them, no training); then, beside the paper's rows, the gap
+to our demo-conditioned result (issue 5's "within 5 points" on PickNPlace, Pouring and Opening).
 
     gfrl train-generator --demos data/pick_place_arm.npz data/pouring_arm.npz data/opening_arm.npz \\
         --run-dir runs/generator                                                                  # the generator
@@ -38,6 +39,7 @@ PAPER_DEMO = {"pick_place": 100.0, "pouring": 100.0, "opening": 100.0, "folding"
 PAPER_LANGUAGE = {"pick_place": 95.0, "pouring": 95.0, "opening": 95.0, "folding": 80.0, "pivoting": 85.0}
 WITHIN_TASKS = ("pick_place", "pouring", "opening")
 WITHIN_POINTS = 5.0
+EVAL_PARAPHRASE = "generator, paraphrases at evaluation"  # the prior label of `--eval-paraphrase` rows
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +50,10 @@ class Args:
     """Tasks to run; (): every Im2Flow2Act-suite task in the generator's training data."""
     paraphrase: bool = False
     """Also run each task with its held-out paraphrases (`gfrl_jax.generator.text.HELDOUT_PARAPHRASES`)."""
+    eval_paraphrase: bool = False
+    """After training, evaluate each generated run once more with its priors generated from the held-out
+    paraphrases (`gfrl eval --paraphrase`: no training on them, the policy and the generator both meet new words;
+    one more compile and evaluation a task, no training), the table's "paraphrased at eval" column."""
     demo_results: tuple[str, ...] = ()
     """The demo-conditioned row to compare with (same preset): results.json files of
     `experiments/demo_conditioned.py`, or run folders (`gfrl train`'s, or one of results/; their summary.json and
@@ -191,11 +197,12 @@ def compare(lang_rows: list[dict], demo_rows: list[dict], tasks: tuple[str, ...]
     for t in tasks:
         gen = mean_success(lang_rows, t, "generator")
         para = mean_success(lang_rows, t, "generator, paraphrases")
+        para_eval = mean_success(lang_rows, t, EVAL_PARAPHRASE)
         demo = mean_success(demo_rows, t, "demos (arm)")
         gap = None if gen is None or demo is None else gen - demo
         within = None if gap is None or t not in WITHIN_TASKS else bool(gap >= -WITHIN_POINTS)
         out.append({"task": t, "paper_demo": PAPER_DEMO[t], "paper_language": PAPER_LANGUAGE[t], "generated": gen,
-                    "paraphrased": para, "demo": demo, "gap": gap, "within_5": within})
+                    "paraphrased": para, "paraphrased_eval": para_eval, "demo": demo, "gap": gap, "within_5": within})
     return out
 
 
@@ -205,11 +212,13 @@ def table(rows: list[dict]) -> str:
         return "–" if x is None else fmt.format(x)
 
     lines = ["| task | paper, demo-cond. | paper, language-cond. | ours, demo-cond. | ours, generated | "
-             "ours, paraphrased | generated − demo (points) | within 5 |", "|---|---|---|---|---|---|---|---|"]
+             "ours, paraphrased | ours, paraphrased at eval | generated − demo (points) | within 5 |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         within = {None: "–", True: "yes", False: "no"}[r["within_5"]]
         lines.append(f"| {r['task']} | {f(r['paper_demo'], '{:.0f}')} | {f(r['paper_language'], '{:.0f}')} | "
-                     f"{f(r['demo'])} | {f(r['generated'])} | {f(r['paraphrased'])} | {f(r['gap'], '{:+.1f}')} | "
+                     f"{f(r['demo'])} | {f(r['generated'])} | {f(r['paraphrased'])} | "
+                     f"{f(r.get('paraphrased_eval'))} | {f(r['gap'], '{:+.1f}')} | "
                      f"{within} |")
     return "\n".join(lines)
 
@@ -230,6 +239,8 @@ def main(a: Args) -> list[dict]:
                   gate_floor=a.gate_floor, env_overrides=a.env_overrides, resume=a.resume,
                   rollout=a.rollout)
     lang_rows = dc.main(dc.Args(out_dir=os.path.join(a.out_dir, "generated"), **common))
+    if a.eval_paraphrase:
+        lang_rows += [paraphrase_eval_row(r) for r in lang_rows if r["run"] == "genflowrl"]
     if a.paraphrase:
         lang_rows += dc.main(dc.Args(out_dir=os.path.join(a.out_dir, "paraphrased"), generator_paraphrase=True,
                                      **common))
@@ -237,6 +248,25 @@ def main(a: Args) -> list[dict]:
     with open(os.path.join(a.out_dir, "results.json"), "w") as f:
         json.dump(lang_rows, f, indent=2, default=str)
     return write_comparison(a.out_dir, lang_rows, demo_rows, tasks)
+
+
+def paraphrase_eval_row(row: dict) -> dict:
+    """``row`` (a generated run's GenFlowRL row of `demo_conditioned.py`) evaluated again on as many episodes with
+    its priors generated from the held-out paraphrases (`gfrl_jax.evaluate.evaluate_run(paraphrase=True)`), as a
+    row of its own (prior :data:`EVAL_PARAPHRASE`); the run folder needs its checkpoints."""
+    from gfrl_jax.evaluate import evaluate_run
+
+    out = evaluate_run(row["run_dir"], row["eval_episodes"], paraphrase=True)
+    by_member = {m["member"]: m for m in out["members"]}
+    picked = [by_member[m["member"]] for m in row["members"]]
+    new = {"task": row["task"], "run": row["run"], "prior": EVAL_PARAPHRASE, "run_dir": row["run_dir"],
+           "eval_episodes": out["episodes"], "members": row["members"],
+           "eval_success": [m["eval/success"] for m in picked],
+           "eval_subgoal_any": [m["eval/subgoal_any"] for m in picked]}
+    succ = 100 * np.asarray(new["eval_success"])
+    print(f"[language_conditioned] {row['task']}: paraphrased at evaluation {' / '.join(f'{x:.1f}' for x in succ)}"
+          f" % (mean {succ.mean():.1f}; trained instructions {100 * np.mean(row['eval_success']):.1f})", flush=True)
+    return new
 
 
 def write_comparison(out_dir: str, lang_rows: list[dict], demo_rows: list[dict], tasks: tuple[str, ...]) -> list[dict]:

@@ -62,6 +62,9 @@ class EvalArgs:
     episodes: int = 512
     """Parallel evaluation episodes per member."""
     seed: int = 123
+    paraphrase: bool = False
+    """A language-conditioned run (`--prior generator`): generate its priors from the task's held-out paraphrases
+    instead of the instructions it was trained with (eval_paraphrase.json)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -290,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
             a = tyro.cli(EvalArgs, args=rest, prog="gfrl eval")
             from gfrl_jax.evaluate import evaluate_run
 
-            out = evaluate_run(a.run_dir, a.episodes, a.seed)
+            out = evaluate_run(a.run_dir, a.episodes, a.seed, a.paraphrase)
             rows = [{k: (f"{v:.3f}" if isinstance(v, float) else v) for k, v in m.items()} for m in out["members"]]
             _print_table(rows, ["member", "seed", "value", "eval/success", "eval/success_any", "eval/subgoal_any",
                                 "eval/return"])

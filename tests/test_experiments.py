@@ -85,8 +85,10 @@ def test_compare_gaps_and_the_five_point_line():
     assert rows["opening"]["generated"] is None and rows["opening"]["within_5"] is None  # not run
     assert rows["folding"]["gap"] == pytest.approx(-50.0) and rows["folding"]["within_5"] is None  # no target
     text = lc.table(list(rows.values()))
-    assert "| pick_place | 100 | 95 | 97.3 | 93.0 | 80.0 | -4.3 | yes |" in text
-    assert "| opening | 100 | 95 | – | – | – | – | – |" in text
+    assert "| pick_place | 100 | 95 | 97.3 | 93.0 | 80.0 | – | -4.3 | yes |" in text
+    assert "| opening | 100 | 95 | – | – | – | – | – | – |" in text
+    rows = lc.compare(lang + [_row("pick_place", lc.EVAL_PARAPHRASE, [0.5, 0.6, 0.7])], demo, ("pick_place",))
+    assert rows[0]["paraphrased_eval"] == pytest.approx(60.0) and rows[0]["paraphrased"] == pytest.approx(80.0)
 
 
 def test_rotation_scale_is_r2_sin_theta_for_a_rigid_turn():
@@ -553,6 +555,32 @@ def test_language_conditioned_passes_the_run_settings_on(tmp_path, monkeypatch):
         assert (a.prior, a.generator_dir, a.tasks) == ("generator", str(tmp_path), ("pouring",))
         assert (a.rot_weight, a.subgoal_share, a.gate_floor, a.resume, a.rollout) == (0.3, 0.1, None, True, True)
         assert a.env_overrides == ("subgoal=grasp", "flow_gate=lift")
+
+
+def test_eval_paraphrase_evaluates_each_generated_run_again(tmp_path, monkeypatch):
+    """`--eval-paraphrase`: every generated GenFlowRL row is evaluated again with paraphrased priors, on its own
+    members and as many episodes, and becomes a row of its own that the table's last-but-two column reads."""
+    import gfrl_jax.evaluate as gev
+
+    dc = _load("demo_conditioned")
+    (tmp_path / "config.json").write_text(json.dumps({"data": {"tasks": ["opening"]}}))
+    row = {"task": "opening", "run": "genflowrl", "prior": "generator", "run_dir": "/runs/opening",
+           "eval_episodes": 64, "members": [{"member": 0}, {"member": 2}], "eval_success": [0.9, 1.0]}
+    monkeypatch.setattr(dc, "main", lambda args: [dict(row)])
+    calls = []
+
+    def fake_eval(run_dir, episodes, seed=123, paraphrase=False):
+        calls.append((run_dir, episodes, paraphrase))
+        return {"episodes": episodes, "members": [{"member": m, "eval/success": 0.1 * (m + 1),
+                                                   "eval/subgoal_any": 1.0} for m in range(3)]}
+
+    monkeypatch.setattr(gev, "evaluate_run", fake_eval)
+    got = lc.main(lc.Args(generator_dir=str(tmp_path), out_dir=str(tmp_path / "out"), eval_paraphrase=True))
+    assert calls == [("/runs/opening", 64, True)]
+    saved = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert [r["prior"] for r in saved] == ["generator", lc.EVAL_PARAPHRASE]
+    assert saved[1]["eval_success"] == pytest.approx([0.1, 0.3])  # members 0 and 2 of the run
+    assert got[0]["generated"] == pytest.approx(95.0) and got[0]["paraphrased_eval"] == pytest.approx(20.0)
 
 
 def test_gif_to_mp4_reads_frames_and_rate_and_refuses_non_gifs(tmp_path):

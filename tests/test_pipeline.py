@@ -346,6 +346,8 @@ def test_eval_and_render(first_run, tiny_cfg):
 
     out = evaluate_run(tiny_cfg.run_dir, episodes=4)
     assert len(out["members"]) == 4
+    with pytest.raises(ValueError, match="language-conditioned run.*prior 'demos'"):  # a demo-conditioned run
+        evaluate_run(tiny_cfg.run_dir, episodes=4, paraphrase=True)
     with open(os.path.join(tiny_cfg.run_dir, "eval.json")) as f:
         assert json.load(f)["episodes"] == 4
     assert all(0.0 <= m["eval/grip_closing"] <= 1.0 for m in out["members"])
