@@ -150,7 +150,8 @@ def load_rows(path: str) -> list[dict]:
     results.json, a folder holding one, or a run folder (summary.json and config.json: a `gfrl train` run, or a
     copy of one under results/), whose members are grouped into their baselines (GenFlowRL: β > 0 and no RND
     bonus; PSR: β = 0; RND: an RND bonus) and whose prior comes from its config (runs whose config predates the
-    recorded prior were demo-conditioned, with the arm's demos unless the config names another body)."""
+    recorded prior were demo-conditioned, with the arm's demos unless the config names another body); a run
+    folder's eval_paraphrase.json (`gfrl eval --paraphrase`) adds rows with prior :data:`EVAL_PARAPHRASE`."""
     if os.path.isdir(path) and os.path.exists(os.path.join(path, "results.json")):
         path = os.path.join(path, "results.json")
     if os.path.isfile(path):
@@ -170,12 +171,19 @@ def load_rows(path: str) -> list[dict]:
 
     prior = dc.prior_label(cfg.get("prior", "demos"), bool(cfg.get("generator_paraphrase")),
                            cfg.get("demos", {}).get("embodiment", "arm"))
-    groups: dict[str, list[float]] = {}
+    groups: dict[str, list[int]] = {}
     for m in s["members"]:
         run = "rnd" if m.get("rnd_coef", 0.0) > 0 else ("psr" if m["beta"] == 0 else "genflowrl")
-        groups.setdefault(run, []).append(s["eval_success"][m["member"]])
-    return [{"task": s["task"], "run": run, "prior": prior, "eval_success": succ, "run_dir": path}
-            for run, succ in groups.items()]
+        groups.setdefault(run, []).append(m["member"])
+    rows = [{"task": s["task"], "run": run, "prior": prior, "eval_success": [s["eval_success"][i] for i in ms],
+             "run_dir": path} for run, ms in groups.items()]
+    again = os.path.join(path, "eval_paraphrase.json")  # `gfrl eval --paraphrase` of this run (--eval-paraphrase)
+    if os.path.exists(again):
+        with open(again) as f:
+            by_member = {m["member"]: m["eval/success"] for m in json.load(f)["members"]}
+        rows += [{"task": s["task"], "run": run, "prior": EVAL_PARAPHRASE, "run_dir": path,
+                  "eval_success": [by_member[i] for i in ms]} for run, ms in groups.items()]
+    return rows
 
 
 def mean_success(rows: list[dict], task: str, prior: str) -> float | None:

@@ -636,6 +636,11 @@ def test_load_rows_reads_results_files_and_run_folders(tmp_path):
     assert got["rnd"]["eval_success"] == [0.75] and {r["prior"] for r in got.values()} == {"generator, paraphrases"}
     (run / "config.json").write_text(json.dumps({"members": members, "demos": "data/pouring_arm.npz"}))
     assert lc.mean_success(lc.load_rows(str(run)), "pouring", "demos (arm)") == pytest.approx(37.5)
+    (run / "eval_paraphrase.json").write_text(json.dumps({"members": [{"member": i, "eval/success": 0.1 * i}
+                                                                      for i in range(4)]}))
+    again = {r["run"]: r for r in lc.load_rows(str(run)) if r["prior"] == lc.EVAL_PARAPHRASE}
+    assert set(again) == {"genflowrl", "psr", "rnd"}
+    assert again["genflowrl"]["eval_success"] == pytest.approx([0.0, 0.2])  # members 0 and 2
     with pytest.raises(FileNotFoundError, match="summary.json and config.json"):
         lc.load_rows(str(tmp_path / "missing"))
     (tmp_path / "bad.json").write_text(json.dumps({"task": "opening"}))
