@@ -26,6 +26,7 @@ def _load(name):
 
 
 lc = _load("language_conditioned")
+_load("demo_conditioned")  # which lc imports by name inside its functions: in sys.modules for any test order
 
 
 def _row(task, prior, success, run="genflowrl"):
