@@ -9,6 +9,9 @@ visible in the true frame (as ADE):
 - ``ade_px``: as eval-generator (generated frame t against true frame t);
 - ``shift_ade_px``: the best single shift s in [-``--max-shift``, ``--max-shift``] frames (generated frame
   clip(t - s) against true frame t) and the mean best shift ``shift_frames`` (> 0: the generated flow is early);
+- ``end_along_px`` / ``end_across_px``: the generated end centroid (of the points visible in the last true
+  frame) against the true one, along the true centroid's travel ``end_travel_px`` (< 0: the flow stops short)
+  and across it (absolute);
 - ``warp_ade_px``: the best monotone re-timing, any non-decreasing map t -> i(t) of true to generated frames
   (dynamic programming over the frame-pair costs; every shift is one), the floor any time alignment can reach
   with this path. So warp_ade_px <= shift_ade_px <= ade_px.
@@ -64,6 +67,23 @@ def warp_ade(cost: np.ndarray, count: np.ndarray) -> float:
     return float(d.min() / max(count.sum(), 1))
 
 
+def end_offset(gen: np.ndarray, true: np.ndarray) -> tuple[float, float, float] | None:
+    """Where the generated flow ends against the true one: over the points visible in the last true frame, the
+    true centroid's travel d from frame 0 (px) and the generated end centroid's offset from the true end along d
+    (< 0: short of it, > 0: past it) and across it (its absolute value); None if no point is visible at the end."""
+    vis = true[-1, :, 2] > 0.5
+    if not vis.any():
+        return None
+    c0, c_true, c_gen = (np.mean(x[vis], axis=0) for x in (true[0, :, :2], true[-1, :, :2], gen[-1]))
+    d = c_true - c0
+    travel = float(np.linalg.norm(d))
+    off = c_gen - c_true
+    if travel < 1e-6:
+        return 0.0, 0.0, float(np.linalg.norm(off))
+    u = d / travel
+    return travel, float(off @ u), float(abs(off[0] * u[1] - off[1] * u[0]))
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--generator-dir", required=True, help="gfrl train-generator run or export-generator folder")
@@ -73,14 +93,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--max-shift", type=int, default=20, help="frames each way for shift_ade_px")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sample-steps", type=int, default=0, help="Euler steps of the sampler; 0: the model's own")
     ap.add_argument("--frame-every", type=int, default=10, help="frames between the printed error_by_frame_px")
     ap.add_argument("--json", default="", help="also write the table here")
     args = ap.parse_args(argv)
     missing = [p for p in [args.generator_dir, *args.demos] if not os.path.exists(p)]
     if missing:
         raise SystemExit(f"not found: {missing} (--generator-dir: a generator folder; --demos: .npz datasets)")
-    if args.max_shift < 0 or args.max_examples < 0 or args.batch < 1 or args.frame_every < 1:
-        raise SystemExit("--max-shift and --max-examples must be >= 0, --batch and --frame-every >= 1")
+    if args.max_shift < 0 or args.max_examples < 0 or args.sample_steps < 0 or args.batch < 1 or args.frame_every < 1:
+        raise SystemExit("--max-shift, --max-examples and --sample-steps must be >= 0, --batch and --frame-every >= 1")
     from gfrl_jax.generator.data import build_dataset
     from gfrl_jax.generator.sampling import sample_batches
     from gfrl_jax.generator.train import load_generator
@@ -94,7 +115,9 @@ def main(argv: list[str] | None = None) -> None:
     text = ids[sel.task, np.arange(sel.size) % count[sel.task]]
     rows: dict[str, list[tuple[float, float, int, float]]] = {}
     frames: dict[str, list[np.ndarray]] = {}  # per task: [2, T] (error x visible count, visible count) a scene
-    for batch_rows, n, uv in sample_batches(params, cfg, sel.image, sel.kp0, text, args.batch, args.seed):
+    ends: dict[str, list[tuple[float, float, float]]] = {}  # per task: end_offset of each scene
+    batches = sample_batches(params, cfg, sel.image, sel.kp0, text, args.batch, args.seed, args.sample_steps or None)
+    for batch_rows, n, uv in batches:
         gen = np.asarray(jax.device_get(uv[:n]), np.float32)
         for k, r in enumerate(np.asarray(batch_rows)[:n]):
             cost, vis = frame_costs(gen[k], np.asarray(sel.flow[r], np.float32))
@@ -104,6 +127,9 @@ def main(argv: list[str] | None = None) -> None:
             s_ade, s = shift_ade(cost, vis, args.max_shift)
             task = sel.tasks[int(sel.task[r])]
             rows.setdefault(task, []).append((ade, s_ade, s, warp_ade(cost, vis)))
+            end = end_offset(gen[k], np.asarray(sel.flow[r], np.float32))
+            if end is not None:
+                ends.setdefault(task, []).append(end)
             frames.setdefault(task, []).append(np.stack([np.diag(cost) * vis, vis]))
     table = {}
     print(f"{'task':<12} {'n':>4} {'ade_px':>8} {'shift_ade_px':>13} {'shift_frames':>13} {'warp_ade_px':>12}")
@@ -116,6 +142,12 @@ def main(argv: list[str] | None = None) -> None:
               f"{t['warp_ade_px']:>12.2f}")
         f = np.sum(frames[task], axis=0)
         t["error_by_frame_px"] = (f[0] / np.maximum(f[1], 1)).tolist()  # frames 1..T
+        e = np.asarray(ends.get(task, [(np.nan,) * 3]), np.float64)
+        t.update(end_travel_px=e[:, 0].mean(), end_along_px=e[:, 1].mean(), end_across_px=e[:, 2].mean())
+    print("end centroid (px): the true travel, the generated end's offset along it (< 0: short) and across it")
+    for task, t in table.items():
+        print(f"{task:<12} travel {t['end_travel_px']:6.1f}  along {t['end_along_px']:+6.1f}  "
+              f"across {t['end_across_px']:5.1f}")
     every = args.frame_every
     print(f"error by frame (px), frames {every}, {2 * every}, ...:")
     for task, t in table.items():
@@ -123,6 +155,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"generator_dir": args.generator_dir, "demos": args.demos, "split": args.split,
+                       "sample_steps": args.sample_steps or cfg.sample_steps,
                        "max_shift": args.max_shift, "seed": args.seed, "tasks": table}, f, indent=2)
 
 

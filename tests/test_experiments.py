@@ -781,3 +781,14 @@ def test_flow_timing_shift_and_warp_match_brute_force():
     ade0 = float(np.diag(cost) @ count / count.sum())
     ade, s = ft.shift_ade(cost, count, 5)
     assert s == -3 and ade < 0.3 * ade0 and ft.warp_ade(cost, count) <= ade
+    # end_offset: a flow that stops 10 % short of a 100 px move along x and 3 px off in y; hidden points ignored
+    true = np.zeros((3, 4, 3))
+    true[..., 2] = 1
+    true[-1, :, 0] = 100.0
+    true[-1, 3, 2] = 0
+    true[-1, 3, :2] = 1e4  # hidden at the end: not in the centroid
+    gen = true[..., :2].copy()
+    gen[-1, :3] = [90.0, -3.0]
+    assert ft.end_offset(gen, true) == pytest.approx((100.0, -10.0, 3.0))
+    true[-1, :, 2] = 0
+    assert ft.end_offset(gen, true) is None
