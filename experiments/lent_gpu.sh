@@ -41,6 +41,10 @@ commit=$1; lim=$2; shift 2
 # a warm machine keeps /tmp/site from the call before: install again only if the carried wheels differ
 # the slim wheels of experiments/device_wheels.py when the call carries them (carry [".whl_device"]), else .whl/
 whl=.whl; [ -d .whl_device ] && whl=.whl_device
+if ! ls $whl/*.whl > /dev/null 2>&1; then
+  echo "lent_gpu.sh: no wheels in .whl_device/ or .whl/: run \`python experiments/device_wheels.py\` here and call" \
+       "the device with carry [\".whl_device\"]" >&2; exit 2
+fi
 stamp=$(stat -c '%n %s' $whl/*.whl | md5sum | cut -d' ' -f1)
 if [ "$(cat /tmp/site/.whl_stamp 2>/dev/null)" != "$stamp" ]; then
   rm -rf /tmp/site
