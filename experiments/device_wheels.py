@@ -11,7 +11,8 @@ and the wheel's RECORD rewritten to match, so pip installs it as it would the or
 
 `experiments/lent_gpu.sh` installs from ``.whl_device/`` when the call carries it, else from ``.whl/``.
 Checked 2026-12-24 with Python 3.12 on the CPU: the slim wheels install with ``pip install --no-deps --target``,
-and from them mujoco loads and steps a model and mujoco.mjx imports.
+and from them mujoco loads and steps a model and mujoco.mjx steps it; the same day four device calls (H200:
+language-conditioned training, rendering-free rollouts and benchmarks) ran from them.
 """
 
 from __future__ import annotations
