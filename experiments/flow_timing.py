@@ -11,7 +11,8 @@ visible in the true frame (as ADE):
   clip(t - s) against true frame t) and the mean best shift ``shift_frames`` (> 0: the generated flow is early);
 - ``end_along_px`` / ``end_across_px``: the generated end centroid (of the points visible in the last true
   frame) against the true one, along the true centroid's travel ``end_travel_px`` (< 0: the flow stops short)
-  and across it (absolute);
+  and across it (absolute); ``end_spread_ratio``, the median over scenes of the generated end's RMS radius about
+  its centroid over the true end's (< 1: the generated points bunch together);
 - ``warp_ade_px``: the best monotone re-timing, any non-decreasing map t -> i(t) of true to generated frames
   (dynamic programming over the frame-pair costs; every shift is one), the floor any time alignment can reach
   with this path. So warp_ade_px <= shift_ade_px <= ade_px.
@@ -67,21 +68,26 @@ def warp_ade(cost: np.ndarray, count: np.ndarray) -> float:
     return float(d.min() / max(count.sum(), 1))
 
 
-def end_offset(gen: np.ndarray, true: np.ndarray) -> tuple[float, float, float] | None:
+def end_offset(gen: np.ndarray, true: np.ndarray) -> tuple[float, float, float, float] | None:
     """Where the generated flow ends against the true one: over the points visible in the last true frame, the
-    true centroid's travel d from frame 0 (px) and the generated end centroid's offset from the true end along d
-    (< 0: short of it, > 0: past it) and across it (its absolute value); None if no point is visible at the end."""
+    true centroid's travel d from frame 0 (px), the generated end centroid's offset from the true end along d
+    (< 0: short of it, > 0: past it) and across it (its absolute value), and the generated end's spread about its
+    centroid over the true one's (RMS radius ratio; < 1: the points bunch together); None if no point is visible
+    at the end."""
     vis = true[-1, :, 2] > 0.5
     if not vis.any():
         return None
     c0, c_true, c_gen = (np.mean(x[vis], axis=0) for x in (true[0, :, :2], true[-1, :, :2], gen[-1]))
+    spread_true = np.sqrt(np.mean(np.sum((true[-1, vis, :2] - c_true) ** 2, axis=-1)))
+    spread_gen = np.sqrt(np.mean(np.sum((gen[-1, vis] - c_gen) ** 2, axis=-1)))
+    spread = float(spread_gen / spread_true) if spread_true > 1e-6 else float("nan")
     d = c_true - c0
     travel = float(np.linalg.norm(d))
     off = c_gen - c_true
     if travel < 1e-6:
-        return 0.0, 0.0, float(np.linalg.norm(off))
+        return 0.0, 0.0, float(np.linalg.norm(off)), spread
     u = d / travel
-    return travel, float(off @ u), float(abs(off[0] * u[1] - off[1] * u[0]))
+    return travel, float(off @ u), float(abs(off[0] * u[1] - off[1] * u[0])), spread
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -115,7 +121,7 @@ def main(argv: list[str] | None = None) -> None:
     text = ids[sel.task, np.arange(sel.size) % count[sel.task]]
     rows: dict[str, list[tuple[float, float, int, float]]] = {}
     frames: dict[str, list[np.ndarray]] = {}  # per task: [2, T] (error x visible count, visible count) a scene
-    ends: dict[str, list[tuple[float, float, float]]] = {}  # per task: end_offset of each scene
+    ends: dict[str, list[tuple[float, float, float, float]]] = {}  # per task: end_offset of each scene
     batches = sample_batches(params, cfg, sel.image, sel.kp0, text, args.batch, args.seed, args.sample_steps or None)
     for batch_rows, n, uv in batches:
         gen = np.asarray(jax.device_get(uv[:n]), np.float32)
@@ -142,12 +148,14 @@ def main(argv: list[str] | None = None) -> None:
               f"{t['warp_ade_px']:>12.2f}")
         f = np.sum(frames[task], axis=0)
         t["error_by_frame_px"] = (f[0] / np.maximum(f[1], 1)).tolist()  # frames 1..T
-        e = np.asarray(ends.get(task, [(np.nan,) * 3]), np.float64)
-        t.update(end_travel_px=e[:, 0].mean(), end_along_px=e[:, 1].mean(), end_across_px=e[:, 2].mean())
-    print("end centroid (px): the true travel, the generated end's offset along it (< 0: short) and across it")
+        e = np.asarray(ends.get(task, [(np.nan,) * 4]), np.float64)
+        t.update(end_travel_px=e[:, 0].mean(), end_along_px=e[:, 1].mean(), end_across_px=e[:, 2].mean(),
+                 end_spread_ratio=float(np.nanmedian(e[:, 3])))
+    print("end centroid (px): the true travel, the generated end's offset along it (< 0: short) and across it;"
+          " the end's spread, generated / true (median)")
     for task, t in table.items():
         print(f"{task:<12} travel {t['end_travel_px']:6.1f}  along {t['end_along_px']:+6.1f}  "
-              f"across {t['end_across_px']:5.1f}")
+              f"across {t['end_across_px']:5.1f}  spread {t['end_spread_ratio']:.2f}")
     every = args.frame_every
     print(f"error by frame (px), frames {every}, {2 * every}, ...:")
     for task, t in table.items():

@@ -789,6 +789,10 @@ def test_flow_timing_shift_and_warp_match_brute_force():
     true[-1, 3, :2] = 1e4  # hidden at the end: not in the centroid
     gen = true[..., :2].copy()
     gen[-1, :3] = [90.0, -3.0]
-    assert ft.end_offset(gen, true) == pytest.approx((100.0, -10.0, 3.0))
+    # the true end has no spread (all three points at one place): no spread ratio
+    assert ft.end_offset(gen, true) == pytest.approx((100.0, -10.0, 3.0, np.nan), nan_ok=True)
+    gen[-1, :3] = [[80.0, -3.0], [90.0, -3.0], [100.0, -3.0]]
+    true[-1, :3, 0] = [95.0, 100.0, 105.0]  # true spread 5 px RMS-ish, generated twice that
+    assert ft.end_offset(gen, true) == pytest.approx((100.0, -10.0, 3.0, 2.0))
     true[-1, :, 2] = 0
     assert ft.end_offset(gen, true) is None
