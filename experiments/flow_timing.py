@@ -12,7 +12,9 @@ visible in the true frame (as ADE):
 - ``end_along_px`` / ``end_across_px``: the generated end centroid (of the points visible in the last true
   frame) against the true one, along the true centroid's travel ``end_travel_px`` (< 0: the flow stops short)
   and across it (absolute); ``end_spread_ratio``, the median over scenes of the generated end's RMS radius about
-  its centroid over the true end's (< 1: the generated points bunch together);
+  its centroid over the true end's (< 1: the generated points bunch together); ``end_px`` / ``end_matched_px``,
+  the end error point by point and after the best one-to-one matching of the end points (the shape without the
+  correspondence);
 - ``warp_ade_px``: the best monotone re-timing, any non-decreasing map t -> i(t) of true to generated frames
   (dynamic programming over the frame-pair costs; every shift is one), the floor any time alignment can reach
   with this path. So warp_ade_px <= shift_ade_px <= ade_px.
@@ -90,6 +92,22 @@ def end_offset(gen: np.ndarray, true: np.ndarray) -> tuple[float, float, float, 
     return travel, float(off @ u), float(abs(off[0] * u[1] - off[1] * u[0])), spread
 
 
+def end_matching(gen: np.ndarray, true: np.ndarray) -> tuple[float, float] | None:
+    """The end error over the points visible in the last true frame, point by point (each generated point against
+    its own true point, px) and after the best one-to-one matching of the generated end points to the true ones
+    (scipy's linear_sum_assignment on the distances): if the second is far below the first, the generated end
+    has the expert's shape with the points in other places of it. None if no point is visible at the end."""
+    from scipy.optimize import linear_sum_assignment
+
+    vis = true[-1, :, 2] > 0.5
+    if not vis.any():
+        return None
+    g, t = gen[-1, vis].astype(np.float64), true[-1, vis, :2].astype(np.float64)
+    dist = np.linalg.norm(g[:, None] - t[None], axis=-1)
+    rows, cols = linear_sum_assignment(dist)
+    return float(np.mean(np.diag(dist))), float(np.mean(dist[rows, cols]))
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--generator-dir", required=True, help="gfrl train-generator run or export-generator folder")
@@ -121,7 +139,7 @@ def main(argv: list[str] | None = None) -> None:
     text = ids[sel.task, np.arange(sel.size) % count[sel.task]]
     rows: dict[str, list[tuple[float, float, int, float]]] = {}
     frames: dict[str, list[np.ndarray]] = {}  # per task: [2, T] (error x visible count, visible count) a scene
-    ends: dict[str, list[tuple[float, float, float, float]]] = {}  # per task: end_offset of each scene
+    ends: dict[str, list[tuple[float, ...]]] = {}  # per task: end_offset and end_matching of each scene
     batches = sample_batches(params, cfg, sel.image, sel.kp0, text, args.batch, args.seed, args.sample_steps or None)
     for batch_rows, n, uv in batches:
         gen = np.asarray(jax.device_get(uv[:n]), np.float32)
@@ -135,7 +153,8 @@ def main(argv: list[str] | None = None) -> None:
             rows.setdefault(task, []).append((ade, s_ade, s, warp_ade(cost, vis)))
             end = end_offset(gen[k], np.asarray(sel.flow[r], np.float32))
             if end is not None:
-                ends.setdefault(task, []).append(end)
+                match = end_matching(gen[k], np.asarray(sel.flow[r], np.float32))
+                ends.setdefault(task, []).append((*end, *match))
             frames.setdefault(task, []).append(np.stack([np.diag(cost) * vis, vis]))
     table = {}
     print(f"{'task':<12} {'n':>4} {'ade_px':>8} {'shift_ade_px':>13} {'shift_frames':>13} {'warp_ade_px':>12}")
@@ -148,14 +167,15 @@ def main(argv: list[str] | None = None) -> None:
               f"{t['warp_ade_px']:>12.2f}")
         f = np.sum(frames[task], axis=0)
         t["error_by_frame_px"] = (f[0] / np.maximum(f[1], 1)).tolist()  # frames 1..T
-        e = np.asarray(ends.get(task, [(np.nan,) * 4]), np.float64)
+        e = np.asarray(ends.get(task, [(np.nan,) * 6]), np.float64)
         t.update(end_travel_px=e[:, 0].mean(), end_along_px=e[:, 1].mean(), end_across_px=e[:, 2].mean(),
-                 end_spread_ratio=float(np.nanmedian(e[:, 3])))
+                 end_spread_ratio=float(np.nanmedian(e[:, 3])), end_px=e[:, 4].mean(), end_matched_px=e[:, 5].mean())
     print("end centroid (px): the true travel, the generated end's offset along it (< 0: short) and across it;"
           " the end's spread, generated / true (median)")
     for task, t in table.items():
         print(f"{task:<12} travel {t['end_travel_px']:6.1f}  along {t['end_along_px']:+6.1f}  "
-              f"across {t['end_across_px']:5.1f}  spread {t['end_spread_ratio']:.2f}")
+              f"across {t['end_across_px']:5.1f}  spread {t['end_spread_ratio']:.2f}  end error {t['end_px']:5.1f}"
+              f"  matched {t['end_matched_px']:5.1f}")
     every = args.frame_every
     print(f"error by frame (px), frames {every}, {2 * every}, ...:")
     for task, t in table.items():

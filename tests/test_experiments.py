@@ -794,5 +794,10 @@ def test_flow_timing_shift_and_warp_match_brute_force():
     gen[-1, :3] = [[80.0, -3.0], [90.0, -3.0], [100.0, -3.0]]
     true[-1, :3, 0] = [95.0, 100.0, 105.0]  # true spread 5 px RMS-ish, generated twice that
     assert ft.end_offset(gen, true) == pytest.approx((100.0, -10.0, 3.0, 2.0))
+    # end_matching: the right end shape with two points swapped has no matched error
+    true[-1, :, :2] = [[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [5.0, 5.0]]
+    true[-1, :, 2] = [1, 1, 1, 0]
+    gen[-1] = [[10.0, 0.0], [0.0, 0.0], [0.0, 10.0], [99.0, 99.0]]
+    assert ft.end_matching(gen, true) == pytest.approx((20.0 / 3, 0.0))
     true[-1, :, 2] = 0
     assert ft.end_offset(gen, true) is None
