@@ -237,6 +237,9 @@ def main(a: Args) -> list[dict]:
     tasks = pick_tasks(a.tasks, generator_tasks(a.generator_dir))
     demo_rows = [r for p in a.demo_results for r in load_rows(p)]
     if a.lang_results:
+        if a.eval_paraphrase:
+            raise ValueError("--eval-paraphrase evaluates the runs this call trains; with --lang-results give run "
+                             "folders that hold an eval_paraphrase.json (`gfrl eval --run-dir RUN --paraphrase`)")
         return write_comparison(a.out_dir, [r for p in a.lang_results for r in load_rows(p)], demo_rows, tasks)
     for line in unseen_scenes(a.generator_dir, tasks, a.env_overrides):
         print(f"[language_conditioned] warning: {line}", flush=True)

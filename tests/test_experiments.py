@@ -582,6 +582,8 @@ def test_eval_paraphrase_evaluates_each_generated_run_again(tmp_path, monkeypatc
     assert [r["prior"] for r in saved] == ["generator", lc.EVAL_PARAPHRASE]
     assert saved[1]["eval_success"] == pytest.approx([0.1, 0.3])  # members 0 and 2 of the run
     assert got[0]["generated"] == pytest.approx(95.0) and got[0]["paraphrased_eval"] == pytest.approx(20.0)
+    with pytest.raises(ValueError, match="gfrl eval --run-dir RUN --paraphrase"):
+        lc.main(lc.Args(generator_dir=str(tmp_path), lang_results=(str(tmp_path / "out"),), eval_paraphrase=True))
 
 
 def test_gif_to_mp4_reads_frames_and_rate_and_refuses_non_gifs(tmp_path):
