@@ -144,17 +144,17 @@ def main(argv: list[str] | None = None) -> None:
     for batch_rows, n, uv in batches:
         gen = np.asarray(jax.device_get(uv[:n]), np.float32)
         for k, r in enumerate(np.asarray(batch_rows)[:n]):
-            cost, vis = frame_costs(gen[k], np.asarray(sel.flow[r], np.float32))
+            true = np.asarray(sel.flow[r], np.float32)
+            cost, vis = frame_costs(gen[k], true)
             if vis.sum() == 0:
                 continue
             ade = float(np.diag(cost) @ vis / vis.sum())
             s_ade, s = shift_ade(cost, vis, args.max_shift)
             task = sel.tasks[int(sel.task[r])]
             rows.setdefault(task, []).append((ade, s_ade, s, warp_ade(cost, vis)))
-            end = end_offset(gen[k], np.asarray(sel.flow[r], np.float32))
-            if end is not None:
-                match = end_matching(gen[k], np.asarray(sel.flow[r], np.float32))
-                ends.setdefault(task, []).append((*end, *match))
+            end = end_offset(gen[k], true)
+            if end is not None:  # then end_matching has points too
+                ends.setdefault(task, []).append((*end, *end_matching(gen[k], true)))
             frames.setdefault(task, []).append(np.stack([np.diag(cost) * vis, vis]))
     table = {}
     print(f"{'task':<12} {'n':>4} {'ade_px':>8} {'shift_ade_px':>13} {'shift_frames':>13} {'warp_ade_px':>12}")

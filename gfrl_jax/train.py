@@ -108,8 +108,7 @@ def task_reward_terms(metrics: dict[str, jax.Array], hp: HParams) -> dict[str, j
     err2 = metrics["flow_err2_tr"] + hp.rot_weight * metrics["flow_err2_rot"]  # eq. 4's numerator, λ-weighted
     gate = flow.soft_gate(metrics["flow_gate"], hp.gate_floor)  # the env's flow gate (0/1), softened
     r_delta = gate * flow.reward_from_error2(err2, hp.flow_scale)
-    if "flow/unseen" in metrics:  # no keypoint visible: eq. 4 has nothing to compare, R_δ = 0 (as the env's)
-        r_delta = jnp.where(metrics["flow/unseen"] > 0.5, 0.0, r_delta)
+    r_delta = jnp.where(metrics["flow/unseen"] > 0.5, 0.0, r_delta)  # no keypoint visible: R_δ = 0, as the env's
     terms = flow.reward_terms(
         metrics["d_grip"], metrics["subgoal"], metrics["success"], flow.held_flow_term(r_delta, hp.subgoal_share),
         hp.alpha, hp.beta, hp.tau,

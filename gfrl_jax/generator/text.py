@@ -123,6 +123,7 @@ def phrasings(paraphrase: bool = False) -> dict[str, tuple[str, ...]]:
     the held-out ones (:data:`HELDOUT_PARAPHRASES`)."""
     return HELDOUT_PARAPHRASES if paraphrase else INSTRUCTIONS
 
+
 def fnv1a(text: str) -> int:
     """32-bit FNV-1a hash of the UTF-8 bytes of ``text`` (fixed across processes)."""
     h = _FNV_OFFSET
