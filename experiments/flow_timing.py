@@ -135,8 +135,7 @@ def main(argv: list[str] | None = None) -> None:
     sel = data.select(args.split)
     if args.max_examples:
         sel = sel.subset(np.arange(min(args.max_examples, sel.size)))
-    ids, count = data.text_table(cfg.max_words, cfg.grams, cfg.text_buckets)
-    text = ids[sel.task, np.arange(sel.size) % count[sel.task]]
+    text, _ = sel.example_text(cfg.max_words, cfg.grams, cfg.text_buckets)
     rows: dict[str, list[tuple[float, float, int, float]]] = {}
     frames: dict[str, list[np.ndarray]] = {}  # per task: [2, T] (error x visible count, visible count) a scene
     ends: dict[str, list[tuple[float, ...]]] = {}  # per task: end_offset and end_matching of each scene

@@ -578,6 +578,19 @@ def _synthetic_data() -> gdata.GeneratorData:
                                split=np.zeros(D, np.int8), embodiment=np.zeros(D, np.int8), tasks=("pick_place",))
 
 
+def test_example_text_cycles_each_tasks_phrasings():
+    data = dataclasses.replace(_synthetic_data(), task=np.array([0, 1, 1, 0, 1, 1, 0, 1], np.int32),
+                               tasks=("pick_place", "pouring"))
+    for paraphrase in (False, True):
+        table = gtext.phrasings(paraphrase)
+        text, phrasing = data.example_text(paraphrase=paraphrase)
+        assert text.shape == (D, gtext.DEFAULT_MAX_WORDS, gtext.DEFAULT_GRAMS)
+        for i in range(D):  # example i takes its task's phrasing i mod count, tokenised as the prior does
+            phrases = table[data.tasks[data.task[i]]]
+            assert phrasing[i] == i % len(phrases)
+            np.testing.assert_array_equal(text[i], gtext.tokenize(phrases[phrasing[i]]))
+
+
 def test_task_balanced_draw_matches_its_probabilities(tiny_params):
     # 7 training rows: 5 of pick_place, none of pouring, 2 of opening; row 7 (pick_place) is held out
     data = dataclasses.replace(_synthetic_data(), task=np.array([0, 2, 0, 0, 2, 0, 0, 0], np.int32),

@@ -123,6 +123,14 @@ class GeneratorData:
         table = gtext.phrasings(paraphrase)
         return gtext.phrasing_table(self.tasks, table, max_words, grams, buckets)
 
+    def example_text(self, max_words: int = gtext.DEFAULT_MAX_WORDS, grams: int = gtext.DEFAULT_GRAMS,
+                     buckets: int = gtext.DEFAULT_BUCKETS, paraphrase: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """``(ids [B, W, G], phrasing [B])``: the token ids each example is evaluated with, example ``i`` taking its
+        task's phrasing ``i mod count`` (every phrasing in turn, the same on every call), and that index."""
+        ids, count = self.text_table(max_words, grams, buckets, paraphrase=paraphrase)
+        phrasing = np.arange(self.size) % count[self.task]
+        return ids[self.task, phrasing], phrasing
+
 
 @functools.lru_cache(maxsize=32)
 def reset_frames(task: str, image_size: int, object_crop: bool = False, env_overrides: str = "{}"):

@@ -771,9 +771,7 @@ def evaluate_generator(
         raise ValueError(f"the {split!r} split is empty")
     if instruction is not None and paraphrase:
         raise ValueError("give instruction or paraphrase, not both")
-    ids, count = data.text_table(cfg.max_words, cfg.grams, cfg.text_buckets, paraphrase=paraphrase)
-    phrasing = np.arange(sel.size) % count[sel.task]
-    text = ids[sel.task, phrasing]
+    text, phrasing = sel.example_text(cfg.max_words, cfg.grams, cfg.text_buckets, paraphrase=paraphrase)
     if instruction is not None:
         text = np.broadcast_to(gtext.tokenize(instruction, cfg.max_words, cfg.grams, cfg.text_buckets),
                                text.shape).copy()
