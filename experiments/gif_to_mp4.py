@@ -18,7 +18,7 @@ import tyro
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-    paths: tuple[str, ...]
+    paths: tyro.conf.Positional[tuple[str, ...]]
     """GIF files to convert; each MP4 is written beside its GIF."""
     remove: bool = False
     """Delete each GIF once its MP4 is written."""
