@@ -36,6 +36,8 @@
 #   The working tree travels with the wheels, 64 MiB in all: the rollout videos in results/ are MP4s. The device
 #   has no ffmpeg, so its videos come back as GIFs: convert them when their folder is imported
 #   (`python experiments/gif_to_mp4.py results/h100_DATE_NAME/*.gif --remove`).
+#   Import a run's calls in one step: `python experiments/import_results.py /work/.device/N/res.tgz ... --dest
+#   results/h100_DATE_NAME [--run PATH/IN/ARCHIVE]` (the logs cleaned, each call's files as NAME_callK.txt, GIFs as MP4s).
 set -u
 commit=$1; lim=$2; shift 2
 # a warm machine keeps /tmp/site from the call before: install again only if the carried wheels differ

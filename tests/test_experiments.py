@@ -6,6 +6,7 @@ import importlib.util
 import json
 import os
 import sys
+import tarfile
 
 import numpy as np
 import pytest
@@ -601,6 +602,46 @@ def test_gif_to_mp4_reads_frames_and_rate_and_refuses_non_gifs(tmp_path):
     pytest.importorskip("imageio_ffmpeg")  # the conversion itself needs the `video` extra
     out = g2m.convert(path, remove=True)
     assert out.endswith("roll.mp4") and os.path.getsize(out) > 0 and not os.path.exists(path)
+
+
+def test_import_results_cleans_logs_and_lays_out_calls(tmp_path):
+    ir = _load("import_results")
+    bar1 = "train pick_place ×3:  10%|█         | 1.0M/10M [00:10<01:30, 99.0kstep/s, succ=0.00]"
+    bar2 = "train pick_place ×3:  20%|██        | 2.0M/10M [00:20<01:20, 99.0kstep/s, succ=0.10]"
+    log = (f"start\n\r{bar1}\r{bar2}[gfrl] resumed run after chunk 3\n\r{bar1}\r{bar2}\n"
+           "| row |\nrc=0\n")
+    assert ir.clean_log(log) == f"start\n{bar2}\n[gfrl] resumed run after chunk 3\n{bar2}\n| row |\nrc=0\n"
+
+    def archive(k, run_files):  # one call's res.tgz, laid out as lent_gpu.sh packs /tmp/r
+        root = tmp_path / f"call{k}"
+        run = root / "lc" / "pick_place_genflowrl"
+        run.mkdir(parents=True)
+        for name, text in {"cmd.txt": f"cmd {k}", "date.txt": f"date {k}", "smi.txt": "1 %", "log.txt": log,
+                           "commit.txt": f"c{k}", "gpu.txt": "H100"}.items():
+            (root / name).write_text(text)
+        (root / "lc" / "comparison.json").write_text(f"[{k}]")
+        for name, text in run_files.items():
+            (run / name).write_text(text)
+        path = tmp_path / f"res{k}.tgz"
+        with tarfile.open(path, "w:gz") as tar:
+            tar.add(root, arcname=".")
+        return str(path)
+
+    calls = (archive(1, {"summary.json": "{}"}), archive(2, {"summary.json": '{"k": 2}', "metrics.csv": "a"}))
+    dest = tmp_path / "results" / "h100_DATE_NAME"
+    files = ir.import_calls(calls, str(dest))
+    assert files == sorted(["cmd_call1.txt", "cmd_call2.txt", "date_call1.txt", "date_call2.txt", "smi_call1.txt",
+                            "smi_call2.txt", "log_call1.txt", "log_call2.txt", "commit.txt", "gpu.txt",
+                            "comparison.json", "summary.json", "metrics.csv"])
+    assert (dest / "cmd_call2.txt").read_text() == "cmd 2" and (dest / "commit.txt").read_text() == "c2"
+    assert (dest / "summary.json").read_text() == '{"k": 2}' and (dest / "comparison.json").read_text() == "[2]"
+    assert (dest / "log_call1.txt").read_text() == ir.clean_log(log)
+    with pytest.raises(SystemExit, match="not empty"):
+        ir.import_calls(calls, str(dest))
+    with pytest.raises(SystemExit, match="is not in the last archive"):
+        ir.import_calls(calls, str(tmp_path / "other"), run="lc/nope")
+    with pytest.raises(SystemExit, match="no archive"):
+        ir.import_calls((str(tmp_path / "missing.tgz"),), str(tmp_path / "third"))
 
 
 def test_upright_grasp_reproduces_the_recorded_table():
