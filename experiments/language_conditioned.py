@@ -103,23 +103,38 @@ def generator_tasks(generator_dir: str) -> tuple[str, ...] | None:
     return tuple(tasks) if tasks else None
 
 
-def unseen_scenes(generator_dir: str, tasks: tuple[str, ...], env_overrides: tuple[str, ...]) -> list[str]:
-    """One line per task whose run's env overrides (those a demo dataset records,
-    `gfrl_jax.demos.recorded_overrides`) match none of the generator's datasets of that task (its run's
-    ``config.json``, ``data.source_env``; runs trained before it was recorded say nothing): e.g. a Folding run at
-    ``grid=5`` on a generator that saw only 7 × 7 cloths. A warning, not a refusal: overrides that change only the
-    subgoal test (Pouring's ``subgoal=grasp``) leave the pictures the generator saw unchanged."""
+SUBGOAL_TEST_OVERRIDES = frozenset({"subgoal", "contact_distance", "grasp_max_tilt_deg", "grasp_tilt_lift",
+                                    "grasp_tilt_latch"})
+"""Env settings a demo dataset records (they move its recorded subgoal frames) that change neither the scripted
+expert's motion nor the scene: the first frames, keypoints and flows a generator trains on are the same under any
+of them, so :func:`unseen_scenes` compares a run with the generator's datasets without them (a generator trained
+on Pouring's default demos has seen the scenes of a ``subgoal=grasp`` run)."""
+
+
+def scene_overrides(env_overrides: dict) -> dict:
+    """The overrides of ``env_overrides`` that shape what a generator sees: those a dataset records
+    (`gfrl_jax.demos.recorded_overrides`) less :data:`SUBGOAL_TEST_OVERRIDES`."""
     from gfrl_jax.demos import recorded_overrides
+
+    return {k: v for k, v in recorded_overrides(env_overrides).items() if k not in SUBGOAL_TEST_OVERRIDES}
+
+
+def unseen_scenes(generator_dir: str, tasks: tuple[str, ...], env_overrides: tuple[str, ...]) -> list[str]:
+    """One line per task whose run's scene-shaping env overrides (:func:`scene_overrides`) match none of the
+    generator's datasets of that task (its run's ``config.json``, ``data.source_env``, compared the same way;
+    runs trained before it was recorded say nothing): e.g. a Folding run at ``grid=5`` on a generator that saw only
+    7 × 7 cloths, or at ``table_contact=limit`` (other table physics, so slightly other flows) on one that saw the
+    default. A warning, not a refusal."""
     from gfrl_jax.run import parse_overrides
 
     with open(os.path.join(generator_dir, "config.json")) as f:
         sources = json.load(f).get("data", {}).get("source_env")
     if not sources:
         return []
-    run = recorded_overrides(parse_overrides(env_overrides))
+    run = scene_overrides(parse_overrides(env_overrides))
     out = []
     for task in tasks:
-        seen = [s.get("env_overrides") or {} for s in sources if s.get("task") == task]
+        seen = [scene_overrides(s.get("env_overrides") or {}) for s in sources if s.get("task") == task]
         if seen and run not in seen:
             out.append(f"{task}: this run's env overrides {run or '(none)'} match none of the generator's {task} "
                        f"datasets ({', '.join(str(o or '(none)') for o in seen)})")

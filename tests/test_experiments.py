@@ -59,10 +59,14 @@ def test_unseen_scenes_names_the_tasks_whose_overrides_the_generator_never_saw(t
         json.dump({"data": {"tasks": ["folding", "pick_place"], "source_env": src}}, f)
     g = str(tmp_path)
     assert lc.unseen_scenes(g, ("folding",), ("grid=5", "subgoal=grasp", "flow_gate=lift")) == []  # reward-only
-    (line,) = lc.unseen_scenes(g, ("folding", "pick_place"), ("grid=5", "subgoal=grasp"))
-    assert line.startswith("pick_place: this run's env overrides {'grid': 5, 'subgoal': 'grasp'} match none")
+    # the subgoal test's settings move a dataset's subgoal frames, not the scenes: seen either way
+    assert lc.unseen_scenes(g, ("folding",), ("grid=5",)) == []
+    assert lc.unseen_scenes(g, ("pick_place",), ("subgoal=grasp", "grasp_max_tilt_deg=30")) == []
+    (line,) = lc.unseen_scenes(g, ("folding",), ("grid=5", "subgoal=grasp", "table_contact=limit"))
+    assert line.startswith("folding: this run's env overrides {'grid': 5, 'table_contact': 'limit'} match none")
+    assert "({'grid': 5})" in line
     (line,) = lc.unseen_scenes(g, ("folding", "pick_place"), ())
-    assert line.startswith("folding:") and "{'grid': 5, 'subgoal': 'grasp'}" in line
+    assert line.startswith("folding:") and "{'grid': 5}" in line
     with open(tmp_path / "config.json", "w") as f:  # a run trained before the sources' envs were recorded
         json.dump({"data": {"tasks": ["folding"]}}, f)
     assert lc.unseen_scenes(g, ("folding",), ()) == []
