@@ -9,7 +9,9 @@ and the wheel's RECORD rewritten to match, so pip installs it as it would the or
     python experiments/device_wheels.py          # .whl/ -> .whl_device/ (~17 MB)
     device call with carry [".whl_device"]:  bash experiments/lent_gpu.sh COMMIT TIMEOUT_S ...
 
-`experiments/lent_gpu.sh` installs from ``.whl_device/`` when the call carries it, else from ``.whl/``.
+`experiments/lent_gpu.sh` installs from ``.whl_device/`` when the call carries it, else from ``.whl/``. It ends
+with the carry's size: the working tree the device copies (tracked files and untracked ones git does not ignore;
+33.5 MB on 2026-12-24) and the slim wheels, against the 64 MiB limit, and warns when a call would be refused.
 Checked 2026-12-24 with Python 3.12 on the CPU: the slim wheels install with ``pip install --no-deps --target``,
 and from them mujoco loads and steps a model and mujoco.mjx steps it; the same day four device calls (H200:
 language-conditioned training, rendering-free rollouts and benchmarks) ran from them.
@@ -57,6 +59,25 @@ def slim(src: pathlib.Path, dst: pathlib.Path, drop: tuple[str, ...]) -> tuple[i
     return n_drop, dst.stat().st_size
 
 
+CARRY_LIMIT = 64 * 2**20
+"""The device tool's carry: the working tree (tracked files and untracked ones git does not ignore) and the
+carried paths together."""
+
+
+def tree_bytes(root: str = ".") -> int | None:
+    """Bytes of the working tree the device tool copies from ``root`` (a git checkout): tracked files and
+    untracked ones git does not ignore; None where ``root`` is not a git checkout."""
+    import subprocess
+
+    try:
+        names = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=root,
+                               capture_output=True, check=True).stdout.split(b"\0")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    paths = (pathlib.Path(root) / n.decode() for n in names if n)
+    return sum(p.stat().st_size for p in paths if p.is_file())
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--src", default=".whl", help="the wheels of ../shared/gpu/fetch_wheels.sh")
@@ -84,6 +105,14 @@ def main(argv: list[str] | None = None) -> None:
         total_in += w.stat().st_size
         total_out += out.stat().st_size
     print(f"{len(wheels)} wheels: {total_in / 1e6:.1f} MB in {src}/ -> {total_out / 1e6:.1f} MB in {dst}/")
+    tree = tree_bytes()
+    if tree is not None:
+        total = tree + total_out
+        print(f"carry: the working tree {tree / 1e6:.1f} MB + {dst}/ {total_out / 1e6:.1f} MB = {total / 1e6:.1f} MB "
+              f"of the device's {CARRY_LIMIT / 1e6:.1f} MB (64 MiB)")
+        if total > CARRY_LIMIT:
+            print("warning: over the carry limit; a device call would be refused. Move large result files out of "
+                  "the tree (videos as MP4, not GIF) or carry less", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -800,6 +800,24 @@ def test_device_wheels_leave_out_the_unused_folders_and_rewrite_record(tmp_path,
         dw.main(["--src", str(src), "--dst", str(dst)])
 
 
+def test_device_carry_counts_the_tree_the_device_copies(tmp_path):
+    import shutil
+    import subprocess
+
+    dw = _load("device_wheels")
+    assert dw.tree_bytes(str(tmp_path)) is None  # not a checkout
+    if shutil.which("git") is None:
+        pytest.skip("no git")
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    (tmp_path / ".gitignore").write_text("big/\n")  # 5 bytes
+    (tmp_path / "tracked.py").write_text("x" * 10)
+    (tmp_path / "untracked.md").write_text("y" * 7)  # copied too: git does not ignore it
+    (tmp_path / "big").mkdir()
+    (tmp_path / "big" / "weights.npz").write_bytes(b"\0" * 1000)  # ignored: carried only when named
+    subprocess.run(["git", "add", "tracked.py"], cwd=tmp_path, check=True)
+    assert dw.tree_bytes(str(tmp_path)) == 5 + 10 + 7
+
+
 def test_flow_timing_shift_and_warp_match_brute_force():
     import itertools
 
