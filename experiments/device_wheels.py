@@ -9,7 +9,7 @@ and the wheel's RECORD rewritten to match, so pip installs it as it would the or
     python experiments/device_wheels.py          # .whl/ -> .whl_device/ (~17 MB)
     device call with carry [".whl_device"]:  bash experiments/lent_gpu.sh COMMIT TIMEOUT_S ...
 
-`experiments/lent_gpu.sh` installs from ``.whl_device/`` when the call carries it, else from ``.whl/``. It ends
+`experiments/lent_gpu.sh` installs from ``.whl_device/`` when the call carries it, else from ``.whl/``. This script ends
 with the carry's size: the working tree the device copies (tracked files and untracked ones git does not ignore;
 33.5 MB on 2026-12-24) and the slim wheels, against the 64 MiB limit, and warns when a call would be refused.
 Checked 2026-12-24 with Python 3.12 on the CPU: the slim wheels install with ``pip install --no-deps --target``,
