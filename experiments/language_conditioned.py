@@ -107,8 +107,9 @@ SUBGOAL_TEST_OVERRIDES = frozenset({"subgoal", "contact_distance", "grasp_max_ti
                                     "grasp_tilt_latch"})
 """Env settings a demo dataset records (they move its recorded subgoal frames) that change neither the scripted
 expert's motion nor the scene: the first frames, keypoints and flows a generator trains on are the same under any
-of them, so :func:`unseen_scenes` compares a run with the generator's datasets without them (a generator trained
-on Pouring's default demos has seen the scenes of a ``subgoal=grasp`` run)."""
+of them (with ``require_pick`` they can change which of the expert's episodes count as successes, not what any
+episode looks like), so :func:`unseen_scenes` compares a run with the generator's datasets without them (a
+generator trained on Pouring's default demos has seen the scenes of a ``subgoal=grasp`` run)."""
 
 
 def scene_overrides(env_overrides: dict) -> dict:
