@@ -31,6 +31,7 @@ import tarfile
 import tempfile
 
 import tyro
+from gif_to_mp4 import convert as gif_to_mp4  # experiments/gif_to_mp4.py (this script's folder is on sys.path)
 
 CALL_FILES = ("cmd", "date", "smi", "log")
 """lent_gpu.sh's per-call files, written here as ``NAME_callK.txt``."""
@@ -161,18 +162,9 @@ def import_calls(calls: tuple[str, ...], dest: str, run: str = "", convert_gifs:
         if importlib.util.find_spec("imageio_ffmpeg") is None:
             print(f"[import_results] {len(gifs)} GIF(s) kept: no imageio-ffmpeg here (pip install -e \".[video]\")")
         else:
-            g2m = _gif_to_mp4()
             for g in gifs:
-                g2m.convert(g, remove=True)
+                gif_to_mp4(g, remove=True)
     return sorted(os.path.relpath(os.path.join(d, n), dest) for d, _, files in os.walk(dest) for n in files)
-
-
-def _gif_to_mp4():
-    spec = importlib.util.spec_from_file_location("gif_to_mp4", os.path.join(os.path.dirname(__file__),
-                                                                             "gif_to_mp4.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def main(a: Args) -> None:
