@@ -866,3 +866,57 @@ def test_flow_timing_shift_and_warp_match_brute_force():
     assert ft.end_matching(gen, true) == pytest.approx((20.0 / 3, 0.0))
     true[-1, :, 2] = 0
     assert ft.end_offset(gen, true) is None
+
+
+def test_knn_flow_carries_the_nearest_scenes_tracks_point_by_point(tmp_path, capsys):
+    kf = _load("knn_flow")
+    rng = np.random.default_rng(0)
+    # nearest_scenes against brute force on standardised inits; a constant entry is dropped
+    tr, q = rng.normal(size=(9, 3)) * [1.0, 100.0, 0.0], rng.normal(size=(4, 3)) * [1.0, 100.0, 0.0]
+    sd = tr[:, :2].std(0)  # centring does not move a difference
+    d = (((q[:, None, :2] - tr[None, :, :2]) / sd) ** 2).sum(-1)
+    assert kf.nearest_scenes(tr, q, 3).tolist() == np.argsort(d, axis=1)[:, :3].tolist()
+    # match_points: the same body first, then the nearest point in that body's frame
+    body_q, body_n = np.array([0, 1, 1]), np.array([1, 0, 1, 0])
+    local_q = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.0, 0, 0]])
+    local_n = np.array([[0.0, 0, 0], [0.5, 0, 0], [0.09, 0, 0], [0.01, 0, 0]])
+    assert kf.match_points(body_q, local_q, body_n, local_n).tolist() == [3, 2, 0]
+    # carried_flow: the query's own start plus the matched point's displacement
+    flow_n = rng.normal(size=(5, 4, 3)) * 10
+    kp0 = rng.normal(size=(3, 2)) * 100
+    got = kf.carried_flow(kp0, flow_n, np.array([3, 2, 0]))
+    for i, j in enumerate([3, 2, 0]):
+        assert np.allclose(got[:, i], kp0[i] + flow_n[:, j, :2] - flow_n[0, j, :2])
+    # a dataset whose flows are a smooth function of the init: a held-out scene equal to a training one is copied
+    # exactly (ADE 0), the no-motion predictor is not, and k = 2 averages its two neighbours
+    n, t, p = 12, 6, 5
+    init = rng.uniform(-1, 1, size=(n, 2)).astype(np.float32)
+    init[-1] = init[0]  # the held-out row 11 duplicates training row 0
+    kp_local = rng.normal(size=(n, p, 3)).astype(np.float32) * 0.01
+    kp0 = rng.uniform(100, 300, size=(n, p, 2))
+    steps = np.linspace(0, 1, t + 1)[None, :, None, None]
+    uv = kp0[:, None] + steps * 50 * np.concatenate([init[:, None, None, :1], init[:, None, None, 1:]], -1)
+    flow = np.concatenate([uv, np.ones((n, t + 1, p, 1))], -1).astype(np.float16)
+    split = np.zeros(n, np.int8)
+    split[-3:] = 1
+    meta = {"format_version": 2, "task": "pick_place", "embodiment": "arm"}
+    path = str(tmp_path / "d.npz")
+    np.savez(path, init=init, flow=flow, split=split, kp_local=kp_local, kp_body=np.zeros((n, p), np.int16),
+             kp_valid=np.ones((n, p), bool), subgoal_t=np.zeros(n, np.int32), meta=np.array(json.dumps(meta)))
+    data = {"init": init, "flow": flow, "split": split, "kp_local": kp_local, "kp_body": np.zeros((n, p))}
+    pred, rows = kf.predict(data, 1)
+    assert rows.tolist() == [9, 10, 11]
+    assert np.abs(pred[2] - flow[11, :, :, :2].astype(np.float32)).max() < 0.5  # float16 flows: 0.25 px steps
+    pred2, _ = kf.predict(data, 2)
+    nn = kf.nearest_scenes(init[:9], init[9:], 2)
+    want = np.mean([kf.carried_flow(flow[9, 0, :, :2].astype(np.float32), flow[j].astype(np.float32),
+                                    kf.match_points(np.zeros(p), kp_local[9], np.zeros(p), kp_local[j]))
+                    for j in nn[0]], axis=0)
+    assert np.allclose(pred2[0], want, atol=1e-3)
+    res = kf.main(kf.Args(demos=(path,), k=(1, 2), out=str(tmp_path / "k.json")))
+    r = res["tasks"]["pick_place (d.npz)"]
+    assert r["examples"] == 3 and r["train_examples"] == 9
+    assert r["knn1"]["ade_px"] < r["static"]["ade_px"] and r["static"]["ade_px"] > 1.0
+    assert "| pick_place | nearest 1 | 3 |" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="≥ 1"):
+        kf.main(kf.Args(demos=(path,), k=(0,)))

@@ -1,0 +1,167 @@
+"""A non-parametric flow generator, to read the diffusion generator's held-out error against (issue 5's ADE / δ-flow
+targets): each held-out scene's flow is the nearest training scene's, carried over point by point.
+
+    python experiments/knn_flow.py data/folding_arm_grid-5-subgoal-grasp.npz data/pouring_arm.npz --k 1 4 \\
+        --generator-eval results/h200_2026-12-24_generator_6datasets_18000_steps/eval_heldout.json --out knn.json
+
+For every held-out example (a demo file's ``split == 1``) of each file, the ``k`` training examples (``split == 0``)
+of the same file whose initial state (the env's ``init`` vector: Folding's centre x, centre y, yaw offset and
+layout, Pouring's mug and bowl poses, ...; each entry standardised by its training spread) is nearest are found.
+Each neighbour's flow is carried over to the held-out scene's own keypoints: a held-out keypoint takes the
+displacement track (``flow[t] - flow[0]``, px) of the neighbour's keypoint nearest it on the object (the same body
+of `envs`' ``object_body_ids``, nearest in that body's frame: ``kp_body`` / ``kp_local`` of the demo file), added to
+its own start (``flow[0]``). ``k > 1`` averages the k carried tracks. The result is scored by the generator's own
+metrics (:func:`gfrl_jax.generator.train.flow_metrics`, as `gfrl eval-generator`: ADE / FDE on the reference's
+visible points, δ-flow errors with and without the reference's mask) and printed beside the generator's figures
+from an ``eval_heldout.json`` when given.
+
+How to read it. The nearest scene is a few millimetres and degrees from the held-out one with 1536 training scenes
+in Folding's range, and `experiments/flow_floor.py` found the expert's flows smooth at that scale (~1 px ADE per
+mm). So where this predictor's error is well below the generator's, the data holds a better answer than the
+generator gives (its error is fitting, not the data); where they are close, the generator does about as well as
+copying the nearest demo, and more scenes rather than more training are the lever.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+
+import numpy as np
+import tyro
+
+import gfrl_jax  # noqa: F401  (XLA flags first)
+
+# the generator's metrics reported here (gfrl_jax.generator.train.METRIC_KEYS' main ones)
+SHOWN = ("ade_px", "fde_px", "delta_tr_px_same_mask", "delta_rot_px2_same_mask", "r_delta_same_mask")
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    demos: tuple[str, ...]
+    """Demo datasets (``gfrl build-demos`` output, format 2: with ``kp_local`` / ``kp_body``)."""
+    k: tuple[int, ...] = (1,)
+    """Neighbours averaged; one result per value."""
+    generator_eval: str = ""
+    """Optional ``eval_heldout.json`` of `gfrl eval-generator` (or of `experiments/generator_gpu.sh`), whose
+    per-task figures are printed beside these."""
+    batch: int = 64
+    """Held-out examples scored per call of the metrics."""
+    out: str = ""
+    """Optional JSON path."""
+
+
+def standardise(train: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``train [A, P]`` and ``query [B, P]`` init vectors, each entry centred and scaled by the training set's mean
+    and standard deviation (entries constant over the training set are dropped: they cannot tell scenes apart)."""
+    mu, sd = train.mean(0), train.std(0)
+    keep = sd > 1e-9
+    return (train[:, keep] - mu[keep]) / sd[keep], (query[:, keep] - mu[keep]) / sd[keep]
+
+
+def nearest_scenes(train_init: np.ndarray, query_init: np.ndarray, k: int) -> np.ndarray:
+    """``[B, k]`` indices into the training rows of each query's ``k`` nearest initial states (Euclidean, after
+    :func:`standardise`), nearest first."""
+    a, b = standardise(np.asarray(train_init, np.float64), np.asarray(query_init, np.float64))
+    d2 = np.sum((b[:, None, :] - a[None, :, :]) ** 2, axis=-1)  # [B, A]
+    return np.argsort(d2, axis=1, kind="stable")[:, :k]
+
+
+def match_points(body_q: np.ndarray, local_q: np.ndarray, body_n: np.ndarray, local_n: np.ndarray) -> np.ndarray:
+    """``[N]`` index of the neighbour's keypoint nearest each query keypoint on the object: the same body
+    (``body_* [N]``) and the nearest position in that body's frame (``local_* [N, 3]``, m). A query point on a
+    body none of the neighbour's points is on takes the nearest point of any body (its body frame's offset)."""
+    d2 = np.sum((local_q[:, None, :] - local_n[None, :, :]) ** 2, axis=-1)  # [N, N]
+    other = body_q[:, None] != body_n[None, :]
+    d2 = np.where(other, d2 + 1e6, d2)
+    return np.argmin(d2, axis=1)
+
+
+def carried_flow(kp0_q: np.ndarray, flow_n: np.ndarray, match: np.ndarray) -> np.ndarray:
+    """``[T + 1, N, 2]`` tracks (px) of the query's keypoints (``kp0_q [N, 2]``, px at frame 0): each takes the
+    displacement of its matched neighbour point (``flow_n [T + 1, N, >=2]``, ``match [N]``) from frame 0."""
+    disp = flow_n[:, match, :2] - flow_n[:1, match, :2]
+    return kp0_q[None] + disp
+
+
+def predict(data: dict, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The carried-over flows of a demo file's held-out examples: ``([H, T + 1, N, 2] px, [H] their rows)``."""
+    split = np.asarray(data["split"])
+    tr, ho = np.flatnonzero(split == 0), np.flatnonzero(split == 1)
+    if len(tr) < k or len(ho) == 0:
+        raise SystemExit(f"need ≥ {k} training and ≥ 1 held-out examples, got {len(tr)} and {len(ho)}")
+    init = np.asarray(data["init"], np.float64).reshape(len(split), -1)
+    flow = np.asarray(data["flow"], np.float32)
+    body, local = np.asarray(data["kp_body"]), np.asarray(data["kp_local"], np.float32)
+    nn = tr[nearest_scenes(init[tr], init[ho], k)]  # [H, k] rows of the file
+    out = np.empty((len(ho),) + flow.shape[1:3] + (2,), np.float32)
+    for i, h in enumerate(ho):
+        kp0 = flow[h, 0, :, :2]
+        tracks = [carried_flow(kp0, flow[n], match_points(body[h], local[h], body[n], local[n])) for n in nn[i]]
+        out[i] = np.mean(tracks, axis=0)
+    return out, ho
+
+
+def score(pred: np.ndarray, true: np.ndarray, batch: int) -> dict[str, float]:
+    """Means over the examples of the generator's metrics (:func:`~gfrl_jax.generator.train.flow_metrics`; the
+    counted ones, ADE / FDE, over examples with a visible point, as `gfrl eval-generator` does)."""
+    from gfrl_jax.generator import train as gtrain
+
+    parts: dict[str, list[np.ndarray]] = {}
+    for s in range(0, len(pred), batch):
+        m = gtrain.flow_metrics(pred[s:s + batch], true[s:s + batch])
+        for key, v in m.items():
+            parts.setdefault(key, []).append(np.asarray(v))
+    per = {key: np.concatenate(v) for key, v in parts.items()}
+    return gtrain.aggregate(per, np.zeros(len(pred), np.int32), ("task",))
+
+
+def main(a: Args) -> dict:
+    from gfrl_jax import demos as gdemos
+
+    if not a.demos:
+        raise SystemExit("give at least one demo dataset (gfrl build-demos output)")
+    if any(k < 1 for k in a.k):
+        raise SystemExit(f"--k values must be ≥ 1, got {a.k}")
+    gen = {}
+    if a.generator_eval:
+        with open(a.generator_eval) as f:
+            gen = json.load(f)
+    rows, result = [], {"demos": list(a.demos), "k": list(a.k), "generator_eval": a.generator_eval, "tasks": {}}
+    for path in a.demos:
+        data, meta = gdemos.load_demos(path)
+        if "kp_local" not in data:
+            raise SystemExit(f"{path}: a format-1 dataset (no kp_local / kp_body); rebuild it with gfrl build-demos")
+        task = meta["task"]
+        true = np.asarray(data["flow"], np.float32)[np.asarray(data["split"]) == 1]
+        static = np.broadcast_to(true[:, :1, :, :2], true.shape[:-1] + (2,))
+        res = {"examples": int(len(true)), "train_examples": int(np.sum(np.asarray(data["split"]) == 0)),
+               "static": score(np.ascontiguousarray(static), true, a.batch)}
+        for k in a.k:
+            t0 = time.time()
+            pred, _ = predict(data, k)
+            res[f"knn{k}"] = score(pred, true, a.batch)
+            res[f"knn{k}"]["seconds"] = round(time.time() - t0, 1)
+        if f"{task}/ade_px" in gen:
+            res["generator"] = {m: gen.get(f"{task}/{m}") for m in SHOWN}
+        result["tasks"][f"{task} ({os.path.basename(path)})"] = res
+        for name in ["static"] + [f"knn{k}" for k in a.k] + (["generator"] if "generator" in res else []):
+            rows.append((task, name, res["examples"], *(res[name].get(m, float("nan")) for m in SHOWN)))
+    print("| task | predictor | held-out examples | ADE (px) | FDE (px) | δ_tr err, same mask (px) | "
+          "δ_rot err, same mask (px²) | R_δ, same mask |")
+    print("|---|---|---|---|---|---|---|---|")
+    for task, name, n, *v in rows:
+        label = {"static": "no motion", "generator": "the generator (its eval file)"}.get(name, f"nearest {name[3:]}")
+        print(f"| {task} | {label} | {n} | " + " | ".join(f"{x:.2f}" if m != "r_delta_same_mask" else f"{x:.3f}"
+                                                            for m, x in zip(SHOWN, v, strict=True)) + " |")
+    if a.out:
+        os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
+        with open(a.out, "w") as f:
+            json.dump(result, f, indent=1)
+    return result
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
