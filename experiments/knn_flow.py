@@ -2,7 +2,8 @@
 targets): each held-out scene's flow is the nearest training scene's, carried over point by point.
 
     python experiments/knn_flow.py data/folding_arm_grid-5-subgoal-grasp.npz data/pouring_arm.npz --k 1 4 \\
-        --generator-eval results/h200_2026-12-24_generator_6datasets_18000_steps/eval_heldout.json --out knn.json
+        --linear-k 12 --generator-eval results/h200_2026-12-24_generator_6datasets_18000_steps/eval_heldout.json \\
+        --out knn.json
 
 For every held-out example (a demo file's ``split == 1``) of each file, the ``k`` training examples (``split == 0``)
 of the same file whose initial state (the env's ``init`` vector: Folding's centre x, centre y, yaw offset and
@@ -10,7 +11,9 @@ layout, Pouring's mug and bowl poses, ...; each entry standardised by its traini
 Each neighbour's flow is carried over to the held-out scene's own keypoints: a held-out keypoint takes the
 displacement track (``flow[t] - flow[0]``, px) of the neighbour's keypoint nearest it on the object (the same body
 of `envs`' ``object_body_ids``, nearest in that body's frame: ``kp_body`` / ``kp_local`` of the demo file), added to
-its own start (``flow[0]``). ``k > 1`` averages the k carried tracks. The result is scored by the generator's own
+its own start (``flow[0]``). ``k > 1`` averages the k carried tracks; ``--linear-k`` fits them linearly in the
+init around the held-out scene instead (:func:`local_linear`), which follows a flow that changes smoothly with the
+scene further than the nearest one does. The result is scored by the generator's own
 metrics (:func:`gfrl_jax.generator.train.flow_metrics`, as `gfrl eval-generator`: ADE / FDE on the reference's
 visible points, δ-flow errors with and without the reference's mask) and printed beside the generator's figures
 from an ``eval_heldout.json`` when given.
@@ -40,10 +43,12 @@ SHOWN = ("ade_px", "fde_px", "delta_tr_px_same_mask", "delta_rot_px2_same_mask",
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-    demos: tuple[str, ...]
+    demos: tyro.conf.Positional[tuple[str, ...]]
     """Demo datasets (``gfrl build-demos`` output, format 2: with ``kp_local`` / ``kp_body``)."""
     k: tuple[int, ...] = (1,)
     """Neighbours averaged; one result per value."""
+    linear_k: tuple[int, ...] = ()
+    """Neighbours of a local linear fit (:func:`local_linear`; more than the init's entries); one result per value."""
     generator_eval: str = ""
     """Optional ``eval_heldout.json`` of `gfrl eval-generator` (or of `experiments/generator_gpu.sh`), whose
     per-task figures are printed beside these."""
@@ -86,8 +91,19 @@ def carried_flow(kp0_q: np.ndarray, flow_n: np.ndarray, match: np.ndarray) -> np
     return kp0_q[None] + disp
 
 
-def predict(data: dict, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """The carried-over flows of a demo file's held-out examples: ``([H, T + 1, N, 2] px, [H] their rows)``."""
+def local_linear(tracks: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """The intercept of the least-squares fit ``track ≈ a + B · dx`` over the neighbours: ``tracks [k, ...]`` the
+    neighbours' carried tracks, ``dx [k, P]`` their standardised init minus the query's. The fit's value at the
+    query (dx = 0), the first-order correction of the neighbours' mean for where they lie around it; directions the
+    neighbours do not span (a discrete entry they share) are left out by the pseudo-inverse."""
+    x = np.concatenate([np.ones((len(dx), 1)), dx], axis=1)  # [k, P + 1]
+    coef = np.linalg.pinv(x, rcond=1e-6)[0]  # the intercept's row: [k]
+    return np.tensordot(coef, tracks.reshape(len(tracks), -1), axes=1).reshape(tracks.shape[1:])
+
+
+def predict(data: dict, k: int, linear: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The carried-over flows of a demo file's held-out examples: ``([H, T + 1, N, 2] px, [H] their rows)``; the
+    mean of the ``k`` neighbours' carried tracks, or with ``linear`` their :func:`local_linear` fit."""
     split = np.asarray(data["split"])
     tr, ho = np.flatnonzero(split == 0), np.flatnonzero(split == 1)
     if len(tr) < k or len(ho) == 0:
@@ -96,11 +112,17 @@ def predict(data: dict, k: int) -> tuple[np.ndarray, np.ndarray]:
     flow = np.asarray(data["flow"], np.float32)
     body, local = np.asarray(data["kp_body"]), np.asarray(data["kp_local"], np.float32)
     nn = tr[nearest_scenes(init[tr], init[ho], k)]  # [H, k] rows of the file
+    std_tr, std_ho = standardise(init[tr], init[ho])
+    where = {row: i for i, row in enumerate(tr)}
     out = np.empty((len(ho),) + flow.shape[1:3] + (2,), np.float32)
     for i, h in enumerate(ho):
         kp0 = flow[h, 0, :, :2]
-        tracks = [carried_flow(kp0, flow[n], match_points(body[h], local[h], body[n], local[n])) for n in nn[i]]
-        out[i] = np.mean(tracks, axis=0)
+        tracks = np.stack([carried_flow(kp0, flow[n], match_points(body[h], local[h], body[n], local[n]))
+                           for n in nn[i]])
+        if linear:
+            out[i] = local_linear(tracks, std_tr[[where[n] for n in nn[i]]] - std_ho[i])
+        else:
+            out[i] = tracks.mean(axis=0)
     return out, ho
 
 
@@ -123,8 +145,8 @@ def main(a: Args) -> dict:
 
     if not a.demos:
         raise SystemExit("give at least one demo dataset (gfrl build-demos output)")
-    if any(k < 1 for k in a.k):
-        raise SystemExit(f"--k values must be ≥ 1, got {a.k}")
+    if any(k < 1 for k in a.k + a.linear_k):
+        raise SystemExit(f"--k and --linear-k values must be ≥ 1, got {a.k} and {a.linear_k}")
     gen = {}
     if a.generator_eval:
         with open(a.generator_eval) as f:
@@ -139,21 +161,23 @@ def main(a: Args) -> dict:
         static = np.broadcast_to(true[:, :1, :, :2], true.shape[:-1] + (2,))
         res = {"examples": int(len(true)), "train_examples": int(np.sum(np.asarray(data["split"]) == 0)),
                "static": score(np.ascontiguousarray(static), true, a.batch)}
-        for k in a.k:
+        for name, k, linear in [(f"knn{k}", k, False) for k in a.k] + [(f"lin{k}", k, True) for k in a.linear_k]:
             t0 = time.time()
-            pred, _ = predict(data, k)
-            res[f"knn{k}"] = score(pred, true, a.batch)
-            res[f"knn{k}"]["seconds"] = round(time.time() - t0, 1)
+            pred, _ = predict(data, k, linear)
+            res[name] = score(pred, true, a.batch)
+            res[name]["seconds"] = round(time.time() - t0, 1)
         if f"{task}/ade_px" in gen:
             res["generator"] = {m: gen.get(f"{task}/{m}") for m in SHOWN}
         result["tasks"][f"{task} ({os.path.basename(path)})"] = res
-        for name in ["static"] + [f"knn{k}" for k in a.k] + (["generator"] if "generator" in res else []):
+        names = ["static"] + [f"knn{k}" for k in a.k] + [f"lin{k}" for k in a.linear_k]
+        for name in names + (["generator"] if "generator" in res else []):
             rows.append((task, name, res["examples"], *(res[name].get(m, float("nan")) for m in SHOWN)))
     print("| task | predictor | held-out examples | ADE (px) | FDE (px) | δ_tr err, same mask (px) | "
           "δ_rot err, same mask (px²) | R_δ, same mask |")
     print("|---|---|---|---|---|---|---|---|")
     for task, name, n, *v in rows:
-        label = {"static": "no motion", "generator": "the generator (its eval file)"}.get(name, f"nearest {name[3:]}")
+        label = {"static": "no motion", "generator": "the generator (its eval file)"}.get(
+            name, f"nearest {name[3:]}" if name.startswith("knn") else f"local linear, {name[3:]} nearest")
         print(f"| {task} | {label} | {n} | " + " | ".join(f"{x:.2f}" if m != "r_delta_same_mask" else f"{x:.3f}"
                                                             for m, x in zip(SHOWN, v, strict=True)) + " |")
     if a.out:

@@ -913,10 +913,20 @@ def test_knn_flow_carries_the_nearest_scenes_tracks_point_by_point(tmp_path, cap
                                     kf.match_points(np.zeros(p), kp_local[9], np.zeros(p), kp_local[j]))
                     for j in nn[0]], axis=0)
     assert np.allclose(pred2[0], want, atol=1e-3)
-    res = kf.main(kf.Args(demos=(path,), k=(1, 2), out=str(tmp_path / "k.json")))
+    # local_linear: tracks exactly linear in the init offset give back their value at the query; a direction the
+    # neighbours do not span (a shared discrete entry: dx = 0 in every row) is left out
+    dx = np.concatenate([rng.normal(size=(7, 2)), np.zeros((7, 1))], axis=1)
+    a0, b = rng.normal(size=(3, 2)) * 100, rng.normal(size=(3, 3, 2))
+    tracks = a0[None] + np.einsum("kp,pij->kij", dx, b)
+    assert np.allclose(kf.local_linear(tracks, dx), a0)
+    # the flows of the dataset above are linear in the init: the local fit of 4 neighbours is exact (float16 aside)
+    pred_lin, _ = kf.predict(data, 4, linear=True)
+    assert np.abs(pred_lin - flow[9:, :, :, :2].astype(np.float32)).max() < 0.5
+    res = kf.main(kf.Args(demos=(path,), k=(1, 2), linear_k=(4,), out=str(tmp_path / "k.json")))
     r = res["tasks"]["pick_place (d.npz)"]
     assert r["examples"] == 3 and r["train_examples"] == 9
     assert r["knn1"]["ade_px"] < r["static"]["ade_px"] and r["static"]["ade_px"] > 1.0
+    assert r["lin4"]["ade_px"] < 0.3 < r["knn1"]["ade_px"]
     assert "| pick_place | nearest 1 | 3 |" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="≥ 1"):
         kf.main(kf.Args(demos=(path,), k=(0,)))
