@@ -52,6 +52,10 @@ class Args:
     generator_eval: str = ""
     """Optional ``eval_heldout.json`` of `gfrl eval-generator` (or of `experiments/generator_gpu.sh`), whose
     per-task figures are printed beside these."""
+    frames: int = 21
+    """The generator's output frames F (`GeneratorConfig.frames`): the true flow at those frames, linearly
+    interpolated back to every frame as the generator's sampler does, is scored too (the floor of that output
+    format); 0: not scored."""
     batch: int = 64
     """Held-out examples scored per call of the metrics."""
     out: str = ""
@@ -126,6 +130,16 @@ def predict(data: dict, k: int, linear: bool = False) -> tuple[np.ndarray, np.nd
     return out, ho
 
 
+def on_frame_grid(uv: np.ndarray, frames: int) -> np.ndarray:
+    """``uv [B, T + 1, N, 2]`` kept at the generator's F output frames and linearly interpolated back to all T + 1
+    (:func:`gfrl_jax.generator.model.interp_matrix`, the sampler's own weights)."""
+    from gfrl_jax.generator import model as gmodel
+
+    cfg = gmodel.GeneratorConfig(horizon=uv.shape[1] - 1, frames=frames)
+    w = gmodel.interp_matrix(cfg)  # [T + 1, F]
+    return np.einsum("tf,bfnc->btnc", w, uv[:, gmodel.frame_times(cfg)]).astype(np.float32)
+
+
 def score(pred: np.ndarray, true: np.ndarray, batch: int) -> dict[str, float]:
     """Means over the examples of the generator's metrics (:func:`~gfrl_jax.generator.train.flow_metrics`; the
     counted ones, ADE / FDE, over examples with a visible point, as `gfrl eval-generator` does)."""
@@ -161,6 +175,8 @@ def main(a: Args) -> dict:
         static = np.broadcast_to(true[:, :1, :, :2], true.shape[:-1] + (2,))
         res = {"examples": int(len(true)), "train_examples": int(np.sum(np.asarray(data["split"]) == 0)),
                "static": score(np.ascontiguousarray(static), true, a.batch)}
+        if a.frames:
+            res["grid"] = score(on_frame_grid(true[..., :2], a.frames), true, a.batch)
         for name, k, linear in [(f"knn{k}", k, False) for k in a.k] + [(f"lin{k}", k, True) for k in a.linear_k]:
             t0 = time.time()
             pred, _ = predict(data, k, linear)
@@ -169,14 +185,15 @@ def main(a: Args) -> dict:
         if f"{task}/ade_px" in gen:
             res["generator"] = {m: gen.get(f"{task}/{m}") for m in SHOWN}
         result["tasks"][f"{task} ({os.path.basename(path)})"] = res
-        names = ["static"] + [f"knn{k}" for k in a.k] + [f"lin{k}" for k in a.linear_k]
+        names = ["static"] + (["grid"] if a.frames else []) + [f"knn{k}" for k in a.k] + [f"lin{k}" for k in a.linear_k]
         for name in names + (["generator"] if "generator" in res else []):
             rows.append((task, name, res["examples"], *(res[name].get(m, float("nan")) for m in SHOWN)))
     print("| task | predictor | held-out examples | ADE (px) | FDE (px) | δ_tr err, same mask (px) | "
           "δ_rot err, same mask (px²) | R_δ, same mask |")
     print("|---|---|---|---|---|---|---|---|")
     for task, name, n, *v in rows:
-        label = {"static": "no motion", "generator": "the generator (its eval file)"}.get(
+        label = {"static": "no motion", "generator": "the generator (its eval file)",
+                 "grid": f"the true flow at {a.frames} frames, interpolated"}.get(
             name, f"nearest {name[3:]}" if name.startswith("knn") else f"local linear, {name[3:]} nearest")
         print(f"| {task} | {label} | {n} | " + " | ".join(f"{x:.2f}" if m != "r_delta_same_mask" else f"{x:.3f}"
                                                             for m, x in zip(SHOWN, v, strict=True)) + " |")
