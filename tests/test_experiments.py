@@ -922,11 +922,17 @@ def test_knn_flow_carries_the_nearest_scenes_tracks_point_by_point(tmp_path, cap
     # the flows of the dataset above are linear in the init: the local fit of 4 neighbours is exact (float16 aside)
     pred_lin, _ = kf.predict(data, 4, linear=True)
     assert np.abs(pred_lin - flow[9:, :, :, :2].astype(np.float32)).max() < 0.5
-    res = kf.main(kf.Args(demos=(path,), k=(1, 2), linear_k=(4,), out=str(tmp_path / "k.json")))
+    res = kf.main(kf.Args(demos=(path,), k=(1, 2), linear_k=(4,), frames=4, out=str(tmp_path / "k.json")))
     r = res["tasks"]["pick_place (d.npz)"]
     assert r["examples"] == 3 and r["train_examples"] == 9
     assert r["knn1"]["ade_px"] < r["static"]["ade_px"] and r["static"]["ade_px"] > 1.0
     assert r["lin4"]["ade_px"] < 0.3 < r["knn1"]["ade_px"]
+    assert r["grid"]["ade_px"] < 0.1  # tracks linear in time: kept at frames 0, 2, 4, 6 and interpolated, exact
+    bent = flow[..., :2].astype(np.float32).copy()
+    bent[:, 1] += 10.0  # a frame off the straight line: the grid's interpolation misses it by 10 px
+    assert np.allclose(kf.on_frame_grid(bent, 4)[:, 1], flow[:, 1, :, :2].astype(np.float32), atol=0.5)
+    with pytest.raises(ValueError, match="valid values"):
+        kf.main(kf.Args(demos=(path,), frames=5))
     assert "| pick_place | nearest 1 | 3 |" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="≥ 1"):
         kf.main(kf.Args(demos=(path,), k=(0,)))
