@@ -147,8 +147,11 @@ class EvalGeneratorArgs:
     """Condition on the held-out paraphrases of each task's instruction (never trained on)."""
     split: str = "heldout"
     png: str = ""
-    """Figure of generated vs true tracks; empty: <run_dir>/flows_<tag>.png (flows_<tag>_worst.png with --scenes
+    """Figure of generated vs true tracks; empty: <out_dir>/flows_<tag>.png (flows_<tag>_worst.png with --scenes
     worst), the tag as the JSON's (see :func:`eval_tag`)."""
+    out_dir: str = ""
+    """Folder of the evaluation's files; empty: the run folder (where a later evaluation with the same tag, say on
+    other demos, replaces them: give a folder of its own to keep a run folder's recorded figures)."""
     seed: int = 0
     flow_scale: float = DEFAULT_FLOW_SCALE
     """C of eq. 4 (px²) for the r_delta metrics: the envs' flow_scale."""
@@ -183,6 +186,14 @@ def eval_tag(a: EvalGeneratorArgs) -> str:
         tag += "_text-" + ("-".join("".join(c for c in w if c.isalnum()) for w in a.instruction.split())[:48]
                            or "none")
     return tag
+
+
+def eval_paths(a: EvalGeneratorArgs) -> tuple[str, str, str]:
+    """``(json, examples_csv, png)`` paths of an evaluation: ``eval_<tag>.json``, ``eval_<tag>_examples.csv`` and
+    ``flows_<tag>[_worst].png`` (or ``--png``) in ``--out-dir``, else the run folder."""
+    tag, folder = eval_tag(a), a.out_dir or a.run_dir
+    png = a.png or os.path.join(folder, f"flows_{tag}{'_worst' if a.scenes == 'worst' else ''}.png")
+    return os.path.join(folder, f"eval_{tag}.json"), os.path.join(folder, f"eval_{tag}_examples.csv"), png
 
 
 def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
@@ -319,17 +330,17 @@ def main(argv: list[str] | None = None) -> int:
             params, gcfg = load_generator(a.run_dir, sample_average=a.sample_average,
                                           sample_temperature=a.temperature if a.temperature >= 0 else None)
             data = build_dataset(list(a.demos), gcfg.image_size, object_crop=gcfg.object_crop)
-            tag = eval_tag(a)
-            png = a.png or os.path.join(a.run_dir, f"flows_{tag}{'_worst' if a.scenes == 'worst' else ''}.png")
-            examples = os.path.join(a.run_dir, f"eval_{tag}_examples.csv")
+            out_json, examples, png = eval_paths(a)
+            if a.out_dir:
+                os.makedirs(a.out_dir, exist_ok=True)
             res = evaluate_generator(params, gcfg, data, a.split, a.paraphrase, png, seed=a.seed,
                                      steps=a.sample_steps or None, flow_scale=a.flow_scale, examples_csv=examples,
                                      scenes=a.scenes, instruction=a.instruction or None)
-            with open(os.path.join(a.run_dir, f"eval_{tag}.json"), "w") as f:
+            with open(out_json, "w") as f:
                 json.dump(res, f, indent=2)
             rows = [{"metric": k, "value": f"{v:.3f}" if isinstance(v, float) else v} for k, v in res.items()]
             _print_table(rows, ["metric", "value"])
-            print(f"results: {os.path.join(a.run_dir, f'eval_{tag}.json')}; per example: {examples}; figure: {png}")
+            print(f"results: {out_json}; per example: {examples}; figure: {png}")
         elif cmd == "export-generator":
             a = tyro.cli(ExportGeneratorArgs, args=rest, prog="gfrl export-generator")
             from gfrl_jax.generator.export import export_generator

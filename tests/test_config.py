@@ -131,6 +131,14 @@ def test_eval_generator_files_are_named_by_their_sampler_options():
     assert cli.eval_tag(dataclasses.replace(base, instruction="Fold the cloth, please!")) == (
         "heldout_text-Fold-the-cloth-please")
     assert cli.eval_tag(dataclasses.replace(base, instruction=" ")) == "heldout_text-none"  # a blank instruction
+    # the files go to the run folder, or to --out-dir (a recorded run folder's figures kept); --png wins
+    j = os.path.join
+    assert cli.eval_paths(base) == (j("r", "eval_heldout.json"), j("r", "eval_heldout_examples.csv"),
+                                    j("r", "flows_heldout.png"))
+    other = dataclasses.replace(base, out_dir="o", scenes="worst", split="train")
+    assert cli.eval_paths(other) == (j("o", "eval_train.json"), j("o", "eval_train_examples.csv"),
+                                     j("o", "flows_train_worst.png"))
+    assert cli.eval_paths(dataclasses.replace(other, png="f.png"))[2] == "f.png"
 
 
 def test_run_logger_keeps_nan_in_the_csv_and_out_of_tensorboard(tmp_path, caplog):
