@@ -58,6 +58,9 @@ class Args:
     format); 0: not scored."""
     batch: int = 64
     """Held-out examples scored per call of the metrics."""
+    threshold: float = 40.0
+    """ADE (px) above which an example counts as failed in the table's last column (Folding's folds along the
+    wrong diagonal are 71 px on average, RESULTS.md issue 5)."""
     out: str = ""
     """Optional JSON path."""
 
@@ -140,9 +143,10 @@ def on_frame_grid(uv: np.ndarray, frames: int) -> np.ndarray:
     return np.einsum("tf,bfnc->btnc", w, uv[:, gmodel.frame_times(cfg)]).astype(np.float32)
 
 
-def score(pred: np.ndarray, true: np.ndarray, batch: int) -> dict[str, float]:
+def score(pred: np.ndarray, true: np.ndarray, batch: int, threshold: float = 40.0) -> dict[str, float]:
     """Means over the examples of the generator's metrics (:func:`~gfrl_jax.generator.train.flow_metrics`; the
-    counted ones, ADE / FDE, over examples with a visible point, as `gfrl eval-generator` does)."""
+    counted ones, ADE / FDE, over examples with a visible point, as `gfrl eval-generator` does), plus the largest
+    example ADE (``max_ade_px``) and the share of examples above ``threshold`` px (``share_above_threshold``)."""
     from gfrl_jax.generator import train as gtrain
 
     parts: dict[str, list[np.ndarray]] = {}
@@ -151,7 +155,11 @@ def score(pred: np.ndarray, true: np.ndarray, batch: int) -> dict[str, float]:
         for key, v in m.items():
             parts.setdefault(key, []).append(np.asarray(v))
     per = {key: np.concatenate(v) for key, v in parts.items()}
-    return gtrain.aggregate(per, np.zeros(len(pred), np.int32), ("task",))
+    out = gtrain.aggregate(per, np.zeros(len(pred), np.int32), ("task",))
+    ade = per["ade_px"][per["ade_count"] > 0]
+    out["max_ade_px"] = float(ade.max()) if len(ade) else float("nan")
+    out["share_above_threshold"] = float(np.mean(ade > threshold)) if len(ade) else float("nan")
+    return out
 
 
 def main(a: Args) -> dict:
@@ -174,29 +182,32 @@ def main(a: Args) -> dict:
         true = np.asarray(data["flow"], np.float32)[np.asarray(data["split"]) == 1]
         static = np.broadcast_to(true[:, :1, :, :2], true.shape[:-1] + (2,))
         res = {"examples": int(len(true)), "train_examples": int(np.sum(np.asarray(data["split"]) == 0)),
-               "static": score(np.ascontiguousarray(static), true, a.batch)}
+               "static": score(np.ascontiguousarray(static), true, a.batch, a.threshold)}
         if a.frames:
-            res["grid"] = score(on_frame_grid(true[..., :2], a.frames), true, a.batch)
+            res["grid"] = score(on_frame_grid(true[..., :2], a.frames), true, a.batch, a.threshold)
         for name, k, linear in [(f"knn{k}", k, False) for k in a.k] + [(f"lin{k}", k, True) for k in a.linear_k]:
             t0 = time.time()
             pred, _ = predict(data, k, linear)
-            res[name] = score(pred, true, a.batch)
+            res[name] = score(pred, true, a.batch, a.threshold)
             res[name]["seconds"] = round(time.time() - t0, 1)
         if f"{task}/ade_px" in gen:
             res["generator"] = {m: gen.get(f"{task}/{m}") for m in SHOWN}
         result["tasks"][f"{task} ({os.path.basename(path)})"] = res
         names = ["static"] + (["grid"] if a.frames else []) + [f"knn{k}" for k in a.k] + [f"lin{k}" for k in a.linear_k]
         for name in names + (["generator"] if "generator" in res else []):
-            rows.append((task, name, res["examples"], *(res[name].get(m, float("nan")) for m in SHOWN)))
+            r = res[name]
+            rows.append((task, name, res["examples"], *(r.get(m, float("nan")) for m in SHOWN),
+                         r.get("share_above_threshold", float("nan")), r.get("max_ade_px", float("nan"))))
     print("| task | predictor | held-out examples | ADE (px) | FDE (px) | δ_tr err, same mask (px) | "
-          "δ_rot err, same mask (px²) | R_δ, same mask |")
-    print("|---|---|---|---|---|---|---|---|")
-    for task, name, n, *v in rows:
+          f"δ_rot err, same mask (px²) | R_δ, same mask | examples above {a.threshold:g} px | largest ADE (px) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for task, name, n, *v, above, worst in rows:
         label = {"static": "no motion", "generator": "the generator (its eval file)",
                  "grid": f"the true flow at {a.frames} frames, interpolated"}.get(
             name, f"nearest {name[3:]}" if name.startswith("knn") else f"local linear, {name[3:]} nearest")
         print(f"| {task} | {label} | {n} | " + " | ".join(f"{x:.2f}" if m != "r_delta_same_mask" else f"{x:.3f}"
-                                                            for m, x in zip(SHOWN, v, strict=True)) + " |")
+                                                            for m, x in zip(SHOWN, v, strict=True))
+              + (" | – | – |" if name == "generator" else f" | {100 * above:.1f} % | {worst:.1f} |"))
     if a.out:
         os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
         with open(a.out, "w") as f:

@@ -928,6 +928,8 @@ def test_knn_flow_carries_the_nearest_scenes_tracks_point_by_point(tmp_path, cap
     assert r["knn1"]["ade_px"] < r["static"]["ade_px"] and r["static"]["ade_px"] > 1.0
     assert r["lin4"]["ade_px"] < 0.3 < r["knn1"]["ade_px"]
     assert r["grid"]["ade_px"] < 0.1  # tracks linear in time: kept at frames 0, 2, 4, 6 and interpolated, exact
+    assert r["lin4"]["max_ade_px"] < 0.3 and r["lin4"]["share_above_threshold"] == 0.0
+    assert r["static"]["max_ade_px"] >= r["static"]["ade_px"]
     bent = flow[..., :2].astype(np.float32).copy()
     bent[:, 1] += 10.0  # a frame off the straight line: the grid's interpolation misses it by 10 px
     assert np.allclose(kf.on_frame_grid(bent, 4)[:, 1], flow[:, 1, :, :2].astype(np.float32), atol=0.5)
