@@ -76,7 +76,11 @@ def standardise(train: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.nd
 def nearest_scenes(train_init: np.ndarray, query_init: np.ndarray, k: int) -> np.ndarray:
     """``[B, k]`` indices into the training rows of each query's ``k`` nearest initial states (Euclidean, after
     :func:`standardise`), nearest first."""
-    a, b = standardise(np.asarray(train_init, np.float64), np.asarray(query_init, np.float64))
+    return _nearest(*standardise(np.asarray(train_init, np.float64), np.asarray(query_init, np.float64)), k)
+
+
+def _nearest(a: np.ndarray, b: np.ndarray, k: int) -> np.ndarray:
+    """``[B, k]`` indices of the ``k`` rows of ``a [A, P]`` nearest each row of ``b [B, P]``, nearest first."""
     d2 = np.sum((b[:, None, :] - a[None, :, :]) ** 2, axis=-1)  # [B, A]
     return np.argsort(d2, axis=1, kind="stable")[:, :k]
 
@@ -118,16 +122,15 @@ def predict(data: dict, k: int, linear: bool = False) -> tuple[np.ndarray, np.nd
     init = np.asarray(data["init"], np.float64).reshape(len(split), -1)
     flow = np.asarray(data["flow"], np.float32)
     body, local = np.asarray(data["kp_body"]), np.asarray(data["kp_local"], np.float32)
-    nn = tr[nearest_scenes(init[tr], init[ho], k)]  # [H, k] rows of the file
     std_tr, std_ho = standardise(init[tr], init[ho])
-    where = {row: i for i, row in enumerate(tr)}
+    idx = _nearest(std_tr, std_ho, k)  # [H, k] training rows (as nearest_scenes)
     out = np.empty((len(ho),) + flow.shape[1:3] + (2,), np.float32)
     for i, h in enumerate(ho):
         kp0 = flow[h, 0, :, :2]
         tracks = np.stack([carried_flow(kp0, flow[n], match_points(body[h], local[h], body[n], local[n]))
-                           for n in nn[i]])
+                           for n in tr[idx[i]]])
         if linear:
-            out[i] = local_linear(tracks, std_tr[[where[n] for n in nn[i]]] - std_ho[i])
+            out[i] = local_linear(tracks, std_tr[idx[i]] - std_ho[i])
         else:
             out[i] = tracks.mean(axis=0)
     return out, ho
@@ -164,6 +167,7 @@ def score(pred: np.ndarray, true: np.ndarray, batch: int, threshold: float = 40.
 
 def main(a: Args) -> dict:
     from gfrl_jax import demos as gdemos
+    from gfrl_jax.generator.train import REFERENCES
 
     if not a.demos:
         raise SystemExit("give at least one demo dataset (gfrl build-demos output)")
@@ -173,6 +177,8 @@ def main(a: Args) -> dict:
     if a.generator_eval:
         with open(a.generator_eval) as f:
             gen = json.load(f)
+    predictors = [(f"knn{k}", k, False) for k in a.k] + [(f"lin{k}", k, True) for k in a.linear_k]
+    names = ["static"] + (["grid"] if a.frames else []) + [p[0] for p in predictors]  # the table's rows, in order
     rows, result = [], {"demos": list(a.demos), "k": list(a.k), "generator_eval": a.generator_eval, "tasks": {}}
     for path in a.demos:
         data, meta = gdemos.load_demos(path)
@@ -180,12 +186,12 @@ def main(a: Args) -> dict:
             raise SystemExit(f"{path}: a format-1 dataset (no kp_local / kp_body); rebuild it with gfrl build-demos")
         task = meta["task"]
         true = np.asarray(data["flow"], np.float32)[np.asarray(data["split"]) == 1]
-        static = np.broadcast_to(true[:, :1, :, :2], true.shape[:-1] + (2,))
+        static = np.broadcast_to(REFERENCES["static/"](true), true.shape[:-1] + (2,))  # eval-generator's own
         res = {"examples": int(len(true)), "train_examples": int(np.sum(np.asarray(data["split"]) == 0)),
                "static": score(np.ascontiguousarray(static), true, a.batch, a.threshold)}
         if a.frames:
             res["grid"] = score(on_frame_grid(true[..., :2], a.frames), true, a.batch, a.threshold)
-        for name, k, linear in [(f"knn{k}", k, False) for k in a.k] + [(f"lin{k}", k, True) for k in a.linear_k]:
+        for name, k, linear in predictors:
             t0 = time.time()
             pred, _ = predict(data, k, linear)
             res[name] = score(pred, true, a.batch, a.threshold)
@@ -193,7 +199,6 @@ def main(a: Args) -> dict:
         if f"{task}/ade_px" in gen:
             res["generator"] = {m: gen.get(f"{task}/{m}") for m in SHOWN}
         result["tasks"][f"{task} ({os.path.basename(path)})"] = res
-        names = ["static"] + (["grid"] if a.frames else []) + [f"knn{k}" for k in a.k] + [f"lin{k}" for k in a.linear_k]
         for name in names + (["generator"] if "generator" in res else []):
             r = res[name]
             rows.append((task, name, res["examples"], *(r.get(m, float("nan")) for m in SHOWN),
