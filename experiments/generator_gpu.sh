@@ -20,6 +20,11 @@
 # "--task-balance 1 --generator.summary-weight 1"; a --resume must give the same);
 # EVALS ("heldout paraphrase"; "" skips both; "train" adds the training split, 3x the held-out examples: the
 # train / held-out gap tells a model short of capacity or steps, both high, from one short of data, train low);
+# VARIANTS (unset: one run, $GEN_OUT/gen): ";"-separated lists of more train-generator options, each trained side by
+# side on the same datasets into $GEN_OUT/gen_0, gen_1, ... (each after TRAIN_ARGS, so a variant's option wins;
+# each process takes 0.8 / the number of variants of the GPU's memory), then exported and scored as one run is,
+# e.g. VARIANTS="--lr 3e-4;--generator.d-model 256 --generator.heads 8" (an A/B in one call: the small models leave
+# the GPU under-used, so two train at about one's speed; an empty variant is TRAIN_ARGS alone);
 # GEN_OUT (/tmp/r). The datasets go to $OUT/demos, which lent_gpu.sh does not send back (160 MB each); the run to
 # $OUT/gen (its checkpoints are not sent back either, so the language-conditioned run uses them on the same
 # warm machine: `-- python3 experiments/language_conditioned.py --generator-dir /tmp/r/gen ...`).
@@ -106,19 +111,46 @@ for spec in "${pending[@]}"; do
   fi
   mv "$part" "$f"
 done
-python3 -m gfrl_jax.cli train-generator --demos "${demos[@]}" --run-dir "$out/gen" --steps "${STEPS:-20000}" \
-  --batch "${BATCH:-128}" --max-wall-s "${WALL_S:-270}" --log-every "${LOG_EVERY:-100}" \
-  --ckpt-every "${CKPT_EVERY:-1000}" ${TRAIN_ARGS:-} "${resume[@]}"
-# the EMA weights alone, as float16 (5.5 MiB for the default architecture; float32's ~2× would not fit the
-# 64 MiB a call carries beside the wheels and the tree) come back in res.tgz, so a later call, even on a fresh
-# machine, can carry them (copied into the working tree) for the language-conditioned runs:
-# `--generator-dir results/.../gen_export`
-rm -rf "$out/gen_export"
-python3 -m gfrl_jax.cli export-generator --run-dir "$out/gen" --out "$out/gen_export" --half
-for ev in $evals; do
-  case $ev in
-    heldout) python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}" ;;
-    paraphrase) python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}" --paraphrase ;;
-    train) python3 -m gfrl_jax.cli eval-generator --run-dir "$out/gen" --demos "${demos[@]}" --split train ;;
-  esac
+if [ -n "${VARIANTS:-}" ]; then
+  IFS=';' read -r -a variants <<< "$VARIANTS"
+  runs=(); for i in "${!variants[@]}"; do runs+=("$out/gen_$i"); done
+else
+  variants=("") runs=("$out/gen")
+fi
+train() {  # train-generator into run dir $1 with the variant's options $2 (split on spaces)
+  python3 -m gfrl_jax.cli train-generator --demos "${demos[@]}" --run-dir "$1" --steps "${STEPS:-20000}" \
+    --batch "${BATCH:-128}" --max-wall-s "${WALL_S:-270}" --log-every "${LOG_EVERY:-100}" \
+    --ckpt-every "${CKPT_EVERY:-1000}" ${TRAIN_ARGS:-} $2 "${resume[@]}"
+}
+if [ "${#runs[@]}" = 1 ]; then
+  train "${runs[0]}" "${variants[0]}"
+else
+  frac=$(awk -v n="${#runs[@]}" 'BEGIN { printf "%.3f", 0.8 / n }')
+  tpids=()
+  for i in "${!runs[@]}"; do
+    mkdir -p "${runs[$i]}"; echo "${variants[$i]}" > "${runs[$i]}/variant.txt"
+    XLA_PYTHON_CLIENT_MEM_FRACTION=$frac train "${runs[$i]}" "${variants[$i]}" > "${runs[$i]}/train_log.txt" 2>&1 &
+    tpids+=($!)
+  done
+  failed=0
+  for i in "${!tpids[@]}"; do
+    wait "${tpids[$i]}" || { echo "generator_gpu.sh: variant $i ('${variants[$i]}') failed:" >&2; failed=1; }
+    echo "== variant $i: ${variants[$i]}"; show_log "${runs[$i]}/train_log.txt" | tail -8
+  done
+  [ "$failed" = 0 ] || exit 1
+fi
+for run in "${runs[@]}"; do
+  # the EMA weights alone, as float16 (5.5 MiB for the default architecture; float32's ~2× would not fit the
+  # 64 MiB a call carries beside the wheels and the tree) come back in res.tgz, so a later call, even on a fresh
+  # machine, can carry them (copied into the working tree) for the language-conditioned runs:
+  # `--generator-dir results/.../gen_export`
+  rm -rf "${run}_export"
+  python3 -m gfrl_jax.cli export-generator --run-dir "$run" --out "${run}_export" --half
+  for ev in $evals; do
+    case $ev in
+      heldout) python3 -m gfrl_jax.cli eval-generator --run-dir "$run" --demos "${demos[@]}" ;;
+      paraphrase) python3 -m gfrl_jax.cli eval-generator --run-dir "$run" --demos "${demos[@]}" --paraphrase ;;
+      train) python3 -m gfrl_jax.cli eval-generator --run-dir "$run" --demos "${demos[@]}" --split train ;;
+    esac
+  done
 done

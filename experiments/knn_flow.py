@@ -38,6 +38,7 @@ import tyro
 import gfrl_jax  # noqa: F401  (XLA flags first)
 
 # the generator's metrics reported here (gfrl_jax.generator.train.METRIC_KEYS' main ones)
+MATCHES = ("body", "pixel")  # Args.match
 SHOWN = ("ade_px", "fde_px", "delta_tr_px_same_mask", "delta_rot_px2_same_mask", "r_delta_same_mask")
 
 
@@ -58,6 +59,11 @@ class Args:
     format); 0: not scored."""
     batch: int = 64
     """Held-out examples scored per call of the metrics."""
+    match: str = "body"
+    """How a held-out keypoint finds its neighbour keypoint: ``"body"`` (the same body, nearest in its frame: the
+    demo file's ``kp_body`` / ``kp_local``, a correspondence the generator is not given) or ``"pixel"`` (nearest
+    initial image position, px, of any body: only what the generator's keypoint tokens carry, so where the two
+    differ the body labels, not the scenes, hold the difference)."""
     threshold: float = 40.0
     """ADE (px) above which an example counts as failed in the table's last column (Folding's folds along the
     wrong diagonal are 71 px on average, RESULTS.md issue 5)."""
@@ -95,6 +101,13 @@ def match_points(body_q: np.ndarray, local_q: np.ndarray, body_n: np.ndarray, lo
     return np.argmin(d2, axis=1)
 
 
+def match_pixels(kp0_q: np.ndarray, kp0_n: np.ndarray) -> np.ndarray:
+    """``[N]`` index of the neighbour's keypoint whose initial image position (``kp0_n [N, 2]``, px) is nearest each
+    query keypoint's (``kp0_q [N, 2]``), whatever body either is on."""
+    d2 = np.sum((kp0_q[:, None, :] - kp0_n[None, :, :]) ** 2, axis=-1)  # [N, N]
+    return np.argmin(d2, axis=1)
+
+
 def carried_flow(kp0_q: np.ndarray, flow_n: np.ndarray, match: np.ndarray) -> np.ndarray:
     """``[T + 1, N, 2]`` tracks (px) of the query's keypoints (``kp0_q [N, 2]``, px at frame 0): each takes the
     displacement of its matched neighbour point (``flow_n [T + 1, N, >=2]``, ``match [N]``) from frame 0."""
@@ -112,9 +125,12 @@ def local_linear(tracks: np.ndarray, dx: np.ndarray) -> np.ndarray:
     return np.tensordot(coef, tracks.reshape(len(tracks), -1), axes=1).reshape(tracks.shape[1:])
 
 
-def predict(data: dict, k: int, linear: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def predict(data: dict, k: int, linear: bool = False, match: str = "body") -> tuple[np.ndarray, np.ndarray]:
     """The carried-over flows of a demo file's held-out examples: ``([H, T + 1, N, 2] px, [H] their rows)``; the
-    mean of the ``k`` neighbours' carried tracks, or with ``linear`` their :func:`local_linear` fit."""
+    mean of the ``k`` neighbours' carried tracks, or with ``linear`` their :func:`local_linear` fit; ``match``:
+    ``"body"`` (:func:`match_points`) or ``"pixel"`` (:func:`match_pixels`)."""
+    if match not in MATCHES:
+        raise ValueError(f"match must be one of {MATCHES}, got {match!r}")
     split = np.asarray(data["split"])
     tr, ho = np.flatnonzero(split == 0), np.flatnonzero(split == 1)
     if len(tr) < k or len(ho) == 0:
@@ -127,7 +143,8 @@ def predict(data: dict, k: int, linear: bool = False) -> tuple[np.ndarray, np.nd
     out = np.empty((len(ho),) + flow.shape[1:3] + (2,), np.float32)
     for i, h in enumerate(ho):
         kp0 = flow[h, 0, :, :2]
-        tracks = np.stack([carried_flow(kp0, flow[n], match_points(body[h], local[h], body[n], local[n]))
+        tracks = np.stack([carried_flow(kp0, flow[n], match_points(body[h], local[h], body[n], local[n])
+                                        if match == "body" else match_pixels(kp0, flow[n, 0, :, :2]))
                            for n in tr[idx[i]]])
         if linear:
             out[i] = local_linear(tracks, std_tr[idx[i]] - std_ho[i])
@@ -171,6 +188,8 @@ def main(a: Args) -> dict:
 
     if not a.demos:
         raise SystemExit("give at least one demo dataset (gfrl build-demos output)")
+    if a.match not in MATCHES:
+        raise SystemExit(f"--match must be one of {MATCHES}, got {a.match!r}")
     if any(k < 1 for k in a.k + a.linear_k):
         raise SystemExit(f"--k and --linear-k values must be ≥ 1, got {a.k} and {a.linear_k}")
     gen = {}
@@ -179,7 +198,8 @@ def main(a: Args) -> dict:
             gen = json.load(f)
     predictors = [(f"knn{k}", k, False) for k in a.k] + [(f"lin{k}", k, True) for k in a.linear_k]
     names = ["static"] + (["grid"] if a.frames else []) + [p[0] for p in predictors]  # the table's rows, in order
-    rows, result = [], {"demos": list(a.demos), "k": list(a.k), "generator_eval": a.generator_eval, "tasks": {}}
+    rows, result = [], {"demos": list(a.demos), "k": list(a.k), "match": a.match, "generator_eval": a.generator_eval,
+                        "tasks": {}}
     for path in a.demos:
         data, meta = gdemos.load_demos(path)
         if "kp_local" not in data:
@@ -193,7 +213,7 @@ def main(a: Args) -> dict:
             res["grid"] = score(on_frame_grid(true[..., :2], a.frames), true, a.batch, a.threshold)
         for name, k, linear in predictors:
             t0 = time.time()
-            pred, _ = predict(data, k, linear)
+            pred, _ = predict(data, k, linear, a.match)
             res[name] = score(pred, true, a.batch, a.threshold)
             res[name]["seconds"] = round(time.time() - t0, 1)
         if f"{task}/ade_px" in gen:

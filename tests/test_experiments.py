@@ -881,6 +881,9 @@ def test_knn_flow_carries_the_nearest_scenes_tracks_point_by_point(tmp_path, cap
     local_q = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.0, 0, 0]])
     local_n = np.array([[0.0, 0, 0], [0.5, 0, 0], [0.09, 0, 0], [0.01, 0, 0]])
     assert kf.match_points(body_q, local_q, body_n, local_n).tolist() == [3, 2, 0]
+    # match_pixels: the nearest initial image position, whatever the body
+    assert kf.match_pixels(np.array([[0.0, 0], [10, 10], [9, 0]]), np.array([[10.0, 9], [1, 1], [8, 1]])).tolist() \
+        == [1, 0, 2]
     # carried_flow: the query's own start plus the matched point's displacement
     flow_n = rng.normal(size=(5, 4, 3)) * 10
     kp0 = rng.normal(size=(3, 2)) * 100
@@ -913,6 +916,12 @@ def test_knn_flow_carries_the_nearest_scenes_tracks_point_by_point(tmp_path, cap
                                     kf.match_points(np.zeros(p), kp_local[9], np.zeros(p), kp_local[j]))
                     for j in nn[0]], axis=0)
     assert np.allclose(pred2[0], want, atol=1e-3)
+    pred_px, _ = kf.predict(data, 1, match="pixel")  # the same neighbour scene, its points matched by image position
+    match = kf.match_pixels(flow[11, 0, :, :2].astype(np.float32), flow[0, 0, :, :2].astype(np.float32))
+    assert np.allclose(pred_px[2], kf.carried_flow(flow[11, 0, :, :2].astype(np.float32), flow[0].astype(np.float32),
+                                                   match), atol=1e-3)
+    with pytest.raises(ValueError, match="'body', 'pixel'"):
+        kf.predict(data, 1, match="nearest")
     # local_linear: tracks exactly linear in the init offset give back their value at the query; a direction the
     # neighbours do not span (a shared discrete entry: dx = 0 in every row) is left out
     dx = np.concatenate([rng.normal(size=(7, 2)), np.zeros((7, 1))], axis=1)
