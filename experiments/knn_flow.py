@@ -38,7 +38,7 @@ import tyro
 import gfrl_jax  # noqa: F401  (XLA flags first)
 
 # the generator's metrics reported here (gfrl_jax.generator.train.METRIC_KEYS' main ones)
-MATCHES = ("body", "pixel")  # Args.match
+MATCHES = ("body", "pixel", "cell")  # Args.match
 SHOWN = ("ade_px", "fde_px", "delta_tr_px_same_mask", "delta_rot_px2_same_mask", "r_delta_same_mask")
 
 
@@ -63,7 +63,9 @@ class Args:
     """How a held-out keypoint finds its neighbour keypoint: ``"body"`` (the same body, nearest in its frame: the
     demo file's ``kp_body`` / ``kp_local``, a correspondence the generator is not given) or ``"pixel"`` (nearest
     initial image position, px, of any body: only what the generator's keypoint tokens carry, so where the two
-    differ the body labels, not the scenes, hold the difference)."""
+    differ the body labels, not the scenes, hold the difference) or ``"cell"`` (body-blind for the held-out scene
+    alone, as the generator is, :func:`match_cells`: its point takes the body of the neighbour's body centre
+    nearest it in the image, then that body's point nearest it; the training scene's labels are training data)."""
     threshold: float = 40.0
     """ADE (px) above which an example counts as failed in the table's last column (Folding's folds along the
     wrong diagonal are 71 px on average, RESULTS.md issue 5)."""
@@ -108,6 +110,19 @@ def match_pixels(kp0_q: np.ndarray, kp0_n: np.ndarray) -> np.ndarray:
     return np.argmin(d2, axis=1)
 
 
+def match_cells(kp0_q: np.ndarray, kp0_n: np.ndarray, body_n: np.ndarray) -> np.ndarray:
+    """``[N]`` index of a neighbour keypoint for each query keypoint, the query's bodies unknown: each body's centre
+    in the neighbour's image is the mean initial position of its points (``kp0_n [N, 2]`` px, ``body_n [N]``); a
+    query point (``kp0_q [N, 2]``) takes the body whose centre is nearest it (the cell it lies in, for bodies of
+    about one size: Folding's particles, whose domed discs show the nearest particle's on top) and is matched to
+    that body's point nearest it."""
+    bodies = np.unique(body_n)
+    centres = np.stack([kp0_n[body_n == b].mean(axis=0) for b in bodies])  # [B, 2]
+    cell = bodies[np.argmin(np.sum((kp0_q[:, None] - centres[None]) ** 2, axis=-1), axis=1)]  # [N]
+    d2 = np.sum((kp0_q[:, None, :] - kp0_n[None, :, :]) ** 2, axis=-1)  # [N, N]
+    return np.argmin(np.where(cell[:, None] != body_n[None, :], d2 + 1e12, d2), axis=1)
+
+
 def carried_flow(kp0_q: np.ndarray, flow_n: np.ndarray, match: np.ndarray) -> np.ndarray:
     """``[T + 1, N, 2]`` tracks (px) of the query's keypoints (``kp0_q [N, 2]``, px at frame 0): each takes the
     displacement of its matched neighbour point (``flow_n [T + 1, N, >=2]``, ``match [N]``) from frame 0."""
@@ -125,10 +140,16 @@ def local_linear(tracks: np.ndarray, dx: np.ndarray) -> np.ndarray:
     return np.tensordot(coef, tracks.reshape(len(tracks), -1), axes=1).reshape(tracks.shape[1:])
 
 
+def _match(match: str, kp0_q, kp0_n, body_q, local_q, body_n, local_n) -> np.ndarray:
+    if match == "body":
+        return match_points(body_q, local_q, body_n, local_n)
+    return match_pixels(kp0_q, kp0_n) if match == "pixel" else match_cells(kp0_q, kp0_n, body_n)
+
+
 def predict(data: dict, k: int, linear: bool = False, match: str = "body") -> tuple[np.ndarray, np.ndarray]:
     """The carried-over flows of a demo file's held-out examples: ``([H, T + 1, N, 2] px, [H] their rows)``; the
     mean of the ``k`` neighbours' carried tracks, or with ``linear`` their :func:`local_linear` fit; ``match``:
-    ``"body"`` (:func:`match_points`) or ``"pixel"`` (:func:`match_pixels`)."""
+    ``"body"`` (:func:`match_points`), ``"pixel"`` (:func:`match_pixels`) or ``"cell"`` (:func:`match_cells`)."""
     if match not in MATCHES:
         raise ValueError(f"match must be one of {MATCHES}, got {match!r}")
     split = np.asarray(data["split"])
@@ -143,8 +164,8 @@ def predict(data: dict, k: int, linear: bool = False, match: str = "body") -> tu
     out = np.empty((len(ho),) + flow.shape[1:3] + (2,), np.float32)
     for i, h in enumerate(ho):
         kp0 = flow[h, 0, :, :2]
-        tracks = np.stack([carried_flow(kp0, flow[n], match_points(body[h], local[h], body[n], local[n])
-                                        if match == "body" else match_pixels(kp0, flow[n, 0, :, :2]))
+        tracks = np.stack([carried_flow(kp0, flow[n], _match(match, kp0, flow[n, 0, :, :2], body[h], local[h],
+                                                             body[n], local[n]))
                            for n in tr[idx[i]]])
         if linear:
             out[i] = local_linear(tracks, std_tr[idx[i]] - std_ho[i])

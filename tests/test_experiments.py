@@ -884,6 +884,11 @@ def test_knn_flow_carries_the_nearest_scenes_tracks_point_by_point(tmp_path, cap
     # match_pixels: the nearest initial image position, whatever the body
     assert kf.match_pixels(np.array([[0.0, 0], [10, 10], [9, 0]]), np.array([[10.0, 9], [1, 1], [8, 1]])).tolist() \
         == [1, 0, 2]
+    # match_cells: the body whose centre (its points' mean) is nearest, then that body's nearest point; the nearest
+    # point of all (index 2, on body 1 whose centre is far) is passed over
+    kp0_n, body_cells = np.array([[0.0, 0], [4, 0], [5, 0], [20, 0]]), np.array([0, 0, 1, 1])
+    assert kf.match_pixels(np.array([[4.8, 0.0]]), kp0_n).tolist() == [2]
+    assert kf.match_cells(np.array([[4.8, 0.0], [13, 0]]), kp0_n, body_cells).tolist() == [1, 3]
     # carried_flow: the query's own start plus the matched point's displacement
     flow_n = rng.normal(size=(5, 4, 3)) * 10
     kp0 = rng.normal(size=(3, 2)) * 100
