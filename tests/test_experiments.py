@@ -952,3 +952,35 @@ def test_knn_flow_carries_the_nearest_scenes_tracks_point_by_point(tmp_path, cap
     assert "| pick_place | nearest 1 | 3 |" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="≥ 1"):
         kf.main(kf.Args(demos=(path,), k=(0,)))
+
+
+def test_cloth_blend_moves_a_point_with_its_cells_four_particles():
+    """experiments/cloth_blend.py: a keypoint's lattice place from its particle and its world offset under the
+    cloth's yaw, and its track the bilinear blend of the cell's corner particles' displacements."""
+    import envs.folding as fold
+
+    cb = _load("cloth_blend")
+    assert cb.CLOTH_SIDE == fold.CLOTH_SIDE and cb.LAYOUT_DIAGONAL == fold.LAYOUT_DIAGONAL
+    grid, s = 3, fold.CLOTH_SIDE / 2
+    # layout 0, δ = 0: φ = −π/4, the cloth's +x axis is the world's −y; a world offset (0, −s/2) is half a cell along i
+    coords = cb.lattice_coords(np.array([4, 0]), np.array([[0.0, -0.5 * s, 0.01], [0.0, 0.0, 0.0]]),
+                               np.array([0.55, 0.05, 0.0, 0.0]), grid)
+    assert np.allclose(coords, [[1.5, 1.0], [0.0, 0.0]])
+    # particles 4 = (1, 1) and 7 = (2, 1) move by 10 and 30 px along u; particle 0 stays; every particle has a point
+    t1 = 3
+    body = np.arange(grid * grid)
+    flow = np.zeros((t1, grid * grid, 3))
+    flow[..., 0], flow[..., 2] = 100.0 + body, 1.0
+    flow[:, 4, 0] += np.array([0.0, 5.0, 10.0])
+    flow[:, 7, 0] += np.array([0.0, 15.0, 30.0])
+    pts = np.concatenate([body, [4, 0]])  # the two points above as extra keypoints on particles 4 and 0
+    flow_all = np.concatenate([flow, np.stack([flow[:, 4], flow[:, 0]], axis=1)], axis=1)
+    all_coords = np.concatenate([np.stack([body // grid, body % grid], -1).astype(float), coords])
+    out, ok = cb.blend_tracks(flow_all, pts, all_coords, grid)
+    assert ok.all()
+    assert np.allclose(out[:, 9, 0], 104.0 + np.array([0.0, 10.0, 20.0]))  # halfway: the mean of 4's and 7's
+    assert np.allclose(out[:, :9], flow)  # a point at a particle's centre keeps that particle's track
+    assert np.allclose(out[:, 10], flow[:, 0]) and np.allclose(out[..., 2], 1.0)
+    # a cell with a corner particle that carries no keypoint: the point keeps its own track
+    out2, ok2 = cb.blend_tracks(flow_all[:, [4, 9]], pts[[4, 9]], all_coords[[4, 9]], grid)
+    assert ok2.tolist() == [False, False] and np.allclose(out2, flow_all[:, [4, 9]])
