@@ -422,19 +422,26 @@ class FlowTaskEnv(Env):
         return self._body_id
 
     # ---- keypoints and flow -----------------------------------------------------------------------
-    def _track(self, d: mjx.Data, kp: gkp.Keypoints) -> jax.Array:
+    def keypoints_world(self, d: mjx.Data, kp: gkp.Keypoints, init: jax.Array) -> jax.Array:
+        """``[N, 3]`` world positions (m) of the keypoints ``kp`` in ``d``, for the episode of ``init [P]``: each
+        rides its body rigidly (:func:`gfrl_jax.keypoints.keypoints_world`); a deformable object's env may blend
+        several bodies (:meth:`envs.folding.Folding.keypoints_world`)."""
+        del init
+        return gkp.keypoints_world(d, kp)
+
+    def _track(self, d: mjx.Data, kp: gkp.Keypoints, init: jax.Array) -> jax.Array:
         s = self._config.image_size
         return gkp.track(self._mjx_model, d, self._camera_id, self._geom_ids, kp, s, s,
-                         self._config.check_visibility)
+                         self._config.check_visibility, world=self.keypoints_world(d, kp, init))
 
     def keypoints(self, state: State) -> jax.Array:
         """``[N, 3]`` (u, v, visible) of the object keypoints in the current state, noise-free."""
-        return self._track(state.pipeline_state, state.info["kp"])
+        return self._track(state.pipeline_state, state.info["kp"], state.info["init"])
 
     def _observe(self, d: mjx.Data, info: dict[str, Any], t: jax.Array, key: jax.Array,
                  noise_state: gnoise.NoiseState) -> tuple[jax.Array, jax.Array, gnoise.NoiseState]:
         """Tracked (and noised) ``uv [N, 2]``, ``visible [N]`` at step t and the next noise state."""
-        obs_kp = self._track(d, info["kp"])
+        obs_kp = self._track(d, info["kp"], info["init"])
         uv, vis = obs_kp[:, :2], obs_kp[:, 2] > 0.5
         cfg = self._config
         if cfg.noise.enabled:
@@ -639,7 +646,7 @@ class FlowTaskEnv(Env):
                                       cfg.num_keypoints, cfg.keypoint_grid, cfg.image_size, cfg.image_size)
         else:
             kp = jax.tree_util.tree_map(jnp.asarray, keypoints)
-        world = gkp.keypoints_world(d, kp)
+        world = self.keypoints_world(d, kp, init)
         w = kp.valid.astype(jnp.float32)
         centroid3d0 = jnp.sum(world * w[:, None], axis=0) / jnp.maximum(jnp.sum(w), 1.0)
         info: dict[str, Any] = {

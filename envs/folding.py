@@ -107,9 +107,12 @@ from envs.arm_env import PAD_GEOMS, ArmEnv, GraspTaskConfig, flow_gate_open, gra
 from envs.flow_env import subgoal_reached
 from envs.prior import PriorBank
 from envs.scene import SceneConfig
+from gfrl_jax import keypoints as gkp
 
 VALID_GRIDS = (5, 7, 9)
 TABLE_CONTACTS = ("contact", "limit")
+SURFACES = ("particle", "blend")  # FoldingConfig.surface
+HANDLE_POINT_Z = 0.010  # m above the particle's centre: keypoints higher than this are the handle's (surface="blend")
 CLOTH_SIDE = 0.324  # m; the original's 9 × 9 at 4.05 cm
 CLOTH_MASS = 0.1215  # kg; the original's 81 particles × 1.5 g
 PARTICLE_RADIUS = 0.008  # m (the original's)
@@ -155,6 +158,16 @@ class FoldingConfig(GraspTaskConfig):
         friction): a cheaper cloth; ``cloth_damping`` then stands in for the table's friction.
       cloth_damping: viscous damping of each particle's x and y slides (N s / m; ``PARTICLE_DAMPING``, 0.01,
         by default; the z slide keeps 0.01).
+      surface: how a keypoint on the cloth moves (ours; :meth:`Folding.keypoints_world`). ``"particle"``
+        (default): it rides the particle whose disc its camera ray hit, so all points of a particle share one
+        track and the flow is piecewise constant over the lattice's cells. ``"blend"``: the cloth's surface is
+        the bilinear patch of the particle lattice: a point moves with the bilinear blend of its cell's four
+        corner particles, at its place on the flat cloth at reset (a point on a disc's rim past the lattice's
+        edge with the nearest edge point), a continuous flow as a tracked real cloth gives. Points on the
+        handle (more than ``HANDLE_POINT_Z`` above their particle's centre) ride the corner particle rigidly
+        either way.
+        Measured (RESULTS.md, issue 5): the best predictor blind to which particle a point is on lands
+        10.0 px ADE from a held-out scene's "particle" flow and 4.7 px from its "blend" flow.
     """
 
     scene: SceneConfig = SceneConfig(solver="cg", iterations=20)
@@ -166,11 +179,14 @@ class FoldingConfig(GraspTaskConfig):
     require_pick: bool = True
     table_contact: str = "contact"
     cloth_damping: float = PARTICLE_DAMPING
+    surface: str = "particle"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.table_contact not in TABLE_CONTACTS:
             raise ValueError(f"table_contact must be one of {TABLE_CONTACTS}, got {self.table_contact!r}")
+        if self.surface not in SURFACES:
+            raise ValueError(f"surface must be one of {SURFACES}, got {self.surface!r}")
         if not float(self.cloth_damping) >= 0:
             raise ValueError(f"cloth_damping must be >= 0, got {self.cloth_damping!r}")
         if self.flow_gate == "no_drag":
@@ -228,6 +244,9 @@ class Folding(ArmEnv):
         super().__init__(config, bank)
         model = self._mj_model
         self._particle_ids = np.array([model.body(f"cloth_{i}_{j}").id for i, j in cells], np.int32)
+        table = np.full(model.nbody, -1, np.int32)
+        table[self._particle_ids] = np.arange(len(cells), dtype=np.int32)
+        self._particle_table = table  # body id -> particle index (row-major over (i, j)), -1: not a particle
         self._far_id = int(model.body(f"cloth_{n - 1}_{n - 1}").id)
         self._handle_geom = int(model.geom("handle").id)
         self._pad_pairs = tuple((int(model.geom(pad).id), self._handle_geom) for pad in PAD_GEOMS)
@@ -326,6 +345,43 @@ class Folding(ArmEnv):
         qpos = d.qpos.at[self._cloth_qadr].set(offset)
         qvel = d.qvel.at[self._cloth_dadr].set(0.0)
         return d.replace(qpos=qpos, qvel=qvel)
+
+    # ---- keypoints ----------------------------------------------------------------------------------
+    def keypoints_world(self, d: mjx.Data, kp: gkp.Keypoints, init: jax.Array) -> jax.Array:
+        """``[N, 3]`` world positions (m) of the keypoints: rigid on their particles (``surface="particle"``), or
+        on the cloth's bilinear surface (``"blend"``, :class:`FoldingConfig`).
+
+        Blend: a point's offset from its particle (``kp.local``, world axes: the particles never rotate) turned
+        into the cloth frame of ``init`` (yaw ``φ − π/4``) over the spacing gives its lattice place
+        ``(a, b) = (i, j) + offset``, fixed for the episode, and ``p = Σ w_c x_c + (0, 0, local_z)`` over its
+        cell's four corner particles ``x_c`` with the bilinear weights of its place in the cell. A point on an edge
+        disc's rim, past the lattice, takes its nearest place on the lattice's edge and keeps its rest offset
+        from it (world axes: it translates with the edge, as a rigid rim). On the flat cloth at reset the lattice
+        is affine, so ``p`` is the rigid point exactly (tested).
+        """
+        rigid = gkp.keypoints_world(d, kp)
+        if self.config.surface == "particle":
+            return rigid
+        n = self._grid
+        index = jnp.asarray(self._particle_table)[kp.body]  # [N]
+        yaw = self.diagonal_angle(init) - 0.25 * jnp.pi
+        c, s = jnp.cos(yaw), jnp.sin(yaw)
+        x, y = kp.local[:, 0], kp.local[:, 1]
+        off = jnp.stack([c * x + s * y, -s * x + c * y], axis=-1) / self._spacing  # [N, 2] cells
+        ab = jnp.stack([index // n, index % n], axis=-1).astype(jnp.float32) + off
+        ab_in = jnp.clip(ab, 0.0, n - 1.0)  # a rim point past the edge: its nearest place on the lattice
+        ij0 = jnp.minimum(jnp.floor(ab_in), n - 2).astype(jnp.int32)  # [N, 2]
+        f = ab_in - ij0
+        fa, fb = f[:, 0:1], f[:, 1:2]
+        p = self.particles(d)  # [grid², 3]
+        base = ij0[:, 0] * n + ij0[:, 1]
+        centre = ((1 - fa) * (1 - fb) * p[base] + fa * (1 - fb) * p[base + n]
+                  + (1 - fa) * fb * p[base + 1] + fa * fb * p[base + n + 1])
+        past = (ab - ab_in) * self._spacing  # [N, 2] cloth frame (m); the rim's offset, carried unturned
+        rim = jnp.stack([c * past[:, 0] - s * past[:, 1], s * past[:, 0] + c * past[:, 1], kp.local[:, 2]], axis=-1)
+        blended = centre + rim
+        keep_rigid = (index < 0) | (kp.local[:, 2] > HANDLE_POINT_Z)
+        return jnp.where(keep_rigid[:, None], rigid, blended)
 
     # ---- privileged state (metrics and the expert) ----------------------------------------------------
     @property

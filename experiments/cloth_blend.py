@@ -5,6 +5,7 @@ interpolate the particle lattice would record), written as a new demo file for `
 
     python experiments/cloth_blend.py data/folding_arm_grid-5-subgoal-grasp.npz --out /tmp/folding_blend.npz
     python experiments/knn_flow.py /tmp/folding_blend.npz --k 1 --linear-k 24 --match cell
+    python experiments/cloth_blend.py particle64.npz --out /tmp/b.npz --compare blend64.npz   # the env's own blend
 
 Why. `envs.folding`'s particles never rotate and each keypoint rides one particle (the disc its camera ray hit),
 so every point of a particle has that particle's track and the flow field is piecewise constant over the lattice's
@@ -15,11 +16,15 @@ How (offline, from the demo file alone). A particle's image track is the track o
 points share one displacement: the mean over them is taken). A keypoint's place on the flat cloth at reset, in
 lattice units, is its particle's (i, j) plus its offset from the particle (``kp_local``, world axes, as the
 particles never rotate) turned into the cloth frame (yaw ``φ − π/4`` from the demo's ``init``, `envs.folding`'s
-``diagonal_angle``) over the spacing, clamped to the lattice. Its new track is its own first position plus the
-bilinear blend of the displacements of the cell's four corner particles (in px: the projection's blend, not the
-blend's projection, a small difference at these depths). A point whose cell has a corner particle with no keypoint
-in that demo keeps its own track (``--report``: how many). Visibility flags are kept. Everything else of the file
-is copied, with ``meta["cloth_blend"] = true``.
+``diagonal_angle``) over the spacing; a point on an edge disc's rim, past the edge particles, takes its nearest
+place on the lattice's edge (so it translates with the edge, `envs.folding`'s rim rule). Its new track is its own
+first position plus the bilinear blend of the displacements of the cell's four corner particles (in px: the
+projection's blend, not the blend's projection, a small difference at these depths). A point on the handle (higher
+than ``HANDLE_POINT_Z`` above its particle, as in the env) or whose cell has a
+corner particle with no keypoint in that demo keeps its own track (the printed report's ``blended_share``: the
+share blended). Visibility flags are kept. Everything else of the file
+is copied, with ``meta["cloth_blend"] = true``. `envs.folding`'s ``surface="blend"`` builds the same cloth into
+the env (the 3-D point blended, then projected), so its demo files need no rewriting.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ import gfrl_jax  # noqa: F401  (XLA flags first)
 
 CLOTH_SIDE = 0.324  # envs.folding.CLOTH_SIDE (checked against the env in the test)
 LAYOUT_DIAGONAL = (-np.pi / 4, np.pi / 4)  # envs.folding.LAYOUT_DIAGONAL
+HANDLE_POINT_Z = 0.010  # envs.folding.HANDLE_POINT_Z: points higher above their particle are the handle's, rigid
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,12 +48,17 @@ class Args:
     """A Folding demo file (`gfrl build-demos --task folding`, format 2: with ``kp_local`` / ``kp_body``)."""
     out: str
     """Where to write the blended demo file (.npz)."""
+    compare: str = ""
+    """Optional demo file built by the env with ``surface=blend`` from the same resets (same seed and count): the
+    report then gives how far its flows lie from this offline blend (px, on points visible in both and blended
+    here), the check that the env's cloth is this one."""
 
 
 def lattice_coords(body: np.ndarray, local: np.ndarray, init: np.ndarray, grid: int) -> np.ndarray:
     """``[N, 2]`` lattice coordinates (i, j), in cells, of keypoints on particles ``body [N]`` (index of the
     particle, row-major: ``i · grid + j``) at offsets ``local [N, 3]`` (m, world axes) for the cloth of
-    ``init [4]`` (centre x, centre y, yaw offset, layout), clamped to ``[0, grid − 1]``."""
+    ``init [4]`` (centre x, centre y, yaw offset, layout), clamped to ``[0, grid − 1]`` (a point on an edge
+    disc's rim: its nearest place on the lattice's edge)."""
     phi = (LAYOUT_DIAGONAL[1] if init[3] > 0.5 else LAYOUT_DIAGONAL[0]) + init[2]
     yaw = phi - 0.25 * np.pi
     c, s = np.cos(yaw), np.sin(yaw)
@@ -58,10 +69,12 @@ def lattice_coords(body: np.ndarray, local: np.ndarray, init: np.ndarray, grid: 
     return np.clip(ij + off / spacing, 0.0, grid - 1.0)
 
 
-def blend_tracks(flow: np.ndarray, body: np.ndarray, coords: np.ndarray, grid: int) -> tuple[np.ndarray, np.ndarray]:
+def blend_tracks(flow: np.ndarray, body: np.ndarray, coords: np.ndarray, grid: int,
+                 rigid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """One demo's blended tracks: ``flow [T + 1, N, 3]`` (u, v, visible), ``body [N]`` particle indices,
-    ``coords [N, 2]`` lattice coordinates (:func:`lattice_coords`). Returns the new ``[T + 1, N, 3]`` and
-    ``[N]`` bool, True where the blend was applied (every corner of the point's cell carries a keypoint)."""
+    ``coords [N, 2]`` lattice coordinates (:func:`lattice_coords`), ``rigid [N]`` bool (optional): points that keep
+    their own track (the handle's). Returns the new ``[T + 1, N, 3]`` and ``[N]`` bool, True where the blend was
+    applied (not rigid, and every corner of the point's cell carries a keypoint)."""
     disp = flow[:, :, :2] - flow[:1, :, :2]  # [T + 1, N, 2]
     part = np.full((grid * grid,) + disp.shape[:1] + (2,), np.nan)
     for b in np.unique(body):
@@ -73,7 +86,7 @@ def blend_tracks(flow: np.ndarray, body: np.ndarray, coords: np.ndarray, grid: i
     blended = np.zeros_like(disp)
     for di, dj, w in corners:
         blended += w[None, :, None] * np.transpose(part[(i0 + di) * grid + (j0 + dj)], (1, 0, 2))
-    ok = np.all(np.isfinite(blended), axis=(0, 2))
+    ok = np.all(np.isfinite(blended), axis=(0, 2)) & (True if rigid is None else ~np.asarray(rigid, bool))
     out = flow.astype(np.float64).copy()
     out[:, ok, :2] = flow[:1, ok, :2] + blended[:, ok]
     return out, ok
@@ -96,7 +109,8 @@ def main(a: Args) -> dict:
     new = np.empty_like(flow)
     applied = np.zeros(body.shape, bool)
     for d in range(len(flow)):
-        blended, applied[d] = blend_tracks(flow[d], body[d], lattice_coords(body[d], local[d], init[d], grid), grid)
+        blended, applied[d] = blend_tracks(flow[d], body[d], lattice_coords(body[d], local[d], init[d], grid), grid,
+                                           rigid=local[d, :, 2] > HANDLE_POINT_Z)
         new[d] = blended
     out = {k: np.asarray(data[k]) for k in data if k != "flow"}
     out["flow"] = new.astype(np.asarray(data["flow"]).dtype)
@@ -106,6 +120,20 @@ def main(a: Args) -> dict:
     report = {"demos": len(flow), "grid": grid, "blended_share": float(applied.mean()),
               "mean_px_change": float(np.mean(np.linalg.norm(new[..., :2] - flow[..., :2], axis=-1))),
               "max_px_change": float(moved.max())}
+    if a.compare:
+        other, other_meta = gdemos.load_demos(a.compare)
+        if not dict(other_meta.get("env_overrides") or {}).get("surface") == "blend":
+            raise SystemExit(f"{a.compare}: not built with surface=blend (its overrides: "
+                             f"{other_meta.get('env_overrides')})")
+        if not np.allclose(np.asarray(other["init"]), np.asarray(data["init"])):
+            raise SystemExit(f"{a.compare}: other resets than {a.demos} (build both with the same seed and count)")
+        env_flow = np.asarray(other["flow"], np.float32)
+        both = (env_flow[..., 2] > 0.5) & (new[..., 2] > 0.5) & applied[:, None, :]  # [D, T + 1, N]
+        err = np.linalg.norm(env_flow[..., :2] - new[..., :2], axis=-1)[both]
+        gap = np.linalg.norm(env_flow[..., :2] - flow[..., :2], axis=-1)[both]
+        report["compare"] = {"points": int(both.sum()), "env_vs_offline_mean_px": float(err.mean()),
+                             "env_vs_offline_p99_px": float(np.quantile(err, 0.99)),
+                             "env_vs_particle_mean_px": float(gap.mean())}
     print(json.dumps(report))
     return report
 

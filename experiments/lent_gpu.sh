@@ -62,9 +62,16 @@ date -u > /tmp/r/date.txt; echo "$commit" > /tmp/r/commit.txt
 ( while sleep 60; do nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader; done ) > /tmp/r/smi.txt 2>&1 &
 if [ "${1:-}" = "--" ]; then shift; cmd=("$@"); else cmd=(python3 experiments/demo_conditioned.py --out-dir /tmp/r "$@"); fi
 echo "${cmd[*]}" > /tmp/r/cmd.txt
+# the settings experiments/generator_gpu.sh (and this script) read from the environment, so cmd.txt is the whole command
+env | grep -E '^(STEPS|WALL_S|EVALS|DATASETS|VARIANTS|TRAIN_ARGS|NUM_DEMOS|BATCH|LOG_EVERY|CKPT_EVERY|PARALLEL|BUILD_MEM_FRACTION|GEN_OUT|KEEP|FRESH|CACHE)=' \
+  | sed 's/^/# env: /' >> /tmp/r/cmd.txt || true
 timeout "$lim" "${cmd[@]}" > /tmp/r/log.txt 2>&1
 echo "rc=$?" >> /tmp/r/log.txt; date -u >> /tmp/r/date.txt
-(cd /tmp/r && tar czf "$OUT/res.tgz" --exclude=checkpoints --exclude='*.npy' --exclude=demos .)
+# files above BIG_MB (24 MB) would push the archive past what a call returns (a wide generator's export, say):
+# listed in left_out.txt instead, and they stay in /tmp/r on the warm machine for a later call to fetch
+(cd /tmp/r && find . -path ./demos -prune -o -path '*/checkpoints' -prune -o -type f -size +"${BIG_MB:-24}"M -print \
+  > left_out.txt && tar czf "$OUT/res.tgz" --exclude=checkpoints --exclude='*.npy' --exclude=demos -X left_out.txt .)
+[ -s /tmp/r/left_out.txt ] && echo "lent_gpu.sh: left out of res.tgz (over ${BIG_MB:-24} MB): $(tr '\n' ' ' < /tmp/r/left_out.txt)"
 ls -la "$OUT"
 grep -v '^\s*$' /tmp/r/log.txt | grep -v 'it/s\]' | tail -40
 tail -5 /tmp/r/smi.txt

@@ -215,6 +215,7 @@ def track(
     width: int = 480,
     height: int = 480,
     check_visibility: bool = True,
+    world: jax.Array | None = None,
 ) -> jax.Array:
     """The simulator's tracker: ``[N, 3]`` = (u, v, visible) of the keypoints at this step.
 
@@ -226,13 +227,18 @@ def track(
       geom_ids: the object's geoms (static).
       kp: keypoints from :func:`select_keypoints`.
       check_visibility: cast occlusion rays (static); False skips them (cheaper).
+      world: ``[N, 3]`` the points' world positions (m) when they are not their bodies' rigid points, e.g. a
+        cloth's surface blended over several particles (:meth:`envs.folding.Folding.keypoints_world`); None:
+        :func:`keypoints_world`. The occlusion ray is cast to the rigid point on the body's geom either way, the
+        surface the renderer draws.
     """
-    world = keypoints_world(dx, kp)
+    rigid = keypoints_world(dx, kp)
+    world = rigid if world is None else world
     uv, depth = project(mx, dx, camera, world, width, height)
     vis = kp.valid & (depth > 0)
     vis = vis & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
     if check_visibility:
-        vis = vis & visibility(mx, dx, camera, world, geom_ids)
+        vis = vis & visibility(mx, dx, camera, rigid, geom_ids)
     return jnp.concatenate([uv, vis[:, None].astype(uv.dtype)], axis=-1)
 
 

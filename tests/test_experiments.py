@@ -961,6 +961,7 @@ def test_cloth_blend_moves_a_point_with_its_cells_four_particles():
 
     cb = _load("cloth_blend")
     assert cb.CLOTH_SIDE == fold.CLOTH_SIDE and cb.LAYOUT_DIAGONAL == fold.LAYOUT_DIAGONAL
+    assert cb.HANDLE_POINT_Z == fold.HANDLE_POINT_Z
     grid, s = 3, fold.CLOTH_SIDE / 2
     # layout 0, δ = 0: φ = −π/4, the cloth's +x axis is the world's −y; a world offset (0, −s/2) is half a cell along i
     coords = cb.lattice_coords(np.array([4, 0]), np.array([[0.0, -0.5 * s, 0.01], [0.0, 0.0, 0.0]]),
@@ -981,6 +982,48 @@ def test_cloth_blend_moves_a_point_with_its_cells_four_particles():
     assert np.allclose(out[:, 9, 0], 104.0 + np.array([0.0, 10.0, 20.0]))  # halfway: the mean of 4's and 7's
     assert np.allclose(out[:, :9], flow)  # a point at a particle's centre keeps that particle's track
     assert np.allclose(out[:, 10], flow[:, 0]) and np.allclose(out[..., 2], 1.0)
+    # past the lattice's edge (a rim point of particle 7 = (2, 1), half a cell out along i): clamped onto the edge,
+    # it moves with particle 7
+    assert np.allclose(cb.lattice_coords(np.array([7]), np.array([[0.0, -0.5 * s, 0.0]]),
+                                         np.array([0.55, 0.05, 0.0, 0.0]), grid), [[2.0, 1.0]])
+    # a handle point (rigid) keeps its own track
+    out4, ok4 = cb.blend_tracks(flow_all, pts, all_coords, grid, rigid=np.arange(11) == 9)
+    assert not ok4[9] and ok4[:9].all() and np.allclose(out4[:, 9], flow_all[:, 9])
     # a cell with a corner particle that carries no keypoint: the point keeps its own track
     out2, ok2 = cb.blend_tracks(flow_all[:, [4, 9]], pts[[4, 9]], all_coords[[4, 9]], grid)
     assert ok2.tolist() == [False, False] and np.allclose(out2, flow_all[:, [4, 9]])
+
+
+def test_cloth_blend_main_writes_a_blended_file_and_compares_an_env_build(tmp_path):
+    """cloth_blend.main on a hand-made 3 × 3 Folding file: writes the blended flows (meta marked), refuses another
+    task's file, and scores a file of the same resets built with surface=blend (here its own output: 0 px)."""
+    cb = _load("cloth_blend")
+    grid, d, t1 = 3, 2, 4
+    rng = np.random.default_rng(0)
+    body = np.tile(np.arange(grid * grid), (d, 2))  # two points on every particle
+    local = np.zeros(body.shape + (3,), np.float32)
+    local[:, 9:, 0] = 0.03  # the second point of each particle 3 cm off its centre
+    flow = np.concatenate([rng.uniform(100, 300, (d, t1, body.shape[1], 2)), np.ones((d, t1, body.shape[1], 1))], -1)
+    flow[:, :, 9:, :2] = flow[:, :, :9, :2] + 5.0  # a particle's points share its displacement
+    init = np.array([[0.55, 0.05, 0.1, 0.0], [0.53, 0.04, -0.2, 1.0]], np.float32)
+
+    def save(path, fl, overrides, task="folding"):
+        meta = {"format_version": 2, "task": task, "embodiment": "arm", "env_overrides": overrides}
+        np.savez(path, init=init, flow=fl.astype(np.float16), split=np.array([0, 1], np.int8), kp_local=local,
+                 kp_body=body.astype(np.int16), kp_valid=np.ones(body.shape, bool),
+                 subgoal_t=np.zeros(d, np.int32), meta=np.array(json.dumps(meta)))
+
+    save(tmp_path / "p.npz", flow, {"grid": grid})
+    rep = cb.main(cb.Args(demos=str(tmp_path / "p.npz"), out=str(tmp_path / "b.npz")))
+    assert rep["demos"] == d and rep["grid"] == grid and rep["blended_share"] == 1.0
+    out = np.load(tmp_path / "b.npz")
+    assert json.loads(str(out["meta"]))["cloth_blend"] is True
+    assert np.allclose(out["flow"][:, 0], flow[:, 0].astype(np.float16))  # the first frame is kept
+    save(tmp_path / "e.npz", out["flow"].astype(np.float32), {"grid": grid, "surface": "blend"})
+    rep = cb.main(cb.Args(demos=str(tmp_path / "p.npz"), out=str(tmp_path / "b2.npz"), compare=str(tmp_path / "e.npz")))
+    assert rep["compare"]["env_vs_offline_mean_px"] < 0.1 and rep["compare"]["points"] > 0
+    save(tmp_path / "q.npz", flow, {"grid": grid}, task="pouring")
+    with pytest.raises(SystemExit, match="Folding"):
+        cb.main(cb.Args(demos=str(tmp_path / "q.npz"), out=str(tmp_path / "x.npz")))
+    with pytest.raises(SystemExit, match="surface=blend"):
+        cb.main(cb.Args(demos=str(tmp_path / "p.npz"), out=str(tmp_path / "x.npz"), compare=str(tmp_path / "p.npz")))

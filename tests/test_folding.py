@@ -41,6 +41,8 @@ def test_config_validation():
         fd.FoldingConfig(table_contact="floor")
     with pytest.raises(ValueError, match="cloth_damping"):
         fd.FoldingConfig(cloth_damping=-1.0)
+    with pytest.raises(ValueError, match="surface must be one of.*particle.*blend"):
+        fd.FoldingConfig(surface="mesh")
 
 
 def test_table_limit_holds_the_cloth_on_the_table_without_contacts():
@@ -281,3 +283,58 @@ def test_grasp_subgoal_matches_mujoco_contacts():
     assert not want[-1] and reference(qpos[-1], opposed=False)  # crossed: both pads touch, yet no grasp
     with pytest.raises(ValueError, match="subgoal must be one of"):
         fd.FoldingConfig(subgoal="pinch")
+
+
+def test_blend_surface_keypoints_follow_their_cells_four_particles():
+    """`surface="blend"`: on the flat cloth at reset a keypoint is its rigid point on its particle (edge rims and
+    the handle included); when one particle moves, a point half a cell from it along the lattice moves half as
+    much, a point at another particle's centre and the handle's points do not move, and under "particle" every
+    point keeps its own particle's motion (MuJoCo C kinematics of hand-set qpos)."""
+    from gfrl_jax import keypoints as gkp
+
+    blend, rigid_env = envs.make("folding", grid=5, surface="blend"), envs.make("folding", grid=5)
+    m, n = blend.mj_model, 5
+    s = fd.CLOTH_SIDE / (n - 1)
+    init = jnp.array([0.55, 0.05, 0.2, 1.0], jnp.float32)  # layout 1, δ = 0.2: cloth yaw 0.2 rad
+    yaw = float(blend.diagonal_angle(init)) - np.pi / 4
+    ex, ey = np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)])  # cloth i, j axes (world)
+    body = lambda i, j: m.body(f"cloth_{i}_{j}").id  # noqa: E731
+    # points (particle, offset in cells along i and j, local z): half a cell from (1, 1) towards (2, 1); at (3, 2)'s
+    # centre; on an edge disc's rim past the lattice; on the handle (higher than HANDLE_POINT_Z); inside a cell
+    spec = [((1, 1), (0.5, 0.0), 0.008), ((3, 2), (0.0, 0.0), 0.008), ((4, 4), (0.6, 0.3), 0.007),
+            ((0, 0), (-0.1, 0.1), 0.04), ((2, 3), (0.3, -0.4), 0.008)]
+    local = np.array([np.r_[(a * ex + b * ey) * s, z] for _, (a, b), z in spec], np.float32)
+    kp = gkp.Keypoints(local=jnp.asarray(local), valid=jnp.ones(len(spec), bool),
+                       body=jnp.array([body(*ij) for ij, _, _ in spec], jnp.int32))
+
+    def data(qpos):
+        d = mujoco.MjData(m)
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(m, d)
+        return mjx.put_data(m, d)
+
+    d0 = mjx.put_data(m, mujoco.MjData(m))
+    qpos0 = np.asarray(blend.place(d0, init).qpos)
+    rest = data(qpos0)
+    np.testing.assert_allclose(blend.keypoints_world(rest, kp, init), gkp.keypoints_world(rest, kp), atol=1e-6)
+    # particle (2, 1) up by 4 cm: the point half a cell from (1, 1) rises 2 cm, the others not
+    qpos1 = qpos0.copy()
+    qpos1[m.jnt_qposadr[m.body_jntadr[body(2, 1)] + 2]] += 0.04
+    moved = data(qpos1)
+    dz = np.asarray(blend.keypoints_world(moved, kp, init) - blend.keypoints_world(rest, kp, init))
+    np.testing.assert_allclose(dz[:, :2], 0.0, atol=1e-6)
+    np.testing.assert_allclose(dz[:, 2], [0.02, 0.0, 0.0, 0.0, 0.0], atol=1e-6)
+    # particle (3, 3) along x by 4 cm: the point inside cell (2, 2) at (a, b) = (2.3, 2.6) moves by its weight
+    # 0.3 · 0.6 = 0.18 on that corner; the others not (the rim point past (4, 4) rides the corner (4, 4))
+    qpos2 = qpos0.copy()
+    qpos2[m.jnt_qposadr[m.body_jntadr[body(3, 3)]]] += 0.04
+    dx2 = np.asarray(blend.keypoints_world(data(qpos2), kp, init) - blend.keypoints_world(rest, kp, init))
+    np.testing.assert_allclose(dx2, [[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0.18 * 0.04, 0, 0]], atol=1e-6)
+    # particle (4, 4) up by 3 cm: the rim point past it rises with it, rigidly
+    qpos3 = qpos0.copy()
+    qpos3[m.jnt_qposadr[m.body_jntadr[body(4, 4)] + 2]] += 0.03
+    dz3 = np.asarray(blend.keypoints_world(data(qpos3), kp, init) - blend.keypoints_world(rest, kp, init))
+    np.testing.assert_allclose(dz3[2], [0, 0, 0.03], atol=1e-6)
+    # "particle": each point moves with its own particle only
+    dzr = np.asarray(rigid_env.keypoints_world(moved, kp, init) - rigid_env.keypoints_world(rest, kp, init))
+    np.testing.assert_allclose(dzr[:, 2], 0.0, atol=1e-6)
