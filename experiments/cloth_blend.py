@@ -36,10 +36,7 @@ import numpy as np
 import tyro
 
 import gfrl_jax  # noqa: F401  (XLA flags first)
-
-CLOTH_SIDE = 0.324  # envs.folding.CLOTH_SIDE (checked against the env in the test)
-LAYOUT_DIAGONAL = (-np.pi / 4, np.pi / 4)  # envs.folding.LAYOUT_DIAGONAL
-HANDLE_POINT_Z = 0.010  # envs.folding.HANDLE_POINT_Z: points higher above their particle are the handle's, rigid
+from envs.folding import CLOTH_SIDE, HANDLE_POINT_Z, LAYOUT_DIAGONAL  # the env's cloth, and its rigid-handle rule
 
 
 @dataclasses.dataclass(frozen=True)

@@ -87,17 +87,21 @@ def nearest_scenes(train_init: np.ndarray, query_init: np.ndarray, k: int) -> np
     return _nearest(*standardise(np.asarray(train_init, np.float64), np.asarray(query_init, np.float64)), k)
 
 
+def _sqdist(q: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """``[Q, M]`` squared Euclidean distances between the rows of ``q [Q, P]`` and of ``n [M, P]``."""
+    return np.sum((q[:, None, :] - n[None, :, :]) ** 2, axis=-1)
+
+
 def _nearest(a: np.ndarray, b: np.ndarray, k: int) -> np.ndarray:
     """``[B, k]`` indices of the ``k`` rows of ``a [A, P]`` nearest each row of ``b [B, P]``, nearest first."""
-    d2 = np.sum((b[:, None, :] - a[None, :, :]) ** 2, axis=-1)  # [B, A]
-    return np.argsort(d2, axis=1, kind="stable")[:, :k]
+    return np.argsort(_sqdist(b, a), axis=1, kind="stable")[:, :k]
 
 
 def match_points(body_q: np.ndarray, local_q: np.ndarray, body_n: np.ndarray, local_n: np.ndarray) -> np.ndarray:
     """``[N]`` index of the neighbour's keypoint nearest each query keypoint on the object: the same body
     (``body_* [N]``) and the nearest position in that body's frame (``local_* [N, 3]``, m). A query point on a
     body none of the neighbour's points is on takes the nearest point of any body (its body frame's offset)."""
-    d2 = np.sum((local_q[:, None, :] - local_n[None, :, :]) ** 2, axis=-1)  # [N, N]
+    d2 = _sqdist(local_q, local_n)  # [N, N]
     other = body_q[:, None] != body_n[None, :]
     d2 = np.where(other, d2 + 1e6, d2)
     return np.argmin(d2, axis=1)
@@ -106,8 +110,7 @@ def match_points(body_q: np.ndarray, local_q: np.ndarray, body_n: np.ndarray, lo
 def match_pixels(kp0_q: np.ndarray, kp0_n: np.ndarray) -> np.ndarray:
     """``[N]`` index of the neighbour's keypoint whose initial image position (``kp0_n [N, 2]``, px) is nearest each
     query keypoint's (``kp0_q [N, 2]``), whatever body either is on."""
-    d2 = np.sum((kp0_q[:, None, :] - kp0_n[None, :, :]) ** 2, axis=-1)  # [N, N]
-    return np.argmin(d2, axis=1)
+    return np.argmin(_sqdist(kp0_q, kp0_n), axis=1)
 
 
 def match_cells(kp0_q: np.ndarray, kp0_n: np.ndarray, body_n: np.ndarray) -> np.ndarray:
@@ -118,8 +121,8 @@ def match_cells(kp0_q: np.ndarray, kp0_n: np.ndarray, body_n: np.ndarray) -> np.
     that body's point nearest it."""
     bodies = np.unique(body_n)
     centres = np.stack([kp0_n[body_n == b].mean(axis=0) for b in bodies])  # [B, 2]
-    cell = bodies[np.argmin(np.sum((kp0_q[:, None] - centres[None]) ** 2, axis=-1), axis=1)]  # [N]
-    d2 = np.sum((kp0_q[:, None, :] - kp0_n[None, :, :]) ** 2, axis=-1)  # [N, N]
+    cell = bodies[np.argmin(_sqdist(kp0_q, centres), axis=1)]  # [N]
+    d2 = _sqdist(kp0_q, kp0_n)  # [N, N]
     return np.argmin(np.where(cell[:, None] != body_n[None, :], d2 + 1e12, d2), axis=1)
 
 
