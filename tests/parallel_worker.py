@@ -1,8 +1,9 @@
 """Run by tests/test_parallel.py in a fresh process with 4 forced CPU devices (the device count is fixed when JAX
 starts, so it cannot be changed inside the test process).
 
-    python tests/parallel_worker.py OUT_DIR MODE        # MODE: seeds | data
+    python tests/parallel_worker.py OUT_DIR MODE        # MODE: demos | seeds | data
 
+demos: only the demo dataset both other modes use (OUT_DIR/lever_pull.npz; they build it if it is missing).
 seeds: the members of a run (2 seeds × 2 values of β) trained on one device (`parallel="none"`) and sharded
 over 4 devices (`parallel="seeds"`). data: the 4-shard data-parallel program emulated on one device and sharded
 over 4 devices (`parallel="data"`, with RND on). Each trains two chunks (the random seed episode, then one with
@@ -40,6 +41,13 @@ from gfrl_jax.config import DemoConfig, TrainConfig  # noqa: E402
 TASK = "lever_pull"  # the cheapest scene to compile (no arm, no IK); the trainer is the same for every task
 HORIZON = 5
 NUM_ENVS = 8
+
+
+def build_demos(demo_path: str) -> None:
+    """The workers' demo dataset (8 expert demos of TASK, HORIZON steps). Its build is mostly an MJX compile, ~50 s
+    on one CPU core, so test_parallel makes it once (mode "demos") before the two training workers start."""
+    gdemos.build_demos(TASK, num_demos=8, out_path=demo_path, batch=8, heldout_fraction=0.25, progress=False,
+                       env_overrides={"episode_length": HORIZON}, keep_failures=True)
 
 
 def config(demo_path: str, parallel: str) -> TrainConfig:
@@ -96,21 +104,22 @@ def train_two_chunks(cfg: TrainConfig, demo_path: str, emulate_shards: int = 0, 
 def main(out_dir: str, mode: str) -> None:
     faulthandler.dump_traceback_later(600, exit=True)  # a hung XLA:CPU run exits with a traceback (~2-4 min normal)
     faulthandler.register(signal.SIGUSR1)  # ... and dumps one when the test kills it for idling (test_parallel)
+    if mode not in ("demos", "seeds", "data"):
+        raise SystemExit(f"mode must be demos, seeds or data, got {mode!r}")
     assert len(jax.devices()) == 4, jax.devices()
-    demo_path = os.path.join(out_dir, f"{TASK}_{mode}.npz")  # one per worker: the two run at once
+    demo_path = os.path.join(out_dir, f"{TASK}.npz")  # test_parallel builds it before it starts the workers
     if not os.path.exists(demo_path):
-        gdemos.build_demos(TASK, num_demos=8, out_path=demo_path, batch=8, heldout_fraction=0.25, progress=False,
-                           env_overrides={"episode_length": HORIZON}, keep_failures=True)
+        build_demos(demo_path)
+    if mode == "demos":
+        return
     if mode == "seeds":
         out = {"reference": train_two_chunks(config(demo_path, "none"), demo_path),
                "sharded": train_two_chunks(config(demo_path, "seeds"), demo_path,
                                            ckpt_dir=os.path.join(out_dir, "ckpt_seeds"))}
-    elif mode == "data":
+    else:
         out = {"reference": train_two_chunks(config(demo_path, "data"), demo_path, emulate_shards=4),
                "sharded": train_two_chunks(config(demo_path, "data"), demo_path,
                                            ckpt_dir=os.path.join(out_dir, "ckpt_data"))}
-    else:
-        raise SystemExit(f"mode must be seeds or data, got {mode!r}")
     with open(os.path.join(out_dir, f"{mode}.json"), "w") as f:
         json.dump(out, f)
 

@@ -91,6 +91,8 @@ def results(tmp_path_factory):
     opt = [f for f in os.environ.get("XLA_FLAGS", "").split() if f.startswith("--xla_backend_optimization_level")]
     if opt:
         env["XLA_FLAGS"] = " ".join(opt)
+    code, stdout, stderr, wedged = _run_workers([[str(out), "demos"]], env)[0]  # the one dataset both use
+    assert code == 0, f"demo build failed (wedged: {wedged}):\n{stdout[-3000:]}\n{stderr[-6000:]}"
     modes = ("seeds", "data")
     # Both layouts' workers run at once. XLA:CPU wedged, idle, on batched QR decompositions: the orthogonal
     # initialisers of the agent, vmapped over members and shards (gfrl_jax/agent/init.py now draws them one member
