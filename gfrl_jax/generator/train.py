@@ -373,6 +373,15 @@ def loss_fn(params, cfg: GeneratorConfig, opt: OptimConfig, dd: DeviceData, key:
     return loss
 
 
+CHUNK_COMPILER_OPTIONS = {"xla_backend_optimization_level": 3}
+"""XLA's default backend optimisation, given to the training chunk's compile so that it holds even where
+``XLA_FLAGS`` lowers it for the whole process (the test suite does, tests/conftest.py: most of its programs run a
+few steps, and compile a third sooner unoptimised). The chunk is the one program here that runs thousands of times:
+on the 2-core CPU (2026-12-24) a tiny generator trained at 6.3 steps/s unoptimised and 47.7 optimised, and its
+first chunk (compile included) took 17.2 s and 26.5 s. On the GPU it is XLA's default anyway (the H200 run of
+2026-12-24 20:48 UTC trained with it at 113 steps/s)."""
+
+
 @functools.lru_cache(maxsize=8)
 def chunk_fn(cfg: GeneratorConfig, opt: OptimConfig, length: int):
     """Jitted ``fn(state, dd) -> (state, metrics)``: ``length`` training steps in a ``lax.scan``; ``metrics``
@@ -395,14 +404,6 @@ def chunk_fn(cfg: GeneratorConfig, opt: OptimConfig, length: int):
         return state, {"loss": jnp.mean(m["loss"]), "grad_norm": jnp.mean(m["grad_norm"]), "lr": m["lr"][-1]}
 
     return jax.jit(chunk, donate_argnums=0, compiler_options=CHUNK_COMPILER_OPTIONS)
-
-
-CHUNK_COMPILER_OPTIONS = {"xla_backend_optimization_level": 3}
-"""XLA's default backend optimisation, given to the training chunk's compile so that it holds even where
-``XLA_FLAGS`` lowers it for the whole process (the test suite does, tests/conftest.py: most of its programs run a
-few steps, and compile a third sooner unoptimised). The chunk is the one program here that runs thousands of times:
-on the 2-core CPU (2026-12-24) a tiny generator trained at 6.3 steps/s unoptimised and 47.7 optimised, and its
-first chunk (compile included) took 17.2 s and 26.5 s."""
 
 
 def _ckpt_manager(run_dir: str):
