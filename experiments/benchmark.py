@@ -74,6 +74,9 @@ class Args:
     generator_dir: str = ""
     """Also time the training chunk with generated priors from this `gfrl train-generator` run folder ("untrained":
     the default architecture's initial weights); '': demo priors only."""
+    reset_batch: int = 0
+    """With --generator-dir: envs of the generated-prior chunk reset at once (`TrainConfig.reset_batch`; 0: the
+    automatic 512 a batch; ≥ --num-envs: all at once, as the 2026-12-21 figures in BENCHMARKS.md)."""
     out: str = ""
     """Write the results as JSON here."""
 
@@ -265,7 +268,8 @@ def bench_task(a: Args, task: str) -> dict:
             from gfrl_jax.generator.train import save_untrained
 
             gen_dir = save_untrained(os.path.join(tempfile.mkdtemp(), "gen"))
-        g = bench_train(dataclasses.replace(cfg, prior="generator", generator_dir=gen_dir), a.train_chunks)
+        g = bench_train(dataclasses.replace(cfg, prior="generator", generator_dir=gen_dir,
+                                             reset_batch=a.reset_batch), a.train_chunks)
         res["train_generated"] = g
         res["generated_over_demos"] = g["train_env_steps_per_s"] / t["train_env_steps_per_s"]
         print(f"| {res['device']} | {task} | {e['num_envs']} | generated prior ({a.generator_dir}) | train env "

@@ -25,6 +25,11 @@ reward + RND novelty; a `--sweep "beta=...;rnd_coef=..."` over them trains every
 BASELINE_LABELS = {"genflowrl": "GenFlowRL", "psr": "PSR", "rnd": "RND"}
 """Display names of :data:`BASELINES` (tables and plots)."""
 
+GENERATOR_RESET_BATCH = 512
+"""Envs of a member a language-conditioned reset handles at once by default (`TrainConfig.reset_batch`): its
+temporaries grow ~13 MB an env (Folding, `experiments/reset_memory.py`), so 512 at a time keep a member's reset near
+6.5 GB whatever `num_envs` is (3 vmapped seeds: ~20 GB), while each batch stays large enough to fill a GPU."""
+
 SWEEPABLE = ("lr", "flow_scale", "rot_weight", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps",
              "explore_std_max", "explore_noise_corr", "gate_floor", "subgoal_share")
 """Scalar hyperparameters that `--sweep NAME=v1,v2,...` may vmap over in one program (`rnd_coef` is
@@ -189,6 +194,17 @@ class TrainConfig:
     generator_observed_mask: bool = True
     """With prior = generator: score the generated prior on each step's observed keypoints
     (`PriorGenerator.observed_mask`); False: on every generated point."""
+    reset_batch: int = 0
+    """Envs of a member reset together (ours): each episode's reset of `num_envs` envs and the evaluation's of
+    `eval_episodes` run as a `jax.lax.map` over batches of this many (`gfrl_jax.train.batched_reset`), which bounds
+    the reset's temporary memory, the batches running one after another (once an episode of 100 steps). 0
+    (default): automatic (`reset_batch_size`), all envs at once (a vmap) for demo priors, whose reset is cheap, and
+    `GENERATOR_RESET_BATCH` (512) for prior = generator, whose reset ray-casts each env's first frame and samples
+    the generator: 13.1 MB of temporaries per env for Folding on the CPU (`experiments/reset_memory.py`), so 3 seeds
+    × 2048 Folding envs at once asked the H100 for 65 GiB and did not fit. The vmapped seeds multiply it: a batch
+    is `reset_batch` envs of every member. The states are those of a reset of each batch alone, which agree with
+    an all-at-once reset to rounding; rounding can flip a discrete choice (a cloth keypoint's body), as another
+    `num_envs` already does, so the runs differ as runs of other seeds do."""
     rnd: RNDConfig = dataclasses.field(default_factory=RNDConfig)
     """Random network distillation novelty bonus (the RND baseline; off unless rnd.coef > 0)."""
     parallel: Literal["none", "seeds", "data"] = "none"
@@ -229,13 +245,15 @@ class TrainConfig:
             "explore_noise_corr": 0.0 <= self.explore_noise_corr < 1.0,
             "gate_floor": 0.0 <= self.gate_floor <= 1.0,
             "subgoal_share": 0.0 <= self.subgoal_share <= 1.0,
+            "reset_batch": isinstance(self.reset_batch, int) and self.reset_batch >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(
                 f"invalid TrainConfig values: {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)} "
                 "(counts must be >= 1, lr/flow_scale/tau > 0, rot_weight/alpha/beta/explore_std_max >= 0, "
-                "stop_at_success, gate_floor and subgoal_share in [0, 1], explore_noise_corr in [0, 1))"
+                "stop_at_success, gate_floor and subgoal_share in [0, 1], explore_noise_corr in [0, 1), "
+                "reset_batch an int >= 0, 0: automatic)"
             )
         if self.num_keypoints not in (32, 64, 128):
             raise ValueError(f"num_keypoints must be one of 32, 64, 128, got {self.num_keypoints}")
@@ -258,6 +276,14 @@ class TrainConfig:
                 f"(>= {self.num_envs * 8} for num_envs={self.num_envs})"
             )
         parse_sweep(self.sweep)
+
+    @property
+    def reset_batch_size(self) -> int:
+        """Envs of a member reset together (`reset_batch`, 0 resolved): `GENERATOR_RESET_BATCH` for prior =
+        generator, else 0 (all at once)."""
+        if self.reset_batch:
+            return self.reset_batch
+        return GENERATOR_RESET_BATCH if self.prior == "generator" else 0
 
     @property
     def rnd_enabled(self) -> bool:

@@ -432,9 +432,11 @@ def past_budget(elapsed_s: float, chunk_s: float, max_wall_s: float) -> bool:
 
 
 RESUME_MAY_CHANGE = frozenset({"resume", "run_dir", "max_wall_s", "total_env_steps", "stop_at_success", "eval_every",
-                               "eval_in_background", "checkpoint_every", "distributed"})
-"""`TrainConfig` fields a `--resume` may give anew (budgets, bookkeeping, where to stop); any other field must
-equal the saved run's, or the resumed chunks would learn under another config than the first ones."""
+                               "eval_in_background", "checkpoint_every", "distributed", "reset_batch"})
+"""`TrainConfig` fields a `--resume` may give anew (budgets, bookkeeping, where to stop, how many envs reset at
+once: states equal to rounding, another memory footprint, so a run stopped by running out of memory resumes with
+a smaller `--reset-batch`); any other field must equal the saved run's, or the resumed chunks would learn under
+another config than the first ones."""
 
 
 def resume_mismatch(saved: dict[str, Any], cfg: TrainConfig) -> list[str]:

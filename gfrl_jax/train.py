@@ -163,6 +163,30 @@ def _tree_where(mask: jax.Array, a: Any, b: Any) -> Any:
     return jax.tree_util.tree_map(sel, a, b)
 
 
+def batched_reset(reset: Callable[[jax.Array], Any], batch: int) -> Callable[[jax.Array], Any]:
+    """`keys [B, 2] -> env states [B, ...]` from one env's `reset(key)`: a vmap over all B at once when `batch` is 0
+    or ≥ B, else a `lax.map` over B // batch vmapped batches of `batch` keys (the remainder vmapped after them),
+    with the temporary memory of `batch` resets (`TrainConfig.reset_batch`): each env gets the state a reset of
+    its batch alone gives (equal to an all-at-once reset's to rounding). B is static, so the choice is made at
+    trace time. (`lax.map`'s own `batch_size` fails on the zero-sized leaves some env states
+    carry, a `reshape(-1, ...)` of an empty array, hence the explicit shapes.)"""
+    v_reset = jax.vmap(reset)
+
+    def run(keys: jax.Array) -> Any:
+        n = keys.shape[0]
+        if batch <= 0 or batch >= n:
+            return v_reset(keys)
+        full = n // batch * batch
+        mapped = jax.lax.map(v_reset, keys[:full].reshape(n // batch, batch, *keys.shape[1:]))
+        mapped = jax.tree_util.tree_map(lambda x: x.reshape(full, *x.shape[2:]), mapped)
+        if full == n:
+            return mapped
+        rest = v_reset(keys[full:])
+        return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), mapped, rest)
+
+    return run
+
+
 def make_trainer(
     cfg: TrainConfig, env: Any, eval_env: Any, num_shards: int = 1, data_axis: str | None = None
 ) -> Trainer:
@@ -180,7 +204,7 @@ def make_trainer(
     obs_dtype = jnp.bfloat16 if cfg.replay_dtype == "bfloat16" else jnp.float32
     capacity = replay_steps(cfg)  # vector steps: every shard keeps as many steps of its own envs
     rnd = grnd.make_rnd(env.observation_size, cfg.rnd, axis_name=data_axis) if cfg.rnd_enabled else None
-    v_reset = jax.vmap(env.reset)
+    v_reset = batched_reset(env.reset, cfg.reset_batch_size)
     v_step = jax.vmap(env.step)
     seed_steps = cfg.num_envs * horizon  # DrQv2's seed frames: the first episode acts uniformly at random
     # i / (E − 1) for this shard's env i (cfg.explore_std_max: the mixed-exploration floor's spread over envs)
@@ -303,7 +327,7 @@ def make_trainer(
 
     def evaluate(params: drqv2.AgentParams, key: jax.Array, hp: HParams) -> Metrics:
         k_reset, k_act = jax.random.split(shard_key(key))
-        state = jax.vmap(eval_env.reset)(jax.random.split(k_reset, eval_episodes))
+        state = batched_reset(eval_env.reset, cfg.reset_batch_size)(jax.random.split(k_reset, eval_episodes))
 
         def body(carry, k):
             state, ret, any_success, closing = carry

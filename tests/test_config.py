@@ -7,7 +7,16 @@ import numpy as np
 import pytest
 
 from gfrl_jax import cli
-from gfrl_jax.config import PRESETS, SWEEPABLE, TrainConfig, num_chunks, parse_sweep, preset, replay_steps
+from gfrl_jax.config import (
+    GENERATOR_RESET_BATCH,
+    PRESETS,
+    SWEEPABLE,
+    TrainConfig,
+    num_chunks,
+    parse_sweep,
+    preset,
+    replay_steps,
+)
 
 
 def test_presets_exist_and_are_frozen():
@@ -29,11 +38,20 @@ def test_unknown_preset_lists_valid():
      ("num_keypoints", 100, "32, 64, 128"), ("stop_at_success", 1.5, "stop_at_success"),
      ("explore_noise_corr", 1.0, r"explore_noise_corr=1.0.*in \[0, 1\)"), ("explore_std_max", -0.5, "explore_std_max"),
      ("rot_weight", -0.1, "rot_weight=-0.1"), ("gate_floor", 1.5, r"gate_floor=1.5.*gate_floor"),
-     ("subgoal_share", -0.1, r"subgoal_share=-0.1.*subgoal_share in \[0, 1\]")],
+     ("subgoal_share", -0.1, r"subgoal_share=-0.1.*subgoal_share in \[0, 1\]"),
+     ("reset_batch", -1, r"reset_batch=-1.*reset_batch an int >= 0")],
 )
 def test_invalid_values_raise(field, value, needle):
     with pytest.raises(ValueError, match=needle):
         TrainConfig(**{field: value})
+
+
+def test_reset_batch_resolves_by_prior():
+    assert TrainConfig().reset_batch_size == 0  # demo priors: every env at once
+    assert TrainConfig(reset_batch=64).reset_batch_size == 64
+    gen = TrainConfig(prior="generator", generator_dir="runs/gen")
+    assert gen.reset_batch_size == GENERATOR_RESET_BATCH > 0
+    assert dataclasses.replace(gen, reset_batch=32).reset_batch_size == 32
 
 
 def test_replay_must_hold_two_episodes():

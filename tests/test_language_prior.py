@@ -10,6 +10,7 @@ import os
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from test_flow import _ref_delta_flow  # noqa: E402  (the loop-based NumPy δ-flow of eqs. 1–2)
@@ -18,6 +19,7 @@ import envs  # noqa: E402
 from gfrl_jax.config import TrainConfig  # noqa: E402
 from gfrl_jax.generator import model as gmodel  # noqa: E402
 from gfrl_jax.generator.prior import PriorGenerator  # noqa: E402
+from gfrl_jax.train import batched_reset  # noqa: E402
 
 B = 2
 TINY = gmodel.GeneratorConfig(frames=11, image_size=16, patch_size=8, d_model=32, heads=2, layers=1,
@@ -56,6 +58,38 @@ def test_reset_draws_random_inits_and_generates_the_prior(setup):
     moved = tr >= env.config.onset_px
     want_anchor = np.where(moved.any(1), np.argmax(moved, 1), tr.shape[1] - 1)
     np.testing.assert_array_equal(np.asarray(state.info["prior_anchor"]), want_anchor)
+
+
+@pytest.mark.parametrize("n,batch", [(10, 3), (10, 5), (10, 0), (4, 8)])
+def test_batched_reset_puts_every_batch_in_its_place(n, batch):
+    """`batched_reset` (`TrainConfig.reset_batch`): batches of `batch` keys one after another (`lax.map`), the
+    remainder after them, zero-sized leaves kept (`lax.map`'s own `batch_size` fails on them), each env's state
+    where its key is."""
+    def reset(key):
+        return {"x": jax.random.normal(key, (3,)), "empty": jnp.zeros((0, 2)), "n": jax.random.randint(key, (), 0, 9)}
+
+    keys = jax.random.split(jax.random.PRNGKey(1), n)
+    got, want = jax.jit(batched_reset(reset, batch))(keys), jax.vmap(reset)(keys)
+    assert got["empty"].shape == (n, 0, 2)
+    np.testing.assert_allclose(np.asarray(got["x"]), np.asarray(want["x"]), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(got["n"]), np.asarray(want["n"]))
+
+
+def test_batched_reset_of_the_language_conditioned_env(setup):
+    """The generator's reset one env at a time gives each env the state a reset of that env alone gives.
+    (Against the all-at-once vmap the states agree to rounding, and rounding can flip a discrete choice such as a
+    keypoint's body, as a different `num_envs` does: `experiments/reset_memory.py` counts those envs.)"""
+    _, lenv, _, keys, _ = setup
+    one_by_one = jax.jit(batched_reset(lenv.reset, 1))(keys)
+    alone = jax.jit(jax.vmap(lenv.reset))
+    for i in range(B):
+        want = alone(keys[i:i + 1])
+        pairs = zip(jax.tree_util.tree_leaves_with_path(want), jax.tree_util.tree_leaves(one_by_one), strict=True)
+        for (path, w), g in pairs:
+            assert g.shape[1:] == w.shape[1:], jax.tree_util.keystr(path)
+            np.testing.assert_allclose(np.asarray(g[i], np.float64), np.asarray(w[0], np.float64), rtol=1e-4,
+                                       atol=1e-4, err_msg=jax.tree_util.keystr(path))
+    assert float(np.abs(np.asarray(one_by_one.info["prior"].translation)).max()) > 0.0
 
 
 def test_config_requires_a_generator_dir():
