@@ -324,6 +324,10 @@ def test_blend_surface_keypoints_follow_their_cells_four_particles():
     dz = np.asarray(blend.keypoints_world(moved, kp, init) - blend.keypoints_world(rest, kp, init))
     np.testing.assert_allclose(dz[:, :2], 0.0, atol=1e-6)
     np.testing.assert_allclose(dz[:, 2], [0.02, 0.0, 0.0, 0.0, 0.0], atol=1e-6)
+    # compiled and batched as the env's reset and step call it (the only code `surface` changes)
+    both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), rest, moved)
+    jitted = jax.jit(jax.vmap(lambda d: blend.keypoints_world(d, kp, init)))(both)
+    np.testing.assert_allclose(np.asarray(jitted[1] - jitted[0]), dz, atol=1e-6)
     # particle (3, 3) along x by 4 cm: the point inside cell (2, 2) at (a, b) = (2.3, 2.6) moves by its weight
     # 0.3 · 0.6 = 0.18 on that corner; the others not (the rim point past (4, 4) rides the corner (4, 4))
     qpos2 = qpos0.copy()
