@@ -361,6 +361,13 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"gfrl {cmd}: error: {e}", file=sys.stderr)
         return 2
+    except RuntimeError as e:
+        from gfrl_jax.run import OutOfDeviceMemory
+
+        if not isinstance(e, OutOfDeviceMemory):
+            raise
+        print(f"gfrl {cmd}: error: {e} (XLA: {str(e.__cause__).splitlines()[0][:300]})", file=sys.stderr)
+        return 3
     return 0
 
 

@@ -469,8 +469,35 @@ def _summary_wall(run_dir: str, default: float) -> float:
         return default
 
 
+class OutOfDeviceMemory(RuntimeError):
+    """A run's program did not fit the device's memory; the message says what to lower (`out_of_memory_advice`)."""
+
+
+def out_of_memory_advice(cfg: TrainConfig) -> str:
+    """What to change when a run's program does not fit the device's memory (XLA's RESOURCE_EXHAUSTED)."""
+    members = cfg.num_seeds * (len(next(iter(parse_sweep(cfg.sweep).values()), ())) or 1)
+    batch = cfg.reset_batch_size
+    reset = f"{batch} envs of a member at a time" if 0 < batch < cfg.num_envs else "every env at once"
+    return (f"out of device memory: {cfg.task}, {members} member(s) × {cfg.num_envs} envs, replay of "
+            f"{cfg.replay_capacity} transitions a member ({cfg.replay_dtype}), resets {reset}. Lower "
+            "--reset-batch (a language-conditioned reset needs ~13 MB of temporaries an env, BENCHMARKS.md), "
+            "--num-envs or --num-seeds, --replay-capacity, or pass --replay-dtype bfloat16; a run with a checkpoint "
+            "continues with --resume and a smaller --reset-batch")
+
+
 def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:
-    """Run (or resume) a training run; returns its summary (also written to `summary.json`)."""
+    """Run (or resume) a training run; returns its summary (also written to `summary.json`). A program that does
+    not fit the device's memory raises :class:`OutOfDeviceMemory`, whose message says what to lower (the XLA
+    error chained)."""
+    try:
+        return _train(cfg, progress)
+    except Exception as e:  # jax.errors.JaxRuntimeError on the GPU; matched by XLA's status, not by type
+        if "RESOURCE_EXHAUSTED" not in str(e):
+            raise
+        raise OutOfDeviceMemory(out_of_memory_advice(cfg)) from e
+
+
+def _train(cfg: TrainConfig, progress: bool) -> dict[str, Any]:
     t_start = time.time()
     gpar.initialize_distributed(cfg.distributed)  # several hosts: before anything starts a JAX backend
     primary = gpar.is_primary()

@@ -136,6 +136,32 @@ def test_cli_bad_value_is_reported(capsys):
     assert "flow_scale" in out.err + out.out
 
 
+def test_out_of_device_memory_says_what_to_lower(capsys, monkeypatch):
+    """An XLA RESOURCE_EXHAUSTED in a run stops with what to lower (`run.out_of_memory_advice`); other errors
+    pass through unchanged."""
+    from gfrl_jax import run as grun
+
+    def oom(cfg, progress):
+        raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 69524914176 bytes.")
+
+    monkeypatch.setattr(grun, "_train", oom)
+    code = cli.main(["train", "--preset", "quick", "--num-seeds", "3", "--sweep", "beta=0.75,0",
+                     "--reset-batch", "4"])
+    err = capsys.readouterr().err
+    assert code == 3 and "out of device memory" in err and "6 member(s) × 16 envs" in err
+    assert "4 envs of a member at a time" in err and "--reset-batch" in err and "69524914176 bytes" in err
+    cfg = TrainConfig(prior="generator", generator_dir="runs/gen", num_envs=2048)
+    assert f"{GENERATOR_RESET_BATCH} envs of a member at a time" in grun.out_of_memory_advice(cfg)
+    assert "every env at once" in grun.out_of_memory_advice(TrainConfig())
+
+    def bug(cfg, progress):
+        raise KeyError("not memory")
+
+    monkeypatch.setattr(grun, "_train", bug)
+    with pytest.raises(KeyError, match="not memory"):
+        grun.train(TrainConfig())
+
+
 def test_eval_generator_files_are_named_by_their_sampler_options():
     """Evaluations with other sampler settings write other files instead of overwriting the default one."""
     base = cli.EvalGeneratorArgs(run_dir="r", demos=("d.npz",))
