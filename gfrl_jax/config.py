@@ -27,8 +27,8 @@ BASELINE_LABELS = {"genflowrl": "GenFlowRL", "psr": "PSR", "rnd": "RND"}
 
 GENERATOR_RESET_BATCH = 512
 """Envs of a member a language-conditioned reset handles at once by default (`TrainConfig.reset_batch`): its
-temporaries grow ~13 MB an env (Folding, `experiments/reset_memory.py`), so 512 at a time keep a member's reset near
-6.5 GB whatever `num_envs` is (3 vmapped seeds: ~20 GB), while each batch stays large enough to fill a GPU."""
+temporaries grow 11.4 MB an env on the H100 (Folding, `experiments/reset_memory.py`), so 512 at a time keep a
+member's reset at 5.6 GiB whatever `num_envs` is (3 vmapped seeds: ~17 GB), for 12 ms more a reset of 2048 envs."""
 
 SWEEPABLE = ("lr", "flow_scale", "rot_weight", "alpha", "beta", "tau", "rnd_coef", "std_schedule_steps",
              "explore_std_max", "explore_noise_corr", "gate_floor", "subgoal_share")
@@ -200,8 +200,9 @@ class TrainConfig:
     the reset's temporary memory, the batches running one after another (once an episode of 100 steps). 0
     (default): automatic (`reset_batch_size`), all envs at once (a vmap) for demo priors, whose reset is cheap, and
     `GENERATOR_RESET_BATCH` (512) for prior = generator, whose reset ray-casts each env's first frame and samples
-    the generator: 13.1 MB of temporaries per env for Folding on the CPU (`experiments/reset_memory.py`), so 3 seeds
-    × 2048 Folding envs at once asked the H100 for 65 GiB and did not fit. The vmapped seeds multiply it: a batch
+    the generator: 11.4 MB of temporaries an env for Folding on the H100, 13.1 MB on the CPU
+    (`experiments/reset_memory.py`), so 3 seeds × 2048 Folding envs at once asked the H100 for 65 GiB and did not
+    fit; batches of 512 add 12 ms to a reset of 2048 envs there (BENCHMARKS.md). The vmapped seeds multiply it: a batch
     is `reset_batch` envs of every member. The states are those of a reset of each batch alone, which agree with
     an all-at-once reset to rounding; rounding can flip a discrete choice (a cloth keypoint's body), as another
     `num_envs` already does, so the runs differ as runs of other seeds do."""
