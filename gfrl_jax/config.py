@@ -202,10 +202,10 @@ class TrainConfig:
     `GENERATOR_RESET_BATCH` (512) for prior = generator, whose reset ray-casts each env's first frame and samples
     the generator: 11.4 MB of temporaries an env for Folding on the H100, 13.1 MB on the CPU
     (`experiments/reset_memory.py`), so 3 seeds × 2048 Folding envs at once asked the H100 for 65 GiB and did not
-    fit; batches of 512 add 12 ms to a reset of 2048 envs there (BENCHMARKS.md). The vmapped seeds multiply it: a batch
-    is `reset_batch` envs of every member. The states are those of a reset of each batch alone, which agree with
-    an all-at-once reset to rounding; rounding can flip a discrete choice (a cloth keypoint's body), as another
-    `num_envs` already does, so the runs differ as runs of other seeds do."""
+    fit; batches of 512 add 12 ms to a reset of 2048 envs there (BENCHMARKS.md). The vmapped seeds multiply it:
+    a batch is `reset_batch` envs of every member. The states are those of a reset of each batch alone, which
+    agree with an all-at-once reset to rounding; rounding can flip a discrete choice (a cloth keypoint's body),
+    as another `num_envs` already does, so the runs differ as runs of other seeds do."""
     rnd: RNDConfig = dataclasses.field(default_factory=RNDConfig)
     """Random network distillation novelty bonus (the RND baseline; off unless rnd.coef > 0)."""
     parallel: Literal["none", "seeds", "data"] = "none"

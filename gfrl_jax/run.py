@@ -480,9 +480,9 @@ def out_of_memory_advice(cfg: TrainConfig) -> str:
     reset = f"{batch} envs of a member at a time" if 0 < batch < cfg.num_envs else "every env at once"
     return (f"out of device memory: {cfg.task}, {members} member(s) × {cfg.num_envs} envs, replay of "
             f"{cfg.replay_capacity} transitions a member ({cfg.replay_dtype}), resets {reset}. Lower "
-            "--reset-batch (a language-conditioned reset needs ~13 MB of temporaries an env, BENCHMARKS.md), "
-            "--num-envs or --num-seeds, --replay-capacity, or pass --replay-dtype bfloat16; a run with a checkpoint "
-            "continues with --resume and a smaller --reset-batch")
+            "--reset-batch (a language-conditioned reset needs ~11 MB of temporaries an env on the H100, "
+            "BENCHMARKS.md), --num-envs or --num-seeds, --replay-capacity, or pass --replay-dtype bfloat16; a run "
+            "with a checkpoint continues with --resume and a smaller --reset-batch")
 
 
 def train(cfg: TrainConfig, progress: bool = True) -> dict[str, Any]:

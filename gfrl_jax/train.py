@@ -168,8 +168,8 @@ def batched_reset(reset: Callable[[jax.Array], Any], batch: int) -> Callable[[ja
     or ≥ B, else a `lax.map` over B // batch vmapped batches of `batch` keys (the remainder vmapped after them),
     with the temporary memory of `batch` resets (`TrainConfig.reset_batch`): each env gets the state a reset of
     its batch alone gives (equal to an all-at-once reset's to rounding). B is static, so the choice is made at
-    trace time. (`lax.map`'s own `batch_size` fails on the zero-sized leaves some env states
-    carry, a `reshape(-1, ...)` of an empty array, hence the explicit shapes.)"""
+    trace time. (`lax.map`'s own `batch_size` fails on the zero-sized leaves some env states carry, a
+    `reshape(-1, ...)` of an empty array, hence the explicit shapes.)"""
     v_reset = jax.vmap(reset)
 
     def run(keys: jax.Array) -> Any:
