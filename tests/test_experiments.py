@@ -1027,3 +1027,22 @@ def test_cloth_blend_main_writes_a_blended_file_and_compares_an_env_build(tmp_pa
         cb.main(cb.Args(demos=str(tmp_path / "q.npz"), out=str(tmp_path / "x.npz")))
     with pytest.raises(SystemExit, match="surface=blend"):
         cb.main(cb.Args(demos=str(tmp_path / "p.npz"), out=str(tmp_path / "x.npz"), compare=str(tmp_path / "p.npz")))
+
+
+def test_program_memory_reads_xla_figures_and_refuses_bad_batches():
+    """experiments/program_memory.py's `analyse`: a compiled program's arguments, outputs, the outputs that reuse
+    donated arguments and the temporaries, in GiB, and the peak they add up to (shapes alone: nothing runs)."""
+    import jax
+    import jax.numpy as jnp
+
+    pm = _load("program_memory")
+    x = jax.ShapeDtypeStruct((2**24,), jnp.float32)  # 64 MiB
+    row = pm.analyse(jax.jit(lambda a: (a * 2.0, a.sum())).lower(x).compile())
+    sixteenth = pytest.approx(0.0625, abs=1e-3)  # 64 MiB in GiB, rounded to 3 places
+    assert row["arguments_gib"] == sixteenth and row["outputs_gib"] == sixteenth and row["aliased_gib"] == 0.0
+    assert row["peak_gib"] == pytest.approx(row["arguments_gib"] + row["outputs_gib"] + row["temporaries_gib"],
+                                            abs=2e-3)
+    donated = pm.analyse(jax.jit(lambda a: a * 2.0, donate_argnums=0).lower(x).compile())
+    assert donated["aliased_gib"] == sixteenth and donated["peak_gib"] < row["peak_gib"]
+    with pytest.raises(SystemExit, match="--reset-batch: values >= 0"):
+        pm.main(["--reset-batch", "-1", "--", "--preset", "quick"])
