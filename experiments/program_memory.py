@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
     base = train_config(a.train_args)
     device = jax.devices()[0].device_kind
-    n_members = len(grun.members(base)[0])
+    n_members = base.num_members
     print(f"{device}; {base.task}, {n_members} member(s) × {base.num_envs} envs, replay {base.replay_capacity} "
           f"a member, prior {base.prior}", flush=True)
     rows = []

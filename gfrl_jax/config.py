@@ -279,6 +279,11 @@ class TrainConfig:
         parse_sweep(self.sweep)
 
     @property
+    def num_members(self) -> int:
+        """Members of the run's one program: every seed × every swept setting (zipped names count as one)."""
+        return self.num_seeds * (len(next(iter(parse_sweep(self.sweep).values()), ())) or 1)
+
+    @property
     def reset_batch_size(self) -> int:
         """Envs of a member reset together (`reset_batch`, 0 resolved): `GENERATOR_RESET_BATCH` for prior =
         generator, else 0 (all at once)."""

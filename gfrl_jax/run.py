@@ -157,8 +157,7 @@ def program_key(cfg: TrainConfig) -> TrainConfig:
 
 @functools.lru_cache(maxsize=4)
 def _program(key_cfg: TrainConfig, demo_path: str, emulate_shards: int) -> Program:
-    num_members = len(members(key_cfg)[0])
-    layout = gpar.make_layout(key_cfg, num_members, emulate_shards)  # checks the split before building anything
+    layout = gpar.make_layout(key_cfg, key_cfg.num_members, emulate_shards)  # checks the split before building anything
     env, eval_env = make_envs(key_cfg, demo_path)
     sharded = layout.num_shards > 1
     trainer = make_trainer(key_cfg, env, eval_env, num_shards=layout.num_shards,
@@ -475,10 +474,9 @@ class OutOfDeviceMemory(RuntimeError):
 
 def out_of_memory_advice(cfg: TrainConfig) -> str:
     """What to change when a run's program does not fit the device's memory (XLA's RESOURCE_EXHAUSTED)."""
-    members = cfg.num_seeds * (len(next(iter(parse_sweep(cfg.sweep).values()), ())) or 1)
     batch = cfg.reset_batch_size
     reset = f"{batch} envs of a member at a time" if 0 < batch < cfg.num_envs else "every env at once"
-    return (f"out of device memory: {cfg.task}, {members} member(s) × {cfg.num_envs} envs, replay of "
+    return (f"out of device memory: {cfg.task}, {cfg.num_members} member(s) × {cfg.num_envs} envs, replay of "
             f"{cfg.replay_capacity} transitions a member ({cfg.replay_dtype}), resets {reset}. Lower "
             "--reset-batch (a language-conditioned reset needs ~11 MB of temporaries an env on the H100, "
             "BENCHMARKS.md), --num-envs or --num-seeds, --replay-capacity, or pass --replay-dtype bfloat16; a run "

@@ -103,6 +103,7 @@ def test_zipped_sweep_members():
     assert keys.shape[0] == 6 and (np.asarray(keys[0]) == np.asarray(keys[2])).all()  # seed s: the same key
     single, _, _ = members(TrainConfig(num_seeds=1, sweep="beta=0,0.75"))
     assert [d["value"] for d in single] == [0.0, 0.75]  # one name: the value itself, as before
+    assert cfg.num_members == len(desc) == 6 and TrainConfig(num_seeds=3).num_members == 3
 
 
 def test_derived_values_are_pure_functions():
