@@ -115,6 +115,8 @@ LOOP_GEOMS = ("thermos_loop_outer", "thermos_loop_top", "thermos_loop_bottom")
 STICK_RGBA = "0.15 0.3 0.5 1"
 THERMOS_RGBA = "0.2 0.55 0.3 1"
 METAL_RGBA = "0.7 0.7 0.72 1"
+TRACKED = {"stick": (STICK_GEOM,), "stick_thermos": (STICK_GEOM, BODY_GEOM, *LOOP_GEOMS)}
+"""The geoms keypoints are chosen on, by :attr:`StickPullConfig.tracked`."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,6 +130,9 @@ class StickPullConfig(MetaWorldTaskConfig):
       thermos_travel: range ± of the thermos slides (m; MetaWorld's 0.2).
       contact_distance: contact distance below which a pad touches the stick (m; ours: 2 mm).
       lift_height: stick lift above its rest height that counts as grasped (m; MetaWorld's reward-side 0.01).
+      tracked: what the keypoints are chosen on, one of ``TRACKED`` (ours; the paper does not say): ``"stick"``,
+        the stick alone, or ``"stick_thermos"``, the stick, the thermos body and its loop (module docstring,
+        "Keypoints").
     """
 
     hand_low: tuple[float, float, float] = HAND_LOW
@@ -140,9 +145,12 @@ class StickPullConfig(MetaWorldTaskConfig):
     thermos_travel: float = THERMOS_TRAVEL
     contact_distance: float = 0.002
     lift_height: float = 0.01
+    tracked: str = "stick_thermos"
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.tracked not in TRACKED:
+            raise ValueError(f"tracked must be one of {tuple(TRACKED)}, got {self.tracked!r}")
         positive_fields(self, ("success_distance", "insert_y", "insert_z", "thermos_travel", "contact_distance",
                                "lift_height"))
         if self.camera not in mw_scene.CAMERAS:
@@ -176,10 +184,12 @@ class StickPull(MetaWorldEnv):
     name = "stick_pull"
     init_size = 6
     object_body = STICK_BODY
-    object_geoms = (STICK_GEOM, BODY_GEOM, *LOOP_GEOMS)
+    object_geoms = TRACKED["stick_thermos"]
 
     def __init__(self, config: StickPullConfig | None = None, bank: PriorBank | None = None):
-        super().__init__(config if config is not None else default_config(), bank)
+        config = config if config is not None else default_config()
+        self.object_geoms = TRACKED[config.tracked]
+        super().__init__(config, bank)
         m = self._mj_model
         free = m.joint(STICK_BODY).id
         self._stick_qadr = int(m.jnt_qposadr[free])
