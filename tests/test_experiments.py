@@ -422,6 +422,24 @@ def test_rollout_metrics_compares_the_object_with_the_prior(tmp_path):
         rm.step_rows(back, (-1,))
 
 
+def test_rollout_metrics_reads_named_joints_from_the_saved_qpos():
+    """`--joints`: a free joint's xyz, a slide's value, by name from the scene's joint table; an unknown name stops
+    with the joints there are."""
+    import mujoco
+
+    rm = _load("rollout_metrics")
+    model = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><body name="a"><joint name="s" type="slide"/><geom size="0.1"/></body>'
+        '<body name="b"><freejoint name="f"/><geom size="0.1"/></body></worldbody></mujoco>')
+    slices = rm.joint_slices(model, ("f", "s"))
+    assert slices == {"f": slice(1, 4), "s": slice(0, 1)}
+    qpos = np.arange(3 * model.nq, dtype=np.float64).reshape(3, model.nq) / 1000.0
+    rows = rm.joint_rows(qpos, slices, [0, 2])
+    assert rows[1] == {"f": qpos[2, 1:4].round(3).tolist(), "s": [qpos[2, 0]]}
+    with pytest.raises(ValueError, match="its joints: s, f"):
+        rm.joint_slices(model, ("hand",))
+
+
 def test_keypoint_subset_compares_a_subsets_delta_flow_with_the_whole(tmp_path):
     """On a hand-made flow where only the first two of four points move, the subset's δ-flow differs from the
     whole's by eqs. 1–2 computed in NumPy, and R_δ is eq. 4 of that difference."""

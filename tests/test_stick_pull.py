@@ -19,6 +19,7 @@ from mujoco import mjx  # noqa: E402
 
 import envs  # noqa: E402
 from envs.metaworld import stick_pull as sp  # noqa: E402
+from gfrl_jax import keypoints as gkp  # noqa: E402
 from gfrl_jax.camera import project  # noqa: E402
 
 # Hand-made states: thermos slide offsets, stick centre relative to the insertion site, stick yaw, goal xy.
@@ -148,3 +149,30 @@ def test_objects_in_view(probe):
     uv, depth = probe["out"]["uv"][n:], probe["out"]["depth"][n:]
     assert np.all(depth > 0)
     assert np.all((uv > 0) & (uv < 480)), (uv.min(), uv.max())
+
+
+def test_tracked_objects_choose_the_keypoints_geoms():
+    """``tracked`` picks the geoms keypoints are chosen on: the stick alone, or the stick, thermos body and loop
+    (the default); every keypoint then rides one of the chosen bodies."""
+    with pytest.raises(ValueError, match="tracked must be one of"):
+        envs.config("stick_pull", tracked="thermos")
+    default = envs.make("stick_pull", num_keypoints=32)
+    stick = envs.make("stick_pull", num_keypoints=32, tracked="stick")
+    m = stick.mj_model
+    assert stick._geom_ids == (m.geom(sp.STICK_GEOM).id,)
+    assert stick.object_body_ids == (m.body(sp.STICK_BODY).id,)
+    assert default._geom_ids == tuple(m.geom(g).id for g in sp.TRACKED["stick_thermos"])
+    assert default.object_body_ids == (m.body(sp.STICK_BODY).id, m.body(sp.THERMOS_BODY).id)
+    init = jnp.asarray([-0.03, 0.61, 0.0004, 0.41, 0.47, 0.0200], jnp.float32)
+    bodies = {}
+    for name, env in (("stick", stick), ("stick_thermos", default)):
+        @jax.jit
+        def choose(init, env=env):  # kinematics is all the keypoint rays need (and compiles in a second)
+            d = mjx.kinematics(env.mjx_model, env.place(env._data0, init))
+            return gkp.select_keypoints(env.mjx_model, d, env.camera_id, env._geom_ids, jax.random.PRNGKey(0), 32, 16)
+
+        kp = choose(init)
+        assert np.all(np.asarray(kp.valid)), name
+        bodies[name] = set(np.asarray(kp.body).tolist())
+    assert bodies["stick"] == {m.body(sp.STICK_BODY).id}
+    assert bodies["stick_thermos"] == {m.body(sp.STICK_BODY).id, m.body(sp.THERMOS_BODY).id}
