@@ -89,6 +89,10 @@ def nested_config(cfg: Any, name: str, cls: type) -> None:
     object.__setattr__(cfg, name, dataclasses.replace(base, **values))
 
 
+FLOW_OBJECTS = ("together", "each")
+"""Valid :attr:`FlowTaskConfig.flow_objects`: one δ-flow of all keypoints (eq. 2), or one per object."""
+
+
 @dataclasses.dataclass(frozen=True)
 class FlowTaskConfig:
     """Settings of the keypoint flow and the reward, shared by every task of both suites.
@@ -129,6 +133,13 @@ class FlowTaskConfig:
         `gfrl build-demos`): a keypoint counts only if it moves at least this far from its first frame (px; the
         paper's 50 at 480 × 480, for Im2Flow2Act's camera). A task whose object moves less in its camera sets a
         lower one (CoffeePush), or no keypoint survives and eq. 4 pays R_δ = 1 whatever the agent does.
+      flow_objects: how eq. 4 scores a flow whose keypoints lie on several objects (ours; one of
+        :data:`FLOW_OBJECTS`): ``"together"`` (default, the paper's eq. 2), one δ-flow of all the keypoints;
+        ``"each"``, a δ-flow per object (the bodies of :attr:`FlowTaskEnv.object_body_ids`,
+        :func:`gfrl_jax.flow.object_delta_flow`) and eq. 4's squared error summed over them, so that an object
+        with few keypoints is matched as closely as one with many. Needs a demo bank loaded with its per-object
+        priors (``gfrl_jax.demos.load_bank(..., per_object=True)``); the time alignment and the observation keep
+        the all-point δ-flow.
     """
 
     episode_length: int = 100
@@ -152,8 +163,11 @@ class FlowTaskConfig:
     gate_floor: float = 0.0
     subgoal_share: float = 0.0
     motion_threshold_px: float = 50.0
+    flow_objects: str = "together"
 
     def __post_init__(self) -> None:
+        if self.flow_objects not in FLOW_OBJECTS:
+            raise ValueError(f"flow_objects must be one of {', '.join(FLOW_OBJECTS)}, got {self.flow_objects!r}")
         if self.onset_channels not in gflow.ONSET_CHANNELS:
             raise ValueError(f"onset_channels must be one of {', '.join(gflow.ONSET_CHANNELS)}, "
                              f"got {self.onset_channels!r}")
@@ -334,6 +348,13 @@ class FlowTaskEnv(Env):
             if bank.horizon != t or bank.prior.centroid.shape != (bank.size, t, 2):
                 raise ValueError(f"bank.prior must have T = episode_length + 1 = {t} frames, "
                                  f"got centroid {tuple(bank.prior.centroid.shape)}")
+            if self._config.flow_objects == "each":
+                if bank.object_prior is None:
+                    raise ValueError('flow_objects="each" scores each object\'s δ-flow against the demo\'s: load the '
+                                     "bank with gfrl_jax.demos.load_bank(path, split, num_keypoints, per_object=True)")
+                if bank.num_objects > len(self._object_bodies):
+                    raise ValueError(f"the bank's per-object prior has {bank.num_objects} objects; "
+                                     f"{type(self).__name__} has {len(self._object_bodies)} object bodies")
         self._bank = bank
 
     def with_bank(self, bank: PriorBank | None) -> FlowTaskEnv:
@@ -349,6 +370,9 @@ class FlowTaskEnv(Env):
         :class:`gfrl_jax.generator.prior.PriorGenerator`) generates the keypoints' flow from the first frame; its
         δ-flow is the prior, taken each step over the observed points when ``generator.observed_mask``
         (:meth:`_prior_at`); no bank."""
+        if self._config.flow_objects == "each":
+            raise ValueError('flow_objects="each" needs a demo bank\'s per-object prior; a generated prior is one '
+                             'δ-flow of all the keypoints: use flow_objects="together" with a generator')
         env = object.__new__(type(self))
         env.__dict__.update(self.__dict__)
         env._set_bank(None)
@@ -514,10 +538,12 @@ class FlowTaskEnv(Env):
         held = jnp.asarray(subgoal) != 0
         return jnp.where(info["subgoal_t"] >= 0, info["subgoal_t"], jnp.where(held, t, -1)).astype(jnp.int32)
 
-    def _reward(self, d: mjx.Data, info: dict[str, Any], observed: DeltaFlow, vis: jax.Array, t: jax.Array
-                ) -> tuple[jax.Array, dict[str, jax.Array]]:
+    def _reward(self, d: mjx.Data, info: dict[str, Any], observed: DeltaFlow, vis: jax.Array, t: jax.Array,
+                uv: jax.Array | None = None) -> tuple[jax.Array, dict[str, jax.Array]]:
         """Eq. 4 against the prior frame of step t (the config's time alignment; :meth:`_prior_at` with this
-        step's visibility ``vis [N]``), then eq. 5; returns ``(reward, metrics)``."""
+        step's visibility ``vis [N]``), then eq. 5; returns ``(reward, metrics)``. With ``flow_objects="each"``
+        eq. 4's squared error is summed over the objects' own δ-flows (:func:`gfrl_jax.flow.object_flow_error2`),
+        each against the demo's at the same frame, from this step's tracked ``uv [N, 2]`` (required there)."""
         cfg = self._config
         success, subgoal, d_grip = self.task_metrics(d, info)
         subgoal_t = self._first_subgoal(info, subgoal, t)
@@ -538,16 +564,26 @@ class FlowTaskEnv(Env):
         # set of points; that step earns R_δ = 0, else an agent that hides the object behind the arm is paid in
         # full (measured: language-conditioned Pivoting, RESULTS.md, issue 5)
         unseen = ~jnp.any(jnp.logical_and(jnp.asarray(info["kp_vis0"]) > 0, jnp.asarray(vis) > 0))
-        r_delta = jnp.where(unseen, 0.0, gflow.soft_gate(gate, cfg.gate_floor) * gflow.flow_matching_reward(
-            observed_vec, generated, cfg.flow_scale, cfg.rot_weight))
+        diff = observed_vec - generated  # T_R − T_G of eq. 4 at the scored frame, [3] = (Δδ_tr px, Δδ_rot px²)
+        if cfg.flow_objects == "each":
+            if uv is None:
+                raise ValueError('_reward: flow_objects="each" needs the tracked uv of the step')
+            obj_prior: DeltaFlow = info["object_prior"]
+            groups = self.object_body_index(info["kp"].body)  # [N] each keypoint's object
+            obj = gflow.object_delta_flow(jnp.stack([info["kp_uv0"], uv]), jnp.stack([info["kp_vis0"], vis]),
+                                          groups, obj_prior.rotation.shape[0])
+            obj_prior_vec = jnp.take(obj_prior.vector(), jnp.reshape(frame, (1,)), axis=1)[:, 0]  # [G, 3]
+            err2_tr, err2_rot = gflow.object_flow_error2(obj.vector()[:, 1], obj_prior_vec)
+        else:
+            err2_tr, err2_rot = jnp.sum(diff[:2] ** 2), jnp.square(diff[2])  # its two channels, unweighted
+        r_delta = jnp.where(unseen, 0.0, gflow.soft_gate(gate, cfg.gate_floor) * gflow.reward_from_error2(
+            err2_tr + cfg.rot_weight * err2_rot, cfg.flow_scale))
         terms = gflow.reward_terms(d_grip, subgoal, success, gflow.held_flow_term(r_delta, cfg.subgoal_share),
                                    cfg.alpha, cfg.beta, cfg.tau)
         # where along the prior the object is while eq. 5's flow term acts (the time-alignment diagnostic; against
         # the all-point prior, also where a generated prior is scored on the observed points)
         carry = ((jnp.asarray(subgoal) != 0) & (jnp.asarray(success) == 0) & (gate > 0.5)).astype(jnp.float32)
         err_aligned, err_best, offset = gflow.frame_match(observed_vec, info["prior"].vector(), frame)
-        diff = observed_vec - generated  # T_R − T_G of eq. 4 at the scored frame, [3] = (Δδ_tr px, Δδ_rot px²)
-        err2_tr, err2_rot = jnp.sum(diff[:2] ** 2), jnp.square(diff[2])  # its two channels, unweighted
         metrics = {
             "success": jnp.asarray(success, jnp.float32),
             "subgoal": jnp.asarray(subgoal, jnp.float32),
@@ -570,7 +606,7 @@ class FlowTaskEnv(Env):
             # eq. 4's error against the frame it scored, split by channel: the centroid translation ‖Δδ_tr‖ (px)
             # and the rotation |Δδ_rot| (px², eq. 2's unnormalised cross product), and R_δ itself
             "flow/carry_err_tr": jnp.asarray(jnp.sqrt(err2_tr) * carry, jnp.float32),
-            "flow/carry_err_rot": jnp.asarray(jnp.abs(diff[2]) * carry, jnp.float32),
+            "flow/carry_err_rot": jnp.asarray(jnp.sqrt(err2_rot) * carry, jnp.float32),
             "flow/carry_r_delta": jnp.asarray(r_delta * carry, jnp.float32),
             **{k: jnp.asarray(v, jnp.float32) for k, v in terms.items()},
         }
@@ -583,25 +619,36 @@ class FlowTaskEnv(Env):
         if self._generator is not None:
             return self.reset_to(k_rest, self.sample_init(k_init), None)
         if self._bank is not None:
-            index = jax.random.randint(k_pick, (), 0, self._bank.size, dtype=jnp.int32)
-            init, prior, prior_subgoal_t = self._bank.take(index)
-            kp = None
-            if self._bank.has_keypoints:  # the demo's own points (static branch: the bank's fields)
-                n = self._config.num_keypoints
-                local, body_index, valid = self._bank.take_keypoints(index)
-                kp = gkp.Keypoints(local=local[:n], valid=valid[:n],
-                                   body=jnp.asarray(self._object_bodies, jnp.int32)[body_index[:n]])
-            return self.reset_to(k_rest, init, prior, index, prior_subgoal_t, keypoints=kp)
+            return self.reset_demo(k_rest, jax.random.randint(k_pick, (), 0, self._bank.size, dtype=jnp.int32))
         prior = zero_prior(self._config.episode_length + 1)
         return self.reset_to(k_rest, self.sample_init(k_init), prior)
 
+    def reset_demo(self, rng: jax.Array, index: jax.Array | int) -> State:
+        """The episode of the bank's demo ``index`` (int32, may be traced): its init and prior, its own keypoints
+        where the bank holds them, its per-object prior under ``flow_objects="each"``."""
+        if self._bank is None:
+            raise ValueError("reset_demo: this env has no demo bank (env.with_bank)")
+        index = jnp.asarray(index, jnp.int32)
+        init, prior, prior_subgoal_t = self._bank.take(index)
+        kp = None
+        if self._bank.has_keypoints:  # the demo's own points (static branch: the bank's fields)
+            n = self._config.num_keypoints
+            local, body_index, valid = self._bank.take_keypoints(index)
+            kp = gkp.Keypoints(local=local[:n], valid=valid[:n],
+                               body=jnp.asarray(self._object_bodies, jnp.int32)[body_index[:n]])
+        obj = self._bank.take_object_prior(index) if self._config.flow_objects == "each" else None
+        return self.reset_to(rng, init, prior, index, prior_subgoal_t, keypoints=kp, object_prior=obj)
+
     def reset_to(self, rng: jax.Array, init: jax.Array, prior: DeltaFlow | None,
                  demo_index: jax.Array | int = -1, prior_subgoal_t: jax.Array | int = -1,
-                 keypoints: gkp.Keypoints | None = None) -> State:
+                 keypoints: gkp.Keypoints | None = None, object_prior: DeltaFlow | None = None) -> State:
         """An episode from an explicit ``init [P]`` and ``prior`` (a :class:`DeltaFlow` of T = L + 1 frames;
         None with a generator attached: the generated prior of this first frame, :meth:`with_generator`).
         ``keypoints``: the points to track (``[N]`` fields, the demo's own; :meth:`reset` passes a bank's),
         else N are sampled on the object's visible surface (:func:`gfrl_jax.keypoints.select_keypoints`).
+        ``object_prior``: with ``flow_objects="each"``, the demo's per-object prior (fields ``[G, T, …]``,
+        :meth:`envs.prior.PriorBank.take_object_prior`), in ``info["object_prior"]``; None there only for an env
+        without a bank (random inits, zero priors).
 
         ``state.info``: ``step`` (int32), ``init [P]``, ``prior``, ``kp`` (:class:`Keypoints`),
         ``kp_uv0 [N, 2]``, ``kp_vis0 [N]`` (first-frame tracked keypoints, noised if configured),
@@ -632,6 +679,12 @@ class FlowTaskEnv(Env):
         if prior.rotation.shape != (t_frames,):
             raise ValueError(f"prior must have T = episode_length + 1 = {t_frames} frames, "
                              f"got rotation {tuple(prior.rotation.shape)}")
+        if cfg.flow_objects == "each" and object_prior is None:
+            if self._bank is not None:
+                raise ValueError('reset_to: flow_objects="each" needs the demo\'s object_prior '
+                                 "(PriorBank.take_object_prior)")
+            object_prior = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (len(self._object_bodies),) + x.shape),
+                                                  zero_prior(t_frames))
         k_kp, k_noise0, k_noise, k_next = jax.random.split(rng, 4)
         init = jnp.asarray(init, jnp.float32)
         d = self.place(self._data0, init)
@@ -661,6 +714,8 @@ class FlowTaskEnv(Env):
             "subgoal_t": jnp.asarray(-1, jnp.int32),
             "prior_t": jnp.zeros((), jnp.int32),
         }
+        if cfg.flow_objects == "each":
+            info["object_prior"] = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), object_prior)
         info.update(self._robot_info(d, info))
         info.update(self.task_latches(d, info))
         noise_state = gnoise.noise_init(k_noise0, cfg.num_keypoints, cfg.noise)
@@ -678,7 +733,7 @@ class FlowTaskEnv(Env):
         prior_subgoal_t = jnp.asarray(prior_subgoal_t, jnp.int32)
         info["prior_anchor"] = jnp.where(prior_subgoal_t >= 0, prior_subgoal_t, onset)
         observed = self._observed_flow(uv0, vis0, uv0, vis0)
-        _, metrics = self._reward(d, info, observed, vis0, t)
+        _, metrics = self._reward(d, info, observed, vis0, t, uv=uv0)
         info["prior_t"] = metrics["flow/frame"].astype(jnp.int32)
         metrics["nan"] = jnp.zeros((), jnp.float32)
         info["success_any"] = metrics["success"]
@@ -691,11 +746,19 @@ class FlowTaskEnv(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         """One agent step (module docstring); pure, jittable, vmappable."""
+        a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
+        d, robot = self._actuate(state.pipeline_state, dict(state.info), a)
+        return self.advance(state, d, robot)
+
+    def advance(self, state: State, d: mjx.Data, robot: dict[str, Any] | None = None) -> State:
+        """The rest of :meth:`step` once the physics has given the next data ``d``: track the keypoints, score
+        eqs. 4–5, update the latches and the observation. ``robot``: the embodiment's info entries of the step
+        (:meth:`_actuate`'s; None keeps the state's). A replay of recorded states (`experiments/replay_reward.py`)
+        calls it with each recorded ``d`` (after ``mjx.forward``) to score them under another reward setting."""
         cfg = self._config
         info = dict(state.info)
         d0: mjx.Data = state.pipeline_state
-        a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
-        d, robot = self._actuate(d0, info, a)
+        robot = {} if robot is None else robot
         bad = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
         d = sanitize(jax.tree_util.tree_map(lambda new, old: jnp.where(bad, old, new), d, d0))
 
@@ -706,7 +769,7 @@ class FlowTaskEnv(Env):
         uv, vis, noise_state = self._observe(d, info, t, k_noise, info["noise"])
         info["noise"] = noise_state
         observed = sanitize(self._observed_flow(info["kp_uv0"], info["kp_vis0"], uv, vis))
-        reward, metrics = self._reward(d, info, observed, vis, t)
+        reward, metrics = self._reward(d, info, observed, vis, t, uv=uv)
         metrics = sanitize(metrics)
         info["prior_t"] = metrics["flow/frame"].astype(jnp.int32)
         metrics["nan"] = bad.astype(jnp.float32)

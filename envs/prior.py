@@ -37,6 +37,9 @@ class PriorBank:
         (:attr:`envs.flow_env.FlowTaskEnv.object_body_ids`, the same for every embodiment), or None.
       kp_valid: ``[D, N]`` bool: the point is on the object and passed the motion filter (the points the prior
         was computed from), or None.
+      object_prior: :class:`DeltaFlow` with leading dims ``[D, G]``: the δ-flow of each object body's keypoints
+        apart (:func:`gfrl_jax.flow.object_delta_flow`, G the env's object bodies), or None (not loaded: the env's
+        ``flow_objects="each"`` needs it).
     """
 
     init: jax.Array
@@ -45,6 +48,7 @@ class PriorBank:
     kp_local: jax.Array | None = None
     kp_body: jax.Array | None = None
     kp_valid: jax.Array | None = None
+    object_prior: DeltaFlow | None = None
 
     @property
     def has_keypoints(self) -> bool:
@@ -65,6 +69,18 @@ class PriorBank:
         """``(init [P], prior DeltaFlow [T], subgoal_t [])`` of demo ``index`` (int32 scalar, may be traced)."""
         subgoal_t = jnp.asarray(-1, jnp.int32) if self.subgoal_t is None else self.subgoal_t[index]
         return self.init[index], jax.tree_util.tree_map(lambda x: x[index], self.prior), subgoal_t
+
+    @property
+    def num_objects(self) -> int:
+        """G, the objects of :attr:`object_prior` (static; 0 without one)."""
+        return 0 if self.object_prior is None else int(self.object_prior.rotation.shape[1])
+
+    def take_object_prior(self, index: jax.Array) -> DeltaFlow:
+        """Demo ``index``'s per-object prior, fields ``[G, T, …]`` (a bank with an :attr:`object_prior`)."""
+        if self.object_prior is None:
+            raise ValueError("this PriorBank holds no per-object prior: load it with "
+                             "gfrl_jax.demos.load_bank(path, split, num_keypoints, per_object=True)")
+        return jax.tree_util.tree_map(lambda x: x[index], self.object_prior)
 
     def take_keypoints(self, index: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """``(local [N, 3], object body index [N], valid [N])`` of demo ``index``'s keypoints (a bank with

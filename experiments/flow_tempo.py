@@ -140,7 +140,8 @@ def expert_replay_bank(task: str, demos: str, env_overrides: tuple[str, ...]
     path = demos or demos_path(task, "arm", env_overrides) or os.path.join("data", f"{task}_arm.npz")
     if not os.path.exists(path):
         build_demos(task, 64, path, seed=0, batch=64, env_overrides=overrides)
-    bank, _ = load_bank(path, "all", overrides.get("num_keypoints"))  # the points the env tracks (default: all)
+    per_object = envs.config(task, **overrides).flow_objects == "each"
+    bank, _ = load_bank(path, "all", overrides.get("num_keypoints"), per_object)  # the points the env tracks
     return bank, overrides, path
 
 

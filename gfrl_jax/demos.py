@@ -199,7 +199,7 @@ def load_demos(path: str) -> tuple[dict[str, np.ndarray], dict]:
 
 REWARD_ONLY_OVERRIDES = frozenset({"flow_scale", "rot_weight", "alpha", "beta", "tau", "flow_gate", "gate_floor",
                                    "subgoal_share", "time_alignment", "onset_px", "onset_channels", "progress_window",
-                                   "lookahead_k"})
+                                   "lookahead_k", "flow_objects"})
 """Env settings that change only the reward or the observation's look-ahead, never the scripted expert's motion,
 its success, the recorded flow or the recorded subgoal frames: a dataset neither records them nor is refused
 over them (eqs. 4–5's C, λ, α, β, τ, the flow gate, its floor and the held share, the time alignment and its
@@ -226,13 +226,17 @@ def prior_from_flow(flow: jax.Array) -> gflow.DeltaFlow:
     return gflow.delta_flow(flow[..., :2], flow[..., 2] > 0.5)
 
 
-def load_bank(path: str, split: str = "train", num_keypoints: int | None = None):
+def load_bank(path: str, split: str = "train", num_keypoints: int | None = None, per_object: bool = False):
     """The `envs.prior.PriorBank` of one split ("train", "heldout" or "all") of a demo dataset.
 
     ``num_keypoints`` n (None: all the dataset's, 128): the bank of the demos' first n keypoints, the points an env
     with ``num_keypoints = n`` tracks at reset, and its prior the δ-flow of those n points' flow (eqs. 1–2), so
     that eq. 4 compares the flow of one set of points; a bank of more points than the env tracks is refused by
-    the env (`envs.flow_env.FlowTaskEnv.with_bank`)."""
+    the env (`envs.flow_env.FlowTaskEnv.with_bank`).
+
+    ``per_object``: also each object body's δ-flow apart (`gfrl_jax.flow.object_delta_flow` over the recorded
+    ``kp_body``; G = 1 + the largest body index recorded),
+    the prior of an env with ``flow_objects="each"``; a dataset without keypoints is refused."""
     from envs.prior import PriorBank
 
     if split not in ("train", "heldout", "all"):
@@ -252,5 +256,12 @@ def load_bank(path: str, split: str = "train", num_keypoints: int | None = None)
         kp = {"kp_local": jnp.asarray(data["kp_local"][sel, :n], jnp.float32),
               "kp_body": jnp.asarray(data["kp_body"][sel, :n], jnp.int32),
               "kp_valid": jnp.asarray(data["kp_valid"][sel, :n], bool)}
+    if per_object:
+        if not kp:
+            raise ValueError(f"{path} records no keypoints (a dataset built before they were), so it has no "
+                             "per-object prior: rebuild it with `gfrl build-demos`")
+        flow = jnp.asarray(data["flow"][sel, :, :n], jnp.float32)
+        g = int(np.max(data["kp_body"])) + 1  # bodies past the last with a keypoint have no flow to score
+        kp["object_prior"] = gflow.object_delta_flow(flow[..., :2], flow[..., 2] > 0.5, kp["kp_body"], g)
     return PriorBank(init=jnp.asarray(data["init"][sel]), prior=prior_from_flow(data["flow"][sel, :, :n]),
                      subgoal_t=subgoal_t, **kp), meta

@@ -99,6 +99,43 @@ def delta_flow(
     return DeltaFlow(centroid=centroid, translation=translation, rotation=rotation)
 
 
+def object_delta_flow(
+    points: jax.Array,
+    visible: jax.Array | None,
+    group: jax.Array,
+    num_groups: int,
+) -> DeltaFlow:
+    """δ-flow (eqs. 1–2) of each object's keypoints apart (ours: the per-object form of a scene's flow).
+
+    Eq. 2 takes one centroid over every keypoint, so with two objects in view (StickPull's stick and thermos) the
+    larger one's points dominate it, and a flow whose second object moves only when the task is done is matched by
+    neither. Here the keypoints of object g (``group == g``) make a δ-flow of their own, by :func:`delta_flow`'s
+    mask semantics; an object none of whose points count at a frame has 0 there.
+
+    Args:
+      points: ``[..., T, N, 2]`` pixel positions, frame 0 the reference.
+      visible: ``[..., T, N]`` mask, or None (every point counts).
+      group: ``[..., N]`` int, each keypoint's object in ``0 … num_groups − 1`` (a value outside counts nowhere).
+      num_groups: G (static).
+
+    Returns:
+      A :class:`DeltaFlow` with fields ``[..., G, T, …]``: ``centroid [..., G, T, 2]``, ``rotation [..., G, T]``.
+    """
+    points = jnp.asarray(points)
+    vis = jnp.ones(points.shape[:-1], bool) if visible is None else jnp.asarray(visible) > 0
+    member = jnp.asarray(group)[..., None, :] == jnp.arange(num_groups)[:, None]  # [..., G, N]
+    mask = vis[..., None, :, :] & member[..., :, None, :]  # [..., G, T, N]
+    return delta_flow(jnp.broadcast_to(points[..., None, :, :, :], mask.shape + (2,)), mask)
+
+
+def object_flow_error2(observed: jax.Array, generated: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Eq. 4's squared error of per-object δ-flow vectors ``[..., G, 3]`` (:func:`object_delta_flow`), summed over
+    the G objects, by channel: ``(Σ_g ‖Δδ_tr,g‖², Σ_g Δδ_rot,g²)`` in px² and px⁴, each ``[...]``. Eq. 4's
+    numerator is then ``tr + λ rot``, as :func:`flow_error2` gives it for one object."""
+    d = jnp.asarray(observed) - jnp.asarray(generated)
+    return jnp.sum(jnp.square(d[..., :2]), axis=(-2, -1)), jnp.sum(jnp.square(d[..., 2]), axis=-1)
+
+
 def flow_error2(
     observed: jax.Array,
     generated: jax.Array,

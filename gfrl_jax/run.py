@@ -130,8 +130,9 @@ def make_envs(cfg: TrainConfig, demo_path: str):
                                       observed_mask=cfg.generator_observed_mask)
         env = envs.make(cfg.task, **ov).with_generator(gen)
         return env, env
-    train_bank, _ = gdemos.load_bank(demo_path, "train", cfg.num_keypoints)  # the points the env tracks
-    held_bank, _ = gdemos.load_bank(demo_path, "heldout", cfg.num_keypoints)
+    per_object = envs.config(cfg.task, **ov).flow_objects == "each"  # each object's own prior too
+    train_bank, _ = gdemos.load_bank(demo_path, "train", cfg.num_keypoints, per_object)  # the points the env tracks
+    held_bank, _ = gdemos.load_bank(demo_path, "heldout", cfg.num_keypoints, per_object)
     return envs.make(cfg.task, bank=train_bank, **ov), envs.make(cfg.task, bank=held_bank, **ov)
 
 

@@ -440,6 +440,20 @@ def test_rollout_metrics_reads_named_joints_from_the_saved_qpos():
         rm.joint_slices(model, ("hand",))
 
 
+def test_replay_reward_settings_and_episode_summary():
+    """A setting's words go over the rollout's own overrides; an episode's summary sums eq. 5 over its steps and
+    averages R_δ over the steps the flow term acts (subgoal held, no success)."""
+    rr = _load("replay_reward")
+    assert rr.settings_overrides({"tracked": "stick", "beta": 0.5}, "tracked=stick_thermos flow_objects=each") == {
+        "tracked": "stick_thermos", "beta": 0.5, "flow_objects": "each"}
+    assert rr.settings_overrides({"tracked": "stick"}, "") == {"tracked": "stick"}
+    metrics = {"subgoal": np.array([0, 1, 1, 1, 1.0]), "success": np.array([0, 0, 0, 1, 1.0]),
+               "reward/delta": np.array([1.0, 0.2, 0.6, 0.9, 0.9])}
+    row = rr.episode_row(np.array([0.1, 0.4, 0.7, 1.0, 1.0]), metrics)
+    assert row == {"return": 3.2, "r_delta_carry": 0.4, "subgoal_steps": 4, "success_steps": 2}
+    assert rr.episode_row(np.zeros(2), {k: np.zeros(2) for k in metrics})["r_delta_carry"] is None
+
+
 def test_keypoint_subset_compares_a_subsets_delta_flow_with_the_whole(tmp_path):
     """On a hand-made flow where only the first two of four points move, the subset's δ-flow differs from the
     whole's by eqs. 1–2 computed in NumPy, and R_δ is eq. 4 of that difference."""

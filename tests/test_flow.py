@@ -15,6 +15,8 @@ from gfrl_jax.flow import (
     held_flow_term,
     hybrid_reward,
     motion_onset,
+    object_delta_flow,
+    object_flow_error2,
     prior_frame,
     progress_candidates,
     reward_terms,
@@ -107,6 +109,32 @@ def test_delta_flow_masked_matches_reference(traj):
     # Float masks behave like bool masks.
     df_f = delta_flow(jnp.asarray(points), jnp.asarray(visible, jnp.float32))
     np.testing.assert_allclose(df_f.rotation, df.rotation, rtol=1e-6)
+
+
+def test_object_delta_flow_is_each_objects_own_delta_flow(traj):
+    """Per-object δ-flow: object g's fields are the reference δ-flow of the points with ``group == g`` (the mask
+    and the group together; a group with no point is 0 with the fallback centroid); a group outside 0 … G − 1
+    counts nowhere; and eq. 4's error sums the objects' squared errors by channel."""
+    points, visible = traj
+    rng = np.random.default_rng(1)
+    group = rng.integers(0, 3, size=points.shape[:-3] + points.shape[-2:-1])  # [2, 3, N]
+    group[0, 0, :] = 3  # no point in any of the G = 3 objects
+    group[1, 1, :] = 0  # object 0 alone: 1 and 2 empty
+    df = object_delta_flow(jnp.asarray(points), jnp.asarray(visible), jnp.asarray(group), 3)
+    assert df.centroid.shape == (2, 3, 3, 6, 2) and df.rotation.shape == (2, 3, 3, 6)
+    for g in range(3):
+        mask = visible & (group[..., None, :] == g)
+        _check(jax.tree_util.tree_map(lambda x, g=g: x[:, :, g], df), _ref_batched(points, mask))
+    np.testing.assert_array_equal(df.translation[0, 0], 0.0)
+    np.testing.assert_array_equal(df.rotation[1, 1, 1:], 0.0)
+    alone = delta_flow(jnp.asarray(points[1, 1]), jnp.asarray(visible[1, 1]))  # every point in object 0
+    np.testing.assert_allclose(df.translation[1, 1, 0], alone.translation, rtol=1e-6, atol=1e-4)
+    obs, gen = rng.normal(size=(4, 3, 3)) * 10, rng.normal(size=(4, 3, 3)) * 10
+    tr, rot = object_flow_error2(jnp.asarray(obs), jnp.asarray(gen))
+    d = obs - gen
+    np.testing.assert_allclose(tr, [sum(d[b, g, 0] ** 2 + d[b, g, 1] ** 2 for g in range(3)) for b in range(4)],
+                               rtol=1e-5)
+    np.testing.assert_allclose(rot, [sum(d[b, g, 2] ** 2 for g in range(3)) for b in range(4)], rtol=1e-5)
 
 
 def test_delta_flow_normalized_matches_reference(traj):

@@ -81,6 +81,44 @@ def test_demo_dataset_format(demo_path):
     np.testing.assert_allclose(np.asarray(bank.prior.translation[:, 0]), 0.0, atol=1e-4)
 
 
+def test_per_object_prior_and_the_envs_that_need_it(demo_path):
+    """``load_bank(per_object=True)``: each object body's δ-flow apart (eqs. 1–2 in NumPy over its own points);
+    PickNPlace's mug is one body, so its one object's prior is the all-point prior. An env with
+    ``flow_objects="each"`` takes only such a bank and no generator."""
+    import envs
+
+    data, _ = gdemos.load_demos(demo_path)
+    bank, _ = gdemos.load_bank(demo_path, "all", num_keypoints=32, per_object=True)
+    g = int(data["kp_body"][:, :32].max()) + 1
+    assert bank.num_objects == g and bank.object_prior.rotation.shape == (len(data["init"]), g, HORIZON + 1)
+    vis = data["flow"][..., :32, 2] > 0.5
+    uv = data["flow"][..., :32, :2].astype(np.float64)
+    for i in range(min(len(data["init"]), 3)):
+        for t in (HORIZON // 2, HORIZON):
+            for k in range(g):
+                w = vis[i, t] & vis[i, 0] & (data["kp_body"][i, :32] == k)
+                if w.any():
+                    want = uv[i, t][w].mean(0) - uv[i, 0][w].mean(0)
+                    np.testing.assert_allclose(np.asarray(bank.object_prior.translation[i, k, t]), want, atol=0.05)
+    if g == 1:
+        np.testing.assert_allclose(np.asarray(bank.object_prior.vector()[:, 0]), np.asarray(bank.prior.vector()),
+                                   rtol=1e-5, atol=1e-3)
+    one = jax.tree_util.tree_map(np.asarray, bank.take_object_prior(1))
+    np.testing.assert_array_equal(one.rotation, np.asarray(bank.object_prior.rotation[1]))
+    plain, _ = gdemos.load_bank(demo_path, "all", num_keypoints=32)
+    assert plain.object_prior is None and plain.num_objects == 0
+    with pytest.raises(ValueError, match="per_object=True"):
+        plain.take_object_prior(0)
+    each = envs.make("pick_place", episode_length=HORIZON, num_keypoints=32, flow_objects="each")
+    assert each.with_bank(bank).bank is bank
+    with pytest.raises(ValueError, match=r"per_object=True"):
+        each.with_bank(plain)
+    with pytest.raises(ValueError, match="a generated prior is one"):
+        each.with_generator(object())
+    with pytest.raises(ValueError, match="flow_objects must be one of together, each"):
+        envs.config("pick_place", flow_objects="both")
+
+
 def test_demo_keypoints_are_tracked_again_at_reset(demo_path):
     """A dataset stores each demo's keypoints (format 2); the demo-conditioned env tracks those same points, so at
     reset its first frame is the demo's first frame, point for point, and its visibility mask is the demo's

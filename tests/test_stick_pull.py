@@ -176,3 +176,54 @@ def test_tracked_objects_choose_the_keypoints_geoms():
         bodies[name] = set(np.asarray(kp.body).tolist())
     assert bodies["stick"] == {m.body(sp.STICK_BODY).id}
     assert bodies["stick_thermos"] == {m.body(sp.STICK_BODY).id, m.body(sp.THERMOS_BODY).id}
+
+
+def test_flow_objects_each_sums_each_objects_error():
+    """``flow_objects="each"``: after a step that moves the stick and the thermos, the env's eq. 4 error is the
+    sum over the two objects of each one's δ-flow error against its own prior (eqs. 1–2 in NumPy from the
+    tracked keypoints), and R_δ is eq. 4 of that sum."""
+    from envs.prior import PriorBank
+    from gfrl_jax.flow import DeltaFlow
+
+    env = envs.make("stick_pull", num_keypoints=32, flow_objects="each", check_visibility=False, rot_weight=0.5)
+    t_len = env.episode_length + 1
+    rng = np.random.default_rng(0)
+    obj_prior = DeltaFlow(centroid=jnp.zeros((1, 2, t_len, 2)),
+                          translation=jnp.asarray(rng.normal(size=(1, 2, t_len, 2)) * 20, jnp.float32),
+                          rotation=jnp.asarray(rng.normal(size=(1, 2, t_len)) * 50, jnp.float32))
+    zero = DeltaFlow(centroid=jnp.zeros((1, t_len, 2)), translation=jnp.zeros((1, t_len, 2)),
+                     rotation=jnp.zeros((1, t_len)))
+    init = jnp.asarray([[-0.03, 0.61, 0.0004, 0.41, 0.47, 0.0200]], jnp.float32)
+    bank = PriorBank(init=init, prior=zero, object_prior=obj_prior)
+    env = env.with_bank(bank)
+
+    @jax.jit
+    def run(key):
+        s = env.reset(key)
+        d = s.pipeline_state  # the stick lifted and shifted, the thermos slid: both objects move in the image
+        qpos = d.qpos.at[env._stick_qadr:env._stick_qadr + 3].add(jnp.asarray([0.05, -0.03, 0.08]))
+        qpos = qpos.at[env._slide_qadr].set(jnp.asarray([0.1, -0.05]))
+        s = env.step(s.replace(pipeline_state=d.replace(qpos=qpos)), jnp.zeros(4))
+        return s.info, s.metrics, env.keypoints(s)
+
+    info, metrics, kp = jax.tree_util.tree_map(np.asarray, run(jax.random.PRNGKey(0)))
+    groups = np.asarray(env.object_body_index(jnp.asarray(info["kp"].body)))
+    assert set(groups.tolist()) == {0, 1}  # keypoints on the stick and on the thermos
+    frame = int(metrics["flow/frame"])
+    uv0, vis0, uv, vis = info["kp_uv0"], info["kp_vis0"], kp[:, :2], kp[:, 2] > 0.5
+    tr2 = rot2 = 0.0
+    for g in (0, 1):
+        w = vis0 & vis & (groups == g)
+        c, c0 = uv[w].mean(0), uv0[w].mean(0)
+        a, b = uv[w] - c, uv0[w] - c0
+        rot = np.mean(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+        want = np.asarray(obj_prior.vector()[0, g, frame])
+        tr2 += np.sum((c - c0 - want[:2]) ** 2)
+        rot2 += (rot - want[2]) ** 2
+    assert tr2 > 100  # the move is seen
+    np.testing.assert_allclose(metrics["flow_err2_tr"], tr2, rtol=1e-3)
+    np.testing.assert_allclose(metrics["flow_err2_rot"], rot2, rtol=1e-3, atol=1e-2)
+    np.testing.assert_allclose(metrics["flow_err2"], tr2 + 0.5 * rot2, rtol=1e-3)
+    if metrics["subgoal"] > 0:
+        np.testing.assert_allclose(metrics["reward/delta"], max(0.0, 1 - (tr2 + 0.5 * rot2) / env.config.flow_scale),
+                                   atol=1e-4)
