@@ -139,7 +139,8 @@ class FlowTaskConfig:
         :func:`gfrl_jax.flow.object_delta_flow`) and eq. 4's squared error summed over them, so that an object
         with few keypoints is matched as closely as one with many. Needs a demo bank loaded with its per-object
         priors (``gfrl_jax.demos.load_bank(..., per_object=True)``); the time alignment and the observation keep
-        the all-point δ-flow.
+        the all-point δ-flow. Objects are bodies: Folding's cloth, a body per particle, would count each particle
+        as an object (not meant for it).
     """
 
     episode_length: int = 100
