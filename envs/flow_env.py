@@ -565,7 +565,6 @@ class FlowTaskEnv(Env):
         # set of points; that step earns R_δ = 0, else an agent that hides the object behind the arm is paid in
         # full (measured: language-conditioned Pivoting, RESULTS.md, issue 5)
         unseen = ~jnp.any(jnp.logical_and(jnp.asarray(info["kp_vis0"]) > 0, jnp.asarray(vis) > 0))
-        diff = observed_vec - generated  # T_R − T_G of eq. 4 at the scored frame, [3] = (Δδ_tr px, Δδ_rot px²)
         if cfg.flow_objects == "each":
             if uv is None:
                 raise ValueError('_reward: flow_objects="each" needs the tracked uv of the step')
@@ -573,9 +572,9 @@ class FlowTaskEnv(Env):
             groups = self.object_body_index(info["kp"].body)  # [N] each keypoint's object
             obj = gflow.object_delta_flow(jnp.stack([info["kp_uv0"], uv]), jnp.stack([info["kp_vis0"], vis]),
                                           groups, obj_prior.rotation.shape[0])
-            obj_prior_vec = jnp.take(obj_prior.vector(), jnp.reshape(frame, (1,)), axis=1)[:, 0]  # [G, 3]
-            err2_tr, err2_rot = gflow.object_flow_error2(obj.vector()[:, 1], obj_prior_vec)
+            err2_tr, err2_rot = gflow.object_flow_error2(obj.vector()[:, 1], obj_prior.vector()[:, frame])  # [G, 3]
         else:
+            diff = observed_vec - generated  # T_R − T_G of eq. 4 at the scored frame, (Δδ_tr px, Δδ_rot px²)
             err2_tr, err2_rot = jnp.sum(diff[:2] ** 2), jnp.square(diff[2])  # its two channels, unweighted
         r_delta = jnp.where(unseen, 0.0, gflow.soft_gate(gate, cfg.gate_floor) * gflow.reward_from_error2(
             err2_tr + cfg.rot_weight * err2_rot, cfg.flow_scale))

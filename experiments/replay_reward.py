@@ -69,48 +69,45 @@ def episode_row(rewards: np.ndarray, metrics: dict[str, np.ndarray]) -> dict:
             "success_steps": int((metrics["success"] > 0.5).sum())}
 
 
-def _scored(states: list) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Rewards ``[T]`` and the summary's metrics ``[T]`` of the states after steps 1 … T."""
-    import jax
-
-    rewards = np.array([float(s.reward) for s in states])
-    metrics = [jax.tree_util.tree_map(np.asarray, s.metrics) for s in states]
-    return rewards, {k: np.stack([m[k] for m in metrics]) for k in ("subgoal", "success", "reward/delta")}
+SUMMARY_METRICS = ("subgoal", "success", "reward/delta")
+"""The per-step metrics :func:`episode_row` reads."""
 
 
-def replay(env, state, qpos: np.ndarray, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> list:
-    """The states :meth:`~envs.flow_env.FlowTaskEnv.advance` scores from ``state`` (the episode's reset) through
-    the recorded ``qpos [T + 1, nq]`` and mocap poses of steps 1 … T (velocities 0, ``mjx.forward`` each)."""
+def _record(state) -> tuple:
+    """What a scored step keeps: eq. 5's reward and :data:`SUMMARY_METRICS`."""
+    return state.reward, {k: state.metrics[k] for k in SUMMARY_METRICS}
+
+
+def replay(env, state, qpos: np.ndarray, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> tuple:
+    """Rewards ``[T]`` and :data:`SUMMARY_METRICS` ``[T]`` of the recorded ``qpos [T + 1, nq]`` and mocap poses of
+    steps 1 … T scored from ``state`` (the episode's reset) by
+    :meth:`~envs.flow_env.FlowTaskEnv.advance`, velocities 0 and ``mjx.forward`` each: one compiled scan."""
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
 
-    @jax.jit
-    def score(state, q, mp, mq):
-        d = state.pipeline_state
-        d = d.replace(qpos=q, qvel=jnp.zeros_like(d.qvel), mocap_pos=mp, mocap_quat=mq)
-        return env.advance(state, mjx.forward(env.mjx_model, d))
+    def body(state, pose):
+        q, mp, mq = pose
+        d = state.pipeline_state.replace(qpos=q, qvel=jnp.zeros_like(state.pipeline_state.qvel), mocap_pos=mp,
+                                         mocap_quat=mq)
+        state = env.advance(state, mjx.forward(env.mjx_model, d))
+        return state, _record(state)
 
-    out = []
-    for t in range(1, qpos.shape[0]):
-        state = score(state, qpos[t], mocap_pos[t], mocap_quat[t])
-        out.append(state)
-    return out
+    _, out = jax.jit(lambda s, poses: jax.lax.scan(body, s, poses))(state, (qpos[1:], mocap_pos[1:], mocap_quat[1:]))
+    return jax.tree_util.tree_map(np.asarray, out)
 
 
-def expert_episode(env, state, key) -> list:
-    """The states of the scripted expert's episode from ``state`` (``envs.scripted_expert``), steps 1 … T."""
+def expert_episode(env, state, key) -> tuple:
+    """Rewards ``[T]`` and :data:`SUMMARY_METRICS` ``[T]`` of the scripted expert's episode from ``state``
+    (``envs.scripted_expert``, :func:`gfrl_jax.rollout.episode_from`)."""
     import jax
 
     import envs
+    from gfrl_jax.rollout import episode_from
 
     policy = envs.scripted_expert(env)
-    step = jax.jit(lambda s, k: env.step(s, policy(s, k)))
-    out = []
-    for t in range(env.episode_length):
-        state = step(state, jax.random.fold_in(key, t))
-        out.append(state)
-    return out
+    _, out = jax.jit(lambda s, k: episode_from(env, policy, s, k, _record))(state, key)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[1:], out)  # frame 0 is the reset
 
 
 def main(a: Args) -> list[dict]:
@@ -148,7 +145,7 @@ def main(a: Args) -> list[dict]:
             raise ValueError(f"the rollout's first state differs from demo {r['demo_index']} of {path} "
                              f"({a.split}) by {gap:.4f} in qpos: another dataset than the run's")
 
-        rewards, metrics = _scored(replay(env, state, qpos, mocap_pos, mocap_quat))
+        rewards, metrics = replay(env, state, qpos, mocap_pos, mocap_quat)
         row = {"setting": setting or "(the run's own)", "policy": "rollout",
                **episode_row(np.asarray(rewards), metrics), "seconds": round(time.time() - t0, 1)}
         if not setting:
@@ -157,7 +154,7 @@ def main(a: Args) -> list[dict]:
         if a.expert:
             t0 = time.time()
             state = jax.jit(env.reset_demo)(key, r["demo_index"])
-            rewards, metrics = _scored(expert_episode(env, state, key))
+            rewards, metrics = expert_episode(env, state, key)
             rows.append({"setting": setting or "(the run's own)", "policy": "expert",
                          **episode_row(np.asarray(rewards), metrics), "seconds": round(time.time() - t0, 1)})
     head = ["setting", "policy", "return", "recorded return", "mean R_δ while the flow term acts", "subgoal steps",

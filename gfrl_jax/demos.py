@@ -256,12 +256,12 @@ def load_bank(path: str, split: str = "train", num_keypoints: int | None = None,
         kp = {"kp_local": jnp.asarray(data["kp_local"][sel, :n], jnp.float32),
               "kp_body": jnp.asarray(data["kp_body"][sel, :n], jnp.int32),
               "kp_valid": jnp.asarray(data["kp_valid"][sel, :n], bool)}
+    flow = jnp.asarray(data["flow"][sel, :, :n], jnp.float32)
     if per_object:
         if not kp:
             raise ValueError(f"{path} records no keypoints (a dataset built before they were), so it has no "
                              "per-object prior: rebuild it with `gfrl build-demos`")
-        flow = jnp.asarray(data["flow"][sel, :, :n], jnp.float32)
         g = int(np.max(data["kp_body"])) + 1  # bodies past the last with a keypoint have no flow to score
         kp["object_prior"] = gflow.object_delta_flow(flow[..., :2], flow[..., 2] > 0.5, kp["kp_body"], g)
-    return PriorBank(init=jnp.asarray(data["init"][sel]), prior=prior_from_flow(data["flow"][sel, :, :n]),
-                     subgoal_t=subgoal_t, **kp), meta
+    return PriorBank(init=jnp.asarray(data["init"][sel]), prior=prior_from_flow(flow), subgoal_t=subgoal_t,
+                     **kp), meta
