@@ -199,8 +199,9 @@ def load_demos(path: str) -> tuple[dict[str, np.ndarray], dict]:
 
 REWARD_ONLY_OVERRIDES = frozenset({"flow_scale", "rot_weight", "alpha", "beta", "tau", "flow_gate", "gate_floor",
                                    "subgoal_share", "time_alignment", "onset_px", "onset_channels", "progress_window",
-                                   "lookahead_k", "flow_objects"})
-"""Env settings that change only the reward or the observation's look-ahead, never the scripted expert's motion,
+                                   "lookahead_k", "flow_objects", "convention"})
+"""Env settings that change only the reward or the observation (its look-ahead, the MetaWorld suite's convention:
+the experts read ``metaworld_obs`` whatever it is), never the scripted expert's motion,
 its success, the recorded flow or the recorded subgoal frames: a dataset neither records them nor is refused
 over them (eqs. 4–5's C, λ, α, β, τ, the flow gate, its floor and the held share, the time alignment and its
 knobs, k)."""

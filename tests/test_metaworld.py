@@ -88,6 +88,23 @@ def test_metaworld_observation(task):
     assert np.all(np.abs(mw2[:, 18:21] - mw1[:, 0:3]) <= np.abs(mw2[:, 0:3] - mw1[:, 0:3]) + 1e-6)
 
 
+def test_project_state_convention(task):
+    """``convention="project_state"``: the project's observation, then the 14 object slots and the goal (zeros when
+    partially observable). One task (a second env's reset compile: CI time)."""
+    if task["name"] != SUITE[0]:
+        pytest.skip("checked on the suite's first task only")
+    env = envs.make(task["name"], num_keypoints=N, convention="project_state", partially_observable=True)
+    assert env.observation_size == task["env"].observation_size + 17
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), B))
+    obs, base, mw0 = np.asarray(s.obs), np.asarray(task["state0"].obs), task["mw"][0]
+    assert obs.shape == (B, env.observation_size)
+    np.testing.assert_allclose(obs[:, :base.shape[1]], base, atol=1e-6)
+    np.testing.assert_allclose(obs[:, base.shape[1]:-3], mw0[:, 4:18], atol=1e-6)
+    np.testing.assert_array_equal(obs[:, -3:], 0.0)
+    with pytest.raises(ValueError, match="project_state"):
+        envs.make(task["name"], convention="state")
+
+
 def test_step_contract(task):
     env, fns, state0 = task["env"], task["fns"], task["state0"]
     action = jax.random.uniform(jax.random.PRNGKey(3), (B, 4), minval=-1.0, maxval=1.0)

@@ -13,6 +13,12 @@ Conventions (``config.convention``):
 
 * ``"project"`` (default): ``[hand xyz (3), hand velocity × 0.1 (3), gripper opening (1)]``, then the flow
   features of :mod:`envs.flow_env` (``observation_size = 16 + 5 k``). No privileged object state.
+* ``"project_state"``: the project's observation, then MetaWorld's 14 object slots and goal xyz (goal zeros when
+  ``partially_observable``): ``observation_size = 33 + 5 k``. The paper's DrQv2 policy sees the camera image as
+  well as the keypoints, so the peg, the thermos's loop or the door are in its view in 3-D; the project's
+  observation holds their 2-D flow only, which leaves depth to the flow (RESULTS.md, issue 4: Assembly's ring slid
+  along the table and StickPull's stick held along the camera ray). This convention gives the policy the objects'
+  and goal's 3-D state instead of an image (ours; the reward is unchanged).
 * ``"metaworld"``: MetaWorld v3's 39-D observation, ``[hand xyz, gripper distance, object slots (14),
   the previous MetaWorld step's 18 values, goal xyz]`` (goal zeros when ``partially_observable``), so that
   code written for MetaWorld (scripted policies, observation parsers) runs unchanged. The hand xyz is the
@@ -44,7 +50,10 @@ from envs import physics
 from envs.flow_env import FlowTaskConfig, FlowTaskEnv, nested_config, positive_fields
 from envs.metaworld import scene as mw_scene
 
-CONVENTIONS = ("project", "metaworld")
+CONVENTIONS = ("project", "project_state", "metaworld")
+"""The observation conventions (module docstring)."""
+STATE_OBS_SIZE = 17
+"""What ``"project_state"`` appends to the project's observation: 14 object slots and the goal xyz."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +62,7 @@ class MetaWorldTaskConfig(FlowTaskConfig):
     :class:`~envs.flow_env.FlowTaskConfig` plus the hand's.
 
     Attributes:
-      convention: ``"project"`` or ``"metaworld"`` observation (module docstring).
+      convention: ``"project"``, ``"project_state"`` or ``"metaworld"`` observation (module docstring).
       action_repeat: MetaWorld steps per agent step (the baselines' protocol: 2; Assembly 3).
       frame_skip: physics steps per MetaWorld step (MetaWorld's 5).
       action_scale: mocap displacement per unit action per MetaWorld step (MetaWorld's 1/100 m).
@@ -177,17 +186,25 @@ class MetaWorldEnv(FlowTaskEnv):
         vel = d.qvel[self._hand["dof"][:3]]
         return jnp.concatenate([d.xpos[hand], 0.1 * vel, self._gripper_distance(d)[None]])
 
+    def _observed_goal(self, info: dict[str, Any]) -> jax.Array:
+        """``[3]`` the goal as the observation shows it: zeros when ``partially_observable``."""
+        goal = jnp.asarray(self.goal(info), jnp.float32)
+        return jnp.zeros_like(goal) if self._config.partially_observable else goal
+
     def metaworld_obs(self, d: mjx.Data, info: dict[str, Any]) -> jax.Array:
         """``[39]`` MetaWorld's observation of ``d`` (module docstring), whatever the convention."""
-        goal = jnp.asarray(self.goal(info), jnp.float32)
-        if self._config.partially_observable:
-            goal = jnp.zeros_like(goal)
-        return jnp.concatenate([self._frame(d, info), info["prev_frame"], goal])
+        return jnp.concatenate([self._frame(d, info), info["prev_frame"], self._observed_goal(info)])
 
     def _obs(self, d: mjx.Data, info: dict[str, Any], observed, vis: jax.Array, t: jax.Array) -> jax.Array:
-        if self._config.convention == "metaworld":
+        convention = self._config.convention
+        if convention == "metaworld":
             return jnp.nan_to_num(self.metaworld_obs(d, info), nan=0.0, posinf=0.0, neginf=0.0)
-        return super()._obs(d, info, observed, vis, t)
+        obs = super()._obs(d, info, observed, vis, t)
+        if convention == "project_state":
+            state = jnp.concatenate([jnp.asarray(self.object_slots(d, info), jnp.float32),
+                                     self._observed_goal(info)])
+            obs = jnp.concatenate([obs, jnp.nan_to_num(state, nan=0.0, posinf=0.0, neginf=0.0)])
+        return obs
 
     # ---- properties -------------------------------------------------------------------------------
     @property
@@ -196,7 +213,10 @@ class MetaWorldEnv(FlowTaskEnv):
 
     @property
     def observation_size(self) -> int:
-        return 39 if self._config.convention == "metaworld" else self.robot_obs_size + self.flow_obs_size
+        convention = self._config.convention
+        if convention == "metaworld":
+            return 39
+        return self.robot_obs_size + self.flow_obs_size + (STATE_OBS_SIZE if convention == "project_state" else 0)
 
     @property
     def action_size(self) -> int:
