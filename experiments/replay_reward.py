@@ -48,6 +48,9 @@ class Args:
     atol: float = 2e-3
     """Largest difference (m) between the rollout's first qpos and the demo's reset state that counts as the same
     initial state."""
+    joints: tuple[str, ...] = ()
+    """Joints of the task's scene whose positions at the last step to add as columns, for the rollout and the
+    expert (`experiments/rollout_metrics.py --joints`: a free joint's xyz; m or rad)."""
     out: str = ""
     """Optional JSON path for the table."""
 
@@ -74,13 +77,18 @@ SUMMARY_METRICS = ("subgoal", "success", "reward/delta")
 
 
 def _record(state) -> tuple:
-    """What a scored step keeps: eq. 5's reward and :data:`SUMMARY_METRICS`."""
-    return state.reward, {k: state.metrics[k] for k in SUMMARY_METRICS}
+    """What a scored step keeps: eq. 5's reward, :data:`SUMMARY_METRICS` and the scene's ``qpos``."""
+    return state.reward, {k: state.metrics[k] for k in SUMMARY_METRICS}, state.pipeline_state.qpos
+
+
+def final_joints(qpos: np.ndarray, slices: dict[str, slice]) -> dict[str, list[float]]:
+    """Each named joint's position at the last row of ``qpos [T, nq]``, rounded to mm / mrad."""
+    return {n: np.round(np.asarray(qpos[-1, sl], np.float64), 3).tolist() for n, sl in slices.items()}
 
 
 def replay(env, state, qpos: np.ndarray, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> tuple:
-    """Rewards ``[T]`` and :data:`SUMMARY_METRICS` ``[T]`` of the recorded ``qpos [T + 1, nq]`` and mocap poses of
-    steps 1 … T scored from ``state`` (the episode's reset) by
+    """Rewards ``[T]``, :data:`SUMMARY_METRICS` ``[T]`` and ``qpos [T, nq]`` of the recorded ``qpos [T + 1, nq]``
+    and mocap poses of steps 1 … T scored from ``state`` (the episode's reset) by
     :meth:`~envs.flow_env.FlowTaskEnv.advance`, velocities 0 and ``mjx.forward`` each: one compiled scan."""
     import jax
     import jax.numpy as jnp
@@ -98,7 +106,8 @@ def replay(env, state, qpos: np.ndarray, mocap_pos: np.ndarray, mocap_quat: np.n
 
 
 def expert_episode(env, state, key) -> tuple:
-    """Rewards ``[T]`` and :data:`SUMMARY_METRICS` ``[T]`` of the scripted expert's episode from ``state``
+    """Rewards ``[T]``, :data:`SUMMARY_METRICS` ``[T]`` and ``qpos [T, nq]`` of the scripted expert's episode from
+    ``state``
     (``envs.scripted_expert``, :func:`gfrl_jax.rollout.episode_from`)."""
     import jax
 
@@ -112,6 +121,7 @@ def expert_episode(env, state, key) -> tuple:
 
 def main(a: Args) -> list[dict]:
     import jax
+    from rollout_metrics import joint_slices  # a sibling script
 
     import envs
     from gfrl_jax.demos import load_bank
@@ -138,6 +148,7 @@ def main(a: Args) -> list[dict]:
             raise ValueError(f"demo_index {r['demo_index']} is not in the {a.split} split of {path} "
                              f"({bank.size} demos)")
         env = envs.make(r["task"], **over).with_bank(bank)
+        slices = joint_slices(env.mj_model, a.joints)
         key = jax.random.PRNGKey(0)
         state = jax.jit(env.reset_demo)(key, r["demo_index"])
         gap = float(np.max(np.abs(np.asarray(state.pipeline_state.qpos) - qpos[0])))
@@ -145,25 +156,27 @@ def main(a: Args) -> list[dict]:
             raise ValueError(f"the rollout's first state differs from demo {r['demo_index']} of {path} "
                              f"({a.split}) by {gap:.4f} in qpos: another dataset than the run's")
 
-        rewards, metrics = replay(env, state, qpos, mocap_pos, mocap_quat)
+        rewards, metrics, q = replay(env, state, qpos, mocap_pos, mocap_quat)
         row = {"setting": setting or "(the run's own)", "policy": "rollout",
-               **episode_row(np.asarray(rewards), metrics), "seconds": round(time.time() - t0, 1)}
+               **episode_row(np.asarray(rewards), metrics), **final_joints(q, slices),
+               "seconds": round(time.time() - t0, 1)}
         if not setting:
             row["recorded_return"] = round(recorded, 1)
         rows.append(row)
         if a.expert:
             t0 = time.time()
             state = jax.jit(env.reset_demo)(key, r["demo_index"])
-            rewards, metrics = expert_episode(env, state, key)
+            rewards, metrics, q = expert_episode(env, state, key)
             rows.append({"setting": setting or "(the run's own)", "policy": "expert",
-                         **episode_row(np.asarray(rewards), metrics), "seconds": round(time.time() - t0, 1)})
+                         **episode_row(np.asarray(rewards), metrics), **final_joints(q, slices),
+                         "seconds": round(time.time() - t0, 1)})
     head = ["setting", "policy", "return", "recorded return", "mean R_δ while the flow term acts", "subgoal steps",
-            "success steps"]
+            "success steps", *[f"{n} at the end (m)" for n in a.joints]]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for row in rows:
         cells = [row["setting"], row["policy"], row["return"], row.get("recorded_return", "–"), row["r_delta_carry"],
-                 row["subgoal_steps"], row["success_steps"]]
+                 row["subgoal_steps"], row["success_steps"], *[row[n] for n in a.joints]]
         print("| " + " | ".join("–" if c is None else str(c) for c in cells) + " |")
     if a.out:
         with open(a.out, "w") as f:

@@ -454,6 +454,33 @@ def test_replay_reward_settings_and_episode_summary():
     assert rr.episode_row(np.zeros(2), {k: np.zeros(2) for k in metrics})["r_delta_carry"] is None
 
 
+def test_replay_reward_final_joints():
+    """`--joints` reads each joint's slice of the last recorded qpos row, rounded to mm."""
+    rr = _load("replay_reward")
+    qpos = np.array([[0.0, 1.0, 2.0, 3.0], [0.12341, 0.5, 0.98765, -0.00049]])
+    assert rr.final_joints(qpos, {"nut": slice(0, 3), "slide": slice(3, 4)}) == {
+        "nut": [0.123, 0.5, 0.988], "slide": [-0.0]}
+    assert rr.final_joints(qpos, {}) == {}
+
+
+def test_camera_sensitivity_axis_shifts_on_a_pinhole():
+    """A NumPy pinhole at the origin looking down −z (f = 400 px): 10 cm across the view at depth 2 m moves a point
+    f · 0.1 / 2 = 20 px, and 10 cm along its line of sight moves it 0 px; a bad point names the form expected."""
+    cs = _load("camera_sensitivity")
+
+    def project(p):
+        return np.array([240.0 + 400.0 * p[0] / -p[2], 240.0 - 400.0 * p[1] / -p[2]]), float(-p[2])
+
+    shifts = cs.axis_shifts(project, np.array([0.0, 0.0, -2.0]), 0.1)
+    np.testing.assert_allclose(shifts, [20.0, 20.0, 0.0], atol=1e-9)
+    off_axis = cs.axis_shifts(project, np.array([0.4, 0.0, -2.0]), 0.1)
+    np.testing.assert_allclose(off_axis[2], 400.0 * 0.4 * (1 / 1.95 - 1 / 2.05), rtol=1e-9)
+    np.testing.assert_array_equal(cs.parse_point("0.1,-0.2,0.3"), [0.1, -0.2, 0.3])
+    for bad in ("0.1,0.2", "a,b,c"):
+        with pytest.raises(ValueError, match="x,y,z"):
+            cs.parse_point(bad)
+
+
 def test_keypoint_subset_compares_a_subsets_delta_flow_with_the_whole(tmp_path):
     """On a hand-made flow where only the first two of four points move, the subset's δ-flow differs from the
     whole's by eqs. 1–2 computed in NumPy, and R_δ is eq. 4 of that difference."""

@@ -1,0 +1,111 @@
+"""How far a world point moves in a task camera's image per 10 cm along world x, y and z, and how far apart given
+points project: what a 2-D flow can tell apart in 3-D (any task; CPU is enough).
+
+    python experiments/camera_sensitivity.py --task assembly \
+        --points "-0.007,0.843,0.019" "-0.024,0.946,0.020" "-0.152,0.857,0.019"
+
+A flow reward compares image positions only (eq. 4), so a motion along the camera's line of sight is paid like
+none, and a motion the camera sees foreshortened is paid like a smaller one. Per point: its pixel position and
+depth in the task camera (480 × 480, :func:`gfrl_jax.camera.project`), and the pixel distance it moves for
+±5 cm along each world axis (central difference over 10 cm). Then, for each pair of points, their 3-D distance
+against their image distance. The camera is the task's (``config.camera``; ``--env-overrides camera=...`` for
+another of the scene's cameras), placed as after a reset (fixed cameras do not move).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+
+import numpy as np
+import tyro
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    task: str
+    """A task name (`envs.TASKS`)."""
+    points: tuple[str, ...] = ()
+    """World points "x,y,z" (m); none: the tracked object's keypoint centroid at a reset (key 0)."""
+    env_overrides: tuple[str, ...] = ()
+    """`field=value` env overrides (e.g. ``camera=corner``)."""
+    step: float = 0.1
+    """Length (m) of the central difference along each axis."""
+    out: str = ""
+    """Optional JSON path."""
+
+
+def parse_point(text: str) -> np.ndarray:
+    """``"x,y,z"`` → ``[3]`` float64; anything else stops with the form expected."""
+    parts = text.split(",")
+    try:
+        p = np.array([float(v) for v in parts], np.float64)
+    except ValueError:
+        p = np.zeros(0)
+    if p.shape != (3,):
+        raise ValueError(f"--points: {text!r} is not a world point; give x,y,z in metres, e.g. 0.0,0.6,0.02")
+    return p
+
+
+def axis_shifts(project, point: np.ndarray, step: float) -> list[float]:
+    """Pixel distance between ``project(point ∓ step/2 · e_i)`` for each world axis i (x, y, z)."""
+    out = []
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = 0.5 * step
+        out.append(float(np.linalg.norm(project(point + e)[0] - project(point - e)[0])))
+    return out
+
+
+def main(a: Args) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    import envs
+    from gfrl_jax import camera
+    from gfrl_jax.run import parse_overrides
+
+    if a.step <= 0:
+        raise ValueError(f"--step must be > 0 m, got {a.step}")
+    env = envs.make(a.task, **parse_overrides(a.env_overrides))
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    d, cam = state.pipeline_state, env.camera_id
+    proj = jax.jit(lambda p: camera.project(env.mjx_model, d, cam, p))
+
+    def project(p):
+        uv, depth = proj(jnp.asarray(p, jnp.float32))
+        return np.asarray(uv, np.float64), float(depth)
+
+    if a.points:
+        points = [parse_point(p) for p in a.points]
+    else:
+        points = [np.asarray(state.info["centroid3d0"], np.float64)]
+    rows = []
+    for p in points:
+        uv, depth = project(p)
+        rows.append({"point": np.round(p, 3).tolist(), "uv_px": np.round(uv, 1).tolist(), "depth_m": round(depth, 3),
+                     "px_per_step": [round(s, 1) for s in axis_shifts(project, p, a.step)]})
+    pairs = []
+    for (i, p), (j, q) in itertools.combinations(enumerate(points), 2):
+        pairs.append({"pair": [i, j], "distance_m": round(float(np.linalg.norm(p - q)), 3),
+                      "image_px": round(float(np.linalg.norm(project(p)[0] - project(q)[0])), 1)})
+    print(f"{a.task}, camera {env.camera_name!r}; px moved per {100 * a.step:g} cm along each world axis\n")
+    print("| # | point (m) | uv (px) | depth (m) | x | y | z |")
+    print("|---|---|---|---|---|---|---|")
+    for i, r in enumerate(rows):
+        shifts = " | ".join(map(str, r["px_per_step"]))
+        print(f"| {i} | {r['point']} | {r['uv_px']} | {r['depth_m']} | {shifts} |")
+    if pairs:
+        print("\n| points | 3-D distance (m) | image distance (px) |\n|---|---|---|")
+        for r in pairs:
+            print(f"| {r['pair'][0]}–{r['pair'][1]} | {r['distance_m']} | {r['image_px']} |")
+    result = {"task": a.task, "camera": env.camera_name, "step_m": a.step, "points": rows, "pairs": pairs}
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(result, f, indent=2)
+    return result
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
