@@ -8,7 +8,8 @@ A flow reward compares image positions only (eq. 4), so a motion along the camer
 none, and a motion the camera sees foreshortened is paid like a smaller one. Per point: its pixel position and
 depth in the task camera (480 × 480, :func:`gfrl_jax.camera.project`), and the pixel distance it moves for
 ±5 cm along each world axis (central difference over 10 cm). Then, for each pair of points, their 3-D distance
-against their image distance. The camera is the task's (``config.camera``; ``--env-overrides camera=...`` for
+against their image distance. ``--episodes N`` adds the scripted expert's own image motion: how far the tracked
+keypoints' centroid gets from its first frame, the scale eq. 4's C is compared with. The camera is the task's (``config.camera``; ``--env-overrides camera=...`` for
 another of the scene's cameras), placed as after a reset (fixed cameras do not move).
 """
 
@@ -32,6 +33,10 @@ class Args:
     """`field=value` env overrides (e.g. ``camera=corner``)."""
     step: float = 0.1
     """Length (m) of the central difference along each axis."""
+    episodes: int = 0
+    """Also run this many scripted-expert episodes (`envs.scripted_expert`, random resets) and report how far the
+    tracked keypoints' image centroid moves from its first frame (px): the task's motion that eq. 4's C is set
+    against (√C px is the error at which R_δ = e^{-1} for pure translation)."""
     out: str = ""
     """Optional JSON path."""
 
@@ -58,6 +63,43 @@ def axis_shifts(project, point: np.ndarray, step: float) -> list[float]:
     return out
 
 
+def centroid_motion(keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest and last distance (px) of the visible keypoints' centroid from its first frame, per episode, of
+    ``keypoints [E, T + 1, N, 3]`` (u, v, visible): eq. 2's translation of frame t, both centroids over the points
+    visible in frame t and in the first (the points eq. 4 compares); frames with none are skipped."""
+    kp = np.asarray(keypoints, np.float64)
+    both = (kp[..., 2] > 0.5) & (kp[:, :1, :, 2] > 0.5)  # [E, T + 1, N]
+    count = both.sum(-1)
+    w = both[..., None] / np.maximum(count, 1)[..., None, None]  # [E, T + 1, N, 1]
+    c = (kp[..., :2] * w).sum(-2)  # [E, T + 1, 2]: frame t's centroid over its points
+    c0 = (kp[:, :1, :, :2] * w).sum(-2)  # the first frame's centroid over the same points
+    dist = np.where(count > 0, np.linalg.norm(c - c0, axis=-1), np.nan)
+    last = np.array([row[np.isfinite(row)][-1] for row in dist])
+    return np.nanmax(dist, axis=1), last
+
+
+def expert_motion(env, episodes: int) -> dict:
+    """The scripted expert's keypoint-centroid motion (:func:`centroid_motion`) over ``episodes`` random resets
+    (keys 1 … E), and its success rate (``metrics["episode_success"]``, the task's protocol)."""
+    import jax
+
+    import envs
+    from gfrl_jax.rollout import episode
+
+    policy = envs.scripted_expert(env)
+
+    def one(key):
+        final, kp = episode(env, policy, key, env.keypoints)
+        return kp, final.metrics["episode_success"]
+
+    keys = jax.random.split(jax.random.PRNGKey(1), episodes)
+    kp, success = jax.jit(jax.vmap(one))(keys)
+    peak, last = centroid_motion(np.asarray(kp))
+    return {"episodes": episodes, "success": round(float(np.mean(np.asarray(success))), 3),
+            "max_px": round(float(np.mean(peak)), 1), "last_px": round(float(np.mean(last)), 1),
+            "max_px_range": [round(float(peak.min()), 1), round(float(peak.max()), 1)]}
+
+
 def main(a: Args) -> dict:
     import jax
     import jax.numpy as jnp
@@ -68,6 +110,8 @@ def main(a: Args) -> dict:
 
     if a.step <= 0:
         raise ValueError(f"--step must be > 0 m, got {a.step}")
+    if a.episodes < 0:
+        raise ValueError(f"--episodes must be >= 0, got {a.episodes}")
     env = envs.make(a.task, **parse_overrides(a.env_overrides))
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     d, cam = state.pipeline_state, env.camera_id
@@ -101,6 +145,12 @@ def main(a: Args) -> dict:
         for r in pairs:
             print(f"| {r['pair'][0]}–{r['pair'][1]} | {r['distance_m']} | {r['image_px']} |")
     result = {"task": a.task, "camera": env.camera_name, "step_m": a.step, "points": rows, "pairs": pairs}
+    if a.episodes:
+        m = expert_motion(env, a.episodes)
+        result["expert"] = m
+        print(f"\nthe scripted expert, {m['episodes']} episodes ({100 * m['success']:.0f} % success): the keypoint "
+              f"centroid gets {m['max_px']} px from its first frame at most (range {m['max_px_range'][0]}–"
+              f"{m['max_px_range'][1]}), {m['last_px']} px at the end")
     if a.out:
         with open(a.out, "w") as f:
             json.dump(result, f, indent=2)

@@ -481,6 +481,24 @@ def test_camera_sensitivity_axis_shifts_on_a_pinhole():
             cs.parse_point(bad)
 
 
+def test_camera_sensitivity_centroid_motion_uses_the_points_seen_in_both_frames():
+    """Two points; in frame 1 the second is hidden, so frame 1's translation is the first point's alone (3 px),
+    in frame 2 both are seen and moved (5, 0) and (0, 12): the centroid moved (2.5, 6), 6.5 px; a frame with no
+    point seen in both is skipped for the last distance."""
+    cs = _load("camera_sensitivity")
+    kp = np.zeros((1, 4, 2, 3))
+    kp[0, :, :, 2] = 1.0
+    kp[0, 0, :, :2] = [[10, 10], [50, 50]]
+    kp[0, 1, :, :2], kp[0, 1, 1, 2] = [[13, 10], [0, 0]], 0.0
+    kp[0, 2, :, :2] = [[15, 10], [50, 62]]
+    kp[0, 3, :, 2] = 0.0
+    peak, last = cs.centroid_motion(kp)
+    np.testing.assert_allclose(peak, [6.5])
+    np.testing.assert_allclose(last, [6.5])
+    kp[0, 3, 0] = [14, 14, 1.0]  # frame 3 sees point 0 only: (4, 4) from its start
+    np.testing.assert_allclose(cs.centroid_motion(kp)[1], [np.hypot(4, 4)])
+
+
 def test_keypoint_subset_compares_a_subsets_delta_flow_with_the_whole(tmp_path):
     """On a hand-made flow where only the first two of four points move, the subset's δ-flow differs from the
     whole's by eqs. 1–2 computed in NumPy, and R_δ is eq. 4 of that difference."""
