@@ -9,8 +9,11 @@ none, and a motion the camera sees foreshortened is paid like a smaller one. Per
 depth in the task camera (480 × 480, :func:`gfrl_jax.camera.project`), and the pixel distance it moves for
 ±5 cm along each world axis (central difference over 10 cm). Then, for each pair of points, their 3-D distance
 against their image distance. ``--episodes N`` adds the scripted expert's own image motion: how far the tracked
-keypoints' centroid gets from its first frame, the scale eq. 4's C is compared with. The camera is the task's (``config.camera``; ``--env-overrides camera=...`` for
-another of the scene's cameras), placed as after a reset (fixed cameras do not move).
+keypoints' centroid gets from its first frame, the scale eq. 4's C is compared with. The camera is the task's
+(``config.camera``; ``--env-overrides camera=...`` for another of the scene's cameras), placed as after a reset
+(fixed cameras do not move).
+
+    python experiments/camera_sensitivity.py --task lever_pull --episodes 16   # the expert's motion in px
 """
 
 from __future__ import annotations
