@@ -39,7 +39,7 @@ class Args:
     episodes: int = 0
     """Also run this many scripted-expert episodes (`envs.scripted_expert`, random resets) and report how far the
     tracked keypoints' image centroid moves from its first frame (px): the task's motion that eq. 4's C is set
-    against (√C px is the error at which R_δ = e^{-1} for pure translation)."""
+    against (√C px is the translation error at which eq. 4, 1 − clip(err² / C, 0, 1), reaches 0)."""
     out: str = ""
     """Optional JSON path."""
 
