@@ -103,6 +103,13 @@ class FlowTaskConfig:
       keypoint_grid: lattice size of the keypoint selection (the paper: 32 × 32).
       lookahead_k: k, prior frames t+1 … t+k in the observation (Sec. 3.3; unpublished, ours: 4).
       flow_scale: C of eq. 4 in px² (unpublished; ours: 2500 px², i.e. a δ-flow 50 px off scores 0).
+      flow_scale_ref_px: 0 (default): C is ``flow_scale`` px² in every episode. > 0 (ours): C is scaled per
+        episode by ``(M / flow_scale_ref_px)²``, M the prior's largest centroid translation from its first frame
+        (px, at least 1; :func:`gfrl_jax.flow.motion_scale_factor`), so that one C is the same share of the
+        task's image motion on any camera: with ``flow_scale=10000, flow_scale_ref_px=300`` PickNPlace's demos
+        (~300 px of motion) keep C ≈ 10 000 and Assembly's (~84 px from a camera 1.9 m away) get C ≈ 800
+        (`experiments/camera_sensitivity.py --episodes`, RESULTS.md). The rotation channel is scaled with the
+        translation's (λ unchanged). The factor is ``metrics["flow/scale_factor"]``.
       rot_weight: λ on eq. 4's squared rotation error (ours; :func:`gfrl_jax.flow.flow_error2`): 1, the paper's
         plain norm; 1 / r² scores a turn by its keypoints' arc in px; 0 ignores rotation.
       alpha, beta, tau: eq. 5 weights (paper: 0.25, 0.75, 10).
@@ -148,6 +155,7 @@ class FlowTaskConfig:
     keypoint_grid: int = 32
     lookahead_k: int = 4
     flow_scale: float = gflow.DEFAULT_FLOW_SCALE
+    flow_scale_ref_px: float = 0.0
     rot_weight: float = 1.0
     alpha: float = 0.25
     beta: float = 0.75
@@ -180,7 +188,7 @@ class FlowTaskConfig:
         if self.num_keypoints not in VALID_NUM_KEYPOINTS:
             raise ValueError(f"num_keypoints must be one of {VALID_NUM_KEYPOINTS}, got {self.num_keypoints!r}")
         positive_fields(self, ("flow_scale", "rot_obs_scale", "onset_px", "motion_threshold_px"))
-        for name in ("alpha", "beta", "tau", "rot_weight"):
+        for name in ("alpha", "beta", "tau", "rot_weight", "flow_scale_ref_px"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         for name in ("gate_floor", "subgoal_share"):
@@ -576,8 +584,9 @@ class FlowTaskEnv(Env):
         else:
             diff = observed_vec - generated  # T_R − T_G of eq. 4 at the scored frame, (Δδ_tr px, Δδ_rot px²)
             err2_tr, err2_rot = jnp.sum(diff[:2] ** 2), jnp.square(diff[2])  # its two channels, unweighted
+        scale_factor = gflow.motion_scale_factor(info["prior"].translation, cfg.flow_scale_ref_px)
         r_delta = jnp.where(unseen, 0.0, gflow.soft_gate(gate, cfg.gate_floor) * gflow.reward_from_error2(
-            err2_tr + cfg.rot_weight * err2_rot, cfg.flow_scale))
+            err2_tr + cfg.rot_weight * err2_rot, cfg.flow_scale * scale_factor))
         terms = gflow.reward_terms(d_grip, subgoal, success, gflow.held_flow_term(r_delta, cfg.subgoal_share),
                                    cfg.alpha, cfg.beta, cfg.tau)
         # where along the prior the object is while eq. 5's flow term acts (the time-alignment diagnostic; against
@@ -596,6 +605,8 @@ class FlowTaskEnv(Env):
             "flow_err2": (err2_tr + cfg.rot_weight * err2_rot).astype(jnp.float32),
             "flow_err2_tr": err2_tr.astype(jnp.float32),
             "flow_err2_rot": err2_rot.astype(jnp.float32),
+            # C's factor of this episode (config.flow_scale_ref_px; 1 when off): the trainer's C is its member's × it
+            "flow/scale_factor": jnp.asarray(scale_factor, jnp.float32),
             # × carry, so that a mean over steps divided by the mean of flow/carry is the mean over carry steps
             # (the trainer logs that ratio): eq. 4's error at the aligned frame, at the best frame, and the offset
             "flow/carry": carry,

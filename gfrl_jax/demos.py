@@ -199,7 +199,7 @@ def load_demos(path: str) -> tuple[dict[str, np.ndarray], dict]:
 
 REWARD_ONLY_OVERRIDES = frozenset({"flow_scale", "rot_weight", "alpha", "beta", "tau", "flow_gate", "gate_floor",
                                    "subgoal_share", "time_alignment", "onset_px", "onset_channels", "progress_window",
-                                   "lookahead_k", "flow_objects", "convention"})
+                                   "lookahead_k", "flow_objects", "convention", "flow_scale_ref_px"})
 """Env settings that change only the reward or the observation (its look-ahead, the MetaWorld suite's convention:
 the experts read ``metaworld_obs`` whatever it is), never the scripted expert's motion,
 its success, the recorded flow or the recorded subgoal frames: a dataset neither records them nor is refused

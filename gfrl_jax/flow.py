@@ -192,6 +192,17 @@ def reward_from_error2(err2: jax.Array, scale: jax.Array | float) -> jax.Array:
     return 1.0 - jnp.clip(jnp.asarray(err2) / scale, 0.0, 1.0)
 
 
+def motion_scale_factor(translation: jax.Array, ref_px: float) -> jax.Array:
+    """C's per-episode factor (ours; ``FlowTaskConfig.flow_scale_ref_px``): ``(max(M, 1) / ref_px)²`` with M the
+    largest ‖δ_tr^t‖ of a prior's translation ``[..., T, 2]`` (px), so that ``C · factor`` is the same share of
+    the prior's image motion whatever the camera; ``1`` (shape ``[...]``) when ``ref_px`` (a static float) is 0."""
+    translation = jnp.asarray(translation, jnp.float32)
+    if ref_px <= 0:
+        return jnp.ones(translation.shape[:-2], jnp.float32)
+    motion = jnp.max(jnp.linalg.norm(translation, axis=-1), axis=-1)
+    return jnp.square(jnp.maximum(motion, 1.0) / ref_px)
+
+
 def soft_gate(gate: jax.Array, floor: jax.Array | float) -> jax.Array:
     """The weight of eq. 5's flow term under a task's flow gate (ours): ``gate + (1 − gate) · floor``, i.e. 1
     where the 0/1 ``gate [...]`` is open and ``floor`` (in [0, 1]; may be traced) where it is shut. ``floor = 0``:

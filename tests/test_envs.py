@@ -263,6 +263,12 @@ def test_trainer_reward_matches_env_reward(env, expert_run, expert_steps):
     np.testing.assert_allclose(np.asarray(psr["reward/total"]), rewards - steps["reward/flow"], atol=1e-6)
     r_delta = 1.0 - np.clip(np.asarray(state.metrics["flow_err2"]) / c.flow_scale, 0.0, 1.0)
     np.testing.assert_allclose(r_delta, np.asarray(state.metrics["reward/delta"]), atol=1e-6)
+    # C's per-episode factor (flow_scale_ref_px, off here: 1); the trainer's C is the member's × it
+    np.testing.assert_array_equal(np.asarray(state.metrics["flow/scale_factor"]), 1.0)
+    half = task_reward_terms({**state.metrics, "flow/scale_factor": jnp.full_like(state.reward, 0.5)}, hp)
+    want_h = 1.0 - np.clip(np.asarray(state.metrics["flow_err2"]) / (0.5 * c.flow_scale), 0.0, 1.0)
+    np.testing.assert_allclose(np.asarray(half["reward/delta"]), want_h * np.asarray(state.metrics["flow_gate"]),
+                               atol=1e-6)
     # a different C changes the flow term only where the subgoal holds without success
     hp2 = hp.replace(flow_scale=jax.numpy.float32(c.flow_scale / 10))
     m = np.asarray(state.metrics["subgoal"]) * (1 - np.asarray(state.metrics["success"]))

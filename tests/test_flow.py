@@ -15,6 +15,7 @@ from gfrl_jax.flow import (
     held_flow_term,
     hybrid_reward,
     motion_onset,
+    motion_scale_factor,
     object_delta_flow,
     object_flow_error2,
     prior_frame,
@@ -266,6 +267,17 @@ def reward_inputs():
     suc = rng.uniform(size=shape) > 0.7
     r = rng.uniform(size=shape).astype(np.float32)
     return d, sub, suc, r
+
+
+def test_motion_scale_factor_matches_reference():
+    """C's per-episode factor: (max_t ‖δ_tr^t‖ / ref)², the motion floored at 1 px, per leading index; 1 when off."""
+    rng = np.random.default_rng(3)
+    tr = rng.normal(size=(4, 101, 2)).astype(np.float32) * np.array([5.0, 40.0, 120.0, 0.0])[:, None, None]
+    got = np.asarray(motion_scale_factor(tr, 300.0))
+    want = np.square(np.maximum(np.linalg.norm(tr, axis=-1).max(-1), 1.0) / 300.0)
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    assert got[3] == pytest.approx(1 / 300.0**2)  # a still prior: the 1 px floor
+    np.testing.assert_array_equal(np.asarray(motion_scale_factor(tr, 0.0)), np.ones(4))
 
 
 @pytest.mark.parametrize("params", [(0.25, 0.75, 10.0), (0.1, 0.5, 3.0)])

@@ -181,20 +181,22 @@ def test_tracked_objects_choose_the_keypoints_geoms():
 def test_flow_objects_each_sums_each_objects_error():
     """``flow_objects="each"``: after a step that moves the stick and the thermos, the env's eq. 4 error is the
     sum over the two objects of each one's δ-flow error against its own prior (eqs. 1–2 in NumPy from the
-    tracked keypoints), and R_δ is eq. 4 of that sum."""
+    tracked keypoints), and R_δ is eq. 4 of that sum, with C scaled by ``flow_scale_ref_px``: the all-point prior
+    moves 300 px, so at a reference of 150 px C is 4 × ``flow_scale``."""
     from envs.prior import PriorBank
     from gfrl_jax.flow import DeltaFlow
 
-    env = envs.make("stick_pull", num_keypoints=32, flow_objects="each", check_visibility=False, rot_weight=0.5)
+    env = envs.make("stick_pull", num_keypoints=32, flow_objects="each", check_visibility=False, rot_weight=0.5,
+                    flow_scale_ref_px=150.0)
     t_len = env.episode_length + 1
     rng = np.random.default_rng(0)
     obj_prior = DeltaFlow(centroid=jnp.zeros((1, 2, t_len, 2)),
                           translation=jnp.asarray(rng.normal(size=(1, 2, t_len, 2)) * 20, jnp.float32),
                           rotation=jnp.asarray(rng.normal(size=(1, 2, t_len)) * 50, jnp.float32))
-    zero = DeltaFlow(centroid=jnp.zeros((1, t_len, 2)), translation=jnp.zeros((1, t_len, 2)),
-                     rotation=jnp.zeros((1, t_len)))
+    ramp = jnp.stack([3.0 * jnp.arange(t_len), jnp.zeros(t_len)], -1)[None]  # 0 … 300 px along u
+    prior = DeltaFlow(centroid=jnp.zeros((1, t_len, 2)), translation=ramp, rotation=jnp.zeros((1, t_len)))
     init = jnp.asarray([[-0.03, 0.61, 0.0004, 0.41, 0.47, 0.0200]], jnp.float32)
-    bank = PriorBank(init=init, prior=zero, object_prior=obj_prior)
+    bank = PriorBank(init=init, prior=prior, object_prior=obj_prior)
     env = env.with_bank(bank)
 
     @jax.jit
@@ -224,6 +226,7 @@ def test_flow_objects_each_sums_each_objects_error():
     np.testing.assert_allclose(metrics["flow_err2_tr"], tr2, rtol=1e-3)
     np.testing.assert_allclose(metrics["flow_err2_rot"], rot2, rtol=1e-3, atol=1e-2)
     np.testing.assert_allclose(metrics["flow_err2"], tr2 + 0.5 * rot2, rtol=1e-3)
-    if metrics["subgoal"] > 0:
-        np.testing.assert_allclose(metrics["reward/delta"], max(0.0, 1 - (tr2 + 0.5 * rot2) / env.config.flow_scale),
-                                   atol=1e-4)
+    np.testing.assert_allclose(metrics["flow/scale_factor"], (300.0 / 150.0) ** 2, rtol=1e-6)
+    c_eff = 4.0 * env.config.flow_scale
+    np.testing.assert_allclose(metrics["reward/delta"],
+                               metrics["flow_gate"] * max(0.0, 1 - (tr2 + 0.5 * rot2) / c_eff), atol=1e-4)
