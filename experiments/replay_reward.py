@@ -107,8 +107,7 @@ def replay(env, state, qpos: np.ndarray, mocap_pos: np.ndarray, mocap_quat: np.n
 
 def expert_episode(env, state, key) -> tuple:
     """Rewards ``[T]``, :data:`SUMMARY_METRICS` ``[T]`` and ``qpos [T, nq]`` of the scripted expert's episode from
-    ``state``
-    (``envs.scripted_expert``, :func:`gfrl_jax.rollout.episode_from`)."""
+    ``state`` (``envs.scripted_expert``, :func:`gfrl_jax.rollout.episode_from`)."""
     import jax
 
     import envs
