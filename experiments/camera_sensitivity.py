@@ -68,15 +68,16 @@ def axis_shifts(project, point: np.ndarray, step: float) -> list[float]:
 
 def centroid_motion(keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Largest and last distance (px) of the visible keypoints' centroid from its first frame, per episode, of
-    ``keypoints [E, T + 1, N, 3]`` (u, v, visible): eq. 2's translation of frame t, both centroids over the points
-    visible in frame t and in the first (the points eq. 4 compares); frames with none are skipped."""
-    kp = np.asarray(keypoints, np.float64)
-    both = (kp[..., 2] > 0.5) & (kp[:, :1, :, 2] > 0.5)  # [E, T + 1, N]
-    count = both.sum(-1)
-    w = both[..., None] / np.maximum(count, 1)[..., None, None]  # [E, T + 1, N, 1]
-    c = (kp[..., :2] * w).sum(-2)  # [E, T + 1, 2]: frame t's centroid over its points
-    c0 = (kp[:, :1, :, :2] * w).sum(-2)  # the first frame's centroid over the same points
-    dist = np.where(count > 0, np.linalg.norm(c - c0, axis=-1), np.nan)
+    ``keypoints [E, T + 1, N, 3]`` (u, v, visible): ‖eq. 2's translation‖ (:func:`gfrl_jax.flow.delta_flow`, both
+    centroids over the points visible in frame t and in the first, the points eq. 4 compares); frames with none
+    are skipped."""
+    from gfrl_jax import flow as gflow
+
+    kp = np.asarray(keypoints, np.float32)
+    vis = kp[..., 2] > 0.5
+    seen = (vis & vis[:, :1]).any(-1)  # [E, T + 1]
+    tr = np.asarray(gflow.delta_flow(kp[..., :2], vis).translation, np.float64)
+    dist = np.where(seen, np.linalg.norm(tr, axis=-1), np.nan)
     last = np.array([row[np.isfinite(row)][-1] for row in dist])
     return np.nanmax(dist, axis=1), last
 

@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 import tyro
+from rollout_metrics import joint_rows, joint_slices  # experiments/rollout_metrics.py (this script's folder)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,8 +83,9 @@ def _record(state) -> tuple:
 
 
 def final_joints(qpos: np.ndarray, slices: dict[str, slice]) -> dict[str, list[float]]:
-    """Each named joint's position at the last row of ``qpos [T, nq]``, rounded to mm / mrad."""
-    return {n: np.round(np.asarray(qpos[-1, sl], np.float64), 3).tolist() for n, sl in slices.items()}
+    """Each named joint's position at the last row of ``qpos [T, nq]``, rounded to mm / mrad
+    (:func:`rollout_metrics.joint_rows` of that row)."""
+    return joint_rows(qpos, slices, [len(qpos) - 1])[0]
 
 
 def replay(env, state, qpos: np.ndarray, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> tuple:
@@ -120,7 +122,6 @@ def expert_episode(env, state, key) -> tuple:
 
 def main(a: Args) -> list[dict]:
     import jax
-    from rollout_metrics import joint_slices  # a sibling script
 
     import envs
     from gfrl_jax.demos import load_bank
