@@ -24,9 +24,8 @@ would turn into computing both branches. An env whose physics produced a NaN (`m
 its own start state of that episode; its transition is stored as terminal with reward 0 and counted.
 
 The reward stored in the replay is recomputed here from the env's signals, eq. 5 with R_δ of eq. 4:
-`hybrid_reward(d_grip, subgoal, success, s + (1 − s) g (1 − clip(e / C', 0, 1)), α, β, τ)` with
-e = flow_err2_tr + λ flow_err2_rot and C' = C · the env's ``flow/scale_factor`` (1 unless its ``flow_scale_ref_px``
-is set)
+`hybrid_reward(d_grip, subgoal, success, s + (1 − s) g (1 − clip(e / C', 0, 1)), α, β, τ)`, with
+e = flow_err2_tr + λ flow_err2_rot, C' = C · the env's `flow/scale_factor` (1 unless its `flow_scale_ref_px` is set)
 (g = flow_gate + (1 − flow_gate) · gate_floor, `flow_gate` the env's 0/1, 1 unless a grasping task's `flow_gate`
 is "lift" or "no_drag"; s = subgoal_share, 0: eq. 5), so that C, λ, gate_floor, s, α, β, τ are traced per member
 (a sweep is a vmap). With the member's values equal to the env's config this is exactly the env's own `reward`.
@@ -109,9 +108,8 @@ def task_reward_terms(metrics: dict[str, jax.Array], hp: HParams) -> dict[str, j
     baselines, whose env carries the sweep's base β) those are not any member's, so the trainer logs these."""
     err2 = metrics["flow_err2_tr"] + hp.rot_weight * metrics["flow_err2_rot"]  # eq. 4's numerator, λ-weighted
     gate = flow.soft_gate(metrics["flow_gate"], hp.gate_floor)  # the env's flow gate (0/1), softened
-    # C × the episode's factor (the env's flow_scale_ref_px; 1 when off, and for metrics logged before it existed)
-    factor = metrics.get("flow/scale_factor", 1.0)
-    r_delta = gate * flow.reward_from_error2(err2, hp.flow_scale * factor)
+    # the member's C × the episode's factor (the env's flow_scale_ref_px; 1 when off)
+    r_delta = gate * flow.reward_from_error2(err2, hp.flow_scale * metrics["flow/scale_factor"])
     r_delta = jnp.where(metrics["flow/unseen"] > 0.5, 0.0, r_delta)  # no keypoint visible: R_δ = 0, as the env's
     terms = flow.reward_terms(
         metrics["d_grip"], metrics["subgoal"], metrics["success"], flow.held_flow_term(r_delta, hp.subgoal_share),

@@ -63,7 +63,8 @@ at the image edge). Keypoints chosen at reset (19 % on the stick) stay 96 % visi
 
 Keypoints (``tracked``, ours; the paper does not say which objects its StickPull flow follows): by default on the
 stick, the thermos body and its loop (``"stick_thermos"``), or on the stick alone (``"stick"``). Neither trained a
-success on the H100 (RESULTS.md, issue 4, 2026-12-25). With the thermos tracked, its points are most of the
+success on the H100, nor did the default with a δ-flow per object (``flow_objects="each"``; RESULTS.md, issue 4,
+2026-12-25). With the thermos tracked, its points are most of the
 centroid of eq. 2 and move only once the stick drags it, so a stick carried along its path without the thermos
 leaves ~57 px of the prior's translation unmatched. With the stick alone, a stick held up along the camera ray
 (0.46 m over the table, the thermos never touched) matches the 2-D flow to 11 px and earns eq. 5's flow term
