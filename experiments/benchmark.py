@@ -230,23 +230,24 @@ def bench_demos_path(task: str, embodiment: str, num_demos: int) -> str:
 
 def bench_task(a: Args, task: str) -> dict:
     import envs
-    from gfrl_jax.config import preset
+    from gfrl_jax.config import merge_overrides, preset
     from gfrl_jax.run import parse_overrides
 
-    base = preset(a.preset, task)  # the task's run (its reward choices; the same cost per step)
+    base = preset(a.preset, task)  # the task's run (its choices, config.TASK_CHOICES; the same cost per step)
+    env_over = merge_overrides(base.env_overrides, tuple(a.env_overrides))
     cfg = dataclasses.replace(base, num_envs=a.num_envs, num_seeds=a.num_seeds,
                               demos=dataclasses.replace(base.demos, num_demos=a.num_demos,
                                                         path=bench_demos_path(task, base.demos.embodiment,
                                                                               a.num_demos)),
                               replay_capacity=max(base.replay_capacity, a.num_envs * 200),
-                              env_overrides=a.env_overrides)
+                              env_overrides=env_over)
     if a.compute_dtype:
         cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, compute_dtype=a.compute_dtype))
     env = envs.make(task, num_keypoints=cfg.num_keypoints, lookahead_k=cfg.lookahead_k,
-                    **parse_overrides(a.env_overrides))
+                    **parse_overrides(env_over))
     res = {"task": task, "device": jax.devices()[0].device_kind, "date": time.strftime("%Y-%m-%d"),
            "jax": jax.__version__, "nv": int(env.mj_model.nv), "ngeom": int(env.mj_model.ngeom),
-           "npair": int(env.mj_model.npair), "env_overrides": list(a.env_overrides),
+           "npair": int(env.mj_model.npair), "env_overrides": list(env_over),
            "compute_dtype": cfg.agent.compute_dtype}
     # the training chunk steps num_envs × num_seeds envs in one batch: the env and physics figures use that batch
     res["env"] = bench_env(env, a.num_envs * a.num_seeds, a.steps, a.repeats)

@@ -91,12 +91,15 @@ class Args:
     (0, a hard gate)."""
     env_overrides: tuple[str, ...] = ()
     """`envs.make` overrides for every run, ``field=value`` (`gfrl train --env-overrides`), e.g. ``subgoal=grasp``
-    (the grasp-before-lift subgoal, envs/arm_env.py `GraspTaskConfig`). The demos are built with them too, into a
-    dataset of their own (e.g. `data/pouring_arm_subgoal-grasp.npz`)."""
+    (the grasp-before-lift subgoal, envs/arm_env.py `GraspTaskConfig`), over the task's own
+    (`gfrl_jax.config.TASK_CHOICES`: Assembly and StickPull `convention=project_state`, StickPull
+    `flow_objects=each`), an item given winning over the task's item of its field (`convention=project` gives
+    the plain observation back). The demos are built with them too, into a dataset of their own (e.g.
+    `data/pouring_arm_subgoal-grasp.npz`), unless they change only the reward or the observation."""
     flow_scale: float | None = None
     """C of eq. 4 in px² (`gfrl train --flow-scale`); None: the task's choice where it has one
-    (`gfrl_jax.config.TASK_CHOICES`: CoffeePush 625), else the preset's (`h100`: 10 000, PickNPlace's timing
-    tolerance; the library default is 2500)."""
+    (`gfrl_jax.config.TASK_CHOICES`: CoffeePush, Assembly and StickPull 625), else the preset's (`h100`: 10 000,
+    PickNPlace's timing tolerance; the library default is 2500)."""
     resume: bool = False
     """Continue each run from its folder's last checkpoint (the same arguments as the call that started it, a
     fresh `--max-wall-s` for this call): a run longer than one device call, as two calls on one warm machine.
@@ -147,7 +150,7 @@ def rollout_members(summary: dict, members: list[int]) -> list[int]:
 
 def main(a: Args) -> list[dict]:
     import envs
-    from gfrl_jax.config import preset
+    from gfrl_jax.config import merge_overrides, preset
     from gfrl_jax.run import parse_overrides, train
 
     for t in a.tasks:
@@ -172,8 +175,6 @@ def main(a: Args) -> list[dict]:
         over["num_envs"] = a.num_envs
     if a.updates_per_step != -1:
         over["updates_per_step"] = a.updates_per_step
-    if a.env_overrides:
-        over["env_overrides"] = tuple(a.env_overrides)
     if a.rot_weight is not None:
         if a.rot_weight < 0:
             raise ValueError(f"--rot-weight must be >= 0, got {a.rot_weight}")
@@ -237,13 +238,19 @@ def main(a: Args) -> list[dict]:
                 print(f"[demo_conditioned] {task} {name}: rollout of member {i} in {path} (success: {r['success']}; "
                       f"{100 * r['success_rate']:.0f} % of {ROLLOUT_TRIES} held-out episodes)", flush=True)
 
+    def task_overrides(task: str) -> tuple[str, ...]:
+        """The task's env overrides (config.TASK_CHOICES), an `--env-overrides` item winning over its field's."""
+        return merge_overrides(preset(a.preset, task).env_overrides, tuple(a.env_overrides))
+
     def config(task: str, name: str, **extra):
         beta, rnd_coef = BASELINES[name]
-        base = preset(a.preset, task)  # the task's reward choices (config.TASK_CHOICES) under the flags
-        path = demos_path(task, a.embodiment, a.env_overrides) or base.demos.path
+        base = preset(a.preset, task)  # the task's choices (config.TASK_CHOICES) under the flags
+        env_over = task_overrides(task)
+        path = demos_path(task, a.embodiment, env_over) or base.demos.path
         fields = {"beta": beta, "run_dir": os.path.join(a.out_dir, f"{task}_{tag}_{name}"),
                   "rnd": dataclasses.replace(base.rnd, coef=rnd_coef),
-                  "demos": dataclasses.replace(base.demos, embodiment=a.embodiment, path=path), **over, **extra}
+                  "demos": dataclasses.replace(base.demos, embodiment=a.embodiment, path=path), **over,
+                  "env_overrides": env_over, **extra}
         return dataclasses.replace(base, **fields)
 
     sweep = ";".join(f"{k}=" + ",".join(f"{BASELINES[b][i]:g}" for b in a.baselines)
@@ -257,7 +264,7 @@ def main(a: Args) -> list[dict]:
     # every run's config (TrainConfig validates its fields) and the env overrides (the task's config validates them)
     # are checked before the first run starts, so bad input stops at once rather than after an earlier task's run
     for task in a.tasks:
-        envs.config(task, **parse_overrides(a.env_overrides))
+        envs.config(task, **parse_overrides(task_overrides(task)))
         for cfg in [together(task)] if a.together else [config(task, name) for name in a.baselines]:
             if a.resume and not os.path.isdir(os.path.join(cfg.run_dir, "checkpoints")):
                 raise FileNotFoundError(f"--resume: {cfg.run_dir} holds no checkpoint; run once without --resume "

@@ -23,7 +23,7 @@ from typing import Literal
 
 import tyro
 
-from gfrl_jax.config import PRESETS, TASK_CHOICES, TrainConfig, preset
+from gfrl_jax.config import PRESETS, TASK_CHOICES, TrainConfig, merge_overrides, preset
 from gfrl_jax.flow import DEFAULT_FLOW_SCALE
 from gfrl_jax.generator.model import GeneratorConfig
 from gfrl_jax.generator.text import DEFAULT_WORD_DROPOUT
@@ -244,8 +244,13 @@ def train_config(argv: list[str]) -> TrainConfig:
               + ("; --preset is not applied" if name != "default" else ""))
         return tyro.cli(type(base), default=saved, args=rest, prog="gfrl train")
     if TASK_CHOICES.get(cfg.task):  # a flag given still wins (tyro parsed it over the task's preset)
-        print(f"[gfrl] {cfg.task}: its reward choices (gfrl_jax.config.TASK_CHOICES) over preset {name!r}: "
-              + ", ".join(f"{k}={getattr(cfg, k):g}" for k in TASK_CHOICES[cfg.task]) + " (a flag given wins)")
+        if cfg.env_overrides != base.env_overrides:  # --env-overrides given: the task's other items stay
+            cfg = dataclasses.replace(cfg, env_overrides=merge_overrides(base.env_overrides, cfg.env_overrides))
+        shown = ", ".join(f"{k}={getattr(cfg, k):g}" for k in TASK_CHOICES[cfg.task] if k != "env_overrides")
+        if "env_overrides" in TASK_CHOICES[cfg.task]:
+            shown += f", env_overrides={' '.join(cfg.env_overrides)}"
+        print(f"[gfrl] {cfg.task}: its choices (gfrl_jax.config.TASK_CHOICES) over preset {name!r}: "
+              + shown.lstrip(", ") + " (a flag given wins)")
     return cfg
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Literal
+from typing import Any, Literal
 
 from gfrl_jax.agent.drqv2 import AgentConfig
 from gfrl_jax.agent.rnd import RNDConfig
@@ -352,18 +352,40 @@ def num_chunks(cfg: TrainConfig, episode_length: int) -> int:
     return max(1, math.ceil(cfg.total_env_steps / steps_per_chunk(cfg, episode_length)))
 
 
-TASK_CHOICES: dict[str, dict[str, float]] = {
+TASK_CHOICES: dict[str, dict[str, Any]] = {
     # eq. 4's λ: at λ = 1 a 1° turn of the mug in the hand costs as much as an 18 px shift; with 0.001 all three
     # seeds reached 95 % held-out success in 455 s on the H100 (RESULTS.md issue 2)
     "pick_place": {"rot_weight": 0.001},
     # eq. 4's C: the pushed mug moves few pixels, so at C = 10 000 a hand stopped at the mug earns 73.2 of the
     # expert's 78.5; at 625, 30.6 (RESULTS.md issue 4, session 39); 99.6 / 98.4 % held out on the H200
     "coffee_push": {"flow_scale": 625.0},
+    # corner3 sees 10 cm as ~27 px, so at C = 10 000 a ring set 10–14 cm from the peg earns the expert's return;
+    # at 625 those rollouts earn 28–32 of the expert's 87.1; with the objects' 3-D state in the observation
+    # (project_state) all three seeds reach 100 % held out on the H200 (RESULTS.md issue 4, session 58)
+    "assembly": {"flow_scale": 625.0, "env_overrides": ("convention=project_state",)},
+    # the same C and observation, and one δ-flow per object (stick and thermos), which no longer pays a stick held
+    # along the camera ray as success: 99.6 % held out on the H200 (RESULTS.md issue 4, session 58)
+    "stick_pull": {"flow_scale": 625.0, "env_overrides": ("convention=project_state", "flow_objects=each")},
 }
-"""The reward hyperparameters measured per task (unpublished details of the paper, our choices): :func:`preset`
-applies them when it is given the task, and a flag given on the command line (`--rot-weight`, `--flow-scale`)
-still wins. Tasks not listed keep the preset's values; where a choice was tried without reaching the task's
-target (Assembly's C = 2500, Pouring's λ and held share) it is a flag in README's task table, not a default."""
+"""The training choices measured per task (unpublished details of the paper, our choices): eq. 4's λ and C, and
+env overrides (``field=value``, as `--env-overrides` takes them). :func:`preset` applies them when it is given the
+task; a flag given on the command line (`--rot-weight`, `--flow-scale`) still wins, and an `--env-overrides`
+item wins over the task's item of the same field (:func:`merge_overrides`), the task's other items kept. Tasks not
+listed keep the preset's values; where a choice was tried without reaching the task's target (Pouring's λ and held
+share) it is a flag in README's task table, not a default."""
+
+
+def override_field(item: str) -> str:
+    """The field an env override ``"field=value"`` sets."""
+    return item.partition("=")[0].strip()
+
+
+def merge_overrides(base: tuple[str, ...], given: tuple[str, ...]) -> tuple[str, ...]:
+    """``base``'s env overrides whose field ``given`` does not set, then ``given``: the overrides given win field by
+    field (``("convention=project_state", "flow_objects=each")`` with ``("flow_objects=together",)`` →
+    ``("convention=project_state", "flow_objects=together")``)."""
+    named = {override_field(o) for o in given}
+    return tuple(o for o in base if override_field(o) not in named) + tuple(given)
 
 
 def preset(name: str, task: str | None = None) -> TrainConfig:

@@ -288,11 +288,11 @@ def test_task_choices_apply_under_the_flags_given(capsys):
         assert preset(name, "opening") == dataclasses.replace(preset(name), task="opening")
     cfg = cli.train_config(["--task", "coffee_push", "--preset", "quick", "--num-envs", "8"])
     assert (cfg.flow_scale, cfg.num_envs, cfg.rot_weight) == (625.0, 8, 1.0)
-    assert "coffee_push: its reward choices" in capsys.readouterr().out
+    assert "coffee_push: its choices" in capsys.readouterr().out
     assert cli.train_config(["--task", "coffee_push", "--flow-scale", "2500"]).flow_scale == 2500.0
     assert cli.train_config(["--task", "pick_place", "--rot-weight", "1"]).rot_weight == 1.0
-    assert cli.train_config(["--task", "assembly", "--preset", "h100"]) == preset("h100", "assembly")
-    assert preset("h100", "assembly").flow_scale == preset("h100").flow_scale == 10_000.0
+    assert cli.train_config(["--task", "door_close", "--preset", "h100"]) == preset("h100", "door_close")
+    assert preset("h100", "door_close").flow_scale == preset("h100").flow_scale == 10_000.0
     assert cli.train_config(["--task=pick_place"]).rot_weight == 0.001  # the `=` form; the last --task given wins
     assert cli.train_config(["--task", "coffee_push", "--task", "opening"]) == preset("default", "opening")
     helps = []
@@ -302,6 +302,24 @@ def test_task_choices_apply_under_the_flags_given(capsys):
             cli.train_config(argv)
         helps.append(capsys.readouterr().out)
     assert "625.0" not in helps[0] and "625.0" in helps[1]
+
+
+def test_task_env_overrides_merge_with_the_ones_given(capsys):
+    """A task's env overrides (StickPull's observation and per-object flow) come with its preset; an
+    `--env-overrides` item replaces the task's item of the same field only, and is appended otherwise."""
+    from gfrl_jax.config import merge_overrides
+
+    assert merge_overrides(("a=1", "b=2"), ("b=3", "c=4")) == ("a=1", "b=3", "c=4")
+    assert merge_overrides(("a=1",), ()) == ("a=1",) and merge_overrides((), ("a = 2",)) == ("a = 2",)
+    task = ("convention=project_state", "flow_objects=each")
+    assert preset("h100", "stick_pull").env_overrides == task and preset("h100", "stick_pull").flow_scale == 625.0
+    assert preset("quick", "assembly").env_overrides == ("convention=project_state",)
+    assert cli.train_config(["--task", "stick_pull", "--preset", "quick"]).env_overrides == task
+    assert "env_overrides=convention=project_state flow_objects=each" in capsys.readouterr().out
+    cfg = cli.train_config(["--task", "stick_pull", "--env-overrides", "flow_objects=together", "subgoal=grasp"])
+    assert cfg.env_overrides == ("convention=project_state", "flow_objects=together", "subgoal=grasp")
+    assert cli.train_config(["--task", "door_close", "--env-overrides", "subgoal=grasp"]).env_overrides == (
+        "subgoal=grasp",)
 
 
 def test_wall_budget_stops_before_a_chunk_that_would_pass_it():

@@ -253,8 +253,8 @@ def test_demo_conditioned_env_overrides_get_a_dataset_of_their_own():
 
 
 def test_demo_conditioned_runs_take_the_tasks_reward_choices(tmp_path, monkeypatch):
-    """Each task's run is its preset for that task (`config.TASK_CHOICES`: CoffeePush's C = 625), every baseline
-    of it, and a flag given wins."""
+    """Each task's run is its preset for that task (`config.TASK_CHOICES`: CoffeePush's C = 625, Assembly's
+    observation), every baseline of it, and a flag given wins."""
     import gfrl_jax.run
 
     dc = _load("demo_conditioned")
@@ -273,6 +273,12 @@ def test_demo_conditioned_runs_take_the_tasks_reward_choices(tmp_path, monkeypat
         with pytest.raises(Stop):
             dc.main(dc.Args(out_dir=str(tmp_path), **args))
         assert (seen[-1].task, seen[-1].flow_scale, seen[-1].rot_weight) == (args["tasks"][0], want, 1.0)
+    # the task's env overrides (Assembly's observation), an item given winning over its field's
+    for given, want in (((), ("convention=project_state",)), (("convention=project", "success_any=false"),
+                                                               ("convention=project", "success_any=false"))):
+        with pytest.raises(Stop):
+            dc.main(dc.Args(out_dir=str(tmp_path), tasks=("assembly",), together=True, env_overrides=given))
+        assert (seen[-1].env_overrides, seen[-1].flow_scale) == (want, 625.0)
 
 
 def test_demo_conditioned_together_rolls_out_every_baseline_with_one_restore(tmp_path, monkeypatch):
@@ -622,6 +628,31 @@ def test_run_table_names_baselines_and_first_target_times(tmp_path):
     assert out[0] == "| chunk | env steps / member | wall (s) | GenFlowRL/0 | PSR/1 |"
     assert out[2] == "| 1 | 0.00M | 10 | 50.0 | - |"
     assert out[-1].endswith("GenFlowRL/0: 20, PSR/1: 30")
+
+
+def test_compare_runs_splits_a_together_run_by_baseline(tmp_path):
+    """compare_runs.py `--split`: a `--together` run's members give one curve per baseline (labelled by it), a run
+    made apart keeps its label, and two curves of one name stop with a message."""
+    cr = _load("compare_runs")
+    alone, together = tmp_path / "alone", tmp_path / "together"
+    alone.mkdir()
+    together.mkdir()
+    head = "chunk,env_steps,wall_s,member,seed,sweep_value,eval/success"
+    (alone / "metrics.csv").write_text("\n".join(
+        [head] + [f"{c},{c * 1000},1,{m},{m},,{0.5 * m + 0.1 * c}" for c in (1, 2) for m in (0, 1)]) + "\n")
+    (together / "metrics.csv").write_text("\n".join(
+        [head] + [f"1,1000,1,{m},{m % 2},{sv},{v}" for m, sv, v in
+                  ((0, "beta=0;rnd_coef=0", 0.0), (1, "beta=0;rnd_coef=0", 0.2), (2, "beta=0;rnd_coef=0.1", 0.4),
+                   (3, "beta=0;rnd_coef=0.1", 0.8))]) + "\n")
+    out = cr.main(cr.Args(run_dirs=(str(alone), str(together)), labels=("GenFlowRL", ""), split=True,
+                          columns=())).splitlines()
+    assert out[0] == "| env steps / seed | GenFlowRL | PSR | RND |"
+    assert out[2] == "| 0.00M | 35.0 ± 25.0 | 10.0 ± 10.0 | 60.0 ± 20.0 |"  # GenFlowRL: 0.1 and 0.6 at chunk 1
+    assert out[3].endswith("| - | - |")
+    unsplit = cr.main(cr.Args(run_dirs=(str(alone), str(together)), labels=("GenFlowRL", ""), columns=()))
+    assert unsplit.splitlines()[0] == "| env steps / seed | GenFlowRL | together |"  # an empty label: the folder
+    with pytest.raises(SystemExit, match="two curves named"):
+        cr.main(cr.Args(run_dirs=(str(together), str(together)), split=True, columns=()))
 
 
 def test_language_conditioned_passes_the_run_settings_on(tmp_path, monkeypatch):
