@@ -246,11 +246,10 @@ def train_config(argv: list[str]) -> TrainConfig:
     if TASK_CHOICES.get(cfg.task):  # a flag given still wins (tyro parsed it over the task's preset)
         if cfg.env_overrides != base.env_overrides:  # --env-overrides given: the task's other items stay
             cfg = dataclasses.replace(cfg, env_overrides=merge_overrides(base.env_overrides, cfg.env_overrides))
-        shown = ", ".join(f"{k}={getattr(cfg, k):g}" for k in TASK_CHOICES[cfg.task] if k != "env_overrides")
-        if "env_overrides" in TASK_CHOICES[cfg.task]:
-            shown += f", env_overrides={' '.join(cfg.env_overrides)}"
+        shown = [f"{k}={' '.join(v) if k == 'env_overrides' else f'{v:g}'}"
+                 for k, v in ((k, getattr(cfg, k)) for k in TASK_CHOICES[cfg.task])]
         print(f"[gfrl] {cfg.task}: its choices (gfrl_jax.config.TASK_CHOICES) over preset {name!r}: "
-              + shown.lstrip(", ") + " (a flag given wins)")
+              + ", ".join(shown) + " (a flag given wins)")
     return cfg
 
 
