@@ -361,7 +361,8 @@ TASK_CHOICES: dict[str, dict[str, Any]] = {
     "coffee_push": {"flow_scale": 625.0},
     # corner3 sees 10 cm as ~27 px, so at C = 10 000 a ring set 10–14 cm from the peg earns the expert's return;
     # at 625 those rollouts earn 28–32 of the expert's 87.1; with the objects' 3-D state in the observation
-    # (project_state) all three seeds reach 100 % held out on the H200 (RESULTS.md issue 4, session 58)
+    # (project_state) all three seeds reach 100 % held out on the H200 (RESULTS.md issue 4, session 58); either
+    # alone stays at 0 % (C = 625 with the default observation through 10.65M env steps, session 59)
     "assembly": {"flow_scale": 625.0, "env_overrides": ("convention=project_state",)},
     # the same C and observation, and one δ-flow per object (stick and thermos), which no longer pays a stick held
     # along the camera ray as success: 99.6 % held out on the H200 (RESULTS.md issue 4, session 58)
