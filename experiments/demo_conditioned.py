@@ -238,14 +238,16 @@ def main(a: Args) -> list[dict]:
                 print(f"[demo_conditioned] {task} {name}: rollout of member {i} in {path} (success: {r['success']}; "
                       f"{100 * r['success_rate']:.0f} % of {ROLLOUT_TRIES} held-out episodes)", flush=True)
 
-    def task_overrides(task: str) -> tuple[str, ...]:
-        """The task's env overrides (config.TASK_CHOICES), an `--env-overrides` item winning over its field's."""
-        return merge_overrides(preset(a.preset, task).env_overrides, tuple(a.env_overrides))
+    def task_overrides(task: str, base=None) -> tuple[str, ...]:
+        """The task's env overrides (config.TASK_CHOICES; ``base``: its preset, if already made), an
+        `--env-overrides` item winning over its field's."""
+        return merge_overrides((base if base is not None else preset(a.preset, task)).env_overrides,
+                               tuple(a.env_overrides))
 
     def config(task: str, name: str, **extra):
         beta, rnd_coef = BASELINES[name]
         base = preset(a.preset, task)  # the task's choices (config.TASK_CHOICES) under the flags
-        env_over = task_overrides(task)
+        env_over = task_overrides(task, base)
         path = demos_path(task, a.embodiment, env_over) or base.demos.path
         fields = {"beta": beta, "run_dir": os.path.join(a.out_dir, f"{task}_{tag}_{name}"),
                   "rnd": dataclasses.replace(base.rnd, coef=rnd_coef),

@@ -47,7 +47,7 @@ import mujoco
 from mujoco import mjx
 
 from envs import physics
-from envs.flow_env import FlowTaskConfig, FlowTaskEnv, nested_config, positive_fields
+from envs.flow_env import FlowTaskConfig, FlowTaskEnv, nested_config, positive_fields, sanitize
 from envs.metaworld import scene as mw_scene
 
 CONVENTIONS = ("project", "project_state", "metaworld")
@@ -198,12 +198,12 @@ class MetaWorldEnv(FlowTaskEnv):
     def _obs(self, d: mjx.Data, info: dict[str, Any], observed, vis: jax.Array, t: jax.Array) -> jax.Array:
         convention = self._config.convention
         if convention == "metaworld":
-            return jnp.nan_to_num(self.metaworld_obs(d, info), nan=0.0, posinf=0.0, neginf=0.0)
+            return sanitize(self.metaworld_obs(d, info))
         obs = super()._obs(d, info, observed, vis, t)
         if convention == "project_state":
             state = jnp.concatenate([jnp.asarray(self.object_slots(d, info), jnp.float32),
                                      self._observed_goal(info)])
-            obs = jnp.concatenate([obs, jnp.nan_to_num(state, nan=0.0, posinf=0.0, neginf=0.0)])
+            obs = jnp.concatenate([obs, sanitize(state)])
         return obs
 
     # ---- properties -------------------------------------------------------------------------------
